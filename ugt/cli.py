@@ -1,0 +1,50 @@
+"""The ``ugt`` command line: one sub-command per pipeline stage.
+
+Each stage module exposes ``register(subparsers)`` adding its sub-command with ``--help``; the
+handler it sets as ``func`` returns an exit code. A UgtError prints one line and exits 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from ugt import UgtError, __version__
+
+# Stage modules in data-flow order; each registers its own sub-command(s).
+STAGES = [
+    "ugt.assets.cli",
+]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="ugt",
+        description="UniGraspTransformer on Newton: assets -> sim -> teachers -> trajectories -> encoders -> student -> eval",
+    )
+    parser.add_argument("--version", action="version", version=f"ugt {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name in STAGES:
+        importlib.import_module(name).register(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return 0
+    try:
+        return int(args.func(args) or 0)
+    except UgtError as exc:
+        print(f"ugt: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("ugt: interrupted; re-run the same command to resume", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

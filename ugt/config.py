@@ -1,0 +1,80 @@
+"""YAML configs validated on load.
+
+Every section is a pydantic model that forbids unknown keys, so a typo ("lerning_rate") or a bad value
+("scales: -1") fails at load time with one line naming the file, the key and the reason.
+A config source is either a path to a YAML file or the name of a preset in ``configs/presets``.
+"""
+
+from __future__ import annotations
+
+from importlib import resources
+from pathlib import Path
+from typing import Any, TypeVar
+
+import yaml
+from pydantic import BaseModel, ConfigDict, ValidationError
+
+from ugt import UgtError
+
+PRESETS = ("smoke", "demo", "paper")
+M = TypeVar("M", bound=BaseModel)
+
+
+class StrictModel(BaseModel):
+    """Base of every config section: unknown keys are errors, values are validated on assignment too."""
+
+    model_config = ConfigDict(extra="forbid", validate_assignment=True)
+
+
+def preset_path(name: str) -> Path:
+    """The YAML file of a named preset."""
+    if name not in PRESETS:
+        raise UgtError(f"unknown preset '{name}': choose one of {', '.join(PRESETS)} or pass a YAML path")
+    return Path(str(resources.files("ugt.configs").joinpath("presets", f"{name}.yaml")))
+
+
+def read_yaml(source: str | Path) -> tuple[Path, dict[str, Any]]:
+    """Read a YAML mapping from a path or preset name; return (path, mapping)."""
+    path = Path(source)
+    if not path.suffix and str(source) in PRESETS:
+        path = preset_path(str(source))
+    if not path.is_file():
+        raise UgtError(f"config file not found: {path} (pass a YAML path or a preset: {', '.join(PRESETS)})")
+    try:
+        data = yaml.safe_load(path.read_text()) or {}
+    except yaml.YAMLError as exc:
+        raise UgtError(f"{path}: not valid YAML ({str(exc).splitlines()[0]}); fix the syntax") from None
+    if not isinstance(data, dict):
+        raise UgtError(f"{path}: the top level must be a mapping of keys to values")
+    return path, data
+
+
+def validate(model: type[M], data: dict[str, Any], where: str) -> M:
+    """Build ``model`` from ``data``; a validation failure becomes a one-line UgtError naming the key."""
+    try:
+        return model.model_validate(data)
+    except ValidationError as exc:
+        err = exc.errors()[0]
+        key = ".".join(str(p) for p in err["loc"]) or "(top level)"
+        if err["type"] == "extra_forbidden":
+            allowed = ", ".join(model.model_fields) if len(err["loc"]) == 1 else "see the config reference"
+            raise UgtError(f"{where}: unknown key '{key}' (allowed: {allowed})") from None
+        raise UgtError(f"{where}: bad value for '{key}': {err['msg']} (got {err.get('input')!r})") from None
+
+
+def load_section(source: str | Path, section: str, model: type[M], overrides: dict[str, Any] | None = None) -> M:
+    """Load one section of a config file or preset, e.g. ``load_section("smoke", "assets", AssetsConfig)``."""
+    path, data = read_yaml(source)
+    known = set(SECTIONS)
+    unknown = sorted(set(data) - known)
+    if unknown:
+        raise UgtError(f"{path}: unknown section '{unknown[0]}' (allowed: {', '.join(sorted(known))})")
+    body = dict(data.get(section) or {})
+    body.update(overrides or {})
+    return validate(model, body, f"{path} [{section}]")
+
+
+# Section name -> the module that defines its model; extended as stages land.
+SECTIONS = {
+    "assets": "ugt.assets.config",
+}
