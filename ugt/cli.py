@@ -15,6 +15,7 @@ from ugt import UgtError, __version__
 # Stage modules in data-flow order; each registers its own sub-command(s).
 STAGES = [
     "ugt.assets.cli",
+    "ugt.sim.cli",
 ]
 
 

@@ -76,5 +76,5 @@ def load_section(source: str | Path, section: str, model: type[M], overrides: di
 
 # Section name -> the module that defines its model; extended as stages land.
 SECTIONS = {
-    "assets": "ugt.assets.config",
+    "poses": "ugt.sim.poses",
 }

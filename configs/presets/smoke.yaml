@@ -1,0 +1,8 @@
+# smoke: every stage for real on 2 CPU cores in minutes; its numbers mean nothing.
+poses:
+  train: 16
+  rollout: 4
+  eval: 4
+  worlds: 64
+  settle_seconds: 1.0
+  device: cpu

@@ -1,0 +1,55 @@
+"""Settled tabletop poses: real drops in Newton on the CPU, tiny batches."""
+
+import numpy as np
+import pytest
+import trimesh
+
+from ugt.sim.poses import PoseObject, PosesConfig, TABLE_TOP_Z, random_quaternions, rotate, settle
+
+
+def _pieces(mesh):
+    return [(np.asarray(mesh.vertices), np.asarray(mesh.faces))]
+
+
+def test_rotate_matches_matrix():
+    rng = np.random.default_rng(1)
+    q = random_quaternions(rng, 5)
+    v = rng.normal(size=(5, 3))
+    x, y, z, w = q.T
+    R = np.stack([
+        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], -1),
+        np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], -1),
+        np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], -1),
+    ], 1)
+    np.testing.assert_allclose(rotate(q, v), np.einsum("nij,nj->ni", R, v), atol=1e-12)
+
+
+def test_config_rejects_bad_values():
+    with pytest.raises(Exception):
+        PosesConfig(train=0)
+    with pytest.raises(Exception):
+        PosesConfig(device="tpu")
+    cfg = PosesConfig(train=3, rollout=2, eval=1)
+    assert cfg.count == 6 and cfg.split_ranges() == {"train": [0, 3], "rollout": [3, 5], "eval": [5, 6]}
+
+
+def test_settled_poses_rest_on_the_table():
+    box = trimesh.creation.box((0.08, 0.05, 0.03))
+    cyl = trimesh.creation.cylinder(radius=0.03, height=0.09, sections=24)
+    objects = [PoseObject("box", _pieces(box)), PoseObject("cyl", _pieces(cyl))]
+    cfg = PosesConfig(train=4, rollout=1, eval=1, worlds=12, settle_seconds=1.0, max_rounds=4, device="cpu")
+    poses, failed = settle(objects, cfg, "cpu")
+    assert not failed, failed
+    for obj, mesh in zip(objects, (box, cyl)):
+        p = poses[obj.id]
+        assert p.shape == (cfg.count, 7) and p.dtype == np.float32
+        np.testing.assert_allclose(np.linalg.norm(p[:, 3:], axis=1), 1.0, atol=1e-4)
+        assert np.all(p[:, :2] == 0.0)
+        # The lowest point of the posed mesh touches the table: within 3 mm (contact softness).
+        lowest = np.array([(p[i, 2] + rotate(p[i, 3:][None].astype(np.float64), mesh.vertices)[:, 2]).min()
+                           for i in range(len(p))])
+        assert np.all(np.abs(lowest - TABLE_TOP_Z) < 3e-3), lowest
+    # A flat box rests on one of its faces: its shortest axis ends up (nearly) vertical in most drops.
+    q = poses["box"][:, 3:].astype(np.float64)
+    axes = np.abs(rotate(q, np.tile([0.0, 0.0, 1.0], (len(q), 1)))[:, 2])
+    assert np.mean(axes > 0.95) >= 0.5
