@@ -1,0 +1,170 @@
+"""Grasp reward of paper eq. (1), with the appendix weights as defaults.
+
+    R = R_d + (1 - f_c) R_o + f_c (R_l + R_g + R_s)
+    R_d = -w_d * mean_i d_i                  d_i: keypoint-to-cloud distances (kernels/distance.py)
+    f_c = 1[mean_i d_i < contact_threshold]
+    R_o = -w_o * ||q - q_open||              q: the 22 finger joint angles
+    R_l =  w_l * (1 + a_z)                   a_z: the wrist-force z action, in [-1, 1]
+    R_g = -w_g * ||x_obj - x_goal||
+    R_s =  w_s * 1[||x_obj - x_goal|| < success_threshold]
+Both thresholds are strict (``<``), as in the paper. ``x_obj`` is the object body's origin (the frame of its
+canonical cloud), read from ``body_q``.
+
+Public API
+----------
+``TERM_NAMES = ("R_d", "f_c", "R_o", "R_l", "R_g", "R_s")``: the columns of ``terms``. Terms are written
+ungated (R_o even when f_c = 1, etc.), so a logger sees each one; the reward applies the gating.
+
+``RewardParams``: dataclass of weights and thresholds (paper defaults); ``RewardParams(**section)`` from a
+config mapping.
+
+``reward_kernel(...)``, ``dim=W``; inputs:
+    mean_dist       wp.array(float32)        [W]       mean keypoint distance (distance.py's ``mean``)
+    joint_q         wp.array(float32)        [n_coords] Newton's state.joint_q (flat over worlds)
+    finger_q_start  wp.array(int32)          [W]       index in joint_q of each world's first finger coord
+    finger_q_offset wp.array(int32)          [J]       coord offset from that start, in q_open's order
+    q_open          wp.array(float32)        [J]       the opening pose (reference.md's order)
+    actions         wp.array2d(float32)      [W, A]    the actions just applied
+    lift_index      int                                column of a_z in actions (2)
+    body_q          wp.array(wp.transform)   [n_bodies] Newton's state.body_q
+    object_body     wp.array(int32)          [W]       index in body_q of each world's object
+    goal            wp.array(wp.vec3)        [W]       goal position per world [m]
+    w_d, w_o, w_l, w_g, w_s, contact_threshold, success_threshold: float
+outputs:
+    reward          wp.array(float32)        [W]
+    terms           wp.array2d(float32)      [W, 6]    TERM_NAMES
+    success         wp.array(int32)          [W]       sticky: set to 1 when ||x_obj - x_goal|| <
+                                                       success_threshold, never cleared here (the env
+                                                       zeroes it on reset)
+
+``compute_rewards(params, mean_dist, joint_q, finger_q_start, finger_q_offset, q_open, actions, body_q,
+object_body, goal, success, reward=None, terms=None, lift_index=2) -> (reward, terms)``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import warp as wp
+
+TERM_NAMES = ("R_d", "f_c", "R_o", "R_l", "R_g", "R_s")
+
+Q_OPEN = (
+    0.1, 0.0, 0.6, 0.0,  # FF J3..J0
+    0.0, 0.0, 0.6, 0.0,  # MF
+    -0.1, 0.0, 0.6, 0.0,  # RF
+    0.0, -0.2, 0.0, 0.6, 0.0,  # LF J4..J0
+    0.0, 1.2, 0.0, -0.2, 0.0,  # TH J4..J0
+)  # fmt: skip
+"""Opening pose q_open of reference.md (22 finger joints, order FF3..0, MF3..0, RF3..0, LF4..0, TH4..0)."""
+
+
+@dataclass(frozen=True)
+class RewardParams:
+    """Weights and thresholds of eq. (1); defaults are the paper's appendix values."""
+
+    w_d: float = 1.0
+    w_o: float = 0.1
+    w_l: float = 0.1
+    w_g: float = 2.0
+    w_s: float = 1.0
+    contact_threshold: float = 0.06
+    success_threshold: float = 0.05
+
+
+@wp.kernel
+def reward_kernel(
+    mean_dist: wp.array(dtype=wp.float32),
+    joint_q: wp.array(dtype=wp.float32),
+    finger_q_start: wp.array(dtype=wp.int32),
+    finger_q_offset: wp.array(dtype=wp.int32),
+    q_open: wp.array(dtype=wp.float32),
+    actions: wp.array2d(dtype=wp.float32),
+    lift_index: int,
+    body_q: wp.array(dtype=wp.transform),
+    object_body: wp.array(dtype=wp.int32),
+    goal: wp.array(dtype=wp.vec3),
+    w_d: float,
+    w_o: float,
+    w_l: float,
+    w_g: float,
+    w_s: float,
+    contact_threshold: float,
+    success_threshold: float,
+    reward: wp.array(dtype=wp.float32),
+    terms: wp.array2d(dtype=wp.float32),
+    success: wp.array(dtype=wp.int32),
+):
+    w = wp.tid()
+    md = mean_dist[w]
+    r_d = -w_d * md
+    f_c = float(0.0)
+    if md < contact_threshold:
+        f_c = 1.0
+
+    q0 = finger_q_start[w]
+    s = float(0.0)
+    for j in range(q_open.shape[0]):
+        e = joint_q[q0 + finger_q_offset[j]] - q_open[j]
+        s += e * e
+    r_o = -w_o * wp.sqrt(s)
+
+    r_l = w_l * (1.0 + actions[w, lift_index])
+
+    gd = wp.length(wp.transform_get_translation(body_q[object_body[w]]) - goal[w])
+    r_g = -w_g * gd
+    r_s = float(0.0)
+    if gd < success_threshold:
+        r_s = w_s
+        success[w] = 1
+
+    reward[w] = r_d + (1.0 - f_c) * r_o + f_c * (r_l + r_g + r_s)
+    terms[w, 0] = r_d
+    terms[w, 1] = f_c
+    terms[w, 2] = r_o
+    terms[w, 3] = r_l
+    terms[w, 4] = r_g
+    terms[w, 5] = r_s
+
+
+def compute_rewards(
+    params: RewardParams,
+    mean_dist: wp.array,
+    joint_q: wp.array,
+    finger_q_start: wp.array,
+    finger_q_offset: wp.array,
+    q_open: wp.array,
+    actions: wp.array,
+    body_q: wp.array,
+    object_body: wp.array,
+    goal: wp.array,
+    success: wp.array,
+    reward: wp.array | None = None,
+    terms: wp.array | None = None,
+    lift_index: int = 2,
+):
+    """Reward [W] and its terms [W, 6]; updates the sticky ``success`` flags in place."""
+    n_worlds = mean_dist.shape[0]
+    dev = mean_dist.device
+    if finger_q_offset.shape[0] != q_open.shape[0]:
+        raise ValueError(f"finger_q_offset has {finger_q_offset.shape[0]} joints, q_open {q_open.shape[0]}")
+    if not 0 <= lift_index < actions.shape[1]:
+        raise ValueError(f"lift_index {lift_index} outside the {actions.shape[1]} action columns")
+    if reward is None:
+        reward = wp.empty(n_worlds, dtype=wp.float32, device=dev)
+    if terms is None:
+        terms = wp.empty((n_worlds, len(TERM_NAMES)), dtype=wp.float32, device=dev)
+    p = params
+    wp.launch(
+        reward_kernel,
+        dim=n_worlds,
+        inputs=[
+            mean_dist, joint_q, finger_q_start, finger_q_offset, q_open, actions, int(lift_index),
+            body_q, object_body, goal,
+            float(p.w_d), float(p.w_o), float(p.w_l), float(p.w_g), float(p.w_s),
+            float(p.contact_threshold), float(p.success_threshold),
+        ],
+        outputs=[reward, terms, success],
+        device=dev,
+    )  # fmt: skip
+    return reward, terms
