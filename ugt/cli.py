@@ -31,9 +31,20 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _quiet_warp() -> None:
+    """Warp prints a line per compiled module; the CLI shows progress bars instead."""
+    try:
+        import warp as wp
+
+        wp.config.quiet = True
+    except ImportError:  # a broken install is reported by whichever stage needs warp
+        pass
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    _quiet_warp()
     if not getattr(args, "func", None):
         parser.print_help()
         return 0

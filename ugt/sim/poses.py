@@ -213,20 +213,12 @@ def _atomic_save_npy(path: Path, array: np.ndarray) -> None:
 
 def load_pose_objects(library_dir: Path, ids: list[str] | None = None) -> list[PoseObject]:
     """Read the convex pieces of the library's objects (all, or the given ids)."""
-    import trimesh
-
     from ugt.assets.library import load_library
 
     lib = load_library(library_dir)
-    entries = lib.objects if ids is None else [lib.get(i) for i in ids]
-    out = []
-    for e in entries:
-        pieces = []
-        for p in e.piece_paths:
-            m = trimesh.load(p, force="mesh", process=False)
-            pieces.append((np.asarray(m.vertices, dtype=np.float64), np.asarray(m.faces, dtype=np.int64)))
-        out.append(PoseObject(e.id, pieces))
-    return out
+    entries = list(lib) if ids is None else [lib[i] for i in ids]
+    return [PoseObject(e.id, [(np.asarray(m.vertices, dtype=np.float64), np.asarray(m.faces, dtype=np.int64))
+                              for m in e.pieces()]) for e in entries]
 
 
 def resolve_device(name: str) -> str:
