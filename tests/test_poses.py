@@ -53,3 +53,28 @@ def test_settled_poses_rest_on_the_table():
     q = poses["box"][:, 3:].astype(np.float64)
     axes = np.abs(rotate(q, np.tile([0.0, 0.0, 1.0], (len(q), 1)))[:, 2])
     assert np.mean(axes > 0.95) >= 0.5
+
+
+def test_cli_poses_resume_and_errors(tmp_path, capsys):
+    from ugt.cli import main
+    from ugt.sim.poses import load_poses
+
+    lib = tmp_path / "lib"
+    assert main(["assets", "build", "--preset", "tiny", "--out", str(lib), "--limit", "2", "--workers", "1"]) == 0
+    cfg = tmp_path / "poses.yaml"
+    cfg.write_text("poses:\n  train: 3\n  rollout: 1\n  eval: 1\n  worlds: 8\n  settle_seconds: 0.8\n  device: cpu\n")
+    assert main(["poses", "--library", str(lib), "--preset", str(cfg)]) == 0
+    manifest = __import__("json").loads((lib / "poses.json").read_text())
+    assert len(manifest["objects"]) == 2 and manifest["splits"]["eval"] == [4, 5]
+    oid = next(iter(manifest["objects"]))
+    assert load_poses(lib, oid, "train").shape == (3, 7) and load_poses(lib, oid, "eval").shape == (1, 7)
+    before = (lib / "objects" / oid / "poses.npy").stat().st_mtime_ns
+    assert main(["poses", "--library", str(lib), "--preset", str(cfg)]) == 0  # resumes: nothing to do
+    assert (lib / "objects" / oid / "poses.npy").stat().st_mtime_ns == before
+    capsys.readouterr()
+    # A wrong key and a missing library are one-line errors naming the input.
+    cfg.write_text("poses:\n  trian: 3\n")
+    assert main(["poses", "--library", str(lib), "--preset", str(cfg)]) == 2
+    assert "unknown key 'trian'" in capsys.readouterr().err
+    assert main(["poses", "--library", str(tmp_path / "nope"), "--preset", "smoke"]) == 2
+    assert "no library.json" in capsys.readouterr().err
