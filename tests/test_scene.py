@@ -1,0 +1,159 @@
+"""The grasp scene on the CPU (MuJoCo Warp): sanitiser, scripted grasps, random-action stability, resets.
+
+One module-scoped scene of 2 worlds (a 6 cm box and an r 3 cm x 8 cm cylinder: heterogeneous worlds)
+serves every test; the first build compiles Warp kernels (~2 min cold, seconds when cached).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+wp = pytest.importorskip("warp")
+pytest.importorskip("newton")
+
+from ugt.sim.scene import ObjectAsset, SceneConfig, build_scene  # noqa: E402
+
+GOAL = np.array([0.0, 0.0, 0.9])
+
+# Scripted grasp parameters per object: finger targets [rad] when closed and the palm's grasp offset
+# (y, z above the object's top) - found by hand on this hand model (see the report in the PR).
+GRASPS = {
+    "box": dict(J2=1.0, J1=1.0, THJ4=1.0, THJ3=1.0, THJ1=0.3, THJ0=-0.3, dy=0.075, dz=0.016),
+    "cylinder": dict(J2=1.0, J1=1.2, THJ4=1.0, THJ3=1.2, THJ1=0.3, THJ0=0.0, dy=0.086, dz=0.016),
+}
+
+
+@pytest.fixture(scope="module")
+def scene():
+    wp.config.quiet = True
+    objs = [ObjectAsset.box(0.06, id="box"), ObjectAsset.cylinder(0.03, 0.08, id="cylinder")]
+    return build_scene(objs, [0, 1], SceneConfig(), device="cpu")
+
+
+def _qmul(a, b):
+    ax, ay, az, aw = a
+    bx, by, bz, bw = b
+    return np.array([aw * bx + ax * bw + ay * bz - az * by, aw * by - ax * bz + ay * bw + az * bx,
+                     aw * bz + ax * by - ay * bx + az * bw, aw * bw - ax * bx - ay * by - az * bz])
+
+
+def _rot_err(q_target, q):
+    """Rotation vector (world) taking q to q_target, both xyzw."""
+    d = _qmul(q_target, q * np.array([-1.0, -1.0, -1.0, 1.0]))
+    return 2.0 * (d[:3] if d[3] >= 0 else -d[:3])
+
+
+def _finger_actions(scene, q: dict) -> np.ndarray:
+    """Actions [18] whose absolute targets are the angles in q (default 0 = open)."""
+    lo, hi = scene.target_lo.numpy(), scene.target_hi.numpy()
+    names = scene.spec.actuated
+    return np.array([2.0 * (q.get(n, 0.0) - lo[k]) / (hi[k] - lo[k]) - 1.0 for k, n in enumerate(names)], np.float32)
+
+
+def _closed(p: dict) -> dict:
+    q = {f"{f}J2": p["J2"] for f in ("FF", "MF", "RF", "LF")}
+    q.update({f"{f}J1": p["J1"] for f in ("FF", "MF", "RF", "LF")})
+    q.update({k: p[k] for k in ("THJ4", "THJ3", "THJ1", "THJ0")})
+    return q
+
+
+def test_sanitiser_counts_and_neutralises(scene):
+    W = scene.num_worlds
+    a = np.zeros((W, 24), np.float32)
+    a[0, 0] = np.nan
+    a[0, 5] = np.inf
+    a[0, 7] = -np.inf
+    a[0, 10] = 3.0
+    a[1, 23] = -1.5
+    a[1, 2] = 0.5  # in range: kept, not counted
+    scene.apply_actions(a)
+    out = scene.actions.numpy()
+    assert scene.bad_actions.numpy().tolist() == [4, 1]
+    assert np.isfinite(out).all() and np.abs(out).max() <= 1.0
+    assert out[0, 0] == 0 and out[0, 5] == 0 and out[0, 7] == 0 and out[0, 10] == 1.0 and out[1, 23] == -1.0
+    assert out[1, 2] == pytest.approx(0.5)
+    # the wrench reached the palm: world 1 force z = 0.5 * force_scale; finger targets inside the limits
+    f = scene.state_0.body_f.numpy()[scene.palm_body.numpy()]
+    assert f[1, 2] == pytest.approx(0.5 * scene.cfg.force_scale, rel=1e-5)
+    tq = scene.control.joint_target_q.numpy()[scene._target_coord.numpy()]
+    assert (tq >= scene.target_lo.numpy() - 1e-6).all() and (tq <= scene.target_hi.numpy() + 1e-6).all()
+    scene.apply_actions(np.zeros((W, 24), np.float32))
+    assert scene.bad_actions.numpy().tolist() == [0, 0]
+
+
+def test_scripted_grasp_lifts_box_and_cylinder(scene):
+    scene.reset_worlds()
+    W = scene.num_worlds
+    params = [GRASPS[o] for o in ("box", "cylinder")]
+    o0 = scene.object_pose()
+    top = o0[:, 2] + np.array([0.03, 0.04])
+    q_start = scene.hand_start_q[3:7]
+    near = []
+    for t in range(200):
+        P, O = scene.palm_pose(), scene.object_pose()
+        a = np.zeros((W, 24), np.float32)
+        for w in range(W):
+            p = params[w]
+            grasp = np.array([0.0, p["dy"], top[w] + p["dz"]])
+            if t < 25:  # above the object, open
+                tgt, fq, lim = grasp + [0, 0, 0.06], {}, 1.0
+            elif t < 50:  # down, open
+                tgt, fq, lim = grasp, {}, 1.0
+            elif t < 80:  # close
+                tgt, fq, lim = grasp, _closed(p), 1.0
+            else:  # lift: move the palm so that the object goes to the goal, slowly (0.3 m/s)
+                tgt, fq, lim = P[w, :3] + (GOAL - O[w, :3]), _closed(p), 0.15
+            a[w, :3] = np.clip(6.0 * (tgt - P[w, :3]), -lim, lim)
+            a[w, 3:6] = np.clip(8.0 * _rot_err(q_start, P[w, 3:]), -1.0, 1.0)
+            a[w, 6:] = _finger_actions(scene, fq)
+        scene.step(a)
+        near.append(np.linalg.norm(scene.object_pose()[:, :3] - GOAL, axis=1))
+    near = np.array(near)
+    assert not scene.flags.numpy().any()
+    # within 0.05 m of the goal, and held there for the last 0.33 s (20 control steps)
+    assert (near[-20:] < 0.05).all(), f"final distances to the goal {near[-1]}, max over the hold {near[-20:].max(0)}"
+
+
+def test_random_actions_stay_finite_or_get_reset(scene):
+    scene.reset_worlds()
+    rng = np.random.default_rng(0)
+    W = scene.num_worlds
+    resets = 0
+    for t in range(200):
+        scene.step(rng.uniform(-1.0, 1.0, (W, 24)).astype(np.float32))
+        flags = scene.flags.numpy()
+        if flags.any():
+            resets += int((flags != 0).sum())
+            scene.reset_worlds(flags != 0)
+        assert np.isfinite(scene.body_q()).all()
+    # the settings are chosen so that this does not happen; the guard path is tested below
+    assert resets == 0
+
+
+def test_guard_flags_and_reset_restores_only_flagged_worlds(scene):
+    scene.reset_worlds()
+    for _ in range(3):
+        scene.step(np.zeros((scene.num_worlds, 24), np.float32))
+    before = scene.body_q().copy()
+    # poison world 1's object velocity: the guard must flag world 1 only
+    qd = scene.state_0.joint_qd.numpy()
+    qd[scene._obj_dof.numpy()[1]] = np.nan
+    scene.state_0.joint_qd.assign(qd)
+    scene.step(np.zeros((scene.num_worlds, 24), np.float32))
+    flags = scene.flags.numpy()
+    assert flags[1] != 0 and flags[0] == 0
+    poses = scene.initial_object_pose.copy()
+    poses[1, :3] += [0.05, 0.0, 0.0]
+    q0 = scene.state_0.joint_q.numpy().copy()
+    scene.reset_worlds(flags != 0, poses)
+    assert scene.flags.numpy().tolist() == [0, 0]
+    q1 = scene.state_0.joint_q.numpy()
+    oc = scene._obj_coord.numpy()
+    assert np.allclose(q1[oc[1]:oc[1] + 7], poses[1])
+    assert np.array_equal(q1[oc[0]:oc[0] + 7], q0[oc[0]:oc[0] + 7])  # world 0 untouched
+    assert np.allclose(scene.object_pose()[1, :3], poses[1, :3], atol=1e-5)  # body_q follows (eval_fk)
+    for _ in range(5):
+        scene.step(np.zeros((scene.num_worlds, 24), np.float32))
+    assert np.isfinite(scene.body_q()).all() and not scene.flags.numpy().any()
+    del before
