@@ -102,6 +102,9 @@ class SceneConfig(StrictModel):
     max_palm_speed: float = Field(20.0, gt=0)
     max_obj_speed: float = Field(20.0, gt=0)
     max_dist: float = Field(1.0, gt=0)
+    # Read MuJoCo's actuator forces and parent-joint wrenches on the last substep (joint-force and
+    # fingertip force/torque observations); off saves a little time when nothing reads them.
+    record_forces: bool = True
     hand_path: str | None = None  # hand.xml or hand.usda from `ugt assets hand`; None: convert the MJCF here
     hand_start_pos: tuple[float, float, float] | None = None  # None: hand_spec().start_pos
     hand_start_quat_xyzw: tuple[float, float, float, float] | None = None
@@ -354,6 +357,8 @@ class Scene:
             nconmax=cfg.nconmax,
             enable_multiccd=cfg.multiccd,
         )
+        kinds = {self.solver.ObservableKind.QFRC_ACTUATOR, self.solver.ObservableKind.BODY_PARENT_F}
+        self.observables = self.solver.observables(kinds) if cfg.record_forces else None
         self.state_0 = model.state()
         self.state_1 = model.state()
         self.control = model.control()
@@ -484,8 +489,10 @@ class Scene:
         from ugt.sim import physics as K
 
         self.apply_actions()
-        for _ in range(self.cfg.substeps):
-            self.solver.step(self.state_0, self.state_1, self.control, None, self.sub_dt)
+        last = self.cfg.substeps - 1
+        for i in range(self.cfg.substeps):
+            self.solver.step(self.state_0, self.state_1, self.control, None, self.sub_dt,
+                             observables=self.observables if i == last else None)
             self.state_0, self.state_1 = self.state_1, self.state_0
         if self.cfg.substeps % 2:
             # keep state_0 the same object after every step (CUDA graphs bind array pointers)

@@ -1,0 +1,150 @@
+"""The grasp environment on the CPU: observation groups, kernels in place, rewards, resets, guard, rsl-rl."""
+
+import numpy as np
+import pytest
+import torch
+
+from ugt.sim.env import EnvConfig, EnvObject, GraspEnv
+from ugt.sim.scene import ObjectAsset, resting_pose
+
+W = 2
+
+
+def _cloud(asset, n=256, seed=0):
+    import trimesh
+
+    m = trimesh.util.concatenate([trimesh.Trimesh(v, f) for v, f in asset.pieces])
+    return trimesh.sample.sample_surface(m, n, seed=seed)[0].astype(np.float32)
+
+
+@pytest.fixture(scope="module")
+def env():
+    box, cyl = ObjectAsset.box(0.06), ObjectAsset.cylinder(0.03, 0.08)
+    rot = np.array([0.0, 0.0, np.sin(0.3), np.cos(0.3)], np.float32)  # a second pose: turned about z
+    objs = []
+    for a in (box, cyl):
+        p = resting_pose(a)
+        objs.append(EnvObject(a, _cloud(a), np.stack([p, np.concatenate([p[:3], rot])])))
+    return GraspEnv(objs, [0, 1], EnvConfig(episode_length=6, device="cpu", seed=3))
+
+
+def _quat_rotate(q, v):
+    u, w = q[:3], q[3]
+    t = 2.0 * np.cross(u, v)
+    return v + w * t + np.cross(u, t)
+
+
+def test_groups_have_paper_sizes_and_share_memory(env):
+    sizes = {n: env.obs_group(n).shape[1] for n in env.layout}
+    assert sizes == {"proprioception": 167, "previous_action": 24, "object_state": 16,
+                     "hand_object_distance": 36, "time": 29}
+    assert env.obs_t.shape == (W, 272) and env.obs_group("object_feature").shape == (W, 128)
+    view = env.obs_group("time")
+    view[0, 0] = 123.0
+    assert env.obs.numpy()[0, env.layout["time"][0]] == 123.0  # same memory as the Warp buffer
+    with pytest.raises(Exception, match="unknown observation group"):
+        env.obs_group("vision")
+
+
+def test_observations_and_rewards_match_numpy(env):
+    env.reset()
+    rng = np.random.default_rng(0)
+    for _ in range(3):
+        env.step(torch.as_tensor(rng.uniform(-0.3, 0.3, (W, 24)), dtype=torch.float32))
+    sc = env.scene
+    body_q = sc.state_0.body_q.numpy()
+    spec = sc.spec
+    for w in range(W):
+        # keypoints and distances, recomputed in numpy from body poses, the keypoint table and the cloud
+        base = sc.first_body[w]
+        names = sc.body_names
+        kps = np.array([body_q[base + names.index(b), :3] + _quat_rotate(body_q[base + names.index(b), 3:], np.asarray(o))
+                        for b, o in zip(spec.keypoint_bodies, spec.keypoint_offsets)])
+        ob = body_q[sc.obj_body.numpy()[w]]
+        cloud = env.objects[env.world_objects[w]].cloud
+        world_cloud = np.array([ob[:3] + _quat_rotate(ob[3:], p) for p in cloud])
+        d = np.linalg.norm(kps[:, None] - world_cloud[None], axis=2).min(1)
+        a, n = env.layout["hand_object_distance"]
+        np.testing.assert_allclose(env.obs_t[w, a:a + n].numpy(), np.clip(d, -5, 5), atol=2e-5)
+        # object state: centre, quaternion, object-to-goal
+        a, _ = env.layout["object_state"]
+        np.testing.assert_allclose(env.obs_t[w, a:a + 3].numpy(), ob[:3], atol=1e-6)
+        np.testing.assert_allclose(np.abs(env.obs_t[w, a + 3:a + 7].numpy()), np.abs(ob[3:]), atol=1e-6)
+        np.testing.assert_allclose(env.obs_t[w, a + 13:a + 16].numpy(), np.array(env.cfg.goal) - ob[:3], atol=1e-6)
+        # time: t/T then sin/cos of the raw step
+        a, _ = env.layout["time"]
+        t = env.progress_t[w].item()
+        assert t == 3 and abs(env.obs_t[w, a].item() - t / env.cfg.episode_length) < 1e-6
+        assert abs(env.obs_t[w, a + 1].item() - np.sin(t)) < 1e-5 and abs(env.obs_t[w, a + 2].item() - np.cos(t)) < 1e-5
+        # reward of eq. (1)
+        q = sc.finger_q()[w]
+        mean_d = d.mean()
+        f_c = float(mean_d < 0.06)
+        g = np.linalg.norm(ob[:3] - np.array(env.cfg.goal))
+        r = -mean_d + (1 - f_c) * -0.1 * np.linalg.norm(q - np.array(spec.q_open)) + \
+            f_c * (0.1 * (1 + env.actions_t[w, 2].item()) - 2.0 * g + float(g < 0.05))
+        assert abs(env.reward_t[w].item() - r) < 1e-4
+        # previous action = the sanitised action just applied
+        a, n = env.layout["previous_action"]
+        np.testing.assert_allclose(env.obs_t[w, a:a + n].numpy(), env.actions_t[w].numpy())
+
+
+def test_time_out_resets_with_stored_poses(env):
+    env.reset()
+    dones_seen = []
+    for _ in range(env.max_episode_length):
+        _, r, d, ex = env.step(torch.zeros(W, 24))
+        dones_seen.append(d.clone())
+        assert torch.isfinite(r).all()
+    assert dones_seen[-1].all() and not torch.stack(dones_seen[:-1]).any()
+    assert ex["time_outs"].all() and "/success" in ex["log"]
+    assert (env.progress_t == 0).all()
+    poses = env.scene.object_pose()
+    for w in range(W):  # the object stands at one of its object's two stored poses
+        table = env.objects[env.world_objects[w]].poses
+        k = env.pose_index[w].item()
+        np.testing.assert_allclose(poses[w, :3], table[k, :3], atol=1e-5)
+
+
+def test_bad_actions_and_broken_worlds_are_contained(env):
+    env.reset()
+    a = torch.zeros(W, 24)
+    a[0, 3] = float("nan")
+    a[1, 7] = float("inf")
+    a[1, 8] = 7.0
+    obs, r, d, ex = env.step(a)
+    assert ex["log"]["/bad_actions"] == 3 and torch.isfinite(obs).all() and torch.isfinite(r).all()
+    # a world whose state went non-finite is flagged, reset and reported; the other keeps running
+    q = env.scene.state_0.joint_q.numpy()
+    q[env.scene.finger_coord[1, 0]] = np.nan
+    env.scene.state_0.joint_q.assign(q)
+    obs, r, d, ex = env.step(torch.zeros(W, 24))
+    assert ex["log"]["/nan_worlds"] == 1 and d.tolist() == [0, 1] and not ex["time_outs"].any()
+    assert torch.isfinite(obs).all() and env.progress_t.tolist() == [2, 0]
+    obs, r, d, ex = env.step(torch.zeros(W, 24))
+    assert ex["log"]["/nan_worlds"] == 0 and torch.isfinite(obs).all()
+
+
+def test_rsl_rl_ppo_learns_a_few_iterations(env, tmp_path):
+    from rsl_rl.runners import OnPolicyRunner
+
+    from ugt.sim.vecenv import GraspVecEnv
+
+    venv = GraspVecEnv(env)
+    obs = venv.get_observations()
+    assert obs["policy"].shape == (W, 272) and obs["hand_object_distance"].shape == (W, 36)
+    mlp = {"class_name": "rsl_rl.models.MLPModel", "hidden_dims": [32, 32], "activation": "elu",
+           "distribution_cfg": {"class_name": "rsl_rl.modules.GaussianDistribution", "init_std": 0.8}}
+    cfg = {
+        "num_steps_per_env": 4, "save_interval": 100, "obs_groups": {"actor": ["policy"], "critic": ["policy"]},
+        "algorithm": {"class_name": "rsl_rl.algorithms.PPO", "num_learning_epochs": 1, "num_mini_batches": 1,
+                      "learning_rate": 3e-4, "schedule": "adaptive", "desired_kl": 0.016, "gamma": 0.96,
+                      "lam": 0.95, "clip_param": 0.2, "entropy_coef": 0.0},
+        "actor": mlp, "critic": {k: v for k, v in mlp.items() if k != "distribution_cfg"},
+        "multi_gpu": None, "logger": "tensorboard",
+    }
+    runner = OnPolicyRunner(venv, cfg, log_dir=str(tmp_path), device="cpu")
+    runner.learn(num_learning_iterations=2)
+    assert runner.current_learning_iteration >= 1
+    for p in runner.alg.actor.parameters():
+        assert torch.isfinite(p).all()

@@ -1,0 +1,296 @@
+"""The grasp environment: W Newton worlds (hand + table + one object each) with our Warp kernels for
+keypoints, hand-object distances, rewards, success and observations (Isaac Lab's direct-env pattern).
+
+One ``step(actions)``:
+  pre-physics   actions sanitised (NaN/inf -> 0, clamp to [-1, 1], counted) and applied (Scene)
+  physics       ``substeps`` SolverMuJoCo steps; the guard flags non-finite or exploding worlds
+  post-physics  keypoints -> distances -> rewards (+ sticky success) -> observations
+  dones         time-out at T steps, or a guard flag (an unrecoverable world is reset, not trained on)
+  reset_idx     the done worlds get a fresh hand and an object pose drawn from that object's stored
+                poses, and their observations are recomputed
+
+Observation groups (kernels/observations.py, TEACHER_LAYOUT) live in one float32 [W, 272] Warp buffer;
+``obs_group(name)`` hands out a torch view that shares its memory (no copies). The student's 128-d
+object feature is a separate [W, 128] buffer filled by the encoder stage.
+
+Choices:
+- Time: the first time entry is t / T (not the raw step count): the clamp to [-5, 5] would otherwise
+  flatten it after 5 steps; the 28-d sin/cos embedding uses the raw step as in the reference.
+- Joint forces are MuJoCo's actuator forces per finger dof (``qfrc_actuator``); fingertip force/torque
+  is the parent-joint wrench of each distal body (``body_parent_f``), both SolverMuJoCo observables
+  read on the last substep.
+- A world flagged by the guard is reset at once and reported in ``extras["log"]["/nan_worlds"]``; its
+  transition is marked done but not a time-out, so PPO does not bootstrap through it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+from pydantic import Field
+
+from ugt import UgtError
+from ugt.config import StrictModel
+from ugt.sim.scene import ObjectAsset, SceneConfig, build_scene
+
+
+class RewardConfig(StrictModel):
+    """Weights and thresholds of eq. (1) (paper appendix)."""
+
+    w_d: float = 1.0
+    w_o: float = 0.1
+    w_l: float = 0.1
+    w_g: float = 2.0
+    w_s: float = 1.0
+    contact_threshold: float = Field(0.06, gt=0)
+    success_threshold: float = Field(0.05, gt=0)
+
+
+class ObsConfig(StrictModel):
+    """Observation scales (reference implementation) and the clamp."""
+
+    joint_vel_scale: float = 0.2
+    joint_force_scale: float = 10.0
+    wrench_scale: float = 10.0
+    obj_angvel_scale: float = 0.2
+    clip: float = Field(5.0, gt=0)
+
+
+class EnvConfig(StrictModel):
+    """The ``env`` section of a preset."""
+
+    episode_length: int = Field(200, ge=1)
+    goal: tuple[float, float, float] = (0.0, 0.0, 0.9)
+    device: str = "auto"
+    seed: int = 0
+    scene: SceneConfig = Field(default_factory=SceneConfig)
+    reward: RewardConfig = Field(default_factory=RewardConfig)
+    obs: ObsConfig = Field(default_factory=ObsConfig)
+
+
+@dataclass
+class EnvObject:
+    """One object as the env needs it: physics asset, canonical cloud [P,3] (object frame), poses [N,7]."""
+
+    asset: ObjectAsset
+    cloud: np.ndarray
+    poses: np.ndarray
+    category: str = ""
+    split: str = ""
+
+
+def objects_from_library(library_dir: Path, ids: Sequence[str], pose_use: str) -> list[EnvObject]:
+    """Load objects (pieces, mass, inertia, cloud) and their stored poses for ``pose_use``."""
+    from ugt.assets.library import load_library
+    from ugt.sim.poses import load_poses
+
+    lib = load_library(library_dir)
+    out = []
+    for oid in ids:
+        e = lib[oid]
+        pieces = [(np.asarray(m.vertices), np.asarray(m.faces)) for m in e.pieces()]
+        asset = ObjectAsset(oid, pieces, mass=e.mass, inertia=np.asarray(e.inertia), usd_path=str(e.usd_path))
+        out.append(EnvObject(asset, e.cloud().astype(np.float32), load_poses(library_dir, oid, pose_use),
+                             e.category, e.split))
+    return out
+
+
+class GraspEnv:
+    """W grasp worlds; ``world_objects[w]`` indexes ``objects``. All buffers stay on the device."""
+
+    num_actions = 24
+
+    def __init__(self, objects: Sequence[EnvObject], world_objects, cfg: EnvConfig | None = None):
+        import torch
+        import warp as wp
+
+        from ugt.kernels.observations import TEACHER_DIM, TEACHER_LAYOUT
+        from ugt.kernels.rewards import TERM_NAMES
+        from ugt.sim.poses import resolve_device
+
+        self.cfg = cfg = cfg or EnvConfig()
+        if not objects:
+            raise UgtError("GraspEnv needs at least one object")
+        for o in objects:
+            if len(o.poses) == 0:
+                raise UgtError(f"object '{o.asset.id}' has no stored poses; run `ugt poses` on its library")
+        self.objects = list(objects)
+        self.world_objects = np.asarray(world_objects, np.int64).ravel()
+        device = resolve_device(cfg.device)
+        self.scene = build_scene([o.asset for o in objects], self.world_objects, cfg.scene, device)
+        sc = self.scene
+        self.device = sc.device
+        self.torch_device = torch.device(wp.device_to_torch(self.device))
+        W = self.num_envs = sc.num_worlds
+        self.max_episode_length = cfg.episode_length
+        spec = sc.spec
+
+        i32 = lambda a: wp.array(np.asarray(a, np.int32), dtype=wp.int32, device=self.device)  # noqa: E731
+        # ---- static tables (per-world indices; every world has the same hand layout)
+        self.hand_body_start = i32(sc.first_body)
+        names = sc.body_names
+        self.kp_body = i32([names.index(b) for b in spec.keypoint_bodies])
+        self.kp_offset = wp.array(np.asarray(spec.keypoint_offsets, np.float32), dtype=wp.vec3, device=self.device)
+        self.palm_rel = names.index(spec.palm)
+        self.tip_rel = i32(sc.tip_body[0] - sc.first_body[0])
+        self.finger_q_start = i32(sc.finger_coord[:, 0])
+        self.finger_q_offset = i32(sc.finger_coord[0] - sc.finger_coord[0, 0])
+        self.finger_qd_start = i32(sc.finger_dof[:, 0])
+        self.finger_qd_offset = i32(sc.finger_dof[0] - sc.finger_dof[0, 0])
+        self.q_lower = wp.array(sc.finger_lo, dtype=wp.float32, device=self.device)
+        self.q_upper = wp.array(sc.finger_hi, dtype=wp.float32, device=self.device)
+        self.q_open = wp.array(np.asarray(spec.q_open, np.float32), dtype=wp.float32, device=self.device)
+        self.goal = wp.array(np.tile(np.asarray(cfg.goal, np.float32), (W, 1)), dtype=wp.vec3, device=self.device)
+        P = max(len(o.cloud) for o in objects)
+        clouds = np.stack([np.resize(o.cloud, (P, 3)) for o in objects]).astype(np.float32)
+        self.clouds = wp.array(clouds, dtype=wp.vec3, device=self.device)
+        self.world_object = i32(self.world_objects)
+
+        # ---- per-step buffers
+        K = len(spec.keypoint_bodies)
+        self.keypoints = wp.zeros((W, K), dtype=wp.vec3, device=self.device)
+        self.dist = wp.zeros((W, K), dtype=wp.float32, device=self.device)
+        self.mean_dist = wp.zeros(W, dtype=wp.float32, device=self.device)
+        self.reward = wp.zeros(W, dtype=wp.float32, device=self.device)
+        self.terms = wp.zeros((W, len(TERM_NAMES)), dtype=wp.float32, device=self.device)
+        self.success = wp.zeros(W, dtype=wp.int32, device=self.device)
+        self.progress = wp.zeros(W, dtype=wp.int32, device=self.device)
+        self.obs = wp.zeros((W, TEACHER_DIM), dtype=wp.float32, device=self.device)
+        self.object_feature = wp.zeros((W, 128), dtype=wp.float32, device=self.device)
+        self.layout = TEACHER_LAYOUT
+        self.term_names = TERM_NAMES
+
+        # torch views (shared memory)
+        self.obs_t = wp.to_torch(self.obs)
+        self.reward_t = wp.to_torch(self.reward)
+        self.terms_t = wp.to_torch(self.terms)
+        self.success_t = wp.to_torch(self.success)
+        self.progress_t = wp.to_torch(self.progress)
+        self.flags_t = wp.to_torch(sc.flags)
+        self.bad_actions_t = wp.to_torch(sc.bad_actions)
+        self.actions_t = wp.to_torch(sc.actions)
+
+        self._pose_tables = [torch.as_tensor(o.poses, dtype=torch.float32, device=self.torch_device) for o in objects]
+        self._world_obj_t = torch.as_tensor(self.world_objects, device=self.torch_device)
+        self._gen = torch.Generator(device=self.torch_device).manual_seed(cfg.seed)
+        self._pose_index = torch.zeros(W, dtype=torch.long, device=self.torch_device)
+        self._object_pose = torch.zeros(W, 7, dtype=torch.float32, device=self.torch_device)
+        self.episode_count = 0
+        self.reset()
+
+    # ---- views
+
+    def obs_group(self, name: str):
+        """Torch view [W, size] of one observation group (shares memory with the Warp buffer)."""
+        if name == "object_feature":
+            return wp_to_torch(self.object_feature)
+        if name not in self.layout:
+            raise UgtError(f"unknown observation group '{name}' (known: {', '.join(self.layout)}, object_feature)")
+        a, n = self.layout[name]
+        return self.obs_t[:, a:a + n]
+
+    @property
+    def pose_index(self):
+        """Index (into the object's stored poses of this use) of each world's current episode."""
+        return self._pose_index
+
+    # ---- direct-env steps
+
+    def _draw_poses(self, mask) -> None:
+        """Pick a stored pose for every masked world (uniformly, from its own object's table)."""
+        import torch
+
+        ids = torch.nonzero(mask).flatten()
+        if ids.numel() == 0:
+            return
+        for k, table in enumerate(self._pose_tables):
+            sel = ids[self._world_obj_t[ids] == k]
+            if sel.numel():
+                idx = torch.randint(len(table), (sel.numel(),), generator=self._gen, device=self.torch_device)
+                self._pose_index[sel] = idx
+                self._object_pose[sel] = table[idx]
+
+    def reset_idx(self, mask) -> None:
+        """Reset the masked worlds (torch bool [W]): new object pose, hand at its start, counters cleared."""
+        self._draw_poses(mask)
+        self.scene.reset_worlds(mask.to(dtype=__import__("torch").int32).cpu().numpy(), self._object_pose)
+        self.progress_t[mask] = 0
+        self.success_t[mask] = 0
+        self.actions_t[mask] = 0.0  # the previous-action observation of a fresh episode
+
+    def reset(self):
+        import torch
+
+        self.reset_idx(torch.ones(self.num_envs, dtype=torch.bool, device=self.torch_device))
+        self._post_physics()
+        return self.obs_t
+
+    def _post_physics(self) -> None:
+        """keypoints -> distances -> rewards/success -> observations, all Warp kernels on the device."""
+        from ugt.kernels.distance import object_distance
+        from ugt.kernels.keypoints import compute_keypoints
+        from ugt.kernels.observations import ObsScales, assemble_teacher_obs
+        from ugt.kernels.rewards import RewardParams, compute_rewards
+
+        sc, c = self.scene, self.cfg
+        st = sc.state_0
+        compute_keypoints(st.body_q, self.kp_body, self.kp_offset, self.hand_body_start, out=self.keypoints)
+        object_distance(self.keypoints, self.clouds, self.world_object, st.body_q, sc.obj_body,
+                        dist=self.dist, mean=self.mean_dist)
+        compute_rewards(RewardParams(**c.reward.model_dump()), self.mean_dist, st.joint_q, self.finger_q_start,
+                        self.finger_q_offset, self.q_open, sc.actions, st.body_q, sc.obj_body, self.goal,
+                        self.success, reward=self.reward, terms=self.terms)
+        o = c.obs
+        scales = ObsScales(o.joint_vel_scale, o.joint_force_scale, o.wrench_scale, o.obj_angvel_scale,
+                           1.0 / c.episode_length, o.clip)
+        obs_f = sc.observables
+        assemble_teacher_obs(
+            self.obs, body_q=st.body_q, body_qd=st.body_qd, hand_body_start=self.hand_body_start,
+            palm_body=self.palm_rel, fingertip_body=self.tip_rel, joint_q=st.joint_q, joint_qd=st.joint_qd,
+            finger_q_start=self.finger_q_start, finger_q_offset=self.finger_q_offset,
+            finger_qd_start=self.finger_qd_start, finger_qd_offset=self.finger_qd_offset,
+            q_lower=self.q_lower, q_upper=self.q_upper, actions=sc.actions, object_body=sc.obj_body,
+            goal=self.goal, dist=self.dist, progress=self.progress,
+            joint_force=obs_f.qfrc_actuator if obs_f is not None else None,
+            body_wrench=obs_f.body_parent_f if obs_f is not None else None,
+            scales=scales, layout=self.layout,
+        )
+
+    def step(self, actions):
+        """Advance one control step. Returns (obs [W,272], reward [W], dones [W], extras)."""
+        import torch
+
+        sc = self.scene
+        sc.step(actions)
+        self.progress_t += 1
+        self._post_physics()
+        reward = self.reward_t.clone()
+        time_out = self.progress_t >= self.max_episode_length
+        broken = self.flags_t != 0
+        dones = time_out | broken
+        n_done = int(time_out.sum())
+        extras = {
+            "time_outs": time_out & ~broken,
+            "log": {
+                "/nan_worlds": int(broken.sum()),
+                "/bad_actions": int(self.bad_actions_t.sum()),
+                **{f"/reward/{n}": self.terms_t[:, i].mean() for i, n in enumerate(self.term_names)},
+            },
+        }
+        if n_done:
+            extras["log"]["/success"] = self.success_t[time_out].float().mean()
+            self.episode_count += n_done
+        extras["episode_success"] = self.success_t.clone()
+        if bool(dones.any()):
+            self.reset_idx(dones)
+            self._post_physics()
+        return self.obs_t, reward, dones.to(torch.long), extras
+
+
+def wp_to_torch(a):
+    import warp as wp
+
+    return wp.to_torch(a)

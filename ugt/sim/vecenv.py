@@ -1,0 +1,41 @@
+"""rsl-rl VecEnv over GraspEnv (rsl-rl-lib 5.x: TensorDict observations).
+
+Observation sets: "policy" is the teacher's 272-d vector (a view of the env's buffer); each group is
+also there by name, so a runner's ``obs_groups`` can pick groups (e.g. the student's).
+"""
+
+from __future__ import annotations
+
+import torch
+from rsl_rl.env import VecEnv
+from tensordict import TensorDict
+
+from ugt.sim.env import GraspEnv
+
+
+class GraspVecEnv(VecEnv):
+    def __init__(self, env: GraspEnv):
+        self.env = env
+        self.num_envs = env.num_envs
+        self.num_actions = env.num_actions
+        self.max_episode_length = env.max_episode_length
+        self.device = env.torch_device
+        self.cfg = env.cfg.model_dump()
+
+    @property
+    def episode_length_buf(self) -> torch.Tensor:
+        return self.env.progress_t
+
+    @episode_length_buf.setter
+    def episode_length_buf(self, value: torch.Tensor) -> None:
+        # rsl-rl may randomise episode starts (init_at_random_ep_len); write into the env's own counter.
+        self.env.progress_t.copy_(value.to(self.env.progress_t.dtype))
+
+    def get_observations(self) -> TensorDict:
+        env = self.env
+        groups = {name: env.obs_group(name) for name in env.layout}
+        return TensorDict({"policy": env.obs_t, **groups}, batch_size=[self.num_envs], device=self.device)
+
+    def step(self, actions: torch.Tensor):
+        _, reward, dones, extras = self.env.step(actions)
+        return self.get_observations(), reward, dones, extras
