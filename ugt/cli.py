@@ -16,6 +16,7 @@ from ugt import UgtError, __version__
 STAGES = [
     "ugt.assets.cli",
     "ugt.sim.cli",
+    "ugt.encoders.cli",
 ]
 
 
@@ -37,6 +38,7 @@ def _quiet_warp() -> None:
         import warp as wp
 
         wp.config.quiet = True
+        wp.config.log_level = max(wp.config.log_level, wp.LOG_WARNING)  # no line per loaded module
     except ImportError:  # a broken install is reported by whichever stage needs warp
         pass
 

@@ -251,8 +251,8 @@ def generate_poses(library_dir: Path, cfg: PosesConfig, ids: list[str] | None = 
     manifest["failed"] = {}
     objects = load_pose_objects(library_dir, ids)
     todo = [o for o in objects if not _complete(library_dir, o.id, cfg.count)]
-    # One batch holds as many objects as give each at least ~64 worlds, so a round is worth running.
-    batch = batch_objects or max(1, cfg.worlds // max(64, min(cfg.count, 256)))
+    # A batch holds as many objects as leave each at least ``count`` worlds, so one round usually suffices.
+    batch = batch_objects or max(1, cfg.worlds // cfg.count)
     bar = tqdm(total=len(todo) * cfg.count, desc="settling poses", unit="pose", disable=not todo)
     t0 = time.time()
     for start in range(0, len(todo), batch):

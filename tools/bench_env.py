@@ -1,0 +1,175 @@
+"""Benchmark the grasp environment: full env-steps/s (physics + our kernels + torch views) beside the
+physics alone on the same model in the same run, GPU memory, and NaN worlds under random actions.
+
+    python tools/bench_env.py --library runs/default/library --out docs/results/bench_env.json
+    python tools/bench_env.py --library LIB --device cpu --cases 4x1 --steps 20 --out /tmp/b.json   # smoke
+
+Cases are WORLDSxOBJECTS (objects taken in library order, one family after another; worlds split evenly
+among them). Random actions are uniform in [-1, 1] on all 24 dims, wrist wrenches included, so the hand
+really hits the table and the object. ``--mjx`` adds the MJX peer (tools/peer_mjx.py) at its world count.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as dt
+import json
+import platform
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def _pick_objects(library: Path, k: int, pose_use: str):
+    from ugt.assets.library import load_library
+    from ugt.sim.env import objects_from_library
+
+    lib = load_library(library)
+    ids = [o.id for o in lib]
+    if k == 1:  # the one-object cases use a box (the reference's standard object)
+        ids = [i for i in ids if i.startswith("box")][:1] or ids[:1]
+    if len(ids) < k:
+        raise SystemExit(f"library {library} has {len(ids)} objects, the case needs {k}")
+    return objects_from_library(library, ids[:k], pose_use)
+
+
+def _sync(device):
+    import warp as wp
+
+    wp.synchronize_device(device)
+
+
+def _gpu_used_mb() -> float | None:
+    import torch
+
+    if not torch.cuda.is_available():
+        return None
+    free, total = torch.cuda.mem_get_info()
+    return (total - free) / 2**20
+
+
+def run_case(library: Path, worlds: int, k: int, steps: int, phys_steps: int, device: str, seed: int,
+             hand: str | None = None) -> dict:
+    import torch
+
+    from ugt.sim.env import EnvConfig, GraspEnv
+    from ugt.sim.scene import SceneConfig
+
+    mem0 = _gpu_used_mb()
+    t0 = time.perf_counter()
+    objects = _pick_objects(library, k, "train")
+    world_objects = np.repeat(np.arange(k), int(np.ceil(worlds / k)))[:worlds]
+    env = GraspEnv(objects, world_objects, EnvConfig(device=device, seed=seed, scene=SceneConfig(hand_path=hand)))
+    build_s = time.perf_counter() - t0
+    dev = env.torch_device
+    gen = torch.Generator(device=dev).manual_seed(seed)
+
+    def actions():
+        return torch.rand(worlds, 24, generator=gen, device=dev) * 2.0 - 1.0
+
+    for _ in range(5):  # warm-up: kernel loading, CUDA graph capture
+        env.step(actions())
+    _sync(env.device)
+    nan_worlds = 0
+    bad_actions = 0
+    t = time.perf_counter()
+    for _ in range(steps):
+        _, r, _, ex = env.step(actions())
+        nan_worlds += ex["log"]["/nan_worlds"]
+        bad_actions += ex["log"]["/bad_actions"]
+    _sync(env.device)
+    env_s = time.perf_counter() - t
+    obs_finite = bool(torch.isfinite(env.obs_t).all())
+
+    # physics alone on the same model: sanitise + apply actions, substeps, guard (Scene.step)
+    a = actions()
+    t = time.perf_counter()
+    for _ in range(phys_steps):
+        env.scene.step(a)
+    _sync(env.device)
+    phys_s = time.perf_counter() - t
+    mem1 = _gpu_used_mb()
+    env_rate = worlds * steps / env_s
+    phys_rate = worlds * phys_steps / phys_s
+    out = {
+        "worlds": worlds, "objects": k, "object_ids": [o.asset.id for o in objects][:8] + (["..."] if k > 8 else []),
+        "steps": steps, "physics_steps": phys_steps, "build_s": round(build_s, 2),
+        "env_steps_per_s": round(env_rate), "physics_only_steps_per_s": round(phys_rate),
+        "kernel_overhead": round(phys_rate / env_rate - 1.0, 4),  # extra time of the full env over physics
+        "gpu_mem_mb": None if mem0 is None else round(mem1 - mem0, 1),
+        "nan_worlds": int(nan_worlds), "nan_worlds_note": "guard-flagged worlds over all steps, each reset and recovered",
+        "obs_finite_at_end": obs_finite, "bad_actions": int(bad_actions),
+    }
+    del env
+    return out
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--library", type=Path, required=True, help="library with settled poses (ugt poses)")
+    p.add_argument("--cases", default="1024x1,4096x1,16384x1,16384x64")
+    p.add_argument("--steps", type=int, default=2000, help="full-env steps per case (NaN count over these)")
+    p.add_argument("--physics-steps", type=int, default=500)
+    p.add_argument("--device", default="cuda:0")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--mjx", type=int, default=0, help="also time the MJX peer at this many worlds (0: skip)")
+    p.add_argument("--hand", default=None, help="hand.xml from `ugt assets hand` (default: convert here)")
+    p.add_argument("--out", type=Path, required=True)
+    args = p.parse_args(argv)
+
+    import torch
+    import warp as wp
+
+    wp.config.quiet = True
+    wp.config.log_level = max(wp.config.log_level, wp.LOG_WARNING)
+    card = torch.cuda.get_device_name(0) if args.device.startswith("cuda") and torch.cuda.is_available() else "cpu"
+    result = {
+        "benchmark": "grasp env: physics + our kernels vs physics only (random actions, wrist wrenches on)",
+        "card": card, "date": dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds"),
+        "versions": {"warp": wp.__version__, "newton": __import__("newton").__version__, "torch": torch.__version__,
+                     "python": platform.python_version()},
+        "config": {"device": args.device, "steps": args.steps, "physics_steps": args.physics_steps,
+                   "dt": 1 / 60, "substeps": 2, "library": str(args.library)},
+        "cases": [],
+    }
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    for case in args.cases.split(","):
+        w, k = (int(x) for x in case.split("x"))
+        print(f"case {w} worlds x {k} objects ...", flush=True)
+        try:
+            r = run_case(args.library, w, k, args.steps, args.physics_steps, args.device, args.seed, args.hand)
+        except Exception as exc:  # record and go on: one broken case must not lose the others' numbers
+            import traceback
+
+            traceback.print_exc()
+            r = {"worlds": w, "objects": k, "error": f"{type(exc).__name__}: {str(exc)[:400]}"}
+        print(json.dumps(r), flush=True)
+        result["cases"].append(r)
+        args.out.write_text(json.dumps(result, indent=1))
+    if args.mjx:
+        sys.path.insert(0, str(Path(__file__).parent))
+        from peer_mjx import time_mjx
+
+        peer = time_mjx(args.mjx, steps=200, seed=args.seed, hand=args.hand)
+        result["peer_mjx"] = peer
+        ours = [c for c in result["cases"] if c["worlds"] == args.mjx and c["objects"] == 1]
+        if ours:
+            result["peer_mjx"]["ours_env_steps_per_s_same_worlds"] = ours[0]["env_steps_per_s"]
+        result["peer_mjx_steps_per_s"] = peer["steps_per_s"]
+    args.out.write_text(json.dumps(result, indent=1))
+    print(f"{'worlds':>7} {'objs':>5} {'env/s':>11} {'physics/s':>11} {'overhead':>9} {'memMB':>8} {'nan':>5}")
+    for c in result["cases"]:
+        if "error" in c:
+            print(f"{c['worlds']:>7} {c['objects']:>5} error: {c['error']}")
+            continue
+        print(f"{c['worlds']:>7} {c['objects']:>5} {c['env_steps_per_s']:>11,} {c['physics_only_steps_per_s']:>11,} "
+              f"{c['kernel_overhead']:>9.3f} {str(c['gpu_mem_mb']):>8} {c['nan_worlds']:>5}")
+    if "peer_mjx" in result:
+        print("mjx peer:", result["peer_mjx"])
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
