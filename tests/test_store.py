@@ -1,0 +1,254 @@
+"""Trajectory store and reader on the CPU: tiny stores, real kills, exact round trips."""
+
+import errno
+import json
+import os
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from ugt import UgtError
+from ugt.data import store as store_mod
+from ugt.data import EpisodeDataset, TrajectoryDataset, TrajectoryWriter, make_loader, open_store
+
+GROUPS = {"proprioception": ((5,), "float32"), "action": ((3,), "float32"),
+          "partial_cloud": ((4, 3), "float16"), "partial_count": ((), "int16")}
+CONFIG = {"preset": "test", "seed": 3}
+
+
+def episode(uid0: int, length: int, rng) -> dict:
+    """Column 0 of ``action`` is a unique step id, so any batch row can be traced back to its write."""
+    a = rng.normal(size=(length, 3)).astype(np.float32)
+    a[:, 0] = np.arange(uid0, uid0 + length)
+    return {"proprioception": rng.normal(size=(length, 5)).astype(np.float32), "action": a,
+            "partial_cloud": rng.normal(size=(length, 4, 3)).astype(np.float16),
+            "partial_count": rng.integers(0, 1024, size=length).astype(np.int16)}
+
+
+def write_store(root, objects=("mug", "can", "box"), per_object=4, chunk_steps=40, seed=0, durable=False):
+    """Write episodes object after object (as rollout does); return {uid: (object, pose, arrays row)}."""
+    rng = np.random.default_rng(seed)
+    rows, uid = {}, 0
+    with TrajectoryWriter(root, CONFIG, GROUPS, chunk_steps=chunk_steps, durable=durable) as w:
+        for o in objects:
+            for p in range(per_object):
+                n = int(rng.integers(3, 16))
+                ep = episode(uid, n, rng)
+                w.add_episode(o, p, ep, teacher_hash=f"sha-{o}")
+                for i in range(n):
+                    rows[uid + i] = (o, p, {k: v[i] for k, v in ep.items()})
+                uid += n
+    return rows
+
+
+def test_manifest_and_episode_round_trip(tmp_path):
+    rows = write_store(tmp_path, durable=True)
+    s = open_store(tmp_path)
+    assert s.objects == ["box", "can", "mug"] and s.config == CONFIG and s.orphans == []
+    assert s.teachers == {"box": ["sha-box"], "can": ["sha-can"], "mug": ["sha-mug"]}
+    counts = s.counts()
+    for o in s.objects:
+        assert counts[o]["trajectories"] == 4
+        assert counts[o]["steps"] == sum(1 for r in rows.values() if r[0] == o)
+    assert s.steps == len(rows) and s.verify() == len(s.chunks) >= 3
+    assert all(c["steps"] <= 40 for c in s.chunks)
+    assert s.stored() == {o: {0, 1, 2, 3} for o in s.objects}
+    m = json.loads((tmp_path / "manifest.json").read_text())
+    assert set(m["chunks"][0]["sha256"]) == set(GROUPS) and m["groups"]["partial_cloud"] == {"shape": [4, 3], "dtype": "float16"}
+    for ref in s.episodes("can"):
+        ep = s.read_episode(ref)
+        assert ep["partial_cloud"].dtype == np.float16 and len(ep["action"]) == ref.length
+        for i, uid in enumerate(ep["action"][:, 0].astype(int)):
+            assert rows[uid][:2] == ("can", ref.pose_index)
+            for k, v in rows[uid][2].items():
+                np.testing.assert_array_equal(ep[k][i], v)
+    assert sum(len(e["action"]) for _, e in s.iter_episodes(objects=["mug"])) == counts["mug"]["steps"]
+    ed = EpisodeDataset(s, groups=["action"], objects=["box"])
+    assert len(ed) == 4 and ed[0]["object_id"] == "box" and ed[0]["action"].shape[1] == 3
+    with pytest.raises(UgtError, match="no trajectories"):
+        s.episodes("nope")
+
+
+def _collect(batches):
+    seen = {}
+    for b in batches:
+        for i, uid in enumerate(b["action"][:, 0].numpy().astype(int)):
+            assert uid not in seen, f"step {uid} appeared twice"
+            seen[uid] = {k: v[i].numpy() for k, v in b.items()}
+    return seen
+
+
+@pytest.mark.parametrize("workers", [0, 2])
+def test_reader_yields_every_step_once_with_written_values(tmp_path, workers):
+    rows = write_store(tmp_path, chunk_steps=30)
+    ds = TrajectoryDataset(tmp_path, groups=list(GROUPS) + ["object_index", "pose_index"], batch_size=16,
+                           buffer_chunks=2, seed=1)
+    for epoch in (0, 1):
+        ds.set_epoch(epoch)
+        batches = list(make_loader(ds, num_workers=workers))
+        assert sum(len(b["action"]) < 16 for b in batches) <= max(1, workers)  # one partial batch per shard
+        seen = _collect(batches)
+        assert set(seen) == set(rows)
+        for uid, got in seen.items():
+            o, p, want = rows[uid]
+            assert ds.objects[int(got["object_index"])] == o and int(got["pose_index"]) == p
+            for k, v in want.items():
+                np.testing.assert_array_equal(got[k], v)
+        assert batches[0]["partial_cloud"].dtype == torch.float16
+    # shuffled across objects: the first batch mixes more than one object
+    assert len(set(batches[0]["object_index"].tolist())) > 1
+
+
+def test_reader_shards_for_ranks_and_objects(tmp_path):
+    rows = write_store(tmp_path, chunk_steps=20)
+    parts = [list(TrajectoryDataset(tmp_path, groups=["action"], batch_size=8, rank=r, world_size=2)) for r in (0, 1)]
+    assert len(parts[0]) == len(parts[1]) > 0 and all(len(b["action"]) == 8 for p in parts for b in p)
+    a, b = _collect(parts[0]), _collect(parts[1])
+    assert not set(a) & set(b) and set(a) | set(b) <= set(rows)
+    only = _collect(TrajectoryDataset(tmp_path, groups=["action"], objects=["can"], batch_size=7, shuffle=False))
+    assert set(only) == {u for u, r in rows.items() if r[0] == "can"}
+    with pytest.raises(UgtError, match="not in the store"):
+        TrajectoryDataset(tmp_path, groups=["vision_distance"])
+
+
+WRITER_SCRIPT = """
+import sys, time, numpy as np
+from ugt.data.store import TrajectoryWriter  # no torch: the subprocess starts fast
+GROUPS, CONFIG = {groups!r}, {config!r}
+def episode(uid0, n, rng):
+    return {{k: rng.normal(size=(n, *s)).astype(d) for k, (s, d) in GROUPS.items()}}
+w = TrajectoryWriter({root!r}, CONFIG, GROUPS, chunk_steps=20)
+rng = np.random.default_rng(0)
+for p in range(10):
+    w.add_episode("mug", p, episode(100 * p, 8, rng), "sha-mug")  # 2 episodes per chunk
+# 5 chunks committed; the next episode half-fills the 6th, which the kill loses
+w.add_episode("mug", 10, episode(1000, 8, rng), "sha-mug")
+print("killme", flush=True)
+time.sleep(60)
+"""
+
+
+def test_writer_killed_mid_chunk_leaves_a_readable_store_and_resumes(tmp_path):
+    root = tmp_path / "store"
+    script = WRITER_SCRIPT.format(groups=GROUPS, config=CONFIG, root=str(root))
+    proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True)
+    try:
+        for line in proc.stdout:
+            if line.strip() == "killme":
+                break
+        os.kill(proc.pid, signal.SIGKILL)
+    finally:
+        proc.wait(timeout=30)
+    # A kill during a chunk write leaves a .tmp folder; fake one, since the real write is too quick to hit.
+    (root / "chunks" / ".tmp-000005").mkdir()
+    (root / "chunks" / ".tmp-000005" / "zarr.json").write_text("{")
+    s = open_store(root)
+    assert s.verify() == 5 and s.counts() == {"mug": {"trajectories": 10, "steps": 80}}
+    assert s.orphans == [".tmp-000005"]
+    assert sum(len(b["action"]) for b in TrajectoryDataset(s, groups=["action"], batch_size=32)) == 80
+    with TrajectoryWriter(root, CONFIG, GROUPS, chunk_steps=20) as w:
+        assert w.recovered["removed_tmp"] == [".tmp-000005"]
+        assert w.stored() == {"mug": set(range(10))} and not w.has("mug", 10)
+        w.add_episode("mug", 10, episode(1000, 8, np.random.default_rng(1)), "sha-mug")
+    s = open_store(root)
+    assert [c["name"] for c in s.chunks][-1] == "000005" and s.verify() == 6 and s.orphans == []
+    assert s.counts()["mug"]["trajectories"] == 11
+
+
+def _drop_last_chunk_from_manifest(root):
+    m = json.loads((root / "manifest.json").read_text())
+    m["chunks"].pop()
+    (root / "manifest.json").write_text(json.dumps(m))
+
+
+def test_chunk_missing_from_manifest_is_adopted_when_intact_else_discarded(tmp_path):
+    write_store(tmp_path, chunk_steps=30)
+    n = len(open_store(tmp_path).chunks)
+    _drop_last_chunk_from_manifest(tmp_path)  # as if killed between the rename and the manifest write
+    s = open_store(tmp_path)
+    assert len(s.chunks) == n - 1 and s.orphans == [f"{n - 1:06d}"] and s.verify() == n - 1
+    w = TrajectoryWriter(tmp_path, CONFIG, GROUPS)
+    w.close()
+    assert w.recovered["adopted"] == [f"{n - 1:06d}"]
+    assert len(open_store(tmp_path).chunks) == n and open_store(tmp_path).verify() == n
+    # now a damaged orphan: its data file no longer matches its own record
+    _drop_last_chunk_from_manifest(tmp_path)
+    _damage(tmp_path / "chunks" / f"{n - 1:06d}")
+    w = TrajectoryWriter(tmp_path, CONFIG, GROUPS)
+    w.close()
+    assert w.recovered["discarded"] == [f"{n - 1:06d}"] and not (tmp_path / "chunks" / f"{n - 1:06d}").exists()
+    assert open_store(tmp_path).verify() == n - 1
+
+
+def _damage(chunk: Path) -> None:
+    f = next(p for p in sorted(chunk.rglob("*")) if p.is_file() and "proprioception" in str(p) and p.name != "zarr.json")
+    b = bytearray(f.read_bytes())
+    b[len(b) // 2] ^= 0xFF
+    f.write_bytes(bytes(b))
+
+
+def test_verify_names_a_corrupted_chunk(tmp_path):
+    write_store(tmp_path)
+    _damage(tmp_path / "chunks" / "000001")
+    with pytest.raises(UgtError, match=r"chunk .*000001"):
+        open_store(tmp_path).verify()
+
+
+def test_disk_full_removes_the_failing_chunk(tmp_path, monkeypatch):
+    real, calls = store_mod._write_array, []
+
+    def full(group, name, data, compress):
+        calls.append(name)
+        if len(calls) == 2:  # the second array of the first chunk hits a full disk
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        real(group, name, data, compress)
+
+    monkeypatch.setattr(store_mod, "_write_array", full)
+    rng = np.random.default_rng(0)
+    w = TrajectoryWriter(tmp_path, CONFIG, GROUPS, chunk_steps=10)
+    w.add_episode("mug", 0, episode(0, 6, rng), "h")
+    with pytest.raises(UgtError, match=r"chunks/\.tmp-000000 failed: No space left on device"):
+        w.add_episode("mug", 1, episode(6, 6, rng), "h")  # commits mug/0's chunk first, which fails
+    assert list((tmp_path / "chunks").iterdir()) == [] and open_store(tmp_path).steps == 0
+    w.add_episode("mug", 1, episode(6, 6, rng), "h")  # writes work again; mug/0 is lost as on a kill
+    w.flush()
+    s = open_store(tmp_path)
+    assert s.stored() == {"mug": {1}} and s.verify() == 1
+    # the manifest write fails after the chunk folder was renamed: the folder goes too
+    monkeypatch.setattr(store_mod, "_write_json_atomic", lambda *a: (_ for _ in ()).throw(OSError(errno.EIO, "I/O error")))
+    w.add_episode("mug", 2, episode(12, 6, rng), "h")
+    with pytest.raises(UgtError, match="tmp-000001 failed: Input/output error"):
+        w.flush()
+    assert sorted(p.name for p in (tmp_path / "chunks").iterdir()) == ["000000"] and not w.has("mug", 2)
+    monkeypatch.undo()
+    w.close()
+    assert open_store(tmp_path).verify() == 1
+
+
+def test_writer_rejects_bad_input_and_mismatched_resume(tmp_path):
+    rng = np.random.default_rng(0)
+    with TrajectoryWriter(tmp_path, CONFIG, GROUPS, chunk_steps=10) as w:
+        with pytest.raises(UgtError, match="another writer"):
+            TrajectoryWriter(tmp_path, CONFIG, GROUPS)
+        ep = episode(0, 4, rng)
+        with pytest.raises(UgtError, match="missing"):
+            w.add_episode("mug", 0, {k: v for k, v in ep.items() if k != "action"}, "h")
+        bad = dict(ep, proprioception=np.full((4, 5), np.nan, np.float32))
+        with pytest.raises(UgtError, match="NaN"):
+            w.add_episode("mug", 0, bad, "h")
+        with pytest.raises(UgtError, match="shape"):
+            w.add_episode("mug", 0, dict(ep, action=ep["action"][:3]), "h")
+        with pytest.raises(UgtError, match="chunk_steps"):
+            w.add_episode("mug", 0, episode(0, 11, rng), "h")
+        w.add_episode("mug", 0, ep, "h")
+    with pytest.raises(UgtError, match="different config"):
+        TrajectoryWriter(tmp_path, {"preset": "other"}, GROUPS)
+    with pytest.raises(UgtError, match="groups"):
+        TrajectoryWriter(tmp_path, CONFIG, {"action": ((3,), "float32")})
+    with pytest.raises(UgtError, match="no trajectory store"):
+        open_store(tmp_path / "nothing")
