@@ -240,22 +240,8 @@ def test_worker_exception_becomes_failure(tmp_path, monkeypatch):
 
 
 def test_worker_crash_becomes_failure(tmp_path, monkeypatch):
-    import multiprocessing
-    import os
-
-    from ugt.assets import library as L
-
-    if multiprocessing.get_start_method() != "fork":
-        pytest.skip("the patched worker reaches the pool's processes only when they are forked")
-    original = L._build_one
-
-    def crash(job, library_dir, params):
-        if job.id == "cylinder_000":
-            os._exit(3)  # a native-code fault: the process dies without a Python exception
-        return original(job, library_dir, params)
-
-    crash.__module__, crash.__qualname__ = L.__name__, "_build_one"  # pickled by name, found patched
-    monkeypatch.setattr(L, "_build_one", crash)
+    # The worker building cylinder_000 dies with os._exit (as on a native fault); spawned workers see the env.
+    monkeypatch.setenv("UGT_FAULT_CRASH_OBJECT", "cylinder_000")
     result = build_library(small_config(), tmp_path, preset="test", workers=2, limit=3)
     assert sorted(result.built) == ["box_000", "t_shape_000"]
     assert [n for n, _ in result.failed] == ["cylinder_000"] and "worker process died" in result.failed[0][1]

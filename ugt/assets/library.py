@@ -20,6 +20,7 @@ all there and whose build key (source + settings) matches are skipped, the rest 
 from __future__ import annotations
 
 import json
+import multiprocessing
 import os
 import shutil
 import statistics
@@ -93,6 +94,8 @@ def _build_one(job: ObjectJob, library_dir: str, params: ProcessParams) -> dict[
     """Build one object; never raises (the result says built or failed, with the reason)."""
     from ugt.assets.process import load_mesh, process_object
 
+    if os.environ.get("UGT_FAULT_CRASH_OBJECT") == job.id:
+        os._exit(3)  # fault injection (tests): a worker dying in native code, without a Python exception
     try:
         src = job.source
         pieces = cloud = None
@@ -254,7 +257,8 @@ def _run(jobs: list[ObjectJob], out: Path, params: ProcessParams, workers: int, 
         serial = False  # after a worker crash: one job per process, so the culprit is known
         while todo:
             n = 1 if serial else min(workers, len(todo))
-            pool = ProcessPoolExecutor(max_workers=n)
+            # spawn, not fork: forking a parent that already runs Warp/torch threads can deadlock the child
+            pool = ProcessPoolExecutor(max_workers=n, mp_context=multiprocessing.get_context("spawn"))
             try:
                 futs = {}
                 batch = [todo.popleft()] if serial else [todo.popleft() for _ in range(len(todo))]
