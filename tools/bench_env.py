@@ -51,7 +51,7 @@ def _gpu_used_mb() -> float | None:
 
 
 def run_case(library: Path, worlds: int, k: int, steps: int, phys_steps: int, device: str, seed: int,
-             hand: str | None = None) -> dict:
+             hand: str | None = None, scene_overrides: dict | None = None) -> dict:
     import torch
 
     from ugt.sim.env import EnvConfig, GraspEnv
@@ -61,7 +61,7 @@ def run_case(library: Path, worlds: int, k: int, steps: int, phys_steps: int, de
     t0 = time.perf_counter()
     objects = _pick_objects(library, k, "train")
     world_objects = np.repeat(np.arange(k), int(np.ceil(worlds / k)))[:worlds]
-    env = GraspEnv(objects, world_objects, EnvConfig(device=device, seed=seed, scene=SceneConfig(hand_path=hand)))
+    env = GraspEnv(objects, world_objects, EnvConfig(device=device, seed=seed, scene=SceneConfig(hand_path=hand, **(scene_overrides or {}))))
     build_s = time.perf_counter() - t0
     dev = env.torch_device
     gen = torch.Generator(device=dev).manual_seed(seed)
@@ -72,12 +72,14 @@ def run_case(library: Path, worlds: int, k: int, steps: int, phys_steps: int, de
     for _ in range(5):  # warm-up: kernel loading, CUDA graph capture
         env.step(actions())
     _sync(env.device)
-    nan_worlds = 0
+    nan_worlds = speed = workspace = 0
     bad_actions = 0
     t = time.perf_counter()
     for _ in range(steps):
         _, r, _, ex = env.step(actions())
         nan_worlds += ex["log"]["/nan_worlds"]
+        speed += ex["log"]["/guard/speed"]
+        workspace += ex["log"]["/guard/workspace"]
         bad_actions += ex["log"]["/bad_actions"]
     _sync(env.device)
     env_s = time.perf_counter() - t
@@ -99,7 +101,9 @@ def run_case(library: Path, worlds: int, k: int, steps: int, phys_steps: int, de
         "env_steps_per_s": round(env_rate), "physics_only_steps_per_s": round(phys_rate),
         "kernel_overhead": round(phys_rate / env_rate - 1.0, 4),  # extra time of the full env over physics
         "gpu_mem_mb": None if mem0 is None else round(mem1 - mem0, 1),
-        "nan_worlds": int(nan_worlds), "nan_worlds_note": "guard-flagged worlds over all steps, each reset and recovered",
+        "scene_overrides": scene_overrides or {},
+        "nan_worlds": int(nan_worlds), "nan_worlds_note": "non-finite worlds over all steps; each was reset and recovered",
+        "guard_speed_resets": int(speed), "guard_workspace_resets": int(workspace),
         "obs_finite_at_end": obs_finite, "bad_actions": int(bad_actions),
     }
     del env
@@ -136,10 +140,13 @@ def main(argv=None) -> int:
     }
     args.out.parent.mkdir(parents=True, exist_ok=True)
     for case in args.cases.split(","):
-        w, k = (int(x) for x in case.split("x"))
+        # WORLDSxOBJECTS[/key=value...]: scene overrides for a variant, e.g. 4096x1/nconmax=96/njmax=400
+        head, *kv = case.split("/")
+        w, k = (int(x) for x in head.split("x"))
+        over = {a: float(b) if "." in b else int(b) for a, b in (x.split("=") for x in kv)}
         print(f"case {w} worlds x {k} objects ...", flush=True)
         try:
-            r = run_case(args.library, w, k, args.steps, args.physics_steps, args.device, args.seed, args.hand)
+            r = run_case(args.library, w, k, args.steps, args.physics_steps, args.device, args.seed, args.hand, over)
         except Exception as exc:  # record and go on: one broken case must not lose the others' numbers
             import traceback
 
@@ -154,7 +161,7 @@ def main(argv=None) -> int:
 
         peer = time_mjx(args.mjx, steps=200, seed=args.seed, hand=args.hand)
         result["peer_mjx"] = peer
-        ours = [c for c in result["cases"] if c["worlds"] == args.mjx and c["objects"] == 1]
+        ours = [c for c in result["cases"] if c["worlds"] == args.mjx and c["objects"] == 1 and "error" not in c]
         if ours:
             result["peer_mjx"]["ours_env_steps_per_s_same_worlds"] = ours[0]["env_steps_per_s"]
         result["peer_mjx_steps_per_s"] = peer["steps_per_s"]
@@ -165,7 +172,7 @@ def main(argv=None) -> int:
             print(f"{c['worlds']:>7} {c['objects']:>5} error: {c['error']}")
             continue
         print(f"{c['worlds']:>7} {c['objects']:>5} {c['env_steps_per_s']:>11,} {c['physics_only_steps_per_s']:>11,} "
-              f"{c['kernel_overhead']:>9.3f} {str(c['gpu_mem_mb']):>8} {c['nan_worlds']:>5}")
+              f"{c['kernel_overhead']:>9.3f} {str(c['gpu_mem_mb']):>8} {c['nan_worlds']:>5} {c['scene_overrides']}")
     if "peer_mjx" in result:
         print("mjx peer:", result["peer_mjx"])
     return 0

@@ -173,8 +173,14 @@ class GraspEnv:
         self.bad_actions_t = wp.to_torch(sc.bad_actions)
         self.actions_t = wp.to_torch(sc.actions)
 
-        self._pose_tables = [torch.as_tensor(o.poses, dtype=torch.float32, device=self.torch_device) for o in objects]
-        self._world_obj_t = torch.as_tensor(self.world_objects, device=self.torch_device)
+        # All objects' pose tables in one tensor: a world draws row offset[obj] + U * count[obj], on the device.
+        tables = [torch.as_tensor(o.poses, dtype=torch.float32) for o in objects]
+        self._poses = torch.cat(tables).to(self.torch_device)
+        counts = torch.tensor([len(t) for t in tables], dtype=torch.long)
+        offsets = torch.cumsum(counts, 0) - counts
+        w_obj = torch.as_tensor(self.world_objects, dtype=torch.long)
+        self._world_pose_count = counts[w_obj].to(self.torch_device)
+        self._world_pose_offset = offsets[w_obj].to(self.torch_device)
         self._gen = torch.Generator(device=self.torch_device).manual_seed(cfg.seed)
         self._pose_index = torch.zeros(W, dtype=torch.long, device=self.torch_device)
         self._object_pose = torch.zeros(W, 7, dtype=torch.float32, device=self.torch_device)
@@ -203,23 +209,20 @@ class GraspEnv:
         """Pick a stored pose for every masked world (uniformly, from its own object's table)."""
         import torch
 
-        ids = torch.nonzero(mask).flatten()
-        if ids.numel() == 0:
-            return
-        for k, table in enumerate(self._pose_tables):
-            sel = ids[self._world_obj_t[ids] == k]
-            if sel.numel():
-                idx = torch.randint(len(table), (sel.numel(),), generator=self._gen, device=self.torch_device)
-                self._pose_index[sel] = idx
-                self._object_pose[sel] = table[idx]
+        u = torch.rand(self.num_envs, generator=self._gen, device=self.torch_device)
+        idx = torch.minimum((u * self._world_pose_count).long(), self._world_pose_count - 1)
+        self._pose_index = torch.where(mask, idx, self._pose_index)
+        self._object_pose = torch.where(mask[:, None], self._poses[self._world_pose_offset + self._pose_index],
+                                        self._object_pose)
 
     def reset_idx(self, mask) -> None:
-        """Reset the masked worlds (torch bool [W]): new object pose, hand at its start, counters cleared."""
+        """Reset the masked worlds (torch bool [W]): new object pose, hand at its start, counters cleared.
+        Everything stays on the device: no host synchronisation."""
         self._draw_poses(mask)
-        self.scene.reset_worlds(mask.to(dtype=__import__("torch").int32).cpu().numpy(), self._object_pose)
-        self.progress_t[mask] = 0
-        self.success_t[mask] = 0
-        self.actions_t[mask] = 0.0  # the previous-action observation of a fresh episode
+        self.scene.reset_worlds(mask, self._object_pose)
+        self.progress_t.masked_fill_(mask, 0)
+        self.success_t.masked_fill_(mask, 0)
+        self.actions_t.masked_fill_(mask[:, None], 0.0)  # the previous-action observation of a fresh episode
 
     def reset(self):
         import torch
@@ -269,22 +272,28 @@ class GraspEnv:
         self._post_physics()
         reward = self.reward_t.clone()
         time_out = self.progress_t >= self.max_episode_length
-        broken = self.flags_t != 0
+        flags = self.flags_t
+        broken = flags != 0
         dones = time_out | broken
-        n_done = int(time_out.sum())
+        # One host synchronisation per step: the counts that decide whether to reset and what to log.
+        n_done, n_nonfinite, n_speed, n_workspace, n_bad, n_success = torch.stack([
+            time_out.sum(), ((flags & 1) != 0).sum(), ((flags & 2) != 0).sum(), ((flags & 4) != 0).sum(),
+            self.bad_actions_t.sum(), (self.success_t.bool() & time_out).sum()]).tolist()
         extras = {
             "time_outs": time_out & ~broken,
             "log": {
-                "/nan_worlds": int(broken.sum()),
-                "/bad_actions": int(self.bad_actions_t.sum()),
+                "/nan_worlds": n_nonfinite,  # non-finite state: reset and recovered
+                "/guard/speed": n_speed,  # palm or object faster than the guard's bound
+                "/guard/workspace": n_workspace,  # palm or object left the workspace (e.g. knocked off the table)
+                "/bad_actions": n_bad,
                 **{f"/reward/{n}": self.terms_t[:, i].mean() for i, n in enumerate(self.term_names)},
             },
         }
         if n_done:
-            extras["log"]["/success"] = self.success_t[time_out].float().mean()
+            extras["log"]["/success"] = n_success / n_done
             self.episode_count += n_done
         extras["episode_success"] = self.success_t.clone()
-        if bool(dones.any()):
+        if n_done or n_nonfinite or n_speed or n_workspace:
             self.reset_idx(dones)
             self._post_physics()
         return self.obs_t, reward, dones.to(torch.long), extras

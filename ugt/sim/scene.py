@@ -548,6 +548,25 @@ class Scene:
         m[worlds.astype(np.int64)] = 1
         return m
 
+    def _set_reset_mask(self, worlds) -> None:
+        """Fill the reset masks; a torch bool/int mask on the device stays there (no host round trip)."""
+        import warp as wp
+
+        try:
+            import torch
+        except ImportError:  # pragma: no cover
+            torch = None
+        if torch is not None and isinstance(worlds, torch.Tensor) and worlds.shape == (self.num_worlds,) \
+                and worlds.dtype in (torch.bool, torch.int32):
+            m = wp.to_torch(self._reset_mask)
+            m.copy_(worlds.to(device=m.device, dtype=torch.int32))
+            # MuJoCo's warm start, applied forces and activations of a diverged world would poison it again
+            wp.to_torch(self._solver_mask)[: self.num_worlds].copy_(m != 0)
+            return
+        mask = self._mask(worlds)
+        self._reset_mask.assign(mask)
+        self._solver_mask.assign(np.concatenate([mask != 0, [False]]))
+
     def reset_worlds(self, worlds=None, object_poses=None) -> None:
         """Reset the selected worlds: hand to its start (palm pose, fingers 0, targets 0), object to its pose.
 
@@ -565,10 +584,7 @@ class Scene:
             if p.shape != (self.num_worlds, 7):
                 raise ValueError(f"object_poses must have shape ({self.num_worlds}, 7), got {p.shape}")
             wp.copy(self._obj_pose, p)
-        mask = self._mask(worlds)
-        self._reset_mask.assign(mask)
-        # MuJoCo's warm start, applied forces and activations of a diverged world would poison it again
-        self._solver_mask.assign(np.concatenate([mask != 0, [False]]))
+        self._set_reset_mask(worlds)
         self.solver.reset(self.state_0, world_mask=self._solver_mask, flags=0)
         wp.launch(K.reset_worlds, dim=self.num_worlds,
                   inputs=[self._reset_mask, self._hand_coord, self._hand_dof, self._obj_coord, self._obj_dof,
