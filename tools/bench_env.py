@@ -57,6 +57,11 @@ def run_case(library: Path, worlds: int, k: int, steps: int, phys_steps: int, de
     from ugt.sim.env import EnvConfig, GraspEnv
     from ugt.sim.scene import SceneConfig
 
+    import gc
+
+    gc.collect()  # free the previous case's model first, so the memory delta is this case's alone
+    if torch.cuda.is_available():
+        torch.cuda.empty_cache()
     mem0 = _gpu_used_mb()
     t0 = time.perf_counter()
     objects = _pick_objects(library, k, "train")
