@@ -77,4 +77,5 @@ def load_section(source: str | Path, section: str, model: type[M], overrides: di
 # Section name -> the module that defines its model; extended as stages land.
 SECTIONS = {
     "poses": "ugt.sim.poses",
+    "encoder": "ugt.encoders.train",
 }

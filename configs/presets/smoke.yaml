@@ -6,3 +6,10 @@ poses:
   worlds: 64
   settle_seconds: 1.0
   device: cpu
+encoder:
+  batch_size: 16
+  iterations: 50
+  checkpoint_every: 25
+  log_every: 10
+  eval_rotations: 2
+  device: cpu

@@ -1,0 +1,14 @@
+"""Point-cloud encoders: the S-Encoder (complete clouds) and the V-Encoder (partial clouds, distilled).
+
+Both are the same PointNet-style autoencoder (``ugt.encoders.model``), trained with one Chamfer distance
+(``ugt.encoders.chamfer``) by ``ugt.encoders.train`` (``ugt encoder train | eval | features``).
+"""
+
+from ugt.encoders.chamfer import chamfer_distance
+from ugt.encoders.model import PointCloudAutoencoder, SEncoder, VEncoder, centre, make_model, prepare
+from ugt.encoders.train import (EncoderConfig, encode_clouds, encode_library, evaluate, library_clouds,
+                                load_encoder, load_pairs, read_log, train)
+
+__all__ = ["chamfer_distance", "PointCloudAutoencoder", "SEncoder", "VEncoder", "centre", "prepare",
+           "make_model", "EncoderConfig", "train", "evaluate", "encode_library", "encode_clouds",
+           "load_encoder", "load_pairs", "library_clouds", "read_log"]
