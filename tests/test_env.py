@@ -114,6 +114,7 @@ def test_bad_actions_and_broken_worlds_are_contained(env):
     a[1, 8] = 7.0
     obs, r, d, ex = env.step(a)
     assert ex["log"]["/bad_actions"] == 3 and torch.isfinite(obs).all() and torch.isfinite(r).all()
+    assert ex["log"]["/overflow_worlds"] == 0
     # a world whose state went non-finite is flagged, reset and reported; the other keeps running
     q = env.scene.state_0.joint_q.numpy()
     q[env.scene.finger_coord[1, 0]] = np.nan

@@ -172,6 +172,7 @@ class GraspEnv:
         self.flags_t = wp.to_torch(sc.flags)
         self.bad_actions_t = wp.to_torch(sc.bad_actions)
         self.actions_t = wp.to_torch(sc.actions)
+        self.overflow_t = wp.to_torch(sc.observables.overflow)
 
         # All objects' pose tables in one tensor: a world draws row offset[obj] + U * count[obj], on the device.
         tables = [torch.as_tensor(o.poses, dtype=torch.float32) for o in objects]
@@ -249,7 +250,7 @@ class GraspEnv:
         o = c.obs
         scales = ObsScales(o.joint_vel_scale, o.joint_force_scale, o.wrench_scale, o.obj_angvel_scale,
                            1.0 / c.episode_length, o.clip)
-        obs_f = sc.observables
+        obs_f = sc.observables if c.scene.record_forces else None
         assemble_teacher_obs(
             self.obs, body_q=st.body_q, body_qd=st.body_qd, hand_body_start=self.hand_body_start,
             palm_body=self.palm_rel, fingertip_body=self.tip_rel, joint_q=st.joint_q, joint_qd=st.joint_qd,
@@ -276,9 +277,10 @@ class GraspEnv:
         broken = flags != 0
         dones = time_out | broken
         # One host synchronisation per step: the counts that decide whether to reset and what to log.
-        n_done, n_nonfinite, n_speed, n_workspace, n_bad, n_success = torch.stack([
+        n_done, n_nonfinite, n_speed, n_workspace, n_bad, n_success, n_overflow = torch.stack([
             time_out.sum(), ((flags & 1) != 0).sum(), ((flags & 2) != 0).sum(), ((flags & 4) != 0).sum(),
-            self.bad_actions_t.sum(), (self.success_t.bool() & time_out).sum()]).tolist()
+            self.bad_actions_t.sum(), (self.success_t.bool() & time_out).sum(),
+            (self.overflow_t != 0).sum()]).tolist()
         extras = {
             "time_outs": time_out & ~broken,
             "log": {
@@ -286,6 +288,7 @@ class GraspEnv:
                 "/guard/speed": n_speed,  # palm or object faster than the guard's bound
                 "/guard/workspace": n_workspace,  # palm or object left the workspace (e.g. knocked off the table)
                 "/bad_actions": n_bad,
+                "/overflow_worlds": n_overflow,  # solver capacity overflow (raise scene.nconmax / njmax)
                 **{f"/reward/{n}": self.terms_t[:, i].mean() for i, n in enumerate(self.term_names)},
             },
         }

@@ -39,8 +39,10 @@ Physics choices (measured on the CPU, MuJoCo Warp, W = 2-8; tools/bench_physics.
   (``add_shape_convex_hull``), the table a static box, friction 1 everywhere (hand geoms keep the MJCF's
   ``1 0.005 0.0001``). ``multiccd`` on (boxes rest flat: 0.1 mm deep, not tilted on one point 2.4 mm
   deep) and shape gap 0 (Newton's default 0.1 m made ~53 inactive contacts per world). Measured contact
-  counts: 2-5 per world at rest, <= 14 per world while grasping; nconmax 400 / njmax 1200 are generous
-  (reference.md needed nconmax >= 400 with the 0.1 m gap) - shrink them after a GPU memory check.
+  counts: 2-5 per world at rest, <= 14 per world while grasping. nconmax 96 / njmax 400 per world keep a
+  wide margin: on an H100 (docs/results/bench_env.json) they stepped 4,096 worlds 15% faster than
+  400 / 1200 (546K vs 476K physics steps/s) with no NaN; reference.md's nconmax >= 400 came from the
+  0.1 m gap. Overflowing worlds are counted every step (``overflow``, env log ``/overflow_worlds``).
 
 Differences from reference.md: palm damping is expressed as a MuJoCo dof damping (above); the finger
 J0-J1 coupling is a mimic equality (see ugt.assets.hand) rather than PhysX fixed tendons; contacts are
@@ -88,9 +90,9 @@ class SceneConfig(StrictModel):
     impratio: float = Field(10.0, ge=1)
     iterations: int = Field(100, ge=1)
     ls_iterations: int = Field(50, ge=1)
-    # Per world. The reference found nconmax >= 400 necessary; measured here: see tests/test_scene.py.
-    nconmax: int = Field(400, ge=16)
-    njmax: int = Field(1200, ge=64)
+    # Per world; see the module docstring for the measurement behind these sizes.
+    nconmax: int = Field(96, ge=16)
+    njmax: int = Field(400, ge=64)
     # Newton's default shape gap (0.1 m) makes MuJoCo report every geom pair within 10 cm as an inactive
     # contact (53 per world with the hand hovering, all dist > 0); 0 keeps only contacts the solver uses.
     contact_gap: float = Field(0.0, ge=0)
@@ -357,8 +359,10 @@ class Scene:
             nconmax=cfg.nconmax,
             enable_multiccd=cfg.multiccd,
         )
-        kinds = {self.solver.ObservableKind.QFRC_ACTUATOR, self.solver.ObservableKind.BODY_PARENT_F}
-        self.observables = self.solver.observables(kinds) if cfg.record_forces else None
+        K = self.solver.ObservableKind
+        kinds = {K.OVERFLOW} | ({K.QFRC_ACTUATOR, K.BODY_PARENT_F} if cfg.record_forces else set())
+        # overflow: per-world bitmask of capacity overflows (contacts dropped, constraint rows exceeded)
+        self.observables = self.solver.observables(kinds)
         self.state_0 = model.state()
         self.state_1 = model.state()
         self.control = model.control()
