@@ -157,3 +157,20 @@ def test_guard_flags_and_reset_restores_only_flagged_worlds(scene):
         scene.step(np.zeros((scene.num_worlds, 24), np.float32))
     assert np.isfinite(scene.body_q()).all() and not scene.flags.numpy().any()
     del before
+
+
+def test_rollout_saves_as_usd(tmp_path):
+    """A rollout recorded with Newton's USD viewer opens with usd-core and carries animated body poses."""
+    from pxr import Usd, UsdGeom
+
+    from ugt.sim.scene import ObjectAsset, SceneConfig, build_scene, save_rollout_usd
+
+    scene = build_scene([ObjectAsset.box(0.06)], [0], SceneConfig(), device="cpu")
+    a = np.zeros((1, 24), np.float32)
+    a[0, 2] = -0.3  # palm moves down: its pose must change over the frames
+    path = save_rollout_usd(scene, lambda sc, t: sc.step(a), steps=3, path=tmp_path / "rollout.usda")
+    stage = Usd.Stage.Open(str(path))
+    assert stage is not None and stage.GetEndTimeCode() >= 3
+    animated = [p for p in stage.Traverse() if p.IsA(UsdGeom.Xformable)
+                and any(op.GetNumTimeSamples() >= 3 for op in UsdGeom.Xformable(p).GetOrderedXformOps())]
+    assert len(animated) >= 2  # hand bodies and the object
