@@ -71,6 +71,12 @@ class RewardParams:
     contact_threshold: float = 0.06
     success_threshold: float = 0.05
 
+    def __post_init__(self):
+        # Thresholds are distances: a non-positive one would make f_c or R_s constant.
+        for name in ("contact_threshold", "success_threshold"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
+
 
 @wp.kernel
 def reward_kernel(

@@ -34,23 +34,13 @@ from pydantic import Field
 
 from ugt import UgtError
 from ugt.config import StrictModel
+from ugt.kernels.rewards import RewardParams
 from ugt.sim.scene import ObjectAsset, SceneConfig, build_scene
 
 
-class RewardConfig(StrictModel):
-    """Weights and thresholds of eq. (1) (paper appendix)."""
-
-    w_d: float = 1.0
-    w_o: float = 0.1
-    w_l: float = 0.1
-    w_g: float = 2.0
-    w_s: float = 1.0
-    contact_threshold: float = Field(0.06, gt=0)
-    success_threshold: float = Field(0.05, gt=0)
-
-
 class ObsConfig(StrictModel):
-    """Observation scales (reference implementation) and the clamp."""
+    """Observation scales (reference implementation) and the clamp: kernels' ObsScales without its
+    time_scale, which the env derives from the episode length (t / T)."""
 
     joint_vel_scale: float = 0.2
     joint_force_scale: float = 10.0
@@ -67,7 +57,7 @@ class EnvConfig(StrictModel):
     device: str = "auto"
     seed: int = 0
     scene: SceneConfig = Field(default_factory=SceneConfig)
-    reward: RewardConfig = Field(default_factory=RewardConfig)
+    reward: RewardParams = Field(default_factory=RewardParams)  # weights and thresholds of eq. (1); validated
     obs: ObsConfig = Field(default_factory=ObsConfig)
 
 
@@ -237,14 +227,14 @@ class GraspEnv:
         from ugt.kernels.distance import object_distance
         from ugt.kernels.keypoints import compute_keypoints
         from ugt.kernels.observations import ObsScales, assemble_teacher_obs
-        from ugt.kernels.rewards import RewardParams, compute_rewards
+        from ugt.kernels.rewards import compute_rewards
 
         sc, c = self.scene, self.cfg
         st = sc.state_0
         compute_keypoints(st.body_q, self.kp_body, self.kp_offset, self.hand_body_start, out=self.keypoints)
         object_distance(self.keypoints, self.clouds, self.world_object, st.body_q, sc.obj_body,
                         dist=self.dist, mean=self.mean_dist)
-        compute_rewards(RewardParams(**c.reward.model_dump()), self.mean_dist, st.joint_q, self.finger_q_start,
+        compute_rewards(c.reward, self.mean_dist, st.joint_q, self.finger_q_start,
                         self.finger_q_offset, self.q_open, sc.actions, st.body_q, sc.obj_body, self.goal,
                         self.success, reward=self.reward, terms=self.terms)
         o = c.obs
