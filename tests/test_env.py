@@ -149,3 +149,22 @@ def test_rsl_rl_ppo_learns_a_few_iterations(env, tmp_path):
     assert runner.current_learning_iteration >= 1
     for p in runner.alg.actor.parameters():
         assert torch.isfinite(p).all()
+
+
+def test_vecenv_observations_are_snapshots_and_reset_to_uses_given_poses(env):
+    from ugt.sim.vecenv import GraspVecEnv
+
+    venv = GraspVecEnv(env)
+    before = venv.get_observations()
+    kept = before["policy"].clone()
+    venv.step(torch.full((W, 24), 0.2))
+    # rsl-rl stores the act() observations after the step: they must not have changed underneath it
+    assert torch.equal(before["policy"], kept)
+    a, n = env.layout["time"]
+    assert torch.equal(before["time"], kept[:, a:a + n])
+    env.reset_to(torch.tensor([1, 0]))
+    assert env.pose_index.tolist() == [1, 0]
+    poses = env.scene.object_pose()
+    np.testing.assert_allclose(poses[0, 3:], env.objects[0].poses[1, 3:], atol=1e-5)
+    with pytest.raises(Exception, match="pose_index"):
+        env.reset_to(torch.tensor([2, 0]))  # object 0 has two stored poses

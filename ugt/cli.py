@@ -17,6 +17,8 @@ STAGES = [
     "ugt.assets.cli",
     "ugt.sim.cli",
     "ugt.encoders.cli",
+    "ugt.teachers.cli",
+    "ugt.student.cli", "ugt.evaluation.cli",
 ]
 
 

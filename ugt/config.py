@@ -78,4 +78,6 @@ def load_section(source: str | Path, section: str, model: type[M], overrides: di
 SECTIONS = {
     "poses": "ugt.sim.poses",
     "encoder": "ugt.encoders.train",
+    "teach": "ugt.teachers.config", "rollout": "ugt.teachers.config",
+    "student": "ugt.student.train", "distill": "ugt.student.distill", "eval": "ugt.evaluation.evaluate",
 }

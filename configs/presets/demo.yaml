@@ -10,3 +10,24 @@ encoder:
   iterations: 20000
   checkpoint_every: 2000
   log_every: 100
+teach:  # the paper's network and PPO, far fewer iterations; 4 teachers share one env
+  worlds: 1000
+  iterations: 500
+  checkpoint_every: 100
+  together: 4
+  eval_episodes: 100
+  eval_worlds: 100
+rollout:
+  trajectories_per_object: 50
+  worlds: 100
+student:  # the authors' architecture; one GPU, a short run
+  batch_size: 8192
+  steps: 20000
+  checkpoint_every: 2000
+  log_every: 100
+  compile: true
+distill:
+  num_workers: 4
+eval:
+  episodes_per_object: 100
+  worlds: 16384

@@ -13,3 +13,39 @@ encoder:
   log_every: 10
   eval_rotations: 2
   device: cpu
+teach:  # tiny MLPs, a few iterations: checks the loop, learns nothing
+  worlds: 4
+  iterations: 3
+  num_steps_per_env: 8
+  checkpoint_every: 1
+  model:
+    hidden_dims: [64, 64]
+  eval_episodes: 4
+  eval_worlds: 4
+  device: cpu
+  env:
+    episode_length: 32
+rollout:
+  trajectories_per_object: 2
+  worlds: 4
+  chunk_steps: 512
+  device: cpu
+student:  # a tiny student, a few steps on the CPU: checks the loop, learns nothing
+  blocks: 1
+  d_model: 32
+  heads: 2
+  ffn: 64
+  head_dims: [64, 64]
+  batch_size: 64
+  steps: 20
+  checkpoint_every: 10
+  log_every: 5
+  device: cpu
+distill:
+  buffer_chunks: 2
+eval:
+  episodes_per_object: 2
+  worlds: 8
+  episode_length: 32  # as the smoke teachers' episodes
+  diversity_trajectories: 2
+  device: cpu

@@ -196,24 +196,38 @@ class GraspEnv:
 
     # ---- direct-env steps
 
-    def _draw_poses(self, mask) -> None:
-        """Pick a stored pose for every masked world (uniformly, from its own object's table)."""
+    def _draw_poses(self, mask, pose_index=None) -> None:
+        """Pick a stored pose for every masked world: uniformly from its own object's table, or the given
+        indices [W] (rollout and evaluation start episode i from pose i, using every pose once)."""
         import torch
 
-        u = torch.rand(self.num_envs, generator=self._gen, device=self.torch_device)
-        idx = torch.minimum((u * self._world_pose_count).long(), self._world_pose_count - 1)
+        if pose_index is None:
+            u = torch.rand(self.num_envs, generator=self._gen, device=self.torch_device)
+            idx = torch.minimum((u * self._world_pose_count).long(), self._world_pose_count - 1)
+        else:
+            idx = torch.as_tensor(pose_index, dtype=torch.long, device=self.torch_device)
+            if idx.shape != (self.num_envs,) or bool(((idx < 0) | (idx >= self._world_pose_count)).any()):
+                raise UgtError(f"pose_index must be [{self.num_envs}] indices within each world's stored poses")
         self._pose_index = torch.where(mask, idx, self._pose_index)
         self._object_pose = torch.where(mask[:, None], self._poses[self._world_pose_offset + self._pose_index],
                                         self._object_pose)
 
-    def reset_idx(self, mask) -> None:
-        """Reset the masked worlds (torch bool [W]): new object pose, hand at its start, counters cleared.
-        Everything stays on the device: no host synchronisation."""
-        self._draw_poses(mask)
+    def reset_idx(self, mask, pose_index=None) -> None:
+        """Reset the masked worlds (torch bool [W]): new object pose (drawn, or ``pose_index``), hand at its
+        start, counters cleared. Everything stays on the device: no host synchronisation."""
+        self._draw_poses(mask, pose_index)
         self.scene.reset_worlds(mask, self._object_pose)
         self.progress_t.masked_fill_(mask, 0)
         self.success_t.masked_fill_(mask, 0)
         self.actions_t.masked_fill_(mask[:, None], 0.0)  # the previous-action observation of a fresh episode
+
+    def reset_to(self, pose_index):
+        """Reset every world, world w starting from its object's stored pose ``pose_index[w]``."""
+        import torch
+
+        self.reset_idx(torch.ones(self.num_envs, dtype=torch.bool, device=self.torch_device), pose_index)
+        self._post_physics()
+        return self.obs_t
 
     def reset(self):
         import torch

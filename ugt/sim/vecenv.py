@@ -32,9 +32,13 @@ class GraspVecEnv(VecEnv):
         self.env.progress_t.copy_(value.to(self.env.progress_t.dtype))
 
     def get_observations(self) -> TensorDict:
+        # A copy: rsl-rl keeps the observations from act() and stores them after env.step(), which
+        # overwrites the env's buffer; views would pair each action with the next observation.
+        # The groups are views into that one copy.
         env = self.env
-        groups = {name: env.obs_group(name) for name in env.layout}
-        return TensorDict({"policy": env.obs_t, **groups}, batch_size=[self.num_envs], device=self.device)
+        policy = env.obs_t.clone()
+        groups = {name: policy[:, a:a + n] for name, (a, n) in env.layout.items()}
+        return TensorDict({"policy": policy, **groups}, batch_size=[self.num_envs], device=self.device)
 
     def step(self, actions: torch.Tensor):
         _, reward, dones, extras = self.env.step(actions)

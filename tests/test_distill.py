@@ -1,0 +1,144 @@
+"""Distillation (CPU): the on-the-fly object feature, a few training steps with resume, the stream's
+resume point, and one-line errors of `ugt distill`."""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from ugt import UgtError
+from ugt.student.train import StudentConfig
+
+GROUPS = {"proprioception": 167, "previous_action": 24, "object_state": 16, "hand_object_distance": 36,
+          "time": 29, "action": 24, "object_pose": 7}
+TINY = dict(blocks=1, d_model=16, heads=2, ffn=32, head_dims=[32], batch_size=8, log_every=1, device="cpu")
+
+
+def make_store(root, ids, episodes=3, length=10, seed=0, extra=None):
+    """A shape-correct store of random steps (unit quaternions in object_pose)."""
+    from ugt.data.store import TrajectoryWriter
+
+    groups = {**GROUPS, **(extra or {})}
+    rng = np.random.default_rng(seed)
+    with TrajectoryWriter(root, {"test": True}, {k: ((d,), "float32") for k, d in groups.items()},
+                          chunk_steps=64, durable=False) as w:
+        for oid in ids:
+            for e in range(episodes):
+                arr = {k: rng.standard_normal((length, d)).astype(np.float32) for k, d in groups.items()}
+                arr["action"] = np.tanh(arr["action"])
+                q = rng.standard_normal((length, 4))
+                arr["object_pose"][:, 3:] = q / np.linalg.norm(q, axis=1, keepdims=True)
+                w.add_episode(oid, e, arr, "teacher0")
+    return root
+
+
+def make_encoder(path, points=64, seed=0):
+    """An untrained S-Encoder checkpoint in the format `ugt encoder train` writes."""
+    from ugt.encoders.model import make_model
+    from ugt.encoders.train import CHECKPOINT_FORMAT, EncoderConfig
+
+    torch.manual_seed(seed)
+    m = make_model("s", 128, points).eval()
+    torch.save({"format": CHECKPOINT_FORMAT, "kind": "s", "model_args": m.model_args(), "model": m.state_dict(),
+                "config": EncoderConfig().model_dump()}, path)
+    return path
+
+
+def test_feature_matches_direct_encoder_call(tmp_path):
+    from scipy.spatial.transform import Rotation
+
+    from ugt.encoders import load_encoder
+    from ugt.encoders.model import prepare
+    from ugt.student.features import ObjectFeaturizer, POINT_MACS
+
+    assert POINT_MACS == 90304  # the docstring's cost
+    model, ckpt = load_encoder(make_encoder(tmp_path / "enc.pt"))
+    rng = np.random.default_rng(1)
+    clouds = (rng.uniform(-1, 1, (3, 100, 3)) * [1.0, 0.5, 0.2]).astype(np.float32)  # anisotropic: turning shows
+    idx = np.array([0, 2, 1, 2, 0])
+    pos = rng.uniform(-1, 1, (5, 3))
+    quat = Rotation.random(5, random_state=2).as_quat()  # x, y, z, w (scipy's order = ours)
+    pose = torch.as_tensor(np.concatenate([pos, quat], 1), dtype=torch.float32)
+    f = ObjectFeaturizer(model, ckpt, torch.as_tensor(clouds), chunk=2)  # chunking must not matter
+    got = f(torch.as_tensor(idx), pose)
+    posed = np.stack([Rotation.from_quat(quat[i]).apply(clouds[idx[i]]) + pos[i] for i in range(5)])
+    with torch.no_grad():
+        want = model.encode(prepare(torch.as_tensor(posed, dtype=torch.float32)))
+    assert got.shape == (5, 128)
+    torch.testing.assert_close(got, want, atol=1e-4, rtol=1e-4)
+    # the posed cloud is centred: moving the object does not change its feature, turning it does
+    moved = pose.clone()
+    moved[:, :3] += 0.3
+    torch.testing.assert_close(f(torch.as_tensor(idx), moved), got, atol=1e-4, rtol=1e-4)
+    turned = pose.clone()
+    turned[:, 3:] = torch.tensor([0.0, 0.0, np.sin(0.5), np.cos(0.5)])
+    assert (f(torch.as_tensor(idx), turned) - got).abs().max() > 1e-3
+
+
+def test_distill_trains_checkpoints_and_resumes(tmp_path):
+    from ugt.student.distill import distill
+
+    make_store(tmp_path / "st", ["a", "b"])
+    enc = make_encoder(tmp_path / "enc.pt")
+    clouds = {"a": np.random.rand(64, 3).astype(np.float32), "b": np.random.rand(50, 3).astype(np.float32)}
+    out = tmp_path / "run"
+    s = distill([tmp_path / "st"], clouds, enc, out, StudentConfig(**TINY, steps=3, checkpoint_every=2),
+                progress=False)
+    assert s["step"] == 3 and np.isfinite(s["loss"]) and (out / "checkpoint.pt").is_file()
+    rec = json.loads((out / "distill.json").read_text())
+    assert rec["setting"] == "state" and rec["objects"] == ["a", "b"] and rec["steps"] == 60
+    assert rec["groups"]["object_feature"] == 128 and len(rec["encoder"]["sha256"]) == 64
+    with pytest.raises(UgtError, match="pass --resume"):
+        distill([tmp_path / "st"], clouds, enc, out, StudentConfig(**TINY, steps=5), progress=False)
+    s = distill([tmp_path / "st"], clouds, enc, out, StudentConfig(**TINY, steps=5), resume=True, progress=False)
+    assert s["step"] == 5 and s["resumed_from"] == 3 and np.isfinite(s["loss"])
+    rows = (out / "log.csv").read_text().splitlines()[1:]
+    assert [int(r.split(",")[0]) for r in rows] == [1, 2, 3, 4, 5]
+    other = make_encoder(tmp_path / "enc2.pt", seed=1)
+    with pytest.raises(UgtError, match="started with encoder"):
+        distill([tmp_path / "st"], clouds, other, out, StudentConfig(**TINY, steps=6), resume=True, progress=False)
+
+
+def test_stream_resumes_where_it_stopped(tmp_path):
+    from ugt.data.reader import TrajectoryDataset
+    from ugt.student.distill import make_batches
+
+    make_store(tmp_path / "st", ["a", "b"])
+    ds = TrajectoryDataset([tmp_path / "st"], groups=["action", "object_index"], batch_size=8, drop_last=True,
+                           buffer_chunks=1, rank=0, world_size=1)
+    stream = make_batches(ds, lambda b: b, 0, False)
+    full = [b for _, b in zip(range(12), stream(0))]  # 7 batches per epoch: crosses into the next epoch
+    for start in (3, 7, 9):
+        again = [b for _, b in zip(range(12 - start), stream(start))]
+        for x, y in zip(full[start:], again):
+            torch.testing.assert_close(x["action"], y["action"])
+
+
+def test_distill_cli_errors(tmp_path, capsys):
+    from ugt.cli import main
+
+    st = make_store(tmp_path / "st", ["a"])
+    enc = make_encoder(tmp_path / "enc.pt")
+    lib = tmp_path / "lib"
+    base = ["distill", "--library", str(lib), "--out", str(tmp_path / "run"), "--preset", "smoke"]
+
+    def err(args):
+        assert main(base + args) == 2
+        e = capsys.readouterr().err.strip()
+        assert e.count("\n") == 0, e  # one line
+        return e
+
+    assert "no trajectory store at" in err(["--store", str(tmp_path / "nope"), "--s-encoder", str(enc)])
+    assert "no encoder checkpoint" in err(["--store", str(st), "--s-encoder", str(tmp_path / "missing.pt")])
+    assert "needs --s-encoder" in err(["--store", str(st)])
+    e = err(["--store", str(st), "--s-encoder", str(enc), "--setting", "vision", "--v-encoder", str(enc)])
+    assert "vision groups" in e and "partial_cloud" in e
+    vis = make_store(tmp_path / "vis", ["a"], extra={"partial_cloud": 3, "partial_count": 1,
+                                                     "vision_object_state": 12, "vision_distance": 36})
+    assert "needs --v-encoder" in err(["--store", str(vis), "--setting", "vision"])
+    assert "--resume: no checkpoint.pt" in err(["--store", str(st), "--s-encoder", str(enc), "--resume"])
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("student:\n  blokcs: 1\n")
+    base[-1] = str(bad)
+    assert "unknown key 'blokcs'" in err(["--store", str(st), "--s-encoder", str(enc)])

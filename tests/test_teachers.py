@@ -1,0 +1,209 @@
+"""Teachers on the CPU, tiny: PPO runs with finite losses, kill-and-resume, K-at-once, sharding, eval, rollout.
+
+Rollout needs successful episodes, which an untrained teacher never has with the paper's goal (0.3 m
+above the table). The tests therefore use an env whose goal is the box's resting position with
+success_threshold 0.1: the object is "at the goal" from step 0 unless the hand knocks it away, so
+success is trivial and the trimming and counting logic is what is tested.
+"""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+
+import numpy as np
+import pytest
+import torch
+
+from ugt import UgtError
+from ugt.sim.env import EnvConfig, EnvObject
+from ugt.sim.scene import ObjectAsset, resting_pose
+from ugt.teachers.config import ModelConfig, PPOConfig, RolloutConfig, TeachConfig
+
+T = 5  # episode length (steps)
+
+
+def _box(size=0.06, poses=6, seed=0):
+    a = ObjectAsset.box(size)
+    p = resting_pose(a)
+    rng = np.random.default_rng(seed)
+    cloud = rng.uniform(-size / 2, size / 2, (128, 3)).astype(np.float32)
+    table = []
+    for i in range(poses):  # turned about z: same resting height, distinct stored poses
+        h = 0.5 * i / poses * np.pi
+        table.append(np.concatenate([p[:3], [0.0, 0.0, np.sin(h), np.cos(h)]]))
+    return EnvObject(a, cloud, np.asarray(table, np.float32))
+
+
+def _env_cfg():
+    z = float(resting_pose(ObjectAsset.box(0.06))[2])
+    return EnvConfig(episode_length=T, goal=(0.0, 0.0, z), reward={"success_threshold": 0.1})
+
+
+def _cfg(**kw):
+    base = dict(worlds=2, iterations=2, num_steps_per_env=4, checkpoint_every=1, keep_checkpoints=5,
+                model=ModelConfig(hidden_dims=[16, 16]), ppo=PPOConfig(num_learning_epochs=1, num_mini_batches=1),
+                eval_episodes=3, eval_worlds=2, device="cpu", env=_env_cfg())
+    base.update(kw)
+    return TeachConfig(**base)
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    """One teacher trained 2 iterations uninterrupted (the reference for the resume test)."""
+    from ugt.teachers.train import train_teacher
+
+    out = tmp_path_factory.mktemp("teachers")
+    s = train_teacher(None, "box", _cfg(), out, env_object=_box())
+    return out, s
+
+
+def test_ppo_iterations_run_with_finite_losses_and_logs(trained):
+    out, s = trained
+    assert s["iterations"] == 2 and s["iterations_this_run"] == 2 and s["losses_finite"]
+    assert set(s["losses"]) >= {"value", "surrogate", "entropy"}
+    folder = out / "box"
+    done = json.loads((folder / "done.json").read_text())
+    assert done["iterations"] == 2
+    assert sorted(p.name for p in folder.glob("model_*.pt")) == ["model_0.pt", "model_1.pt"]
+    assert list(folder.glob("events.out.tfevents*")), "no TensorBoard log"
+    assert not list(folder.glob(".*.tmp"))
+    state = torch.load(folder / "model_1.pt", weights_only=False)
+    assert state["infos"]["completed"] == 2 and state["iter"] == 1
+    # a second call over a finished object does nothing
+    from ugt.teachers.train import train_teacher
+
+    again = train_teacher(None, "box", _cfg(), out, env_object=_box())
+    assert again["skipped"]
+
+
+def test_kill_and_resume_gives_the_same_iteration_count(trained, tmp_path):
+    from ugt.teachers.train import newest_checkpoint, train_teacher
+
+    _, ref = trained
+    first = train_teacher(None, "box", _cfg(), tmp_path, env_object=_box(), stop_after=1)  # "killed" after 1
+    assert first["iterations"] == 1 and not (tmp_path / "box" / "done.json").exists()
+    with pytest.raises(UgtError, match="another 'model' config"):
+        train_teacher(None, "box", _cfg(model=ModelConfig(hidden_dims=[8])), tmp_path, env_object=_box())
+    second = train_teacher(None, "box", _cfg(), tmp_path, env_object=_box(), require_resume=True)
+    assert second["resumed_from"] == 1 and second["iterations_this_run"] == 1
+    assert second["iterations"] == ref["iterations"] == 2
+    assert newest_checkpoint(tmp_path / "box").name == "model_1.pt"
+    with pytest.raises(UgtError, match="no checkpoint to resume"):
+        train_teacher(None, "other", _cfg(), tmp_path, env_object=_box(), require_resume=True)
+
+
+def test_shard_by_rank_and_world_size(monkeypatch):
+    from ugt.teachers.train import shard
+
+    ids = [f"o{i}" for i in range(7)]
+    monkeypatch.setenv("RANK", "1")
+    monkeypatch.setenv("WORLD_SIZE", "3")
+    assert shard(ids) == ["o1", "o4"]
+    parts = [shard(ids, r, 3) for r in range(3)]
+    assert sorted(sum(parts, [])) == sorted(ids) and not set(parts[0]) & set(parts[1])
+    with pytest.raises(UgtError, match="not a valid shard"):
+        shard(ids, 3, 3)
+
+
+def test_many_teachers_at_once_keep_their_own_worlds(tmp_path):
+    from ugt.teachers.multi import train_teachers_together
+    from ugt.teachers.train import make_actor
+
+    cfg = _cfg(iterations=1, together=2)
+    objs = [_box(0.06, seed=0), _box(0.05, seed=1)]
+    res = train_teachers_together(None, ["a", "b"], cfg, tmp_path, env_objects=objs, return_algs=True)
+    algs = res.pop("_algs")
+    for oid in ("a", "b"):
+        assert res[oid]["iterations"] == 1 and res[oid]["losses_finite"]
+        assert (tmp_path / oid / "done.json").is_file() and (tmp_path / oid / "model_0.pt").is_file()
+        assert algs[oid].storage.num_envs == cfg.worlds  # each PPO stores only its own slice
+    # same init (seeded) -> different parameters after training on different worlds
+    torch.manual_seed(cfg.seed)
+    init = make_actor(cfg, "cpu").state_dict()
+    pa, pb = (algs[o].get_policy().state_dict() for o in ("a", "b"))
+    key = next(k for k in init if k.startswith("mlp") and k.endswith("weight"))
+    assert not torch.equal(pa[key], pb[key]) and not torch.equal(pa[key], init[key])
+    # checkpoints load like single-teacher ones; a re-run skips finished objects
+    again = train_teachers_together(None, ["a", "b"], cfg, tmp_path, env_objects=objs)
+    assert again["a"]["skipped"] and again["b"]["skipped"]
+
+
+def test_eval_writes_success_rates(trained, tmp_path):
+    from ugt.teachers.evaluate import evaluate_teachers
+
+    out, _ = trained
+    res_path = tmp_path / "results.json"
+    r = evaluate_teachers(None, out, res_path, env_objects={"box": _box()})
+    saved = json.loads(res_path.read_text())
+    assert saved == r
+    e = saved["objects"]["box"]
+    assert 0.0 <= e["success_rate"] <= 1.0 and e["episodes"] == 3 and e["checkpoint"] == "model_1.pt"
+    assert 0.0 <= saved["mean_success_rate"] <= 1.0
+
+
+def test_trim_rule():
+    from ugt.teachers.rollout import trim_length
+
+    hit = np.zeros(200, bool)
+    hit[[10, 11, 50, 150]] = True
+    assert trim_length(hit, 60) == 71  # first + 60, inclusive
+    assert trim_length(hit[:60], 60) == 51  # last success
+    assert trim_length(np.zeros(5, bool), 60) == 0
+
+
+_KILLED_ROLLOUT = textwrap.dedent("""
+    import sys
+    sys.path.insert(0, {tests!r})
+    from test_teachers import _box, _rollout_cfg
+    from ugt.teachers.rollout import rollout_teachers
+    rollout_teachers(None, {teachers!r}, {store!r}, _rollout_cfg(), env_objects={{"box": _box()}}, progress=False)
+""")
+
+
+def _rollout_cfg(**kw):
+    base = dict(trajectories_per_object=5, worlds=2, trim_after_success=2, chunk_steps=3 * 2, device="cpu")
+    base.update(kw)
+    return RolloutConfig(**base)
+
+
+def test_rollout_trims_counts_and_resumes_after_a_kill_mid_chunk(trained, tmp_path):
+    from ugt.data.store import open_store
+    from ugt.teachers.rollout import rollout_teachers
+    from ugt.teachers.train import file_sha256
+
+    out, _ = trained
+    store = tmp_path / "store"
+    # Killed (SIGKILL, no cleanup) after its 3rd trajectory: 2 trajectories of 3 steps fill the first
+    # chunk (6 steps), the 3rd sits in the unwritten second chunk.
+    env = {**os.environ, "UGT_FAULT_KILL_ROLLOUT_AFTER": "3"}
+    script = _KILLED_ROLLOUT.format(tests=os.path.dirname(__file__), teachers=str(out), store=str(store))
+    proc = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == -signal.SIGKILL, proc.stderr[-2000:]
+    s = open_store(store)
+    assert s.verify() >= 1 and 1 <= s.trajectories < 3  # the chunk in progress was lost, the rest reads
+    before = {(e.object_id, e.pose_index) for e in s.episodes()}
+
+    summary = rollout_teachers(None, out, store, _rollout_cfg(), env_objects={"box": _box()}, progress=False)
+    assert summary["box"]["trajectories"] == 5 and summary["box"]["complete"]
+    s = open_store(store)
+    s.verify()
+    eps = s.episodes("box")
+    pairs = [(e.object_id, e.pose_index) for e in eps]
+    assert len(eps) == 5 and len(set(pairs)) == 5 and before <= set(pairs)  # to M, no duplicates
+    h = file_sha256(out / "box" / "model_1.pt")
+    assert {e.teacher_hash for e in eps} == {h}
+    assert set(s.groups) == {"proprioception", "previous_action", "object_state", "hand_object_distance", "time",
+                             "action", "object_pose"}
+    for ref in eps:
+        a = s.read_episode(ref)
+        # success from step 0 (the box rests at the goal) -> min(last, 0 + 2) + 1 = 3 steps
+        assert ref.length == 3 and a["action"].shape == (3, 24) and a["object_pose"].shape == (3, 7)
+        assert np.abs(a["action"]).max() <= 1.0
+        np.testing.assert_allclose(a["object_pose"][:, :3], a["object_state"][:, :3], atol=1e-5)
+        assert a["time"][0, 0] == 0.0  # episodes start at t = 0
+    # M reached: a re-run runs nothing
+    again = rollout_teachers(None, out, store, _rollout_cfg(), env_objects={"box": _box()}, progress=False)
+    assert again["box"]["new"] == 0 and again["box"]["episodes_run"] == 0

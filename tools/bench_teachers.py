@@ -1,0 +1,78 @@
+"""K teachers in one env vs one by one, same worlds per teacher: env-steps/s and teachers per hour.
+
+    python tools/bench_teachers.py --k 2 --worlds 2 --iterations 3 --device cpu [--out docs/results/x.json]
+
+Tiny networks and box objects; times the whole call (env build included) and the training loop.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--k", type=int, default=2)
+    ap.add_argument("--worlds", type=int, default=2)
+    ap.add_argument("--iterations", type=int, default=3)
+    ap.add_argument("--steps", type=int, default=8)
+    ap.add_argument("--hidden", type=int, nargs="+", default=[64, 64])
+    ap.add_argument("--device", default="cpu")
+    ap.add_argument("--out", type=Path, default=None)
+    a = ap.parse_args()
+
+    import torch
+
+    from test_teachers import _box, _cfg
+    from ugt.teachers.config import ModelConfig, PPOConfig
+    from ugt.teachers.multi import train_teachers_together
+    from ugt.teachers.train import train_teacher
+
+    cfg = _cfg(worlds=a.worlds, iterations=a.iterations, num_steps_per_env=a.steps, checkpoint_every=a.iterations,
+               model=ModelConfig(hidden_dims=a.hidden), ppo=PPOConfig(), device=a.device)
+    cfg.env = cfg.env.model_copy(update={"episode_length": 32})
+    objs = [_box(0.04 + 0.01 * i, seed=i) for i in range(a.k)]
+    ids = [f"o{i}" for i in range(a.k)]
+    steps = a.k * a.worlds * a.steps * a.iterations
+    # warm-up: compile/load Warp kernels once so neither side pays it
+    with tempfile.TemporaryDirectory() as d:
+        train_teacher(None, "w", cfg.model_copy(update={"iterations": 1}), Path(d), env_object=objs[0])
+    with tempfile.TemporaryDirectory() as d:
+        t0 = time.perf_counter()
+        loop = 0.0
+        for oid, o in zip(ids, objs):
+            loop += train_teacher(None, oid, cfg, Path(d), env_object=o)["seconds"]
+        one_wall = time.perf_counter() - t0
+    with tempfile.TemporaryDirectory() as d:
+        t0 = time.perf_counter()
+        r = train_teachers_together(None, ids, cfg, Path(d), env_objects=objs)
+        k_wall = time.perf_counter() - t0
+        k_loop = r[ids[0]]["seconds"]
+    res = {
+        "what": f"{a.k} teachers x {a.worlds} worlds, {a.iterations} iterations x {a.steps} steps, MLP {a.hidden}",
+        "device": a.device, "machine": f"{platform.node()} {platform.processor() or platform.machine()}, "
+                                        f"torch threads {torch.get_num_threads()}",
+        "env_steps": steps,
+        "one_by_one": {"wall_s": round(one_wall, 2), "loop_s": round(loop, 2), "env_steps_per_s": round(steps / loop, 1),
+                       "teachers_per_hour_wall": round(a.k / one_wall * 3600, 1)},
+        "together": {"wall_s": round(k_wall, 2), "loop_s": round(k_loop, 2), "env_steps_per_s": round(steps / k_loop, 1),
+                     "teachers_per_hour_wall": round(a.k / k_wall * 3600, 1)},
+    }
+    res["speedup_loop"] = round(loop / k_loop, 2)
+    res["speedup_wall"] = round(one_wall / k_wall, 2)
+    print(json.dumps(res, indent=1))
+    if a.out:
+        a.out.parent.mkdir(parents=True, exist_ok=True)
+        a.out.write_text(json.dumps(res, indent=1) + "\n")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,302 @@
+"""Evaluate a policy on many objects at once (``ugt eval``): per-object success rates, per-split scores.
+
+Heterogeneous worlds: the objects are dealt into batches; one GraspEnv holds a batch, each object repeated
+``worlds_per_object`` times (default min(episodes_per_object, worlds)), at most ``worlds`` worlds. The
+worlds run synchronous rounds of T steps; in round r, world j of an object runs that object's episode
+i = r * worlds_per_object + j from its stored *evaluation* pose i mod (number of eval poses), so E episodes
+on E poses use each pose once, and a re-run gives the same episodes. Surplus episodes of the last round are
+not counted. The policy's deterministic action is applied every step.
+
+Success of an episode = the env's sticky success flag (object centre within success_threshold of the goal
+at any step) read after T steps, T from the env config (the paper's, T = 200). An episode the env's guard
+cut short (non-finite or exploding world, reset at once) counts as a failure, reported under ``broken``. A split's score is the mean over its objects of the per-object success rates
+(the paper's). A split without objects is reported with ``success: null`` and a note.
+
+Also recorded per world, at each step before acting: the mean over the 22 finger joints of the joint angle
+normalised to [0, 1] by its limits; the first ``diversity_trajectories`` successful episodes per object keep
+that [T] curve for ``ugt.evaluation.diversity``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import platform
+import time
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+import torch
+from pydantic import Field
+
+from ugt import UgtError
+from ugt.config import StrictModel
+
+SPLIT_NAMES = ("train", "test_seen_category", "test_unseen_category")
+EVAL_JSON = "eval.json"
+CURVES = "curves.npz"
+
+
+class EvalConfig(StrictModel):
+    """The ``eval`` section."""
+
+    episodes_per_object: int = Field(1000, ge=1)  # the paper: 1K evaluation poses per object
+    worlds: int = Field(16384, ge=1)  # most worlds in one env (one batch of objects)
+    worlds_per_object: int | None = Field(None, ge=1)  # None: min(episodes_per_object, worlds)
+    objects_per_split: int | None = Field(None, ge=1)  # None: every object of each split (first N by id)
+    episode_length: int | None = Field(None, ge=1)  # None: the env config's (T = 200)
+    diversity_trajectories: int = Field(10, ge=1)  # successful trajectories per object for the diversity curve
+    device: str = "auto"  # auto = cuda if available, else cpu
+    seed: int = 0  # the env's seed (poses are assigned, not drawn)
+
+
+def env_config(source, cfg: EvalConfig):
+    """EnvConfig from the config's ``env`` section (when that section exists), with eval's overrides."""
+    from ugt.config import SECTIONS, load_section
+    from ugt.sim.env import EnvConfig
+
+    env = load_section(source, "env", EnvConfig) if (source is not None and "env" in SECTIONS) else EnvConfig()
+    upd = {"device": cfg.device, "seed": cfg.seed}
+    if cfg.episode_length is not None:
+        upd["episode_length"] = cfg.episode_length
+    return env.model_copy(update=upd)
+
+
+def device_info(torch_device: torch.device) -> dict:
+    if torch_device.type == "cuda":
+        return {"type": "cuda", "name": torch.cuda.get_device_name(torch_device), "count": 1}
+    return {"type": "cpu", "name": platform.processor() or platform.machine(), "threads": torch.get_num_threads()}
+
+
+def plan_batches(n_objects: int, episodes: int, worlds: int, worlds_per_object: int | None) -> tuple[int, list[range]]:
+    """(worlds per object, object index ranges per env)."""
+    wpo = min(worlds_per_object or episodes, episodes, worlds)
+    per_env = max(1, worlds // wpo)
+    return wpo, [range(a, min(a + per_env, n_objects)) for a in range(0, n_objects, per_env)]
+
+
+def pose_env(objects, world_objects, env_cfg):
+    """A GraspEnv whose episodes start from chosen eval-pose indices (``reset_to``) and never time out on
+    their own: the evaluator runs synchronous rounds of T steps, so episode i of an object starts from its
+    eval pose i mod (number of poses) and every pose is used equally (the paper: 1K episodes on 1K poses)."""
+    from ugt.sim.env import GraspEnv
+
+    env = GraspEnv(objects, world_objects, env_cfg)
+    env.max_episode_length = 1 << 30  # rounds end at T steps by the evaluator, not by the env
+    return env
+
+
+def run_batch(policy, objects: Sequence, cfg: EvalConfig, env_cfg, progress=None) -> dict:
+    """Evaluate ``policy`` on ``objects`` (EnvObjects) in one env: synchronous rounds of T steps, each world
+    one episode per round. Returns per-object tallies and the kept success curves."""
+    import warp as wp
+
+    E, K, T = cfg.episodes_per_object, cfg.diversity_trajectories, env_cfg.episode_length
+    wpo, _ = plan_batches(len(objects), E, cfg.worlds, cfg.worlds_per_object)
+    world_objects = np.repeat(np.arange(len(objects)), wpo)
+    slot = np.tile(np.arange(wpo), len(objects))
+    n_poses = np.array([len(o.poses) for o in objects])[world_objects]
+    t0 = time.perf_counter()
+    env = pose_env(objects, world_objects, env_cfg)
+    policy.bind(env)
+    build_s = time.perf_counter() - t0
+    W, dev, sc = env.num_envs, env.torch_device, env.scene
+    coord = torch.as_tensor(sc.finger_coord, dtype=torch.long, device=dev)
+    lo = torch.as_tensor(sc.finger_lo, device=dev)
+    span = (torch.as_tensor(sc.finger_hi, device=dev) - lo).clamp_min(1e-6)
+    curves = torch.zeros(W, T, device=dev)
+    n = len(objects)
+    episodes, successes, broken = np.zeros(n, np.int64), np.zeros(n, np.int64), np.zeros(n, np.int64)
+    poses: list[set] = [set() for _ in range(n)]
+    kept: list[list[np.ndarray]] = [[] for _ in range(n)]
+    t1 = time.perf_counter()
+    steps = 0
+    for r in range(math.ceil(E / wpo)):
+        episode = r * wpo + slot  # per world: which of its object's episodes this round runs
+        pose = episode % n_poses
+        env.reset_to(pose)
+        cut = torch.zeros(W, dtype=torch.bool, device=dev)
+        for t in range(T):
+            q = wp.to_torch(sc.state_0.joint_q)[coord]  # [W, 22]; state_0 re-read, the scene may swap it
+            curves[:, t] = ((q - lo) / span).clamp_(0, 1).mean(1)
+            _, _, dones, _ = env.step(policy.act(env))
+            cut |= dones.bool()  # only the guard ends an episode here: restarted mid-round = failure
+            steps += 1
+            if progress is not None:
+                progress.update(1)
+        ok = (env.success_t.bool() & ~cut).cpu().numpy()
+        bad = cut.cpu().numpy()
+        valid = episode < E  # the last round's surplus worlds are not counted
+        wo = world_objects[valid]
+        episodes += np.bincount(wo, minlength=n)
+        successes += np.bincount(wo, weights=ok[valid], minlength=n).astype(np.int64)
+        broken += np.bincount(wo, weights=bad[valid], minlength=n).astype(np.int64)
+        for o, p in zip(wo, pose[valid]):
+            poses[o].add(int(p))
+        take = []
+        for w in np.flatnonzero(valid & ok):
+            o = world_objects[w]
+            if len(kept[o]) + sum(1 for x in take if world_objects[x] == o) < K:
+                take.append(w)
+        if take:
+            for w, c in zip(take, curves[torch.as_tensor(take, device=dev)].cpu().numpy()):
+                kept[world_objects[w]].append(c)
+    rollout_s = time.perf_counter() - t1
+    return {"episodes": episodes, "successes": successes, "broken": broken, "poses": poses, "curves": kept,
+            "build_s": build_s, "rollout_s": rollout_s, "steps": steps, "worlds": W, "worlds_per_object": wpo,
+            "env_steps": steps * W, "episode_length": T, "device": dev}
+
+
+def evaluate(policy, objects: Sequence, splits: dict[str, list[str]], cfg: EvalConfig, env_cfg,
+             progress: bool = True) -> dict:
+    """Evaluate ``policy`` on EnvObjects ``objects`` (ids = ``o.asset.id``); ``splits`` maps each split name
+    to its object ids. Returns the eval.json dict plus ``curves`` (object id -> list of [T] arrays)."""
+    from tqdm import tqdm
+
+    by_id = {o.asset.id: o for o in objects}
+    for s, ids in splits.items():
+        bad = [i for i in ids if i not in by_id]
+        if bad:
+            raise UgtError(f"split {s!r} names objects {bad[:3]} that were not loaded; pass their EnvObjects")
+    order = list(dict.fromkeys(i for ids in splits.values() for i in ids))
+    split_of = {i: s for s, ids in splits.items() for i in ids}
+    objs = [by_id[i] for i in order]
+    t0 = time.perf_counter()
+    per_object: dict[str, dict] = {}
+    curves: dict[str, list] = {}
+    totals = {"build_s": 0.0, "rollout_s": 0.0, "env_steps": 0, "batches": 0}
+    wpo, groups = plan_batches(len(objs), cfg.episodes_per_object, cfg.worlds, cfg.worlds_per_object) if objs else (0, [])
+    T = env_cfg.episode_length
+    rounds = math.ceil(cfg.episodes_per_object / wpo) if objs else 0
+    bar = tqdm(total=len(groups) * rounds * T, desc="eval", unit="step", disable=not progress, dynamic_ncols=True)
+    dev = None
+    worlds_max = 0
+    try:
+        for g in groups:
+            batch = [objs[i] for i in g]
+            r = run_batch(policy, batch, cfg, env_cfg, bar)
+            dev = r["device"]
+            worlds_max = max(worlds_max, r["worlds"])
+            for k in ("build_s", "rollout_s", "env_steps"):
+                totals[k] += r[k]
+            totals["batches"] += 1
+            for j, o in enumerate(batch):
+                oid = o.asset.id
+                e = int(r["episodes"][j])
+                per_object[oid] = {
+                    "split": split_of[oid], "category": o.category, "success": r["successes"][j] / e if e else None,
+                    "episodes": e, "successes": int(r["successes"][j]), "broken": int(r["broken"][j]),
+                    "eval_poses": int(len(o.poses)), "distinct_poses": len(r["poses"][j]),
+                    "diversity_trajectories": len(r["curves"][j]),
+                }
+                curves[oid] = r["curves"][j]
+    finally:
+        bar.close()
+    wall = time.perf_counter() - t0
+    out_splits = {}
+    for s in splits:
+        rates = [per_object[i]["success"] for i in splits[s] if per_object[i]["success"] is not None]
+        eps = sum(per_object[i]["episodes"] for i in splits[s])
+        entry = {"success": float(np.mean(rates)) if rates else None, "objects": len(splits[s]), "episodes": eps,
+                 "successes": sum(per_object[i]["successes"] for i in splits[s]),
+                 "broken": sum(per_object[i]["broken"] for i in splits[s])}
+        if not splits[s]:
+            entry["note"] = "no objects in this split"
+        out_splits[s] = entry
+    dev = dev or torch.device("cpu")
+    env_steps = totals["env_steps"]
+    return {
+        "splits": out_splits,
+        "objects": per_object,
+        "sizes": {"objects": len(objs), "episodes": int(sum(p["episodes"] for p in per_object.values())),
+                  "episodes_per_object": cfg.episodes_per_object, "episode_length": T,
+                  "eval_poses": int(sum(p["eval_poses"] for p in per_object.values())),
+                  "distinct_poses": int(sum(p["distinct_poses"] for p in per_object.values())),
+                  "worlds_per_object": wpo, "worlds_max": worlds_max, "envs": totals["batches"]},
+        "device": device_info(dev),
+        "timing": {"wall_s": round(wall, 3), "build_s": round(totals["build_s"], 3),
+                   "rollout_s": round(totals["rollout_s"], 3), "env_steps": env_steps,
+                   "env_steps_per_s": round(env_steps / totals["rollout_s"], 1) if totals["rollout_s"] else None},
+        "policy": policy.describe(),
+        "config": {"eval": cfg.model_dump(mode="json"), "env": env_cfg.model_dump(mode="json")},
+        "curves": curves,
+    }
+
+
+def select_splits(library, names: Sequence[str], limit: int | None) -> dict[str, list[str]]:
+    """Object ids per requested split (sorted, first ``limit``)."""
+    bad = [s for s in names if s not in SPLIT_NAMES]
+    if bad:
+        raise UgtError(f"--splits: unknown split {bad[0]!r}; choose from {', '.join(SPLIT_NAMES)}")
+    out = {}
+    for s in names:
+        ids = sorted(o.id for o in library.split(s))
+        out[s] = ids[:limit] if limit else ids
+    return out
+
+
+def write_json(path: Path, data: dict) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(data, indent=1, default=_json_default))
+    os.replace(tmp, path)
+
+
+def _json_default(x):
+    if isinstance(x, (np.integer,)):
+        return int(x)
+    if isinstance(x, (np.floating,)):
+        return float(x)
+    if isinstance(x, np.ndarray):
+        return x.tolist()
+    raise TypeError(f"not JSON-serialisable: {type(x).__name__}")
+
+
+def run_eval(library, policy_spec: str, out, preset="smoke", splits: Sequence[str] = SPLIT_NAMES,
+             s_encoder=None, cfg: EvalConfig | None = None, progress: bool = True) -> dict:
+    """``ugt eval``: load the library's objects with their eval poses, evaluate, write eval.json, the
+    diversity curves/plot and the report into ``out``. Returns the eval.json dict."""
+    from ugt.assets.library import load_library
+    from ugt.config import load_section, read_yaml
+    from ugt.evaluation.diversity import diversity, plot_diversity
+    from ugt.evaluation.policies import make_policy
+    from ugt.evaluation.report import write_report
+    from ugt.sim.env import objects_from_library
+
+    cfg = cfg or load_section(preset, "eval", EvalConfig)
+    env_cfg = env_config(preset, cfg)
+    lib = load_library(library)
+    chosen = select_splits(lib, list(splits), cfg.objects_per_split)
+    ids = list(dict.fromkeys(i for v in chosen.values() for i in v))
+    if not ids:
+        raise UgtError(f"the library {library} has no objects in the splits {', '.join(splits)}; pass other --splits")
+    from ugt.sim.poses import resolve_device
+
+    device = torch.device(resolve_device(env_cfg.device))  # "cpu" or "cuda:N", as the env will use
+    policy = make_policy(policy_spec, s_encoder, device)
+    out = Path(out)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UgtError(f"cannot create {out} ({exc.strerror}); pass a writable --out") from None
+    objects = objects_from_library(Path(library), ids, "eval")
+    result = evaluate(policy, objects, chosen, cfg, env_cfg, progress)
+    curves = result.pop("curves")
+    preset_path, _ = read_yaml(preset)
+    result["config"]["preset"] = str(preset)
+    result["config"]["preset_file"] = str(preset_path)
+    result["library"] = str(Path(library).resolve())
+    div = diversity(curves, {i: p["split"] for i, p in result["objects"].items()}, cfg.diversity_trajectories)
+    np.savez_compressed(out / CURVES, **{k: np.stack(v) for k, v in curves.items() if v})
+    result["diversity"] = {k: v for k, v in div.items() if k not in ("curves", "range")}
+    write_json(out / "diversity.json", div)
+    plot = plot_diversity(div, out / "diversity.png")
+    result["diversity"]["plot"] = str(plot) if plot else None
+    write_json(out / EVAL_JSON, result)
+    write_report(result, out, setting=result["policy"].get("setting", "state"))
+    return result
+
+
+__all__ = ["EvalConfig", "SPLIT_NAMES", "evaluate", "run_batch", "pose_env", "run_eval", "plan_batches", "select_splits",
+           "env_config"]

@@ -1,0 +1,43 @@
+"""``ugt distill``: train the student offline on stored teacher trajectories (see ugt.student.distill)."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("distill", help="train the UniGraspTransformer student on stored teacher trajectories",
+                       description="Reads the trajectory store(s), computes the object feature of each step's "
+                                   "posed cloud with the S-Encoder on the device, and trains the student "
+                                   "(student: section) into --out. Multi-GPU: torchrun --nproc-per-node N "
+                                   "$(which ugt) distill ...")
+    p.add_argument("--store", type=Path, action="append", required=True,
+                   help="trajectory store folder (repeat for several)")
+    p.add_argument("--library", type=Path, required=True, help="the object library the trajectories came from")
+    p.add_argument("--s-encoder", type=Path, default=None, help="S-Encoder checkpoint (file or run folder)")
+    p.add_argument("--v-encoder", type=Path, default=None, help="--setting vision: V-Encoder checkpoint")
+    p.add_argument("--setting", choices=["state", "vision"], default=None, help="default: the distill: section's")
+    p.add_argument("--out", type=Path, required=True, help="run folder (checkpoint.pt, log.csv, train.json, distill.json)")
+    p.add_argument("--preset", default="paper", help="smoke | demo | paper | a YAML file (default paper)")
+    p.add_argument("--resume", action="store_true", help="continue the checkpoint in --out")
+    p.add_argument("--steps", type=int, default=None, help="override student.steps")
+    p.add_argument("--device", default=None, help="override student.device (auto | cpu | cuda[:N])")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=_distill)
+
+
+def _distill(args) -> int:
+    from ugt.config import load_section
+    from ugt.student.distill import DistillConfig, distill
+    from ugt.student.train import StudentConfig
+
+    over = {k: v for k, v in (("steps", args.steps), ("device", args.device)) if v is not None}
+    scfg = load_section(args.preset, "student", StudentConfig, over)
+    dcfg = load_section(args.preset, "distill", DistillConfig)
+    s = distill(args.store, args.library, args.s_encoder, args.out, scfg, dcfg, v_encoder=args.v_encoder,
+                resume=args.resume, progress=not args.no_progress, setting=args.setting)
+    how = f", resumed at {s['resumed_from']}" if s["resumed_from"] else ""
+    print(f"distill ({s['setting']}): {s['step']} steps{how} on {s['device']}, {s['objects']} objects, "
+          f"{s['epochs']} epochs of {s['store_steps']} stored steps, loss {s['loss']:.4g}; {args.out / 'checkpoint.pt'}")
+    return 0

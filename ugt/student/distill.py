@@ -1,0 +1,261 @@
+"""Distillation: train the student offline on the teachers' stored trajectories (``ugt distill``).
+
+    stores --TrajectoryDataset (shuffled step batches, this rank's shard)--> groups + action + pose
+           --ObjectFeaturizer (S-Encoder of the posed cloud, on the device, no grad)--> object_feature
+           --train_student (L2 loss, AdamW, checkpoints, DDP)--> out/checkpoint.pt
+
+The student is fed exactly what evaluation feeds it (``ugt.evaluation.policies.StudentPolicy``): the five
+env observation groups by name and the 128-d object feature of the current posed cloud, computed by the same
+function from the stored ``object_pose`` here and from the env's object pose there.
+
+Vision setting: the student reads ``vision_object_state`` (12) and ``vision_distance`` (36) from the store
+in place of object_state / hand_object_distance, and the V-Encoder feature of the stored ``partial_cloud``.
+It needs a store with those groups (the vision rollout is not built yet) and a V-Encoder checkpoint.
+
+Resume: ``batches(start_step)`` reproduces the stream from ``start_step`` (epoch = start // batches per
+epoch, then skips the epoch's first batches), so a resumed run sees the data it has not seen yet.
+``out/distill.json`` records the data and encoders; a resume with another encoder or objects is refused.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from pathlib import Path
+from typing import Literal
+
+from pydantic import Field
+
+from ugt import UgtError
+from ugt.config import StrictModel
+from ugt.student.model import STATE_GROUPS, VISION_GROUPS
+
+DISTILL_JSON = "distill.json"
+# student group -> stored group, per setting; "object_feature" is computed, never read.
+SOURCES = {
+    "state": {"proprioception": "proprioception", "previous_action": "previous_action",
+              "object_state": "object_state", "hand_object_distance": "hand_object_distance", "time": "time"},
+    "vision": {"proprioception": "proprioception", "previous_action": "previous_action",
+               "object_state": "vision_object_state", "hand_object_distance": "vision_distance", "time": "time"},
+}
+VISION_STORE_GROUPS = ("partial_cloud", "partial_count", "vision_object_state", "vision_distance")
+
+
+class DistillConfig(StrictModel):
+    """The ``distill`` section: how the stores are read and the feature computed (the model and the
+    optimiser are the ``student`` section)."""
+
+    setting: Literal["state", "vision"] = "state"
+    buffer_chunks: int = Field(8, ge=1)  # chunks mixed per shuffle buffer (reader.py: shuffle quality)
+    num_workers: int = Field(0, ge=0)  # DataLoader workers per rank
+    feature_chunk: int = Field(1024, ge=1)  # samples per encoder call (activation memory ~ chunk x 1 MiB)
+    seed: int = 0  # data order
+
+
+def file_sha256(path: str | Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def student_groups(student_groups_cfg: dict[str, int], setting: str) -> dict[str, int]:
+    """The student's groups for a setting: the default state groups become the vision groups there."""
+    if setting == "vision" and dict(student_groups_cfg) == STATE_GROUPS:
+        return dict(VISION_GROUPS)
+    return dict(student_groups_cfg)
+
+
+def _check_groups(groups: dict[str, int], setting: str, store, feature_dim: int) -> None:
+    src = SOURCES[setting]
+    for name, dim in groups.items():
+        if name == "object_feature":
+            if dim != feature_dim:
+                raise UgtError(f"student.groups.object_feature is {dim} but the encoder gives {feature_dim}-d "
+                               f"features; set it to {feature_dim}")
+            continue
+        if name not in src:
+            raise UgtError(f"student.groups has {name!r}, which distillation cannot feed; use the groups of "
+                           f"STATE_GROUPS ({', '.join(STATE_GROUPS)})")
+        shape = store.groups[src[name]][0]
+        if shape != (dim,):
+            raise UgtError(f"student.groups.{name} is {dim} but the store at {store.root} holds {src[name]!r} "
+                           f"of shape {shape}; make them equal")
+    if "object_feature" not in groups:
+        raise UgtError("student.groups lacks object_feature; the student is distilled with the object feature")
+
+
+def _open_stores(stores) -> list:
+    from ugt.data.store import MANIFEST, open_store
+
+    if not stores:
+        raise UgtError("no --store given; pass the trajectory store folder(s) written by rollout")
+    out = []
+    for s in stores:
+        if not (Path(s) / MANIFEST).is_file():
+            raise UgtError(f"no trajectory store at {s} (no {MANIFEST}); pass the folder rollout wrote")
+        out.append(open_store(s))
+    return out
+
+
+def _per_epoch(ds, rank: int, world: int, workers: int) -> int:
+    """Full batches this rank yields per epoch (drop_last), as TrajectoryDataset deals them."""
+    bps = ds.batches_per_shard(world * max(1, workers))
+    w = max(1, workers)
+    return w * min(bps) if ds.even_shards else sum(bps[rank * w:(rank + 1) * w])
+
+
+def make_batches(ds, convert, workers: int, pin_memory: bool):
+    """``batches(start_step)``: an endless stream of converted batches, epoch after epoch, from ``start_step``."""
+    from ugt.data.reader import make_loader
+
+    def batches(start: int):
+        # Epochs may differ in length across shards (the chunk deal changes), so walk them.
+        epoch, skip = 0, int(start)
+        while True:
+            ds.set_epoch(epoch)
+            n = _per_epoch(ds, ds.rank, ds.world_size, workers)
+            if skip < n:
+                break
+            skip, epoch = skip - n, epoch + 1
+        while True:
+            ds.set_epoch(epoch)
+            for i, b in enumerate(make_loader(ds, num_workers=workers, pin_memory=pin_memory)):
+                if i >= skip:  # the skipped ones were trained on before the resume
+                    yield convert(b)
+            skip, epoch = 0, epoch + 1
+
+    return batches
+
+
+def distill(stores, library, s_encoder, out, student_cfg=None, distill_cfg: DistillConfig | None = None,
+            v_encoder=None, resume: bool = False, progress: bool = True, setting: str | None = None) -> dict:
+    """Distil the student from ``stores`` into ``out``; returns train_student's summary (+ data sizes)."""
+    from ugt.assets.library import load_library
+    from ugt.data.reader import TrajectoryDataset
+    from ugt.student.features import ObjectFeaturizer, stack_clouds
+    from ugt.student.train import CHECKPOINT, StudentConfig, _device, build_model, distributed, train_student
+
+    dcfg = distill_cfg or DistillConfig()
+    if setting is not None:
+        dcfg = dcfg.model_copy(update={"setting": setting})
+    scfg = student_cfg or StudentConfig()
+    out = Path(out)
+    ckpt = out / CHECKPOINT
+    if resume and not ckpt.is_file():
+        raise UgtError(f"--resume: no {CHECKPOINT} in {out}; drop --resume to start a new run there")
+    if not resume and ckpt.is_file():
+        raise UgtError(f"{out} already holds a student checkpoint; pass --resume to continue it or another --out")
+    opened = _open_stores(stores if isinstance(stores, (list, tuple)) else [stores])
+    vision = dcfg.setting == "vision"
+    if vision:
+        lacking = [g for g in VISION_STORE_GROUPS if any(g not in s.groups for s in opened)]
+        if lacking:
+            raise UgtError(f"--setting vision needs the vision groups {lacking} in every store; these stores "
+                           f"lack them (the vision rollout is not built yet): use --setting state")
+        if v_encoder is None:
+            raise UgtError("--setting vision needs --v-encoder CKPT (a V-Encoder from `ugt encoder train --kind v`)")
+    elif s_encoder is None:
+        raise UgtError("distillation needs --s-encoder CKPT (an S-Encoder from `ugt encoder train --kind s`)")
+    enc_path = v_encoder if vision else s_encoder
+    enc_file = encoder_file(enc_path)  # fail before the slow part (library, dataset)
+    groups = student_groups(scfg.groups, dcfg.setting)
+    if groups != scfg.groups:
+        scfg = scfg.model_copy(update={"groups": groups})
+
+    rank, local_rank, world = distributed()
+    device = _device(scfg, local_rank, world)
+    enc_kind = "v" if vision else "s"
+    src = SOURCES[dcfg.setting]
+    keys = [src[g] for g in groups if g != "object_feature"] + ["action"]
+    keys += ["partial_cloud"] if vision else ["object_pose", "object_index"]
+    for s in opened:
+        for k in keys:
+            if k not in s.groups and k != "object_index":
+                raise UgtError(f"the store at {s.root} lacks group {k!r} (it has {sorted(s.groups)}); "
+                               f"re-run rollout with it")
+    ds = TrajectoryDataset(opened, groups=keys, batch_size=scfg.batch_size, buffer_chunks=dcfg.buffer_chunks,
+                           seed=dcfg.seed, drop_last=True, rank=rank, world_size=world)
+    # library: a library folder, or a mapping object id -> canonical cloud [P, 3] (tests, custom data)
+    lib = library if isinstance(library, dict) else load_library(library)
+    missing = [o for o in ds.objects if o not in lib]
+    if missing:
+        raise UgtError(f"objects {missing[:3]} of the stores are not in the library {library if not isinstance(library, dict) else '(given clouds)'}; "
+                       f"pass the library the trajectories were rolled out on")
+    clouds = stack_clouds([lib[o] if isinstance(lib, dict) else lib[o].cloud() for o in ds.objects])
+    featurize = ObjectFeaturizer.from_checkpoint(enc_file, clouds, device, kind=enc_kind, chunk=dcfg.feature_chunk)
+    _check_groups(groups, dcfg.setting, opened[0], featurize.feature_dim)
+    per_epoch = _per_epoch(ds, rank, world, dcfg.num_workers)
+    if per_epoch == 0:
+        raise UgtError(f"the stores hold {ds.steps} steps, fewer than one batch of student.batch_size="
+                       f"{scfg.batch_size} per rank ({world} ranks); lower student.batch_size")
+
+    record = {"setting": dcfg.setting, "groups": groups, "sources": src,
+              "encoder": {"kind": enc_kind, "path": str(Path(enc_path).resolve()),
+                          "sha256": file_sha256(enc_file)},
+              "stores": [str(s.root.resolve()) for s in opened], "library": None if isinstance(library, dict) else str(Path(library).resolve()),
+              "objects": ds.objects, "steps": ds.steps, "trajectories": sum(s.trajectories for s in opened),
+              "batches_per_epoch": per_epoch, "distill": dcfg.model_dump(mode="json")}
+    _check_record(out, record, resume)
+    if rank == 0:
+        out.mkdir(parents=True, exist_ok=True)
+        tmp = out / (DISTILL_JSON + ".tmp")
+        tmp.write_text(json.dumps(record, indent=1))
+        os.replace(tmp, out / DISTILL_JSON)
+
+    non_blocking = device.type == "cuda"
+
+    def convert(b: dict) -> dict:
+        batch = {g: b[src[g]].to(device, non_blocking=non_blocking) for g in groups if g != "object_feature"}
+        batch["action"] = b["action"].to(device, non_blocking=non_blocking)
+        if vision:
+            from ugt.student.features import partial_features
+
+            batch["object_feature"] = partial_features(featurize.encoder, featurize.ckpt, b["partial_cloud"],
+                                                       dcfg.feature_chunk)
+        else:
+            batch["object_feature"] = featurize(b["object_index"], b["object_pose"])
+        return batch
+
+    model = build_model(scfg)
+    summary = train_student(model, make_batches(ds, convert, dcfg.num_workers, non_blocking), scfg, out,
+                            resume=resume, progress=progress)
+    summary.update({"setting": dcfg.setting, "objects": len(ds.objects), "store_steps": ds.steps,
+                    "epochs": round(summary["step"] * scfg.batch_size * world / max(1, ds.steps), 4)})
+    return summary
+
+
+def encoder_file(path) -> Path:
+    from ugt.encoders.train import checkpoint_file
+
+    f = checkpoint_file(path)
+    if not f.is_file():
+        raise UgtError(f"no encoder checkpoint at {f}: train one with `ugt encoder train` and pass its file")
+    return f
+
+
+def _check_record(out: Path, record: dict, resume: bool) -> None:
+    """A resume must use the same encoder and objects: another feature would change what was learnt."""
+    f = out / DISTILL_JSON
+    if not resume or not f.is_file():
+        return
+    old = json.loads(f.read_text())
+    for key, what in (("setting", "setting"), ("objects", "objects of the stores")):
+        if old.get(key) != record[key]:
+            raise UgtError(f"{f}: the run was started with other {what}; pass the same stores/--setting or another --out")
+    if old.get("encoder", {}).get("sha256") != record["encoder"]["sha256"]:
+        raise UgtError(f"{f}: the run was started with encoder {old.get('encoder', {}).get('path')}; pass that "
+                       f"checkpoint again or train into another --out")
+
+
+def read_distill_record(student_ckpt: str | Path) -> dict | None:
+    """The distill.json beside a student checkpoint (None for a student trained by other means)."""
+    p = Path(student_ckpt)
+    f = (p if p.is_dir() else p.parent) / DISTILL_JSON
+    return json.loads(f.read_text()) if f.is_file() else None
+
+
+__all__ = ["DistillConfig", "distill", "make_batches", "read_distill_record", "student_groups", "SOURCES",
+           "VISION_STORE_GROUPS", "DISTILL_JSON", "file_sha256", "encoder_file"]

@@ -1,0 +1,69 @@
+"""The ``teach:`` and ``rollout:`` config sections (defaults = the paper's teacher, reference.md "Teachers")."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import Field
+
+from ugt.config import StrictModel
+from ugt.sim.env import EnvConfig
+
+
+class ModelConfig(StrictModel):
+    """Actor and critic MLPs (same hidden sizes); the actor has a 24-d Gaussian head."""
+
+    hidden_dims: list[int] = Field(default_factory=lambda: [1024, 1024, 512, 512], min_length=1)
+    activation: str = "elu"
+    init_std: float = Field(0.8, gt=0)
+    obs_normalization: bool = False
+
+
+class PPOConfig(StrictModel):
+    """rsl-rl PPO arguments (names as rsl_rl.algorithms.PPO takes them)."""
+
+    learning_rate: float = Field(3e-4, gt=0)
+    schedule: Literal["adaptive", "fixed"] = "adaptive"
+    desired_kl: float = Field(0.016, gt=0)
+    gamma: float = Field(0.96, gt=0, le=1)
+    lam: float = Field(0.95, ge=0, le=1)
+    num_learning_epochs: int = Field(5, ge=1)
+    num_mini_batches: int = Field(4, ge=1)
+    clip_param: float = Field(0.2, gt=0)
+    max_grad_norm: float = Field(1.0, gt=0)
+    value_loss_coef: float = Field(1.0, ge=0)
+    entropy_coef: float = Field(0.0, ge=0)  # the paper gives none; rsl-rl's 0.01 default would differ silently
+    use_clipped_value_loss: bool = True
+
+
+class TeachConfig(StrictModel):
+    """The ``teach`` section: one PPO teacher per object, trained on that object's training poses."""
+
+    worlds: int = Field(1000, ge=1)  # worlds per teacher
+    iterations: int = Field(10_000, ge=1)  # PPO updates; env steps = iterations * num_steps_per_env * worlds
+    num_steps_per_env: int = Field(16, ge=1)
+    checkpoint_every: int = Field(500, ge=1)  # iterations between checkpoints (the last one is always saved)
+    keep_checkpoints: int = Field(2, ge=1)  # older model_<it>.pt files are deleted (about 60 MB each at paper size)
+    together: int = Field(1, ge=1)  # K: objects trained at once in one env (K independent policies)
+    random_episode_start: bool = False  # rsl-rl's init_at_random_ep_len (de-synchronises the time-outs)
+    model: ModelConfig = Field(default_factory=ModelConfig)
+    ppo: PPOConfig = Field(default_factory=PPOConfig)
+    logger: Literal["tensorboard", "none"] = "tensorboard"
+    eval_episodes: int = Field(1000, ge=1)  # `ugt teach eval`: episodes per object on its evaluation poses
+    eval_worlds: int = Field(1000, ge=1)
+    device: str = "auto"  # auto = cuda if available, else cpu
+    seed: int = 0
+    env: EnvConfig = Field(default_factory=EnvConfig)  # device/seed here are replaced by the two above
+
+
+class RolloutConfig(StrictModel):
+    """The ``rollout`` section: teachers' deterministic actions from the rollout poses into the store."""
+
+    trajectories_per_object: int = Field(1000, ge=1)  # M successful trajectories kept per object
+    worlds: int = Field(1000, ge=1)
+    trim_after_success: int = Field(60, ge=0)  # keep steps up to min(last success, first success + this)
+    chunk_steps: int = Field(8192, ge=1)  # store chunk size in steps (a chunk holds whole episodes)
+    device: str = "auto"
+    seed: int = 0
+    # None: the teacher's own env config (from its config.json); given: used instead (e.g. tests).
+    env: EnvConfig | None = None

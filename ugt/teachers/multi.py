@@ -1,0 +1,180 @@
+"""K teachers at once: K objects x N worlds in one GraspEnv, K independent rsl-rl PPO instances.
+
+Each PPO (its own actor, critic, optimizer and rollout storage, built by rsl-rl's
+``PPO.construct_algorithm``) sees only its slice ``[k*N, (k+1)*N)`` of the worlds. One env step
+serves all K: act per slice -> one ``env.step`` -> ``process_env_step`` per slice; every
+``num_steps_per_env`` steps each PPO computes returns and updates. Only this lockstep loop is ours.
+
+The point is throughput: one big Newton model keeps the GPU busy where one teacher of N worlds
+would not, so K teachers cost less than K x one teacher. Checkpoints, TensorBoard logs and
+done.json are per object and in the same format as ``train_teacher`` (eval and rollout do not care
+how a teacher was trained). Teachers that resume at different iteration counts are fine: one that
+reaches ``iterations`` first stops updating and its worlds run its mean action until the rest finish.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import time
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from ugt import UgtError
+from ugt.teachers.config import TeachConfig
+from ugt.teachers.train import (DONE, NUM_ACTIONS, checkpoints, env_config, newest_checkpoint, prepare_folder,
+                                read_done, runner_cfg, save_checkpoint, teacher_device, write_json)
+
+
+class _SliceEnv:
+    """What ``PPO.construct_algorithm`` reads from an env: the size of one teacher's slice."""
+
+    def __init__(self, num_envs: int, device):
+        self.num_envs = num_envs
+        self.num_actions = NUM_ACTIONS
+        self.device = device
+        self.cfg = {}
+
+
+def train_teachers_together(library: Path | None, object_ids: Sequence[str], cfg: TeachConfig, out_dir: Path, *,
+                            env_objects=None, stop_after: int | None = None, require_resume: bool = False,
+                            return_algs: bool = False) -> dict:
+    """Train the teachers of ``object_ids`` together (cfg.worlds worlds each). Returns {object_id: summary}.
+
+    Done objects are skipped; the rest resume from their newest checkpoints. ``stop_after`` bounds the
+    lockstep iterations of this call; ``return_algs`` adds the PPO objects under "_algs" (tests).
+    """
+    import torch
+    from rsl_rl.algorithms import PPO
+    from rsl_rl.utils.logger import Logger
+    from tensordict import TensorDict
+
+    from ugt.sim.env import GraspEnv, objects_from_library
+
+    out = Path(out_dir)
+    results: dict[str, dict] = {}
+    ids, objs = [], []
+    given = list(env_objects) if env_objects is not None else None
+    if given is not None and len(given) != len(object_ids):
+        raise UgtError(f"{len(given)} env objects given for {len(object_ids)} object ids; pass one per id")
+    for i, oid in enumerate(object_ids):
+        done = read_done(out / oid)
+        if done is not None and int(done.get("iterations", 0)) >= cfg.iterations:
+            results[oid] = {**done, "skipped": True}
+            continue
+        if require_resume and not checkpoints(out / oid):
+            raise UgtError(f"--resume: {out / oid} has no checkpoint to resume from; drop --resume to start it")
+        ids.append(oid)
+        if given is not None:
+            objs.append(given[i])
+    if not ids:
+        return results
+    for oid in ids:
+        prepare_folder(out / oid, cfg)
+    if given is None:
+        objs = objects_from_library(Path(library), ids, "train")
+
+    K, N = len(ids), cfg.worlds
+    device = teacher_device(cfg.device)
+    env = GraspEnv(objs, np.repeat(np.arange(K), N), env_config(cfg, device))
+    tdev = str(env.torch_device)
+    W = env.num_envs
+    slices = [slice(k * N, (k + 1) * N) for k in range(K)]
+
+    def observe():
+        # A copy: rsl-rl keeps the act() observation until process_env_step (see ugt.sim.vecenv.GraspVecEnv.get_observations).
+        return TensorDict({"policy": env.obs_t.clone()}, batch_size=[W], device=env.torch_device)
+
+    obs = observe()
+    algs, loggers, completed, started = [], [], [], []
+    base = runner_cfg(cfg)
+    for k, oid in enumerate(ids):
+        torch.manual_seed(cfg.seed)  # every teacher starts from the same init, as one-by-one training does
+        c = copy.deepcopy(base)
+        alg = PPO.construct_algorithm(obs[slices[k]], _SliceEnv(N, env.torch_device), c, tdev)
+        ck = newest_checkpoint(out / oid)
+        n = 0
+        if ck is not None:
+            state = torch.load(ck, map_location=tdev, weights_only=False)
+            alg.load(state, None, True)
+            n = int((state.get("infos") or {}).get("completed", state["iter"] + 1))
+        lg = Logger(log_dir=str(out / oid), cfg=c, env_cfg=env.cfg.model_dump(), num_envs=N, is_distributed=False,
+                    gpu_world_size=1, gpu_global_rank=0, device=tdev)
+        lg.git_status_repos = []  # no git diff of site-packages per object
+        lg.init_logging_writer()
+        alg.train_mode()
+        algs.append(alg)
+        loggers.append(lg)
+        completed.append(n)
+        started.append(n)
+    losses: list[list[dict]] = [[] for _ in ids]
+    if cfg.random_episode_start and all(n == 0 for n in completed):
+        env.progress_t.copy_(torch.randint_like(env.progress_t, high=int(env.max_episode_length)))
+        obs = observe()
+
+    t_start = time.perf_counter()
+    steps_run = 0
+    lockstep = 0
+    while any(n < cfg.iterations for n in completed) and (stop_after is None or lockstep < stop_after):
+        active = [k for k in range(K) if completed[k] < cfg.iterations]
+        t0 = time.perf_counter()
+        with torch.inference_mode():
+            for _ in range(cfg.num_steps_per_env):
+                actions = torch.empty(W, NUM_ACTIONS, device=env.torch_device)
+                for k in range(K):
+                    sl = slices[k]
+                    actions[sl] = algs[k].act(obs[sl]) if k in active else algs[k].actor(obs[sl])
+                _, rew, dones, extras = env.step(actions)
+                obs = observe()
+                steps_run += W
+                for k in active:
+                    sl = slices[k]
+                    ex = {"time_outs": extras["time_outs"][sl],
+                          "log": {f"/reward/{n}": env.terms_t[sl, i].mean() for i, n in enumerate(env.term_names)}}
+                    if "/success" in extras["log"]:  # the env synced already: some episode ended this step
+                        t = extras["time_outs"][sl]
+                        ex["log"]["/success"] = (extras["episode_success"][sl].bool() & t).sum() / t.sum().clamp(min=1)
+                    algs[k].process_env_step(obs[sl], rew[sl], dones[sl], ex)
+                    loggers[k].process_env_step(rew[sl], dones[sl], ex)
+            for k in active:
+                algs[k].compute_returns(obs[slices[k]])
+        collect = (time.perf_counter() - t0) / len(active)
+        for k in active:
+            t1 = time.perf_counter()
+            d = algs[k].update()
+            losses[k].append(d)
+            it = completed[k]
+            loggers[k].log(it=it, start_it=started[k], total_it=cfg.iterations, collect_time=collect,
+                           learn_time=time.perf_counter() - t1, loss_dict=d, learning_rate=algs[k].learning_rate,
+                           action_std=algs[k].get_policy().output_std, rnd_weight=None, print_minimal=True)
+            completed[k] = it + 1
+            if it % cfg.checkpoint_every == 0 or completed[k] >= cfg.iterations or \
+                    (stop_after is not None and lockstep + 1 >= stop_after):
+                state = algs[k].save()
+                state["iter"], state["infos"] = it, {"completed": it + 1}
+                save_checkpoint(state, out / ids[k] / f"model_{it}.pt", cfg.keep_checkpoints)
+        lockstep += 1
+    seconds = time.perf_counter() - t_start
+    for lg in loggers:
+        lg.stop_logging_writer()
+        if lg.writer is not None:
+            lg.writer.close()
+
+    for k, oid in enumerate(ids):
+        ran = completed[k] - started[k]
+        ck = newest_checkpoint(out / oid)
+        s = {"object_id": oid, "iterations": completed[k], "target_iterations": cfg.iterations,
+             "iterations_this_run": ran, "resumed_from": started[k], "seconds": round(seconds, 3),
+             "together": K, "env_steps": ran * cfg.num_steps_per_env * N,
+             "env_steps_per_s_all": round(steps_run / seconds, 2) if seconds > 0 else None,
+             "losses": losses[k][-1] if losses[k] else {},
+             "losses_finite": all(math.isfinite(v) for d in losses[k] for v in d.values()),
+             "checkpoint": ck.name if ck else None, "device": tdev, "worlds": N}
+        if completed[k] >= cfg.iterations:
+            write_json(out / oid / DONE, s)
+        results[oid] = s
+    if return_algs:
+        results["_algs"] = dict(zip(ids, algs))
+    return results

@@ -1,0 +1,195 @@
+"""``ugt rollout``: each teacher's deterministic (mean) action from its object's rollout poses, keeping M
+successful trajectories per object in the trajectory store.
+
+Episodes are run in batches of W worlds that all start together from chosen stored poses (one pose
+per world, poses not yet in the store first) and run exactly T = episode_length steps; this module,
+not the env's time-out, ends them, so the state after the last action is read before any reset.
+Per step t the store gets: every observation group (as the policy saw it), the action applied
+(the mean, clamped to [-1, 1] by the env) and the object pose (x, y, z, qx, qy, qz, qw) at t.
+
+A world is successful when the object came within success_threshold of the goal at some step (the
+env's sticky flag); worlds the env's guard reset mid-episode are dropped. A kept trajectory is
+trimmed to steps 0..min(last success step, first success step + trim_after_success), where "success
+step" t means the state after action t is within the threshold (the reference's rule).
+
+Resume: the store's (object, pose) pairs are skipped and an object stops at M. A pose that failed is
+tried again by a later run (the store records only successes).
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from ugt import UgtError
+from ugt.teachers.config import RolloutConfig
+from ugt.teachers.train import NUM_ACTIONS, file_sha256, load_policy, teacher_device
+
+_FAULT_KILL = "UGT_FAULT_KILL_ROLLOUT_AFTER"  # tests: SIGKILL self after this many stored episodes
+
+
+def pose_env(objects, world_objects, env_cfg):
+    """A GraspEnv whose episodes start from given pose indices (``reset_to``) and never time out."""
+    from ugt.sim.env import GraspEnv
+
+    env = GraspEnv(objects, world_objects, env_cfg)
+    env.max_episode_length = 1 << 30  # the caller ends episodes (see the module doc)
+    return env
+
+
+def store_groups() -> dict:
+    """Store groups: the five teacher observation groups, the action and the object pose."""
+    from ugt.kernels.observations import TEACHER_LAYOUT
+
+    g = {name: ((n,), "float32") for name, (_, n) in TEACHER_LAYOUT.items()}
+    g["action"] = ((NUM_ACTIONS,), "float32")
+    g["object_pose"] = ((7,), "float32")
+    return g
+
+
+def run_batch(env, policies, steps: int, record: bool = False) -> dict:
+    """Run one synchronous episode batch from the current reset state.
+
+    ``policies``: [(slice of worlds, actor)] covering all worlds. Returns on the device:
+    ``success`` [W] bool (sticky flag, guard-reset worlds False), ``broken`` [W] bool,
+    ``hit`` [T, W] bool (state after action t within the success threshold) and, with ``record``,
+    ``arrays`` {group: [T, W, ...]} as described in the module doc.
+    """
+    import torch
+    import warp as wp
+    from tensordict import TensorDict
+
+    W, T, dev = env.num_envs, int(steps), env.torch_device
+    obj_body = wp.to_torch(env.scene.obj_body).long()
+    goal = wp.to_torch(env.goal)
+    thr = float(env.cfg.reward.success_threshold)
+    broken = torch.zeros(W, dtype=torch.bool, device=dev)
+    hit = torch.zeros(T, W, dtype=torch.bool, device=dev)
+    arrays = {}
+    if record:
+        arrays = {name: torch.empty(T, W, n, device=dev) for name, (_, n) in env.layout.items()}
+        arrays["action"] = torch.empty(T, W, env.num_actions, device=dev)
+        arrays["object_pose"] = torch.empty(T, W, 7, device=dev)
+    with torch.inference_mode():
+        for t in range(T):
+            obs = env.obs_t
+            td = TensorDict({"policy": obs}, batch_size=[W], device=dev)
+            actions = torch.empty(W, env.num_actions, device=dev)
+            for sl, actor in policies:
+                actions[sl] = actor(td[sl])
+            if record:
+                for name, (a, n) in env.layout.items():
+                    arrays[name][t] = obs[:, a:a + n]
+                # state_0 is read each step: the scene may swap its state buffers while stepping
+                arrays["object_pose"][t] = wp.to_torch(env.scene.state_0.body_q)[obj_body]
+            _, _, dones, _ = env.step(actions)
+            broken |= dones.bool()
+            if record:
+                arrays["action"][t] = env.actions_t
+            pos = wp.to_torch(env.scene.state_0.body_q)[obj_body, :3]
+            hit[t] = torch.linalg.norm(pos - goal, dim=1) < thr
+    success = env.success_t.bool() & ~broken
+    return {"success": success, "broken": broken, "hit": hit & ~broken[None], "arrays": arrays}
+
+
+def trim_length(hit_w: np.ndarray, window: int) -> int:
+    """Steps kept of a successful episode: up to min(last hit, first hit + window), inclusive."""
+    idx = np.flatnonzero(hit_w)
+    if len(idx) == 0:
+        return 0
+    return int(min(idx[-1], idx[0] + window)) + 1
+
+
+def _store_config(cfg: RolloutConfig, env_cfg) -> dict:
+    # What makes two runs' trajectories comparable; M and W may change between resumes.
+    e = env_cfg.model_dump(mode="json")
+    e.pop("device", None)
+    e.pop("seed", None)
+    return {"kind": "teacher_rollout", "trim_after_success": cfg.trim_after_success, "env": e}
+
+
+def rollout_teachers(library: Path | None, teachers_dir: Path, store: Path, cfg: RolloutConfig, *,
+                     objects: Sequence[str] | None = None, env_objects: dict | None = None, progress=True,
+                     log=print) -> dict:
+    """Fill ``store`` with up to M successful trajectories per object. Returns per-object counts.
+
+    ``objects``: ids (default: every finished teacher under ``teachers_dir``). ``env_objects``:
+    {id: EnvObject} whose ``poses`` are the rollout poses, instead of loading them from ``library``.
+    """
+    from ugt.data.store import TrajectoryWriter
+    from ugt.sim.env import objects_from_library
+
+    teachers_dir = Path(teachers_dir)
+    if objects is None:
+        objects = sorted(p.name for p in teachers_dir.iterdir() if (p / "done.json").is_file()) \
+            if teachers_dir.is_dir() else []
+    if not objects:
+        raise UgtError(f"no finished teachers under {teachers_dir}; train them with `ugt teach --out {teachers_dir}`")
+    device = teacher_device(cfg.device)
+    M = cfg.trajectories_per_object
+    kill_after = int(os.environ.get(_FAULT_KILL, "0"))
+    added_total = 0
+    writer = None
+    summary: dict[str, dict] = {}
+    try:
+        for oid in objects:
+            actor, tcfg, ck = load_policy(teachers_dir / oid, device, require_done=True)
+            env_cfg = (cfg.env or tcfg.env).model_copy(update={"device": device, "seed": cfg.seed})
+            conf = _store_config(cfg, env_cfg)
+            if writer is None:  # opened with the first teacher's env: one store holds one env setting
+                writer = TrajectoryWriter(store, conf, store_groups(), chunk_steps=cfg.chunk_steps)
+            elif conf != writer.config:
+                raise UgtError(f"teacher {teachers_dir / oid} was trained with another env config than "
+                               f"{objects[0]}'s; roll it out into another --store")
+            stored = writer.stored().get(oid, set())
+            have = len(stored)
+            if have >= M:
+                summary[oid] = {"trajectories": have, "new": 0, "episodes_run": 0, "complete": True}
+                continue
+            obj = env_objects[oid] if env_objects else objects_from_library(Path(library), [oid], "rollout")[0]
+            W = min(cfg.worlds, max(1, len(obj.poses)))
+            env = pose_env([obj], [0] * W, env_cfg)
+            teacher_hash = file_sha256(ck)
+            pending = [i for i in range(len(obj.poses)) if i not in stored]
+            new = run = 0
+            T = env_cfg.episode_length
+            while have < M and pending:
+                batch, pending = pending[:W], pending[W:]
+                idx = batch + [batch[-1]] * (W - len(batch))  # pad; the padding worlds are ignored
+                env.reset_to(idx)
+                r = run_batch(env, [(slice(0, W), actor)], T, record=True)
+                run += len(batch)
+                hit = r["hit"].cpu().numpy()
+                # The env's sticky flag also counts the reset state; a kept trajectory needs a hit at t >= 0.
+                ok = r["success"][:len(batch)].cpu().numpy() & hit[:, :len(batch)].any(0)
+                if progress:
+                    log(f"rollout {oid}: {have + min(int(ok.sum()), M - have)}/{M} kept after {run} episodes")
+                if not ok.any():
+                    continue
+                host = {k: v.cpu().numpy() for k, v in r["arrays"].items()}
+                for w in np.flatnonzero(ok):
+                    L = trim_length(hit[:, w], cfg.trim_after_success)
+                    writer.add_episode(oid, int(idx[w]), {k: v[:L, w] for k, v in host.items()}, teacher_hash)
+                    have += 1
+                    new += 1
+                    added_total += 1
+                    if kill_after and added_total >= kill_after:
+                        os.kill(os.getpid(), signal.SIGKILL)  # fault injection: die mid-chunk, no cleanup
+                    if have >= M:
+                        break
+            complete = have >= M
+            summary[oid] = {"trajectories": have, "new": new, "episodes_run": run, "complete": complete,
+                            "success_rate_run": round(new / run, 4) if run else None}
+            if not complete:
+                log(f"rollout: {oid}: only {have} of {M} successful trajectories from its {len(obj.poses)} rollout "
+                    f"poses ({new} of {run} episodes this run succeeded); train the teacher longer, generate more "
+                    "rollout poses (`ugt poses`) or lower trajectories_per_object")
+            del env
+    finally:
+        if writer is not None:
+            writer.close()
+    return summary

@@ -1,0 +1,343 @@
+"""Train one PPO teacher per object with rsl-rl-lib's OnPolicyRunner (resumable, sharded by rank).
+
+A teacher folder ``OUT/<object_id>/`` holds:
+  config.json        the TeachConfig it was trained with (eval and rollout rebuild the env from it)
+  events.out.*       rsl-rl's TensorBoard log (losses, reward, success, fps)
+  model_<it>.pt      rsl-rl checkpoints (``runner.save`` format; ``it`` = index of the last finished
+                     iteration, so model_<it> holds it + 1 iterations); written to a tmp name and
+                     ``os.replace``d, so a kill never leaves a torn file; only the newest few are kept
+  done.json          written once the configured iterations are reached; a run over a list skips it
+
+Resume loads the newest checkpoint and continues to ``iterations``: the number of PPO updates a
+teacher gets does not depend on where it was killed.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+import re
+import time
+from pathlib import Path
+from typing import Sequence
+
+from ugt import UgtError
+from ugt.teachers.config import TeachConfig
+
+CKPT = re.compile(r"^model_(\d+)\.pt$")
+DONE = "done.json"
+CONFIG = "config.json"
+OBS_DIM = 272
+NUM_ACTIONS = 24
+# Fields that change what a checkpoint means; a resume with other values would mix two trainings.
+_IDENTITY = ("model", "ppo", "num_steps_per_env", "env")
+
+
+# ------------------------------------------------------------------------------------------- devices
+
+def teacher_device(name: str) -> str:
+    """cpu | cuda[:N] | auto. Under torchrun, auto/cuda pick this rank's LOCAL_RANK GPU."""
+    import warp as wp
+
+    from ugt.sim.poses import resolve_device
+
+    local = int(os.environ.get("LOCAL_RANK", "0"))
+    if name == "auto":
+        name = f"cuda:{local}" if wp.get_cuda_device_count() > 0 else "cpu"
+    elif name == "cuda":
+        name = f"cuda:{local}"
+    return resolve_device(name)
+
+
+def env_config(cfg: TeachConfig, device: str):
+    """The teacher's env config with the run's device and seed."""
+    return cfg.env.model_copy(update={"device": device, "seed": cfg.seed})
+
+
+# ------------------------------------------------------------------------------------------ rsl-rl cfg
+
+def runner_cfg(cfg: TeachConfig) -> dict:
+    """The OnPolicyRunner train_cfg dict (rsl-rl-lib 5.x keys)."""
+    m = cfg.model
+    mlp = {"class_name": "rsl_rl.models.MLPModel", "hidden_dims": list(m.hidden_dims), "activation": m.activation,
+           "obs_normalization": m.obs_normalization}
+    actor = {**mlp, "distribution_cfg": {"class_name": "rsl_rl.modules.GaussianDistribution", "init_std": m.init_std}}
+    return {
+        "num_steps_per_env": cfg.num_steps_per_env,
+        "save_interval": cfg.checkpoint_every,
+        "obs_groups": {"actor": ["policy"], "critic": ["policy"]},
+        "algorithm": {"class_name": "rsl_rl.algorithms.PPO", **cfg.ppo.model_dump()},
+        "actor": actor,
+        "critic": mlp,
+        "multi_gpu": None,
+        "logger": "tensorboard",
+        "check_for_nan": True,
+    }
+
+
+def make_actor(cfg: TeachConfig, device: str):
+    """An actor MLPModel shaped like the teacher's (for loading a checkpoint without an env)."""
+    import torch
+    from rsl_rl.models import MLPModel
+    from tensordict import TensorDict
+
+    c = runner_cfg(cfg)["actor"]
+    kw = {k: v for k, v in c.items() if k != "class_name"}
+    obs = TensorDict({"policy": torch.zeros(1, OBS_DIM)}, batch_size=[1])
+    return MLPModel(obs, {"actor": ["policy"]}, "actor", NUM_ACTIONS, **kw).to(device)
+
+
+# ------------------------------------------------------------------------------------------ vec env
+
+# --------------------------------------------------------------------------------------- checkpoints
+
+def checkpoints(folder: Path) -> list[tuple[int, Path]]:
+    """(it, path) of every complete checkpoint, oldest first."""
+    if not folder.is_dir():
+        return []
+    out = [(int(m.group(1)), p) for p in folder.iterdir() if (m := CKPT.match(p.name))]
+    return sorted(out)
+
+
+def newest_checkpoint(folder: Path) -> Path | None:
+    c = checkpoints(Path(folder))
+    return c[-1][1] if c else None
+
+
+def save_checkpoint(state: dict, path: Path, keep: int) -> None:
+    """torch.save to a tmp name, os.replace, then delete all but the newest ``keep``."""
+    import torch
+
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp")
+    torch.save(state, tmp)
+    os.replace(tmp, path)
+    for _, old in checkpoints(path.parent)[:-keep]:
+        old.unlink(missing_ok=True)
+
+
+def file_sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def write_json(path: Path, data) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(json.dumps(data, indent=1, sort_keys=True))
+    os.replace(tmp, path)
+
+
+def read_done(folder: Path) -> dict | None:
+    p = Path(folder) / DONE
+    if not p.is_file():
+        return None
+    try:
+        return json.loads(p.read_text())
+    except ValueError:
+        return None  # a torn marker counts as unfinished; training resumes from the checkpoint
+
+
+def is_done(folder: Path, iterations: int) -> bool:
+    d = read_done(folder)
+    return d is not None and int(d.get("iterations", 0)) >= iterations
+
+
+def prepare_folder(folder: Path, cfg: TeachConfig) -> None:
+    """Create the teacher folder, drop tmp leftovers of a kill, and check/record the config."""
+    folder.mkdir(parents=True, exist_ok=True)
+    for p in folder.glob(".*.tmp"):
+        p.unlink(missing_ok=True)
+    new = cfg.model_dump(mode="json")
+    path = folder / CONFIG
+    if path.is_file() and checkpoints(folder):
+        old = json.loads(path.read_text())
+        for key in _IDENTITY:
+            a, b = dict(old.get(key) or {}) if key == "env" else old.get(key), new[key]
+            if key == "env":
+                a = {k: v for k, v in a.items() if k not in ("device", "seed")}
+                b = {k: v for k, v in b.items() if k not in ("device", "seed")}
+            if a != b:
+                raise UgtError(f"{folder} holds a teacher trained with another '{key}' config; "
+                               f"use another --out, or delete that folder to retrain")
+    write_json(path, new)
+
+
+def load_teacher_config(folder: Path) -> TeachConfig:
+    path = Path(folder) / CONFIG
+    if not path.is_file():
+        raise UgtError(f"{folder} is not a teacher folder ({CONFIG} missing); pass the --out of `ugt teach`")
+    return TeachConfig.model_validate(json.loads(path.read_text()))
+
+
+def load_policy(folder: Path, device: str, require_done: bool = False):
+    """(actor in eval mode, its TeachConfig, checkpoint path). ``actor(obs)`` gives the mean action."""
+    import torch
+
+    folder = Path(folder)
+    cfg = load_teacher_config(folder)
+    ck = newest_checkpoint(folder)
+    if ck is None:
+        raise UgtError(f"{folder} has no checkpoint (model_<it>.pt); train it with `ugt teach` first")
+    if require_done and not is_done(folder, cfg.iterations):
+        raise UgtError(f"teacher {folder} is unfinished ({ck.name} of {cfg.iterations} iterations); "
+                       "finish it with `ugt teach` (it resumes) before rollout")
+    actor = make_actor(cfg, device)
+    state = torch.load(ck, map_location=device, weights_only=False)
+    actor.load_state_dict(state["actor_state_dict"])
+    actor.eval()
+    return actor, cfg, ck
+
+
+# -------------------------------------------------------------------------------------------- runner
+
+def _make_runner(venv, cfg: TeachConfig, folder: Path, device: str):
+    from rsl_rl.runners import OnPolicyRunner
+
+    class _Runner(OnPolicyRunner):
+        """OnPolicyRunner with atomic, pruned checkpoints, captured losses and no process group.
+
+        Teachers are independent: under torchrun each rank trains its own objects, so rsl-rl's
+        gradient all-reduce (which it switches on from WORLD_SIZE) must stay off.
+        """
+
+        def _configure_multi_gpu(self) -> None:
+            self.gpu_world_size, self.is_distributed = 1, False
+            self.gpu_local_rank = self.gpu_global_rank = 0
+            self.cfg["multi_gpu"] = None
+
+        def save(self, path: str, infos: dict | None = None) -> None:
+            state = self.alg.save()
+            state["iter"] = self.current_learning_iteration
+            # learn() sets current_learning_iteration to the index of the iteration just finished.
+            state["infos"] = {**(infos or {}), "completed": self.current_learning_iteration + 1}
+            save_checkpoint(state, Path(path), cfg.keep_checkpoints)
+
+    runner = _Runner(venv, runner_cfg(cfg), log_dir=str(folder), device=device)
+    runner.logger.git_status_repos = []  # config.json records the run; no git diff copy per object
+    runner.losses = []
+    update = runner.alg.update
+
+    def _update():
+        d = update()
+        runner.losses.append(d)
+        return d
+
+    runner.alg.update = _update
+    return runner
+
+
+def _resume(runner, folder: Path, device: str) -> int:
+    """Load the newest checkpoint; return how many iterations it holds."""
+    ck = newest_checkpoint(folder)
+    if ck is None:
+        return 0
+    infos = runner.load(str(ck), map_location=device) or {}
+    completed = int(infos.get("completed", runner.current_learning_iteration + 1))
+    runner.current_learning_iteration = completed  # the next iteration's index
+    return completed
+
+
+def train_teacher(library: Path | None, object_id: str, cfg: TeachConfig, out_dir: Path, *,
+                  env_object=None, stop_after: int | None = None, require_resume: bool = False) -> dict:
+    """Train (or resume, or skip if done) the teacher of one object. Returns its summary.
+
+    ``env_object``: an EnvObject to use instead of loading ``object_id`` from ``library`` (tests).
+    ``stop_after``: run at most this many iterations in this call (a time-boxed job, or a test's "kill").
+    """
+    import torch
+
+    from ugt.sim.env import GraspEnv, objects_from_library
+    from ugt.sim.vecenv import GraspVecEnv
+
+    folder = Path(out_dir) / object_id
+    done = read_done(folder)
+    if done is not None and int(done.get("iterations", 0)) >= cfg.iterations:
+        return {**done, "skipped": True}
+    if require_resume and not checkpoints(folder):
+        raise UgtError(f"--resume: {folder} has no checkpoint to resume from; drop --resume to start it")
+    prepare_folder(folder, cfg)
+    device = teacher_device(cfg.device)
+    obj = env_object if env_object is not None else objects_from_library(Path(library), [object_id], "train")[0]
+    torch.manual_seed(cfg.seed)  # same init for every object: differences come from data, not luck
+    env = GraspEnv([obj], [0] * cfg.worlds, env_config(cfg, device))
+    venv = GraspVecEnv(env)
+    tdev = str(env.torch_device)
+    runner = _make_runner(venv, cfg, folder, tdev)
+    completed = _resume(runner, folder, tdev)
+    todo = max(0, cfg.iterations - completed)
+    if stop_after is not None:
+        todo = min(todo, max(0, int(stop_after)))
+    t0 = time.perf_counter()
+    if todo:
+        runner.learn(todo, init_at_random_ep_len=cfg.random_episode_start and completed == 0)
+        if runner.logger.writer is not None:
+            runner.logger.writer.close()  # rsl-rl only stops its own writer classes; flush TensorBoard's
+    seconds = time.perf_counter() - t0
+    completed += todo
+    steps = todo * cfg.num_steps_per_env * cfg.worlds
+    last = runner.losses[-1] if runner.losses else {}
+    summary = {
+        "object_id": object_id, "iterations": completed, "target_iterations": cfg.iterations,
+        "iterations_this_run": todo, "resumed_from": completed - todo, "seconds": round(seconds, 3),
+        "env_steps": steps, "env_steps_per_s": round(steps / seconds, 2) if seconds > 0 else None,
+        "losses": last, "losses_finite": all(math.isfinite(v) for d in runner.losses for v in d.values()),
+        "checkpoint": newest_checkpoint(folder).name if newest_checkpoint(folder) else None,
+        "device": tdev, "worlds": cfg.worlds,
+    }
+    if completed >= cfg.iterations:
+        write_json(folder / DONE, summary)
+    return summary
+
+
+# ------------------------------------------------------------------------------------------- sharding
+
+def shard(objects: Sequence[str], rank: int | None = None, world_size: int | None = None) -> list[str]:
+    """This rank's objects: ``objects[rank::world_size]`` (RANK / WORLD_SIZE from torchrun by default)."""
+    rank = int(os.environ.get("RANK", "0")) if rank is None else int(rank)
+    world_size = int(os.environ.get("WORLD_SIZE", "1")) if world_size is None else int(world_size)
+    if world_size < 1 or not 0 <= rank < world_size:
+        raise UgtError(f"RANK={rank} / WORLD_SIZE={world_size} is not a valid shard; launch with torchrun "
+                       "or unset both")
+    return list(objects)[rank::world_size]
+
+
+def train_teachers(library: Path | None, object_ids: Sequence[str], cfg: TeachConfig, out_dir: Path, *,
+                   env_objects: dict | None = None, rank: int | None = None, world_size: int | None = None,
+                   require_resume: bool = False, stop_after: int | None = None, log=print) -> dict:
+    """Train this rank's shard of ``object_ids``: finished ones are skipped, unfinished ones resumed.
+
+    With ``cfg.together = K > 1`` the shard is trained K objects at a time in one env (multi.py).
+    Returns ``{object_id: summary}``.
+    """
+    mine = shard(object_ids, rank, world_size)
+    out = Path(out_dir)
+    results: dict[str, dict] = {}
+    todo = []
+    for oid in mine:
+        if is_done(out / oid, cfg.iterations):
+            results[oid] = {**read_done(out / oid), "skipped": True}
+        else:
+            todo.append(oid)
+    log(f"teach: {len(mine)} objects on this rank ({len(results)} done, {len(todo)} to train), "
+        f"{cfg.iterations} iterations x {cfg.num_steps_per_env} steps x {cfg.worlds} worlds each")
+    if cfg.together > 1:
+        from ugt.teachers.multi import train_teachers_together
+
+        for i in range(0, len(todo), cfg.together):
+            group = todo[i:i + cfg.together]
+            objs = [env_objects[o] for o in group] if env_objects else None
+            results.update(train_teachers_together(library, group, cfg, out, env_objects=objs,
+                                                   stop_after=stop_after, require_resume=require_resume))
+            log(f"teach: finished {i + len(group)}/{len(todo)}")
+    else:
+        for i, oid in enumerate(todo):
+            results[oid] = train_teacher(library, oid, cfg, out, stop_after=stop_after, require_resume=require_resume,
+                                         env_object=env_objects[oid] if env_objects else None)
+            log(f"teach: {oid} at {results[oid]['iterations']}/{cfg.iterations} iterations "
+                f"({i + 1}/{len(todo)})")
+    return results
