@@ -1,4 +1,5 @@
-# paper: the paper's sizes (12K settled poses per object: 10K teacher training, 1K rollout, 1K evaluation).
+# paper: the paper's sizes. Poses: 10K teacher training, 1K evaluation, and 1.5K rollout (not 1K): rollout
+# keeps M = 1,000 successful trajectories, one per pose, so a teacher below 100% success needs more poses.
 poses:
   train: 10000
   rollout: 1500
