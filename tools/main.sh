@@ -1,12 +1,10 @@
 #!/usr/bin/env bash
-# The main job on the embedded default: set up (tools/setup.sh), convert the Shadow Hand, build the default
-# object library and summarise it. Outputs go to runs/default (re-running resumes). Extra args go to `build`.
+# The main job on the embedded default: set up (tools/setup.sh), then `ugt pipeline --preset smoke` on the
+# default object library: hand, library, poses, teachers, rollout, S-Encoder, student, evaluation. Outputs go
+# to runs/smoke (re-running resumes); it ends by printing where the report is. Extra args go to the pipeline
+# (e.g. --preset demo on a GPU machine).
 set -euo pipefail
 root=$(cd "$(dirname "$0")/.." && pwd)
 bash "$root/tools/setup.sh"
-ugt="${UGT_VENV:-$root/.venv}/bin/ugt"
-out=${UGT_RUN_DIR:-$root/runs/default}
-"$ugt" assets hand --out "$out/hand"
-"$ugt" assets build --preset default --out "$out/library" "$@"
-"$ugt" assets info "$out/library"
-echo "done: hand in $out/hand, object library in $out/library"
+cd "$root"
+exec "${UGT_VENV:-$root/.venv}/bin/ugt" pipeline --preset smoke --out "${UGT_RUN_DIR:-$root/runs/smoke}" "$@"

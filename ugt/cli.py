@@ -16,9 +16,11 @@ from ugt import UgtError, __version__
 STAGES = [
     "ugt.assets.cli",
     "ugt.sim.cli",
-    "ugt.encoders.cli",
     "ugt.teachers.cli",
-    "ugt.student.cli", "ugt.evaluation.cli",
+    "ugt.encoders.cli",
+    "ugt.student.cli",
+    "ugt.evaluation.cli",
+    "ugt.pipeline",
 ]
 
 

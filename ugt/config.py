@@ -76,8 +76,13 @@ def load_section(source: str | Path, section: str, model: type[M], overrides: di
 
 # Section name -> the module that defines its model; extended as stages land.
 SECTIONS = {
+    "pipeline": "ugt.pipeline",
+    "env": "ugt.sim.env",
     "poses": "ugt.sim.poses",
+    "teach": "ugt.teachers.config",
+    "rollout": "ugt.teachers.config",
     "encoder": "ugt.encoders.train",
-    "teach": "ugt.teachers.config", "rollout": "ugt.teachers.config",
-    "student": "ugt.student.train", "distill": "ugt.student.distill", "eval": "ugt.evaluation.evaluate",
+    "student": "ugt.student.train",
+    "distill": "ugt.student.distill",
+    "eval": "ugt.evaluation.evaluate",
 }

@@ -31,3 +31,8 @@ distill:
 eval:
   episodes_per_object: 100
   worlds: 16384
+pipeline:  # 16 teachers (one per family) on one GPU; evaluation on 8 + 8 unseen objects
+  library: default
+  train_objects: 16
+  test_seen_objects: 8
+  test_unseen_objects: 8

@@ -35,3 +35,5 @@ distill:
 eval:  # 1,000 eval poses per object
   episodes_per_object: 1000
   worlds: 16384
+pipeline:  # every object of the library
+  library: default

@@ -1,4 +1,16 @@
 # smoke: every stage for real on 2 CPU cores in minutes; its numbers mean nothing.
+# The task is made easy on purpose (goal just above the table, 10 cm success radius, 32-step episodes) so
+# that untrained teachers still "succeed" and rollout, the student and evaluation get data to work on.
+pipeline:
+  library: default
+  train_objects: 2
+  test_seen_objects: 1
+  test_unseen_objects: 1
+env: &smoke_env
+  episode_length: 32
+  goal: [0.0, 0.0, 0.65]
+  reward:
+    success_threshold: 0.1
 poses:
   train: 16
   rollout: 4
@@ -23,8 +35,7 @@ teach:  # tiny MLPs, a few iterations: checks the loop, learns nothing
   eval_episodes: 4
   eval_worlds: 4
   device: cpu
-  env:
-    episode_length: 32
+  env: *smoke_env
 rollout:
   trajectories_per_object: 2
   worlds: 4

@@ -19,6 +19,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="comma-separated splits (default all three)")
     p.add_argument("--out", type=Path, required=True, help="output folder")
     p.add_argument("--preset", default="paper", help="smoke | demo | paper | a YAML file (default paper)")
+    p.add_argument("--objects", nargs="+", default=None, metavar="ID", help="only these objects (each in its split)")
     p.add_argument("--episodes", type=int, default=None, help="override eval.episodes_per_object")
     p.add_argument("--device", default=None, help="override eval.device (auto | cpu | cuda[:N])")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -33,7 +34,7 @@ def _eval(args) -> int:
     cfg = load_section(args.preset, "eval", EvalConfig, over)
     splits = [s.strip() for s in args.splits.split(",") if s.strip()]
     r = run_eval(args.library, args.policy, args.out, args.preset, splits, args.s_encoder, cfg,
-                 progress=not args.no_progress)
+                 progress=not args.no_progress, objects=args.objects)
     parts = []
     for name, v in r["splits"].items():
         rate = "n/a" if v["success"] is None else f"{100 * v['success']:.1f}%"

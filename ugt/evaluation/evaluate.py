@@ -225,14 +225,19 @@ def evaluate(policy, objects: Sequence, splits: dict[str, list[str]], cfg: EvalC
     }
 
 
-def select_splits(library, names: Sequence[str], limit: int | None) -> dict[str, list[str]]:
-    """Object ids per requested split (sorted, first ``limit``)."""
+def select_splits(library, names: Sequence[str], limit: int | None, only: Sequence[str] | None = None
+                  ) -> dict[str, list[str]]:
+    """Object ids per requested split (sorted, first ``limit``; only those in ``only`` when given)."""
     bad = [s for s in names if s not in SPLIT_NAMES]
     if bad:
         raise UgtError(f"--splits: unknown split {bad[0]!r}; choose from {', '.join(SPLIT_NAMES)}")
     out = {}
+    if only is not None:
+        missing = [i for i in only if i not in library]
+        if missing:
+            raise UgtError(f"--objects: no object '{missing[0]}' in the library; see `ugt assets info`")
     for s in names:
-        ids = sorted(o.id for o in library.split(s))
+        ids = sorted(o.id for o in library.split(s) if only is None or o.id in only)
         out[s] = ids[:limit] if limit else ids
     return out
 
@@ -254,7 +259,8 @@ def _json_default(x):
 
 
 def run_eval(library, policy_spec: str, out, preset="smoke", splits: Sequence[str] = SPLIT_NAMES,
-             s_encoder=None, cfg: EvalConfig | None = None, progress: bool = True) -> dict:
+             s_encoder=None, cfg: EvalConfig | None = None, progress: bool = True,
+             objects: Sequence[str] | None = None) -> dict:
     """``ugt eval``: load the library's objects with their eval poses, evaluate, write eval.json, the
     diversity curves/plot and the report into ``out``. Returns the eval.json dict."""
     from ugt.assets.library import load_library
@@ -267,7 +273,7 @@ def run_eval(library, policy_spec: str, out, preset="smoke", splits: Sequence[st
     cfg = cfg or load_section(preset, "eval", EvalConfig)
     env_cfg = env_config(preset, cfg)
     lib = load_library(library)
-    chosen = select_splits(lib, list(splits), cfg.objects_per_split)
+    chosen = select_splits(lib, list(splits), cfg.objects_per_split, objects)
     ids = list(dict.fromkeys(i for v in chosen.values() for i in v))
     if not ids:
         raise UgtError(f"the library {library} has no objects in the splits {', '.join(splits)}; pass other --splits")

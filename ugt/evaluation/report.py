@@ -38,6 +38,11 @@ def report_dict(result: dict, setting: str = "state") -> dict:
             for s in SPLIT_NAMES}
     preset = str(result.get("config", {}).get("preset", ""))
     warnings = [SMOKE_WARNING] if preset == "smoke" or preset.endswith("smoke.yaml") else []
+    env = result.get("config", {}).get("env", {})
+    goal, radius = env.get("goal"), env.get("reward", {}).get("success_threshold")
+    if goal is not None and (list(goal) != [0.0, 0.0, 0.9] or radius != 0.05):
+        warnings.append(f"task differs from the paper's: goal {list(goal)} (paper (0, 0, 0.9)), success radius "
+                        f"{radius} m (paper 0.05 m)")
     for s in SPLIT_NAMES:
         if s not in splits:
             warnings.append(f"split {s} was not evaluated")

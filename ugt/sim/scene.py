@@ -205,8 +205,17 @@ def _object_shape_cfg(cfg: SceneConfig, density: float):
     return newton.ModelBuilder.ShapeConfig(mu=cfg.friction, density=density)
 
 
-def _world_template(hand_b, obj: ObjectAsset, cfg: SceneConfig):
-    """hand + table + obj in one builder (one world's content)."""
+def _pad_piece(obj: ObjectAsset, size: float = 1e-3) -> tuple[np.ndarray, np.ndarray]:
+    """A 1 mm tetrahedron at the centroid of the object's first convex piece: inside the object, so it
+    never touches anything. SolverMuJoCo rejects worlds with differing mesh-geom counts once the hand
+    brings explicit contact pairs, so every world's object is padded to the same number of pieces."""
+    c = np.asarray(obj.pieces[0][0], np.float64).mean(axis=0)
+    v = c + size * np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]], np.float64)
+    return v, np.array([[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]], np.int32)
+
+
+def _world_template(hand_b, obj: ObjectAsset, cfg: SceneConfig, pieces: int | None = None):
+    """hand + table + obj in one builder (one world's content), obj padded to ``pieces`` convex pieces."""
     import newton
     import warp as wp
 
@@ -227,7 +236,8 @@ def _world_template(hand_b, obj: ObjectAsset, cfg: SceneConfig):
         label=f"object_{obj.id}",
     )
     scfg = _object_shape_cfg(cfg, 0.0 if given else cfg.object_density)
-    for i, (v, f) in enumerate(obj.pieces):
+    padded = list(obj.pieces) + [_pad_piece(obj)] * max(0, (pieces or 0) - len(obj.pieces))
+    for i, (v, f) in enumerate(padded):
         mesh = newton.Mesh(np.asarray(v, np.float32), np.asarray(f, np.int32).ravel())
         b.add_shape_convex_hull(body, mesh=mesh, cfg=scfg, label=f"object_{obj.id}_piece{i}")
     return b
@@ -260,9 +270,10 @@ def build_scene(objects: Sequence[ObjectAsset], world_objects, cfg: SceneConfig 
     templates: dict[int, Any] = {}
     b = newton.ModelBuilder()
     newton.solvers.SolverMuJoCo.register_custom_attributes(b)
+    pieces = max(len(objects[k].pieces) for k in set(world_objects.tolist()))
     for k, n in _runs(world_objects):
         if k not in templates:
-            templates[k] = _world_template(hand_b, objects[k], cfg)
+            templates[k] = _world_template(hand_b, objects[k], cfg, pieces)
         b.replicate(templates[k], n)
     model = b.finalize(device=device)
     return Scene(model, cfg, spec, hand_pose, [objects[k] for k in world_objects], world_objects)

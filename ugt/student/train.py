@@ -303,7 +303,8 @@ def train_student(
             bar.update(1)
             if step % cfg.checkpoint_every == 0 and step < cfg.steps:
                 checkpoint()
-        checkpoint()
+        if step > start_step:  # a finished run re-run trains nothing and leaves its checkpoint alone
+            checkpoint()
     except KeyboardInterrupt:  # Ctrl-C keeps the work done so far; a hard kill falls back to the last one
         checkpoint()
         raise

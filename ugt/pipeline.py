@@ -1,0 +1,102 @@
+"""``ugt pipeline``: every stage end to end, resuming whatever is already done.
+
+    hand -> library -> poses -> teachers -> teacher eval -> rollout -> S-Encoder -> student -> eval/report
+
+Each stage is the same sub-command a user runs by hand (called in-process), so the pipeline behaves exactly
+like the documented commands, and each stage resumes on its own (the library skips built objects, poses
+and teachers skip finished objects, rollout skips stored episodes, the encoder and student continue their
+checkpoints). The ``pipeline`` section of the preset says which library and how many objects per split.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+from pydantic import Field
+
+from ugt import UgtError
+from ugt.config import StrictModel, load_section
+
+
+class PipelineConfig(StrictModel):
+    """The ``pipeline`` section: the library and how many of its objects each stage uses (None = all)."""
+
+    library: str = "default"  # a library preset in configs/libraries
+    train_objects: int | None = Field(None, ge=1)  # teachers, rollout and the student's seen objects
+    test_seen_objects: int | None = Field(None, ge=0)  # unseen objects of seen categories (eval only)
+    test_unseen_objects: int | None = Field(None, ge=0)  # unseen categories (eval only)
+
+
+def select_objects(library: Path, cfg: PipelineConfig) -> dict[str, list[str]]:
+    """The first N objects of each split in library order (index-first: one per family before repeats)."""
+    from ugt.assets.library import load_library
+
+    lib = load_library(library)
+    counts = {"train": cfg.train_objects, "test_seen_category": cfg.test_seen_objects,
+              "test_unseen_category": cfg.test_unseen_objects}
+    return {split: lib.ids(split=split)[:n] if n is not None else lib.ids(split=split) for split, n in counts.items()}
+
+
+def run_pipeline(preset: str, out: Path, device: str | None = None) -> Path:
+    """Run every stage for ``preset`` into ``out``; return the path of the evaluation report."""
+    from ugt.cli import main
+
+    cfg = load_section(preset, "pipeline", PipelineConfig)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    lib, teachers, store = out / "library", out / "teachers", out / "trajectories"
+    encoder, student, evaluation = out / "encoder_s", out / "student", out / "eval"
+    dev = ["--device", device] if device else []
+    timings: dict[str, float] = {}
+
+    def stage(name: str, argv: list[str]) -> None:
+        print(f"\n=== {name}: ugt {' '.join(argv)}", flush=True)
+        t0 = time.perf_counter()
+        code = main(argv)
+        timings[name] = round(time.perf_counter() - t0, 1)
+        if code != 0:
+            raise UgtError(f"pipeline stage '{name}' failed (exit {code}); fix the error above and re-run to resume")
+
+    if not (out / "hand" / "hand.xml").is_file():
+        stage("hand", ["assets", "hand", "--out", str(out / "hand")])
+    stage("library", ["assets", "build", "--preset", cfg.library, "--out", str(lib)])
+    chosen = select_objects(lib, cfg)
+    train_ids = chosen["train"]
+    every = [i for ids in chosen.values() for i in ids]
+    if not train_ids:
+        raise UgtError(f"{lib}: no train objects selected; check the pipeline section of preset '{preset}'")
+    stage("poses", ["poses", "--library", str(lib), "--preset", preset, "--objects", *every] + dev)
+    stage("teach", ["teach", "--library", str(lib), "--objects", *train_ids, "--out", str(teachers),
+                    "--preset", preset] + dev)
+    stage("teach eval", ["teach", "eval", "--library", str(lib), "--teachers", str(teachers),
+                         "--out", str(teachers / "eval.json")] + dev)
+    stage("rollout", ["rollout", "--library", str(lib), "--teachers", str(teachers), "--store", str(store),
+                      "--preset", preset] + dev)
+    stage("encoder", ["encoder", "train", "--kind", "s", "--library", str(lib), "--out", str(encoder),
+                      "--preset", preset] + dev)
+    resume = ["--resume"] if (student / "checkpoint.pt").is_file() else []
+    stage("distill", ["distill", "--store", str(store), "--library", str(lib), "--s-encoder", str(encoder),
+                      "--out", str(student), "--preset", preset, "--no-progress"] + resume + dev)
+    stage("eval", ["eval", "--library", str(lib), "--policy", f"student:{student}", "--s-encoder", str(encoder),
+                   "--out", str(evaluation), "--preset", preset, "--no-progress", "--objects", *every] + dev)
+    print("\nstage seconds: " + ", ".join(f"{k} {v}" for k, v in timings.items()))
+    report = evaluation / "report.md"
+    print(f"report: {report}")
+    return report
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("pipeline", help="run every stage end to end (resumes what is done)",
+                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--preset", default="smoke", help="smoke (CPU, minutes) | demo (one GPU) | paper | a YAML file")
+    p.add_argument("--out", type=Path, default=None, help="run folder (default: runs/<preset>)")
+    p.add_argument("--device", default=None, help="override every stage's device (cpu | cuda[:N] | auto)")
+    p.set_defaults(func=_pipeline)
+
+
+def _pipeline(args) -> int:
+    out = args.out or Path("runs") / Path(str(args.preset)).stem
+    run_pipeline(args.preset, out, args.device)
+    return 0
