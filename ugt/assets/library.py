@@ -290,6 +290,8 @@ def _run(jobs: list[ObjectJob], out: Path, params: ProcessParams, workers: int, 
                 pool.shutdown(wait=False, cancel_futures=True)
                 raise
             pool.shutdown(wait=True)
+            # A broken pool kills every worker, including ones mid-write: clear their .tmp folders.
+            _clear_stale_tmp(objects_dir)
             if todo and not serial:
                 serial = True
                 todo = deque(sorted(todo, key=lambda j: ids.index(j.id)))
