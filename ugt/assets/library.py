@@ -36,6 +36,7 @@ from typing import Any, Iterator
 import numpy as np
 
 from ugt import UgtError
+from ugt.io import atomic_write_json
 from ugt.assets.process import SPLITS, MeshError, ObjectJob, ProcessParams, job_key, object_complete
 
 LIBRARY_FORMAT = 1
@@ -161,12 +162,6 @@ def _clear_stale_tmp(objects: Path) -> None:
             shutil.rmtree(d, ignore_errors=True)
 
 
-def _write_json_atomic(path: Path, data: dict) -> None:
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(json.dumps(data, indent=1))
-    os.replace(tmp, path)
-
-
 def _counts(objects: list[dict]) -> dict[str, Any]:
     by_split = Counter(o["split"] for o in objects)
     by_cat = Counter(o["category"] for o in objects)
@@ -237,7 +232,7 @@ def _run(jobs: list[ObjectJob], out: Path, params: ProcessParams, workers: int, 
                       updated=datetime.now(timezone.utc).isoformat(timespec="seconds"),
                       complete=final and len(listed) + len(fails) == len(jobs),
                       counts=_counts(listed), n_jobs=len(jobs), objects=listed, failures=fails)
-        _write_json_atomic(out / LIBRARY_JSON, record)
+        atomic_write_json(out / LIBRARY_JSON, record)
 
     def on_result(res: dict[str, Any]) -> None:
         job = by_id[res["id"]]

@@ -36,17 +36,17 @@ import csv
 import io
 import json
 import math
-import os
 import time
 from datetime import datetime, timezone
 from pathlib import Path
-from typing import Any, Callable, Literal
+from typing import Any, Literal
 
 import numpy as np
 import torch
 from pydantic import Field, field_validator
 
 from ugt import UgtError, __version__
+from ugt.io import atomic_write
 from ugt.config import StrictModel
 from ugt.encoders.chamfer import chamfer_distance
 from ugt.encoders.model import PointCloudAutoencoder, make_model, prepare
@@ -119,15 +119,6 @@ def resample(cloud: np.ndarray, points: int, rng: np.random.Generator) -> np.nda
         return cloud
     idx = rng.choice(n, points, replace=n < points)
     return cloud[np.sort(idx)]
-
-
-def _write_atomic(path: Path, write: Callable[[Any], None], mode: str = "wb") -> None:
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    with open(tmp, mode) as f:
-        write(f)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
 
 
 def _now() -> str:
@@ -251,7 +242,7 @@ def encode_clouds(model: PointCloudAutoencoder, ckpt: dict[str, Any], points: np
 
 
 def _save_checkpoint(path: Path, state: dict[str, Any]) -> None:
-    _write_atomic(path, lambda f: torch.save(state, f))
+    atomic_write(path, lambda f: torch.save(state, f))
 
 
 # --------------------------------------------------------------------------------------------------- log
@@ -280,7 +271,7 @@ def _rewrite_log(out: Path, rows: list[dict]) -> None:
         for r in rows:
             w.writerow({k: ("" if r[k] is None else r[k]) for k in LOG_FIELDS})
 
-    _write_atomic(out / LOG, write, mode="w")
+    atomic_write(out / LOG, write, mode="w")
 
 
 # ------------------------------------------------------------------------------------------------ train
@@ -476,7 +467,7 @@ def train(kind: str, out: str | Path, cfg: EncoderConfig, library: str | Path | 
                "source": data.source, "distill_weight": w_d if kind == "v" else None,
                "s_checkpoint": str(s_checkpoint) if s_checkpoint else None,
                "chamfer": CD_DEFINITION, "config": cfg.model_dump(), "finished": _now(), "ugt_version": __version__}
-    _write_atomic(out / SUMMARY, lambda f: f.write(json.dumps(summary, indent=1)), mode="w")
+    atomic_write(out / SUMMARY, lambda f: f.write(json.dumps(summary, indent=1)), mode="w")
     return summary
 
 
@@ -524,7 +515,7 @@ def evaluate(checkpoint: str | Path, library: str | Path, out: str | Path | None
                                "per_object": {ids[i]: float(per_obj[i]) for i in sel}}
     path = Path(out) if out else checkpoint_file(checkpoint).parent / "eval.json"
     path.parent.mkdir(parents=True, exist_ok=True)
-    _write_atomic(path, lambda f: f.write(json.dumps(result, indent=1)), mode="w")
+    atomic_write(path, lambda f: f.write(json.dumps(result, indent=1)), mode="w")
     result["path"] = str(path)
     return result
 
@@ -553,9 +544,9 @@ def encode_library(checkpoint: str | Path, library: str | Path, out: str | Path,
             "iteration": ckpt["iteration"], "library": str(Path(library).resolve()),
             "object_id": ids, "split": splits}
     if out.suffix == ".npz":
-        _write_atomic(out, lambda fh: np.savez(fh, features=f, object_id=np.array(ids), split=np.array(splits)))
+        atomic_write(out, lambda fh: np.savez(fh, features=f, object_id=np.array(ids), split=np.array(splits)))
     else:
-        _write_atomic(out, lambda fh: np.save(fh, f))
+        atomic_write(out, lambda fh: np.save(fh, f))
         side = out.with_name(out.name + ".json")
-        _write_atomic(side, lambda fh: fh.write(json.dumps(meta, indent=1)), mode="w")
+        atomic_write(side, lambda fh: fh.write(json.dumps(meta, indent=1)), mode="w")
     return {"path": str(out), "shape": list(f.shape), **{k: meta[k] for k in ("kind", "iteration")}}

@@ -19,9 +19,7 @@ that [T] curve for ``ugt.evaluation.diversity``.
 
 from __future__ import annotations
 
-import json
 import math
-import os
 import platform
 import time
 from pathlib import Path
@@ -32,6 +30,7 @@ import torch
 from pydantic import Field
 
 from ugt import UgtError
+from ugt.io import atomic_write_json
 from ugt.config import StrictModel
 
 SPLIT_NAMES = ("train", "test_seen_category", "test_unseen_category")
@@ -243,9 +242,7 @@ def select_splits(library, names: Sequence[str], limit: int | None, only: Sequen
 
 
 def write_json(path: Path, data: dict) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(data, indent=1, default=_json_default))
-    os.replace(tmp, path)
+    atomic_write_json(path, data, default=_json_default)
 
 
 def _json_default(x):

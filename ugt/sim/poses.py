@@ -25,7 +25,6 @@ Both are written atomically; a re-run skips objects that are complete (resumable
 from __future__ import annotations
 
 import json
-import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -35,6 +34,7 @@ from pydantic import Field, model_validator
 
 from ugt import UgtError
 from ugt.config import StrictModel
+from ugt.io import atomic_save_npy, atomic_write_json
 
 TABLE_TOP_Z = 0.6
 TABLE_HALF = (0.5, 0.5, 0.3)  # a 1 x 1 x 0.6 m box whose top is at z = 0.6
@@ -199,18 +199,6 @@ def settle(objects: list[PoseObject], cfg: PosesConfig, device: str, count: int 
     return poses, failed
 
 
-def _atomic_write_bytes(path: Path, data: bytes) -> None:
-    tmp = path.with_name(f".tmp-{path.name}-{os.getpid()}")
-    tmp.write_bytes(data)
-    os.replace(tmp, path)
-
-
-def _atomic_save_npy(path: Path, array: np.ndarray) -> None:
-    tmp = path.with_name(f".tmp-{path.stem}-{os.getpid()}.npy")
-    np.save(tmp, array)
-    os.replace(tmp, path)
-
-
 def load_pose_objects(library_dir: Path, ids: list[str] | None = None) -> list[PoseObject]:
     """Read the convex pieces of the library's objects (all, or the given ids)."""
     from ugt.assets.library import load_library
@@ -264,16 +252,16 @@ def generate_poses(library_dir: Path, cfg: PosesConfig, ids: list[str] | None = 
 
         poses, failed = settle(chunk, cfg, device, progress=progress)
         for oid, arr in poses.items():
-            _atomic_save_npy(library_dir / "objects" / oid / "poses.npy", arr)
+            atomic_save_npy(library_dir / "objects" / oid / "poses.npy", arr)
             manifest["objects"][oid] = {"path": f"objects/{oid}/poses.npy", "count": int(len(arr))}
         manifest["failed"].update(failed)
-        _atomic_write_bytes(manifest_path, json.dumps(manifest, indent=1).encode())
+        atomic_write_json(manifest_path, manifest)
     bar.close()
     for o in objects:
         if o.id not in manifest["objects"] and _complete(library_dir, o.id, cfg.count):
             manifest["objects"][o.id] = {"path": f"objects/{o.id}/poses.npy", "count": cfg.count}
     manifest["seconds_last_run"] = round(time.time() - t0, 2)
-    _atomic_write_bytes(manifest_path, json.dumps(manifest, indent=1).encode())
+    atomic_write_json(manifest_path, manifest)
     return manifest
 
 

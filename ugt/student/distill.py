@@ -21,13 +21,13 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 from pathlib import Path
 from typing import Literal
 
 from pydantic import Field
 
 from ugt import UgtError
+from ugt.io import atomic_write_json
 from ugt.config import StrictModel
 from ugt.student.model import STATE_GROUPS, VISION_GROUPS
 
@@ -201,9 +201,7 @@ def distill(stores, library, s_encoder, out, student_cfg=None, distill_cfg: Dist
     _check_record(out, record, resume)
     if rank == 0:
         out.mkdir(parents=True, exist_ok=True)
-        tmp = out / (DISTILL_JSON + ".tmp")
-        tmp.write_text(json.dumps(record, indent=1))
-        os.replace(tmp, out / DISTILL_JSON)
+        atomic_write_json(out / DISTILL_JSON, record)
 
     non_blocking = device.type == "cuda"
 

@@ -20,7 +20,6 @@ Choices and why:
 from __future__ import annotations
 
 import csv
-import json
 import math
 import os
 import random
@@ -36,6 +35,7 @@ from pydantic import Field, model_validator
 from tqdm import tqdm
 
 from ugt import UgtError
+from ugt.io import atomic_torch_save, atomic_write_json
 from ugt.config import StrictModel
 from ugt.student.model import ACTION_DIM, STATE_GROUPS, UniGraspTransformer
 
@@ -151,11 +151,9 @@ def _set_rng_state(state: dict) -> None:
 
 def save_checkpoint(path: Path, model, optimizer, scheduler, step: int, cfg: StudentConfig) -> None:
     """Write atomically: a killed run leaves the previous checkpoint intact, never a torn one."""
-    tmp = path.with_name(path.name + ".tmp")
-    torch.save({"model": model.state_dict(), "optimizer": optimizer.state_dict(),
-                "scheduler": scheduler.state_dict(), "step": step, "config": cfg.model_dump(mode="json"),
-                "rng": _rng_state(), "parameters": model.count_parameters()}, tmp)
-    os.replace(tmp, path)
+    atomic_torch_save(path, {"model": model.state_dict(), "optimizer": optimizer.state_dict(),
+                             "scheduler": scheduler.state_dict(), "step": step, "config": cfg.model_dump(mode="json"),
+                             "rng": _rng_state(), "parameters": model.count_parameters()})
 
 
 def load_checkpoint(path: Path, map_location="cpu") -> dict:
@@ -317,9 +315,7 @@ def train_student(
                "parameters": n_params, "world_size": world, "device": str(device),
                "seconds": round(time.perf_counter() - t0, 3)}
     if main:
-        tmp = out / (SUMMARY + ".tmp")
-        tmp.write_text(json.dumps(summary, indent=2))
-        os.replace(tmp, out / SUMMARY)
+        atomic_write_json(out / SUMMARY, summary, indent=2)
     return summary
 
 

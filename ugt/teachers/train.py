@@ -24,6 +24,7 @@ from pathlib import Path
 from typing import Sequence
 
 from ugt import UgtError
+from ugt.io import atomic_torch_save, atomic_write_json
 from ugt.teachers.config import TeachConfig
 
 CKPT = re.compile(r"^model_(\d+)\.pt$")
@@ -107,13 +108,9 @@ def newest_checkpoint(folder: Path) -> Path | None:
 
 
 def save_checkpoint(state: dict, path: Path, keep: int) -> None:
-    """torch.save to a tmp name, os.replace, then delete all but the newest ``keep``."""
-    import torch
-
+    """Save atomically, then delete all but the newest ``keep``."""
     path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp")
-    torch.save(state, tmp)
-    os.replace(tmp, path)
+    atomic_torch_save(path, state)
     for _, old in checkpoints(path.parent)[:-keep]:
         old.unlink(missing_ok=True)
 
@@ -127,9 +124,7 @@ def file_sha256(path: Path) -> str:
 
 
 def write_json(path: Path, data) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(json.dumps(data, indent=1, sort_keys=True))
-    os.replace(tmp, path)
+    atomic_write_json(path, data, sort_keys=True)
 
 
 def read_done(folder: Path) -> dict | None:
