@@ -168,3 +168,26 @@ def test_vecenv_observations_are_snapshots_and_reset_to_uses_given_poses(env):
     np.testing.assert_allclose(poses[0, 3:], env.objects[0].poses[1, 3:], atol=1e-5)
     with pytest.raises(Exception, match="pose_index"):
         env.reset_to(torch.tensor([2, 0]))  # object 0 has two stored poses
+
+
+def test_vision_groups_from_the_cameras():
+    """Vision setting: the partial cloud's 12-d state and the 36 keypoint distances to it, per world."""
+    box = ObjectAsset.box(0.06)
+    p = resting_pose(box)
+    from ugt.sim.cameras import CameraConfig
+
+    cfg = EnvConfig(episode_length=6, device="cpu", vision=True, cameras=CameraConfig(resolution=48))
+    env = GraspEnv([EnvObject(box, _cloud(box), p[None])], [0], cfg)
+    env.step(torch.zeros(1, 24))
+    state, dist = env.obs_group("vision_object_state"), env.obs_group("vision_distance")
+    assert state.shape == (1, 12) and dist.shape == (1, 36)
+    n = int(env.obs_group("partial_count")[0])
+    assert n > 0
+    pts = env.obs_group("partial_cloud")[0, :min(n, 1024)].numpy()
+    kps = env.keypoints.numpy()[0]
+    ref = np.linalg.norm(kps[:, None] - pts[None], axis=2).min(1)
+    np.testing.assert_allclose(dist[0].numpy(), np.clip(ref, -5, 5), atol=2e-5)
+    np.testing.assert_allclose(state[0, :3].numpy(), pts.mean(0), atol=1e-4)
+    plain = GraspEnv([EnvObject(box, _cloud(box), p[None])], [0], EnvConfig(episode_length=6, device="cpu"))
+    with pytest.raises(Exception, match="vision setting"):
+        plain.obs_group("vision_distance")

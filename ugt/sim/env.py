@@ -35,6 +35,7 @@ from pydantic import Field
 from ugt import UgtError
 from ugt.config import StrictModel
 from ugt.kernels.rewards import RewardParams
+from ugt.sim.cameras import CameraConfig
 from ugt.sim.scene import ObjectAsset, SceneConfig, build_scene
 
 
@@ -59,6 +60,11 @@ class EnvConfig(StrictModel):
     scene: SceneConfig = Field(default_factory=SceneConfig)
     reward: RewardParams = Field(default_factory=RewardParams)  # weights and thresholds of eq. (1); validated
     obs: ObsConfig = Field(default_factory=ObsConfig)
+    # Vision setting: five cameras render every world each step; adds the groups vision_object_state (12:
+    # partial-cloud centre + PCA axes), vision_distance (36: keypoints to the partial cloud), partial_cloud
+    # [1024, 3] and partial_count. Off by default: rendering costs far more than the physics.
+    vision: bool = False
+    cameras: CameraConfig = Field(default_factory=CameraConfig)
 
 
 @dataclass
@@ -86,6 +92,9 @@ def objects_from_library(library_dir: Path, ids: Sequence[str], pose_use: str) -
         out.append(EnvObject(asset, e.cloud().astype(np.float32), load_poses(library_dir, oid, pose_use),
                              e.category, e.split))
     return out
+
+
+VISION_GROUPS = ("vision_object_state", "vision_distance", "partial_cloud", "partial_count")
 
 
 class GraspEnv:
@@ -151,6 +160,16 @@ class GraspEnv:
         self.obs = wp.zeros((W, TEACHER_DIM), dtype=wp.float32, device=self.device)
         self.object_feature = wp.zeros((W, 128), dtype=wp.float32, device=self.device)
         self.layout = TEACHER_LAYOUT
+        self.sensor = None
+        if cfg.vision:
+            from ugt.sim.cameras import PartialCloudSensor
+
+            self.sensor = PartialCloudSensor(sc, cfg.cameras)
+            self.vision_dist = wp.zeros((W, K), dtype=wp.float32, device=self.device)
+            self.vision_mean = wp.zeros(W, dtype=wp.float32, device=self.device)
+            self.vision_obs = wp.zeros((W, 12 + K), dtype=wp.float32, device=self.device)
+            self.vision_obs_t = wp.to_torch(self.vision_obs)
+            self.vision_dist_t = wp.to_torch(self.vision_dist)
         self.term_names = TERM_NAMES
 
         # torch views (shared memory)
@@ -184,6 +203,13 @@ class GraspEnv:
         """Torch view [W, size] of one observation group (shares memory with the Warp buffer)."""
         if name == "object_feature":
             return wp_to_torch(self.object_feature)
+        if name in VISION_GROUPS:
+            if self.sensor is None:
+                raise UgtError(f"observation group '{name}' needs the vision setting: set env.vision: true")
+            return {"vision_object_state": lambda: self.vision_obs_t[:, :12],
+                    "vision_distance": lambda: self.vision_obs_t[:, 12:],
+                    "partial_cloud": lambda: self.sensor.points,
+                    "partial_count": lambda: self.sensor.count}[name]()
         if name not in self.layout:
             raise UgtError(f"unknown observation group '{name}' (known: {', '.join(self.layout)}, object_feature)")
         a, n = self.layout[name]
@@ -266,6 +292,19 @@ class GraspEnv:
             body_wrench=obs_f.body_parent_f if obs_f is not None else None,
             scales=scales, layout=self.layout,
         )
+        if self.sensor is not None:
+            self._vision_observations()
+
+    def _vision_observations(self) -> None:
+        """Render the partial clouds; the 12-d state and the 36 distances to them, clamped like the rest."""
+        from ugt.kernels.distance import partial_distance
+
+        self.sensor.update()
+        partial_distance(self.keypoints, self.sensor.points_wp, self.sensor.count_wp,
+                         dist=self.vision_dist, mean=self.vision_mean)
+        clip = self.cfg.obs.clip
+        self.vision_obs_t[:, :12] = self.sensor.vision_state.clamp(-clip, clip)
+        self.vision_obs_t[:, 12:] = self.vision_dist_t.clamp(-clip, clip)
 
     def step(self, actions):
         """Advance one control step. Returns (obs [W,272], reward [W], dones [W], extras)."""
