@@ -92,11 +92,9 @@ class EncoderConfig(StrictModel):
 
 
 def resolve_device(name: str) -> torch.device:
-    if name == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    if name.startswith("cuda") and not torch.cuda.is_available():
-        raise UgtError(f"device '{name}' asked for but CUDA is not available here; pass --device cpu (or auto)")
-    return torch.device(name)
+    from ugt.devices import resolve_device as resolve
+
+    return torch.device(resolve(name))
 
 
 def random_rotations(n: int, gen: torch.Generator) -> torch.Tensor:

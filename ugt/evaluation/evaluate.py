@@ -274,7 +274,7 @@ def run_eval(library, policy_spec: str, out, preset="smoke", splits: Sequence[st
     ids = list(dict.fromkeys(i for v in chosen.values() for i in v))
     if not ids:
         raise UgtError(f"the library {library} has no objects in the splits {', '.join(splits)}; pass other --splits")
-    from ugt.sim.poses import resolve_device
+    from ugt.devices import resolve_device
 
     device = torch.device(resolve_device(env_cfg.device))  # "cpu" or "cuda:N", as the env will use
     policy = make_policy(policy_spec, s_encoder, device)

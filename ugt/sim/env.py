@@ -108,7 +108,7 @@ class GraspEnv:
 
         from ugt.kernels.observations import TEACHER_DIM, TEACHER_LAYOUT
         from ugt.kernels.rewards import TERM_NAMES
-        from ugt.sim.poses import resolve_device
+        from ugt.devices import resolve_device
 
         self.cfg = cfg = cfg or EnvConfig()
         if not objects:

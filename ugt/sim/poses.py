@@ -34,6 +34,7 @@ from pydantic import Field, model_validator
 
 from ugt import UgtError
 from ugt.config import StrictModel
+from ugt.devices import resolve_device
 from ugt.io import atomic_save_npy, atomic_write_json
 
 TABLE_TOP_Z = 0.6
@@ -207,16 +208,6 @@ def load_pose_objects(library_dir: Path, ids: list[str] | None = None) -> list[P
     entries = list(lib) if ids is None else [lib[i] for i in ids]
     return [PoseObject(e.id, [(np.asarray(m.vertices, dtype=np.float64), np.asarray(m.faces, dtype=np.int64))
                               for m in e.pieces()]) for e in entries]
-
-
-def resolve_device(name: str) -> str:
-    import warp as wp
-
-    if name == "auto":
-        return "cuda:0" if wp.get_cuda_device_count() > 0 else "cpu"
-    if name.startswith("cuda") and wp.get_cuda_device_count() == 0:
-        raise UgtError(f"device '{name}' requested but no CUDA device is visible; use --device cpu")
-    return name
 
 
 def generate_poses(library_dir: Path, cfg: PosesConfig, ids: list[str] | None = None,

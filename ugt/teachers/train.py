@@ -24,6 +24,7 @@ from pathlib import Path
 from typing import Sequence
 
 from ugt import UgtError
+from ugt.devices import resolve_device
 from ugt.io import atomic_torch_save, atomic_write_json
 from ugt.teachers.config import TeachConfig
 
@@ -38,18 +39,7 @@ _IDENTITY = ("model", "ppo", "num_steps_per_env", "env")
 
 # ------------------------------------------------------------------------------------------- devices
 
-def teacher_device(name: str) -> str:
-    """cpu | cuda[:N] | auto. Under torchrun, auto/cuda pick this rank's LOCAL_RANK GPU."""
-    import warp as wp
-
-    from ugt.sim.poses import resolve_device
-
-    local = int(os.environ.get("LOCAL_RANK", "0"))
-    if name == "auto":
-        name = f"cuda:{local}" if wp.get_cuda_device_count() > 0 else "cpu"
-    elif name == "cuda":
-        name = f"cuda:{local}"
-    return resolve_device(name)
+teacher_device = resolve_device  # cpu | cuda[:N] | auto; LOCAL_RANK under torchrun (ugt.devices)
 
 
 def env_config(cfg: TeachConfig, device: str):
