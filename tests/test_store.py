@@ -252,3 +252,20 @@ def test_writer_rejects_bad_input_and_mismatched_resume(tmp_path):
         TrajectoryWriter(tmp_path, CONFIG, {"action": ((3,), "float32")})
     with pytest.raises(UgtError, match="no trajectory store"):
         open_store(tmp_path / "nothing")
+
+
+def test_trajectories_cli_info_and_verify(tmp_path, capsys):
+    from ugt.cli import main
+
+    root = tmp_path / "store"
+    groups = {"action": ((24,), "float32")}
+    with TrajectoryWriter(root, {"run": "cli"}, groups, chunk_steps=16) as w:
+        for pose in range(3):
+            w.add_episode("box_000", pose, {"action": np.full((5, 24), pose, np.float32)}, "hash")
+    assert main(["trajectories", "info", str(root)]) == 0
+    out = capsys.readouterr().out
+    assert "1 objects, 3 trajectories, 15 steps" in out and "box_000" in out
+    assert main(["trajectories", "verify", str(root)]) == 0
+    assert "verified" in capsys.readouterr().out
+    assert main(["trajectories", "info", str(tmp_path / "none")]) == 2
+    assert "manifest.json" in capsys.readouterr().err

@@ -17,6 +17,7 @@ STAGES = [
     "ugt.assets.cli",
     "ugt.sim.cli",
     "ugt.teachers.cli",
+    "ugt.data.cli",
     "ugt.encoders.cli",
     "ugt.student.cli",
     "ugt.evaluation.cli",
