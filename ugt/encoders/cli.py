@@ -39,6 +39,14 @@ def register(sub: argparse._SubParsersAction) -> None:
     e.add_argument("--device", default="auto", help="cpu | cuda[:N] | auto")
     e.set_defaults(func=_eval)
 
+    q = a.add_parser("pairs", help="V-Encoder training pairs (partial + posed complete clouds) from a vision store")
+    q.add_argument("--store", type=Path, required=True, help="trajectory store written by a vision rollout")
+    q.add_argument("--library", type=Path, required=True, help="the object library the store came from")
+    q.add_argument("--out", type=Path, required=True, help="pairs .npz for `ugt encoder train --kind v --pairs`")
+    q.add_argument("--max-pairs", type=int, default=100_000, help="sampled steps (default 100,000)")
+    q.add_argument("--seed", type=int, default=0, help="sampling seed (default 0)")
+    q.set_defaults(func=_pairs)
+
     f = a.add_parser("features", help="encode every object's centred canonical cloud -> .npz/.npy features")
     f.add_argument("--checkpoint", type=Path, required=True, help="checkpoint file or run folder")
     f.add_argument("--library", type=Path, required=True, help="object library")
@@ -70,6 +78,15 @@ def _train(args) -> int:
     loss = "n/a" if s["final_loss"] is None else f"{s['final_loss']:.4g}"
     print(f"encoder {args.kind}: {s['iterations']} iterations ({how}{s['device']}), final loss {loss}; "
           f"{args.out / 'checkpoint.pt'}, log {args.out / 'log.csv'}")
+    return 0
+
+
+def _pairs(args) -> int:
+    from ugt.encoders.pairs import pairs_from_store, save_pairs
+
+    pairs = pairs_from_store(args.store, args.library, args.max_pairs, args.seed)
+    save_pairs(pairs, args.out)
+    print(f"encoder pairs: {len(pairs['object_id'])} pairs from {args.store} -> {args.out}")
     return 0
 
 

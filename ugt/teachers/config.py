@@ -7,6 +7,7 @@ from typing import Literal
 from pydantic import Field
 
 from ugt.config import StrictModel
+from ugt.sim.cameras import CameraConfig
 from ugt.sim.env import EnvConfig
 
 
@@ -67,3 +68,8 @@ class RolloutConfig(StrictModel):
     seed: int = 0
     # None: the teacher's own env config (from its config.json); given: used instead (e.g. tests).
     env: EnvConfig | None = None
+    # Vision setting: render the cameras during rollout and also store partial_cloud, partial_count,
+    # vision_object_state and vision_distance per step (the V-Encoder's pairs and the vision student's
+    # inputs). The teacher still acts on its state observation. This flag, not env.vision, decides.
+    vision: bool = False
+    cameras: CameraConfig = Field(default_factory=CameraConfig)

@@ -6,6 +6,8 @@ per world, poses not yet in the store first) and run exactly T = episode_length 
 not the env's time-out, ends them, so the state after the last action is read before any reset.
 Per step t the store gets: every observation group (as the policy saw it), the action applied
 (the mean, clamped to [-1, 1] by the env) and the object pose (x, y, z, qx, qy, qz, qw) at t.
+With ``vision`` on, also the camera groups at t (see ``vision_store_groups``); the teacher still acts
+on its state observation.
 
 A world is successful when the object came within success_threshold of the goal at some step (the
 env's sticky flag); worlds the env's guard reset mid-episode are dropped. A kept trajectory is
@@ -29,6 +31,7 @@ from ugt import UgtError
 from ugt.teachers.config import RolloutConfig
 from ugt.teachers.train import NUM_ACTIONS, file_sha256, load_policy, teacher_device
 
+VISION_STORE_NAMES = ("partial_cloud", "partial_count", "vision_object_state", "vision_distance")
 _FAULT_KILL = "UGT_FAULT_KILL_ROLLOUT_AFTER"  # tests: SIGKILL self after this many stored episodes
 
 
@@ -41,13 +44,23 @@ def pose_env(objects, world_objects, env_cfg):
     return env
 
 
-def store_groups() -> dict:
-    """Store groups: the five teacher observation groups, the action and the object pose."""
+def vision_store_groups(num_points: int = 1024) -> dict:
+    """The vision setting's extra store groups. partial_cloud is float16 (world frame, metres: about
+    0.5 mm steps below 1 m, far under the depth noise) to halve the largest group; partial_count is int32
+    (the sensor's raw kept-pixel count, which can exceed int16 at high resolutions)."""
+    return {"partial_cloud": ((int(num_points), 3), "float16"), "partial_count": ((), "int32"),
+            "vision_object_state": ((12,), "float32"), "vision_distance": ((36,), "float32")}
+
+
+def store_groups(vision: bool = False, num_points: int = 1024) -> dict:
+    """Store groups: the five teacher observation groups, the action and the object pose (+ vision's)."""
     from ugt.kernels.observations import TEACHER_LAYOUT
 
     g = {name: ((n,), "float32") for name, (_, n) in TEACHER_LAYOUT.items()}
     g["action"] = ((NUM_ACTIONS,), "float32")
     g["object_pose"] = ((7,), "float32")
+    if vision:
+        g.update(vision_store_groups(num_points))
     return g
 
 
@@ -74,6 +87,10 @@ def run_batch(env, policies, steps: int, record: bool = False) -> dict:
         arrays = {name: torch.empty(T, W, n, device=dev) for name, (_, n) in env.layout.items()}
         arrays["action"] = torch.empty(T, W, env.num_actions, device=dev)
         arrays["object_pose"] = torch.empty(T, W, 7, device=dev)
+        if env.sensor is not None:
+            # recorded in the store's dtypes already: [T, W, P, 3] float32 would be GBs on the device
+            for name, (shape, dtype) in vision_store_groups(env.cfg.cameras.num_points).items():
+                arrays[name] = torch.empty(T, W, *shape, dtype=getattr(torch, dtype), device=dev)
     with torch.inference_mode():
         for t in range(T):
             obs = env.obs_t
@@ -86,6 +103,9 @@ def run_batch(env, policies, steps: int, record: bool = False) -> dict:
                     arrays[name][t] = obs[:, a:a + n]
                 # state_0 is read each step: the scene may swap its state buffers while stepping
                 arrays["object_pose"][t] = wp.to_torch(env.scene.state_0.body_q)[obj_body]
+                if env.sensor is not None:  # the clouds rendered from the state the action is taken in
+                    for name in VISION_STORE_NAMES:
+                        arrays[name][t] = env.obs_group(name)
             _, _, dones, _ = env.step(actions)
             broken |= dones.bool()
             if record:
@@ -138,10 +158,17 @@ def rollout_teachers(library: Path | None, teachers_dir: Path, store: Path, cfg:
     try:
         for oid in objects:
             actor, tcfg, ck = load_policy(teachers_dir / oid, device, require_done=True)
-            env_cfg = (cfg.env or tcfg.env).model_copy(update={"device": device, "seed": cfg.seed})
+            base = cfg.env or tcfg.env
+            if base.vision and not cfg.vision:
+                raise UgtError(f"{oid}: the rollout env (rollout.env, else the teacher's) has vision on but "
+                               "rollout.vision is false; set rollout.vision: true (cameras in rollout.cameras)")
+            # rollout.vision decides: a state-trained teacher's env has the cameras off
+            vis = {"vision": True, "cameras": cfg.cameras} if cfg.vision else {}
+            env_cfg = base.model_copy(update={"device": device, "seed": cfg.seed, **vis})
             conf = _store_config(cfg, env_cfg)
             if writer is None:  # opened with the first teacher's env: one store holds one env setting
-                writer = TrajectoryWriter(store, conf, store_groups(), chunk_steps=cfg.chunk_steps)
+                groups = store_groups(cfg.vision, cfg.cameras.num_points)
+                writer = TrajectoryWriter(store, conf, groups, chunk_steps=cfg.chunk_steps)
             elif conf != writer.config:
                 raise UgtError(f"teacher {teachers_dir / oid} was trained with another env config than "
                                f"{objects[0]}'s; roll it out into another --store")
