@@ -25,6 +25,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--device", default=None, help="override student.device (auto | cpu | cuda[:N])")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=_distill)
+    __import__("ugt.student.dagger", fromlist=["register"]).register(sub)  # `ugt dagger` (baseline)
 
 
 def _distill(args) -> int:

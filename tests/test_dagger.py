@@ -1,0 +1,101 @@
+"""DAgger baseline on the CPU, tiny: two 1-iteration teachers, 2 Distillation iterations over a 2-object env.
+
+Checks that rsl-rl's Distillation runs with the multi-teacher (finite behaviour loss, rsl-rl checkpoint)
+and that the multi-teacher answers every world with exactly its own object's teacher.
+"""
+
+import numpy as np
+import pytest
+import torch
+from tensordict import TensorDict
+
+from ugt import UgtError
+from ugt.sim.env import EnvConfig, EnvObject
+from ugt.sim.scene import ObjectAsset, resting_pose
+from ugt.teachers.config import ModelConfig, PPOConfig, TeachConfig
+
+IDS = ["box", "cyl"]
+
+
+def _obj(asset, half, seed):
+    p = resting_pose(asset)
+    rng = np.random.default_rng(seed)
+    cloud = rng.uniform(-half, half, (64, 3)).astype(np.float32)
+    table = [np.concatenate([p[:3], [0.0, 0.0, np.sin(h), np.cos(h)]]) for h in np.linspace(0, 1.2, 4)]
+    return EnvObject(asset, cloud, np.asarray(table, np.float32))
+
+
+def _objects():
+    return [_obj(ObjectAsset.box(0.06), 0.03, 0), _obj(ObjectAsset.cylinder(0.03, 0.08), 0.03, 1)]
+
+
+def _teach_cfg(seed):
+    # Different seeds: the two teachers must differ, or "its own teacher" would be untestable.
+    return TeachConfig(worlds=2, iterations=1, num_steps_per_env=2, checkpoint_every=1, keep_checkpoints=1,
+                       model=ModelConfig(hidden_dims=[16, 16]), logger="none",
+                       ppo=PPOConfig(num_learning_epochs=1, num_mini_batches=1), device="cpu", seed=seed,
+                       env=EnvConfig(episode_length=4))
+
+
+DAGGER = dict(worlds=2, iterations=2, num_steps_per_env=3, save_interval=1, hidden_dims=[32, 32],
+              device="cpu", random_episode_start=False)
+
+
+@pytest.fixture(scope="module")
+def teachers(tmp_path_factory):
+    from ugt.teachers.train import train_teacher
+
+    out = tmp_path_factory.mktemp("teachers")
+    for i, (oid, obj) in enumerate(zip(IDS, _objects())):
+        s = train_teacher(None, oid, _teach_cfg(seed=i), out, env_object=obj)
+        assert s["iterations"] == 1
+    return out
+
+
+def test_dagger_runs_rsl_rl_distillation(teachers, tmp_path):
+    from ugt.student.dagger import train_dagger
+
+    s = train_dagger(None, teachers, IDS, DAGGER, tmp_path / "dagger", env_objects=_objects())
+    assert s["iterations"] == 2 and len(s["losses"]) == 2 and s["losses_finite"]
+    assert np.isfinite(s["behavior"]) and s["behavior"] > 0
+    state = torch.load(s["checkpoint"], weights_only=False)
+    assert state["iter"] == 1 and {"student_state_dict", "teacher_state_dict", "optimizer_state_dict"} <= set(state)
+    # the saved teacher is the two loaded actors, unchanged by training
+    t0 = torch.load(next((teachers / "box").glob("model_*.pt")), weights_only=False)["actor_state_dict"]
+    for k, v in t0.items():
+        assert torch.equal(state["teacher_state_dict"][f"actors.0.{k}"], v)
+    # a second call is a no-op resume at the target
+    again = train_dagger(None, teachers, IDS, DAGGER, tmp_path / "dagger", env_objects=_objects())
+    assert again["iterations"] == 2 and again["iterations_this_run"] == 0
+
+
+def test_multi_teacher_answers_each_world_with_its_own_teacher(teachers):
+    from ugt.student.dagger import MultiTeacher
+    from ugt.teachers.train import load_policy
+
+    world_objects = [0, 1, 1, 0, 1]  # not grouped: the dispatch must not rely on contiguous slices
+    multi = MultiTeacher.from_folders([teachers / o for o in IDS], world_objects)
+    obs = TensorDict({"policy": torch.randn(5, 272)}, batch_size=[5])
+    with torch.inference_mode():
+        got = multi(obs)
+        own = [load_policy(teachers / o, "cpu")[0] for o in IDS]
+        ref = [a(obs) for a in own]  # each teacher on every world
+    assert not torch.allclose(ref[0], ref[1]), "teachers are identical; the test would prove nothing"
+    for w, k in enumerate(world_objects):
+        assert torch.equal(got[w], ref[k][w]), f"world {w} did not get teacher {k}'s action"
+    with pytest.raises(UgtError):
+        multi(obs[:3])
+
+
+def test_runner_teacher_matches_each_teacher_on_env_observations(teachers):
+    from ugt.student.dagger import DaggerConfig, build_runner
+    from ugt.teachers.train import load_policy
+
+    runner, world_objects = build_runner(None, teachers, IDS, DaggerConfig(**DAGGER), None, env_objects=_objects())
+    assert runner.alg.teacher_loaded and list(world_objects) == [0, 0, 1, 1]
+    obs = runner.env.get_observations()
+    with torch.inference_mode():
+        got = runner.alg.teacher(obs)
+        for k, oid in enumerate(IDS):
+            sl = slice(2 * k, 2 * k + 2)  # worlds grouped by object, 2 each
+            assert torch.equal(got[sl], load_policy(teachers / oid, "cpu")[0](obs[sl]))

@@ -1,0 +1,336 @@
+"""DAgger baseline (the paper's ablation): online distillation of the per-object teachers into one MLP student.
+
+Built on rsl-rl-lib's ``Distillation`` algorithm and ``DistillationRunner``. The only new piece is the
+teacher: ``MultiTeacher`` holds the K frozen teacher actors (one per object, as ``ugt teach`` trained
+them) and answers each world with the mean action of its own object's teacher. rsl-rl builds it from
+the ``teacher`` section of the runner config like any model (``class_name`` + kwargs), and its weights
+go in through ``Distillation.load`` (``teacher_state_dict``), so ``teacher_loaded`` and the saved
+checkpoints are rsl-rl's own.
+
+Loop (rsl-rl's): the student acts (stochastic, so the rollout visits the student's own states, i.e.
+DAgger with beta = 0), the teachers label every visited state, and each iteration fits the student to
+those labels (MSE by default) over the ``num_steps_per_env`` steps just collected.
+
+Student input: observation groups of the env (``student_obs``, default the 272-d teacher vector
+"policy"). The paper's student also gets the S-Encoder's object feature; the env's ``object_feature``
+buffer is not part of GraspVecEnv's observations, so this baseline leaves it out. With several
+objects in one run the student can still tell them apart only through the state (object pose,
+distances), which is what makes this a baseline.
+
+Run folder ``OUT/``: model_<it>.pt (rsl-rl ``runner.save``: student/teacher/optimizer state dicts,
+``iter``), TensorBoard events, and dagger.json (config, object ids, teacher checkpoints).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+import torch
+from torch import nn
+from pydantic import Field
+
+from ugt import UgtError
+from ugt.config import StrictModel
+from ugt.devices import resolve_device
+
+RUN_INFO = "dagger.json"
+TEACHER_CLASS = "ugt.student.dagger:MultiTeacher"
+
+
+class DaggerConfig(StrictModel):
+    """DAgger baseline settings (rsl-rl Distillation arguments keep rsl-rl's names)."""
+
+    worlds: int = Field(64, ge=1)  # worlds per object
+    iterations: int = Field(1000, ge=1)  # Distillation updates
+    num_steps_per_env: int = Field(24, ge=1)
+    save_interval: int = Field(100, ge=1)
+    hidden_dims: list[int] = Field(default_factory=lambda: [1024, 1024, 512, 512], min_length=1)
+    activation: str = "elu"
+    init_std: float = Field(0.1, gt=0)  # exploration noise of the acting student
+    obs_normalization: bool = False
+    student_obs: list[str] = Field(default_factory=lambda: ["policy"], min_length=1)
+    learning_rate: float = Field(1e-3, gt=0)
+    num_learning_epochs: int = Field(1, ge=1)
+    gradient_length: int | None = Field(None, ge=1)  # steps per gradient step; None = all collected steps
+    max_grad_norm: float | None = Field(1.0, gt=0)
+    loss_type: str = "mse"  # mse | huber (rsl-rl's choices)
+    random_episode_start: bool = True  # de-synchronises resets, so every batch mixes episode phases
+    logger: str = "tensorboard"
+    device: str = "auto"
+    seed: int = 0
+
+
+# ------------------------------------------------------------------------------------------- teacher
+
+class MultiTeacher(nn.Module):
+    """K frozen teacher actors; world w is answered by ``actors[world_objects[w]]`` (its mean action).
+
+    Constructor signature is rsl-rl's model one (obs, obs_groups, obs_set, output_dim, **cfg), so
+    ``Distillation.construct_algorithm`` can build it from ``{"class_name": TEACHER_CLASS, ...}``.
+    Weights are not loaded here: call ``Distillation.load`` with ``teacher_state_dicts(folders)``
+    (or use ``from_folders``).
+    """
+
+    is_recurrent = False
+
+    def __init__(self, obs, obs_groups: dict, obs_set: str, output_dim: int, folders: Sequence[str],
+                 world_objects: Sequence[int]) -> None:
+        from ugt.teachers.train import NUM_ACTIONS, OBS_DIM, load_teacher_config, make_actor
+
+        super().__init__()
+        if list(obs_groups[obs_set]) != ["policy"]:
+            # The teachers were trained on the 272-d "policy" vector; anything else would feed them garbage.
+            raise UgtError(f"the DAgger teacher reads ['policy'], got obs_groups['{obs_set}'] = "
+                           f"{obs_groups[obs_set]}; drop the 'teacher' entry from obs_groups")
+        if output_dim != NUM_ACTIONS or obs["policy"].shape[-1] != OBS_DIM:
+            raise UgtError(f"teachers take {OBS_DIM}-d obs and give {NUM_ACTIONS} actions; the env has "
+                           f"{obs['policy'].shape[-1]} and {output_dim}")
+        wo = torch.as_tensor(np.asarray(world_objects, np.int64))
+        K = len(folders)
+        if wo.numel() != obs.batch_size[0] or (wo.numel() and (int(wo.min()) < 0 or int(wo.max()) >= K)):
+            raise UgtError(f"world_objects must give each of the {obs.batch_size[0]} worlds an index into "
+                           f"the {K} teachers")
+        # Architecture from each teacher's own config.json, so teachers of different sizes mix.
+        self.actors = nn.ModuleList(make_actor(load_teacher_config(Path(f)), "cpu") for f in folders)
+        for p in self.parameters():
+            p.requires_grad_(False)
+        self.num_worlds = wo.numel()
+        # Worlds of each teacher; non-persistent: the mapping belongs to the env, not to the weights.
+        for k in range(K):
+            self.register_buffer(f"_idx{k}", torch.nonzero(wo == k).flatten(), persistent=False)
+        self.eval()
+
+    @classmethod
+    def from_folders(cls, folders: Sequence[Path], world_objects: Sequence[int], device: str = "cpu"):
+        """A loaded MultiTeacher without an env or runner (evaluation, tests)."""
+        from tensordict import TensorDict
+
+        from ugt.teachers.train import NUM_ACTIONS, OBS_DIM
+
+        W = len(world_objects)
+        obs = TensorDict({"policy": torch.zeros(W, OBS_DIM)}, batch_size=[W])
+        m = cls(obs, {"teacher": ["policy"]}, "teacher", NUM_ACTIONS, [str(f) for f in folders], world_objects)
+        m.load_state_dict(teacher_state_dicts(folders)[0])
+        return m.to(device).eval()
+
+    def forward(self, obs, masks=None, hidden_state=None, stochastic_output: bool = False):
+        if obs.batch_size[0] != self.num_worlds:
+            raise UgtError(f"MultiTeacher was built for {self.num_worlds} worlds, got {obs.batch_size[0]} "
+                           "observations")
+        out = None
+        # One forward per teacher over its worlds (K is small for a baseline); teachers never sample.
+        for k, actor in enumerate(self.actors):
+            idx = getattr(self, f"_idx{k}")
+            if idx.numel() == 0:
+                continue
+            a = actor(obs[idx])
+            if out is None:
+                out = torch.empty(self.num_worlds, a.shape[-1], dtype=a.dtype, device=a.device)
+            out[idx] = a
+        return out
+
+    # rsl-rl's model interface around recurrence: teachers are MLPs, so all no-ops.
+    def reset(self, dones=None, hidden_state=None) -> None:
+        pass
+
+    def get_hidden_state(self):
+        return None
+
+    def detach_hidden_state(self, dones=None) -> None:
+        pass
+
+    def update_normalization(self, obs) -> None:
+        pass  # frozen
+
+
+def teacher_state_dicts(folders: Sequence[Path]) -> tuple[dict, list[str]]:
+    """(MultiTeacher state dict from each folder's newest checkpoint's actor, those checkpoint paths)."""
+    import torch
+    from ugt.teachers.train import newest_checkpoint
+
+    sd, paths = {}, []
+    for k, f in enumerate(folders):
+        ck = newest_checkpoint(Path(f))
+        if ck is None:
+            raise UgtError(f"teacher {f} has no checkpoint (model_<it>.pt); train it with `ugt teach` first")
+        state = torch.load(ck, map_location="cpu", weights_only=False)
+        sd.update({f"actors.{k}.{n}": v for n, v in state["actor_state_dict"].items()})
+        paths.append(str(ck))
+    return sd, paths
+
+
+# -------------------------------------------------------------------------------------------- runner
+
+def runner_cfg(cfg: DaggerConfig, folders: Sequence[Path], world_objects: Sequence[int]) -> dict:
+    """The DistillationRunner train_cfg (rsl-rl-lib 5.x keys)."""
+    total = cfg.num_learning_epochs * cfg.num_steps_per_env
+    return {
+        "num_steps_per_env": cfg.num_steps_per_env,
+        "save_interval": cfg.save_interval,
+        "obs_groups": {"student": list(cfg.student_obs), "teacher": ["policy"]},
+        "algorithm": {"class_name": "rsl_rl.algorithms.Distillation", "learning_rate": cfg.learning_rate,
+                      "num_learning_epochs": cfg.num_learning_epochs,
+                      "gradient_length": cfg.gradient_length or total, "max_grad_norm": cfg.max_grad_norm,
+                      "loss_type": cfg.loss_type},
+        # The learning loop logs the acting policy's std, so the student needs a distribution head.
+        "student": {"class_name": "rsl_rl.models.MLPModel", "hidden_dims": list(cfg.hidden_dims),
+                    "activation": cfg.activation, "obs_normalization": cfg.obs_normalization,
+                    "distribution_cfg": {"class_name": "rsl_rl.modules.GaussianDistribution",
+                                         "init_std": cfg.init_std}},
+        "teacher": {"class_name": TEACHER_CLASS, "folders": [str(f) for f in folders],
+                    "world_objects": [int(i) for i in world_objects]},
+        "multi_gpu": None,
+        "logger": cfg.logger,
+        "check_for_nan": True,
+    }
+
+
+def _env_cfg(folders: Sequence[Path], cfg: DaggerConfig, device: str):
+    """The teachers' env config (they must agree: the obs they were trained on must be the obs they get)."""
+    from ugt.teachers.train import load_teacher_config
+
+    envs = [load_teacher_config(Path(f)).env for f in folders]
+    strip = lambda e: e.model_dump(mode="json", exclude={"device", "seed"})  # noqa: E731
+    for f, e in zip(folders, envs):
+        if strip(e) != strip(envs[0]):
+            raise UgtError(f"teacher {f} was trained in another env config than {folders[0]}; "
+                           "DAgger runs all teachers in one env, so train them with the same env: section")
+    return envs[0].model_copy(update={"device": device, "seed": cfg.seed})
+
+
+def build_runner(library: Path | None, teachers_dir: Path, object_ids: Sequence[str], cfg: DaggerConfig,
+                 out_dir: Path | None, *, env_objects=None):
+    """(DistillationRunner with the teachers loaded, world->object index). ``env_objects``: tests."""
+    import torch
+    from rsl_rl.runners import DistillationRunner
+
+    from ugt.sim.env import GraspEnv, objects_from_library
+    from ugt.sim.vecenv import GraspVecEnv
+
+    if not object_ids:
+        raise UgtError("DAgger needs at least one object id")
+    folders = [Path(teachers_dir) / o for o in object_ids]
+    if env_objects is not None:
+        objs = list(env_objects)
+        if len(objs) != len(object_ids):
+            raise UgtError(f"{len(objs)} env objects given for {len(object_ids)} object ids; pass one per id")
+    else:
+        if library is None:
+            raise UgtError("DAgger needs --library (the objects' assets and poses)")
+        objs = objects_from_library(Path(library), list(object_ids), "train")
+    device = resolve_device(cfg.device)
+    world_objects = np.repeat(np.arange(len(objs)), cfg.worlds)  # worlds grouped by object
+    env = GraspEnv(objs, world_objects, _env_cfg(folders, cfg, device))
+    venv = GraspVecEnv(env)
+    torch.manual_seed(cfg.seed)
+    runner = DistillationRunner(venv, runner_cfg(cfg, folders, world_objects),
+                                log_dir=str(out_dir) if out_dir is not None else None, device=str(env.torch_device))
+    runner.logger.git_status_repos = []  # dagger.json records the run
+    sd, paths = teacher_state_dicts(folders)
+    # rsl-rl's own teacher-loading path: sets teacher_loaded, which DistillationRunner.learn checks.
+    runner.alg.load({"teacher_state_dict": sd}, {"teacher": True}, strict=True)
+    runner.teacher_checkpoints = paths
+    return runner, world_objects
+
+
+def train_dagger(library: Path | None, teachers_dir: Path, object_ids: Sequence[str], cfg, out_dir: Path, *,
+                 env_objects=None, stop_after: int | None = None) -> dict:
+    """Run DAgger (rsl-rl DistillationRunner) to ``cfg.iterations``; resumes from OUT's newest checkpoint.
+
+    ``cfg``: a DaggerConfig or a dict of its fields. Returns a summary (losses, checkpoint, timing).
+    """
+    from ugt.teachers.train import newest_checkpoint
+
+    cfg = cfg if isinstance(cfg, DaggerConfig) else DaggerConfig.model_validate(dict(cfg or {}))
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    info = {"config": cfg.model_dump(mode="json"), "object_ids": list(object_ids)}
+    old = out / RUN_INFO
+    ck = newest_checkpoint(out)
+    if ck is not None and old.is_file():
+        prev = json.loads(old.read_text())
+        if prev.get("object_ids") != info["object_ids"] or prev["config"].get("hidden_dims") != list(cfg.hidden_dims):
+            raise UgtError(f"{out} holds a DAgger run over other objects or another student size; "
+                           "use another --out, or delete it to start over")
+    runner, world_objects = build_runner(library, teachers_dir, object_ids, cfg, out, env_objects=env_objects)
+    losses: list[dict] = []
+    update = runner.alg.update
+
+    def _update():  # keep every iteration's losses for the summary (rsl-rl only logs them)
+        d = update()
+        losses.append(d)
+        return d
+
+    runner.alg.update = _update
+    completed = 0
+    if ck is not None:
+        # Student, optimizer and iteration from the run; the teachers stay as just loaded from their folders.
+        runner.load(str(ck), load_cfg={"student": True, "optimizer": True, "iteration": True},
+                    map_location=str(runner.device))
+        completed = runner.current_learning_iteration + 1
+        runner.current_learning_iteration = completed  # learn() starts at this index
+    todo = max(0, cfg.iterations - completed)
+    if stop_after is not None:
+        todo = min(todo, max(0, int(stop_after)))
+    info["teacher_checkpoints"] = runner.teacher_checkpoints
+    info["worlds_per_object"] = cfg.worlds
+    from ugt.io import atomic_write_json
+
+    atomic_write_json(out / RUN_INFO, info, sort_keys=True)
+    t0 = time.perf_counter()
+    if todo:
+        runner.learn(todo, init_at_random_ep_len=cfg.random_episode_start and completed == 0)
+        if runner.logger.writer is not None:
+            runner.logger.writer.close()  # flush TensorBoard's events
+    seconds = time.perf_counter() - t0
+    completed += todo
+    last = newest_checkpoint(out)
+    return {
+        "iterations": completed, "iterations_this_run": todo, "resumed_from": completed - todo,
+        "losses": losses, "behavior": losses[-1]["behavior"] if losses else float("nan"),
+        "losses_finite": all(math.isfinite(v) for d in losses for v in d.values()),
+        "checkpoint": str(last) if last else None, "seconds": round(seconds, 3),
+        "env_steps": todo * cfg.num_steps_per_env * len(world_objects), "device": str(runner.device),
+        "objects": len(object_ids), "worlds": len(world_objects),
+    }
+
+
+# ------------------------------------------------------------------------------------------------ cli
+
+def register(sub) -> None:
+    """``ugt dagger``: the DAgger baseline (registered from ugt.student.cli)."""
+    p = sub.add_parser("dagger", help="DAgger baseline: online distillation of the teachers into an MLP student",
+                       description="Runs rsl-rl's DistillationRunner on one env holding every object (--worlds "
+                                   "each); each world is labelled by its own object's teacher from --teachers.")
+    p.add_argument("--library", type=Path, required=True, help="the object library (assets and train poses)")
+    p.add_argument("--teachers", type=Path, required=True, help="the --out of `ugt teach` (one folder per object)")
+    p.add_argument("--objects", nargs="+", default=None, help="object ids (default: every teacher folder)")
+    p.add_argument("--out", type=Path, required=True, help="run folder (model_<it>.pt, TensorBoard, dagger.json)")
+    p.add_argument("--config", type=Path, default=None, help="YAML mapping of DaggerConfig fields")
+    p.add_argument("--iterations", type=int, default=None, help="override iterations")
+    p.add_argument("--worlds", type=int, default=None, help="override worlds per object")
+    p.add_argument("--device", default=None, help="override device (auto | cpu | cuda[:N])")
+    p.set_defaults(func=_cli)
+
+
+def _cli(args) -> int:
+    from ugt.config import read_yaml, validate
+
+    body = dict(read_yaml(args.config)[1]) if args.config else {}
+    body.update({k: v for k, v in (("iterations", args.iterations), ("worlds", args.worlds),
+                                   ("device", args.device)) if v is not None})
+    cfg = validate(DaggerConfig, body, str(args.config or "dagger"))
+    if not Path(args.teachers).is_dir():
+        raise UgtError(f"--teachers {args.teachers} is not a folder; pass the --out of `ugt teach`")
+    ids = args.objects or sorted(p.name for p in Path(args.teachers).iterdir() if (p / "config.json").is_file())
+    if not ids:
+        raise UgtError(f"no teacher folders in {args.teachers}; pass the --out of `ugt teach`")
+    s = train_dagger(args.library, args.teachers, ids, cfg, args.out)
+    print(f"dagger: {s['iterations']} iterations ({s['iterations_this_run']} this run) over {s['objects']} objects "
+          f"x {cfg.worlds} worlds on {s['device']}, behavior loss {s['behavior']:.4g}; {s['checkpoint']}")
+    return 0
