@@ -34,6 +34,7 @@ from typing import Iterator
 import numpy as np
 
 from ugt import UgtError
+from ugt.io import atomic_write_text, fsync_path
 
 FORMAT = "ugt.trajectories/1"
 MANIFEST = "manifest.json"
@@ -92,19 +93,11 @@ def _sha256(a: np.ndarray) -> str:
     return hashlib.sha256(np.ascontiguousarray(a).view(np.uint8).data).hexdigest()
 
 
-def _fsync_path(path: Path) -> None:
-    fd = os.open(path, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-
-
 def _fsync_tree(root: Path) -> None:
     for dirpath, _, files in os.walk(root):
         for f in files:
-            _fsync_path(Path(dirpath) / f)
-        _fsync_path(Path(dirpath))
+            fsync_path(Path(dirpath) / f)
+        fsync_path(Path(dirpath))
 
 
 def _codec(compress: bool):
@@ -135,19 +128,8 @@ def _read_arrays(path: Path, names, rows: slice | None = None) -> dict[str, np.n
 
 
 def _write_json_atomic(path: Path, text: str, durable: bool) -> None:
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        with open(tmp, "w") as f:
-            f.write(text)
-            if durable:
-                f.flush()
-                os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except OSError:
-        tmp.unlink(missing_ok=True)
-        raise
-    if durable:
-        _fsync_path(path.parent)
+    """The manifest write (module level so tests can inject write errors)."""
+    atomic_write_text(path, text, durable)
 
 
 def _summarise(chunks: list[dict], objects: dict[str, dict] | None = None) -> dict[str, dict]:
