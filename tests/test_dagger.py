@@ -67,6 +67,16 @@ def test_dagger_runs_rsl_rl_distillation(teachers, tmp_path):
     # a second call is a no-op resume at the target
     again = train_dagger(None, teachers, IDS, DAGGER, tmp_path / "dagger", env_objects=_objects())
     assert again["iterations"] == 2 and again["iterations_this_run"] == 0
+    # the trained student is an evaluation policy: its mean action from the saved student weights
+    from ugt.evaluation.policies import make_policy
+    from ugt.sim.env import EnvConfig, GraspEnv
+
+    policy = make_policy(f"dagger:{tmp_path / 'dagger'}")
+    env = GraspEnv(_objects(), [0, 1], EnvConfig(episode_length=5, device="cpu"))
+    policy.bind(env)
+    a = policy.act(env)
+    assert a.shape == (2, 24) and torch.isfinite(a).all() and policy.describe()["kind"] == "dagger"
+    assert torch.equal(a, policy.act(env))  # deterministic
 
 
 def test_multi_teacher_answers_each_world_with_its_own_teacher(teachers):

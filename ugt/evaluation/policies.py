@@ -4,7 +4,8 @@ A policy is bound to each GraspEnv the evaluator builds (one per batch of object
 deterministic action of every world each step. It reads what it needs from the env itself (observation
 groups, object poses), so the evaluator stays policy-agnostic.
 
-``--policy`` specs: ``student:CKPT`` (a ``ugt distill`` checkpoint file or run folder) and
+``--policy`` specs: ``student:CKPT`` (a ``ugt distill`` checkpoint file or run folder), ``dagger:DIR``
+(the ``ugt dagger`` baseline's run folder) and
 ``teachers:DIR`` (per-object PPO teachers; needs ``ugt.teachers.make_eval_policy(dir, device)``, which the
 teachers stage provides; until it exists the spec is refused with a one-line error).
 """
@@ -148,6 +149,8 @@ def _teachers(path: str, s_encoder, device) -> Policy:
 POLICIES: dict[str, Callable[..., Policy]] = {
     "student": lambda path, s_encoder, device: StudentPolicy(path, s_encoder, device),
     "teachers": _teachers,
+    "dagger": lambda path, s_encoder, device: __import__("ugt.student.dagger", fromlist=["DaggerPolicy"])
+    .DaggerPolicy(path, device),
 }
 
 

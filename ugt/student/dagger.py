@@ -302,6 +302,54 @@ def train_dagger(library: Path | None, teachers_dir: Path, object_ids: Sequence[
 
 # ------------------------------------------------------------------------------------------------ cli
 
+class DaggerPolicy:
+    """The DAgger student as an evaluation policy (``ugt eval --policy dagger:DIR``): the MLP's mean action
+    on the observation groups it was trained on; it needs no object feature."""
+
+    def __init__(self, run_dir: str | Path, device="cpu"):
+        from rsl_rl.models import MLPModel
+        from tensordict import TensorDict
+
+        from ugt.kernels.observations import TEACHER_DIM, TEACHER_LAYOUT
+        from ugt.teachers.train import NUM_ACTIONS, newest_checkpoint
+
+        self.dir = Path(run_dir)
+        record = self.dir / "dagger.json"
+        ck = newest_checkpoint(self.dir)
+        if not record.is_file() or ck is None:
+            raise UgtError(f"--policy dagger:{run_dir}: no dagger.json and model_<it>.pt there; pass the --out "
+                           "folder of `ugt dagger`")
+        self.record = json.loads(record.read_text())
+        cfg = DaggerConfig(**self.record["config"])
+        self.groups = list(cfg.student_obs)
+        sizes = {"policy": TEACHER_DIM, **{g: n for g, (_, n) in TEACHER_LAYOUT.items()}}
+        obs = TensorDict({g: torch.zeros(1, sizes[g]) for g in self.groups}, batch_size=[1])
+        kw = {k: v for k, v in runner_cfg(cfg, [], [])["student"].items() if k != "class_name"}
+        self.model = MLPModel(obs, {"student": self.groups}, "student", NUM_ACTIONS, **kw)
+        saved = torch.load(ck, map_location="cpu", weights_only=False)
+        self.model.load_state_dict(saved["student_state_dict"])
+        self.model.eval()
+        self.checkpoint, self.iteration = ck, int(saved.get("iter", 0))
+        self.device = torch.device(device)
+        self.name = f"dagger:{self.dir}"
+
+    def bind(self, env) -> None:
+        self.device = env.torch_device
+        self.model.to(self.device)
+
+    @torch.no_grad()
+    def act(self, env) -> torch.Tensor:
+        from tensordict import TensorDict
+
+        obs = TensorDict({g: env.obs_t if g == "policy" else env.obs_group(g) for g in self.groups},
+                         batch_size=[env.num_envs], device=self.device)
+        return self.model(obs).float().clamp_(-1.0, 1.0)
+
+    def describe(self) -> dict:
+        return {"kind": "dagger", "checkpoint": str(self.checkpoint), "iteration": self.iteration,
+                "objects": self.record.get("object_ids"), "groups": self.groups}
+
+
 def register(sub) -> None:
     """``ugt dagger``: the DAgger baseline (registered from ugt.student.cli)."""
     p = sub.add_parser("dagger", help="DAgger baseline: online distillation of the teachers into an MLP student",

@@ -80,8 +80,6 @@ def make_actor(cfg: TeachConfig, device: str):
     return MLPModel(obs, {"actor": ["policy"]}, "actor", NUM_ACTIONS, **kw).to(device)
 
 
-# ------------------------------------------------------------------------------------------ vec env
-
 # --------------------------------------------------------------------------------------- checkpoints
 
 def checkpoints(folder: Path) -> list[tuple[int, Path]]:
