@@ -77,6 +77,19 @@ def test_dagger_runs_rsl_rl_distillation(teachers, tmp_path):
     a = policy.act(env)
     assert a.shape == (2, 24) and torch.isfinite(a).all() and policy.describe()["kind"] == "dagger"
     assert torch.equal(a, policy.act(env))  # deterministic
+    # the teachers as one policy: each world gets its own object's teacher action
+    teach = make_policy(f"teachers:{teachers}")
+    env_t = GraspEnv(_objects(), [0, 1], EnvConfig(episode_length=5, device="cpu"))
+    env_t.objects[0].asset.id, env_t.objects[1].asset.id = IDS[0], IDS[1]
+    teach.bind(env_t)
+    from ugt.teachers.train import load_policy
+    from tensordict import TensorDict
+
+    got = teach.act(env_t)
+    for w, oid in enumerate(IDS):
+        actor, _, _ = load_policy(teachers / oid, "cpu")
+        ref = actor(TensorDict({"policy": env_t.obs_t[w:w + 1]}, batch_size=[1]))
+        assert torch.allclose(got[w], ref[0].clamp(-1, 1), atol=1e-6)
 
 
 def test_multi_teacher_answers_each_world_with_its_own_teacher(teachers):

@@ -1,4 +1,4 @@
-"""Policies the evaluator can run: a small protocol, the student, and a hook for the per-object teachers.
+"""Policies the evaluator can run: a small protocol, the student, the DAgger student and the teachers.
 
 A policy is bound to each GraspEnv the evaluator builds (one per batch of objects) and then asked for the
 deterministic action of every world each step. It reads what it needs from the env itself (observation
@@ -6,8 +6,8 @@ groups, object poses), so the evaluator stays policy-agnostic.
 
 ``--policy`` specs: ``student:CKPT`` (a ``ugt distill`` checkpoint file or run folder), ``dagger:DIR``
 (the ``ugt dagger`` baseline's run folder) and
-``teachers:DIR`` (per-object PPO teachers; needs ``ugt.teachers.make_eval_policy(dir, device)``, which the
-teachers stage provides; until it exists the spec is refused with a one-line error).
+``teachers:DIR`` (the per-object PPO teachers of ``ugt teach``, each world answered by its own object's
+teacher).
 """
 
 from __future__ import annotations
@@ -130,27 +130,19 @@ class StudentPolicy:
                 "groups": dict(self.model.groups)}
 
 
-def _teachers(path: str, s_encoder, device) -> Policy:
-    try:
-        from ugt import teachers
-    except ImportError:
-        raise UgtError("--policy teachers:DIR needs the teachers stage (ugt.teachers), which is not installed "
-                       "here; evaluate a student (--policy student:CKPT)") from None
-    factory = getattr(teachers, "make_eval_policy", None)
-    if factory is None:
-        raise UgtError("--policy teachers:DIR needs ugt.teachers.make_eval_policy(dir, device) (a Policy, see "
-                       "ugt.evaluation.policies); the teachers stage does not provide it yet")
-    if not Path(path).is_dir():
-        raise UgtError(f"--policy teachers:{path}: no such folder; pass the folder `ugt teach` wrote")
-    return factory(path, device)
+def _dagger_module():
+    # The teachers' and the DAgger student's policies live with the DAgger baseline (they share its
+    # MultiTeacher); imported on use so that `ugt eval --policy student:...` needs no rsl-rl import.
+    from ugt.student import dagger
+
+    return dagger
 
 
 # kind -> factory(path, s_encoder, device); other stages may add theirs.
 POLICIES: dict[str, Callable[..., Policy]] = {
     "student": lambda path, s_encoder, device: StudentPolicy(path, s_encoder, device),
-    "teachers": _teachers,
-    "dagger": lambda path, s_encoder, device: __import__("ugt.student.dagger", fromlist=["DaggerPolicy"])
-    .DaggerPolicy(path, device),
+    "teachers": lambda path, s_encoder, device: _dagger_module().TeachersPolicy(path, device),
+    "dagger": lambda path, s_encoder, device: _dagger_module().DaggerPolicy(path, device),
 }
 
 

@@ -350,6 +350,38 @@ class DaggerPolicy:
                 "objects": self.record.get("object_ids"), "groups": self.groups}
 
 
+class TeachersPolicy:
+    """The per-object teachers as one evaluation policy (``ugt eval --policy teachers:DIR``): each world is
+    answered by its own object's teacher (the MultiTeacher above); objects without a teacher are refused."""
+
+    def __init__(self, teachers_dir: str | Path, device="cpu"):
+        self.dir = Path(teachers_dir)
+        if not self.dir.is_dir():
+            raise UgtError(f"--policy teachers:{teachers_dir}: no such folder; pass the --out folder of `ugt teach`")
+        self.device = torch.device(device)
+        self.model = None
+        self.name = f"teachers:{self.dir}"
+
+    def bind(self, env) -> None:
+        ids = [o.asset.id for o in env.objects]
+        missing = [i for i in ids if not (self.dir / i / "config.json").is_file()]
+        if missing:
+            raise UgtError(f"no teacher for {', '.join(missing)} in {self.dir}; evaluate teachers on their own "
+                           "(train) objects: --splits train --objects ...")
+        self.device = env.torch_device
+        self.model = MultiTeacher.from_folders([self.dir / i for i in ids], env.world_objects, str(self.device))
+
+    @torch.no_grad()
+    def act(self, env) -> torch.Tensor:
+        from tensordict import TensorDict
+
+        obs = TensorDict({"policy": env.obs_t}, batch_size=[env.num_envs], device=self.device)
+        return self.model(obs).float().clamp_(-1.0, 1.0)
+
+    def describe(self) -> dict:
+        return {"kind": "teachers", "folder": str(self.dir)}
+
+
 def register(sub) -> None:
     """``ugt dagger``: the DAgger baseline (registered from ugt.student.cli)."""
     p = sub.add_parser("dagger", help="DAgger baseline: online distillation of the teachers into an MLP student",
