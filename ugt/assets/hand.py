@@ -311,7 +311,7 @@ def _write_usd(mjcf: Path, path: Path) -> dict:
     import mujoco
 
     _require_usd_schemas()
-    from pxr import Sdf, Usd, UsdGeom, UsdPhysics, UsdShade
+    from pxr import Sdf, UsdGeom, UsdPhysics, UsdShade
 
     m = mujoco.MjModel.from_xml_path(str(mjcf))
     d = mujoco.MjData(m)
@@ -320,12 +320,9 @@ def _write_usd(mjcf: Path, path: Path) -> dict:
     deg = 180.0 / np.pi
     spec = hand_spec()
 
-    stage = Usd.Stage.CreateNew(str(path))
-    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.z)
-    UsdGeom.SetStageMetersPerUnit(stage, 1.0)
-    UsdPhysics.SetStageKilogramsPerUnit(stage, 1.0)
-    root = UsdGeom.Xform.Define(stage, "/hand")
-    stage.SetDefaultPrim(root.GetPrim())
+    from ugt.assets.object_usd import new_stage
+
+    stage, root = new_stage(path, "hand")
     UsdPhysics.ArticulationRootAPI.Apply(root.GetPrim())
     root.GetPrim().SetCustomDataByKey("source", "gymnasium-robotics OpenAI Shadow Hand, via ugt.assets.hand")
 

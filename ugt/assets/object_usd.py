@@ -21,6 +21,19 @@ import numpy as np
 import trimesh
 
 
+def new_stage(path, root: str):
+    """A new z-up stage in metres and kilograms whose default prim is the Xform ``/<root>``: (stage, root)."""
+    from pxr import Usd, UsdGeom, UsdPhysics
+
+    stage = Usd.Stage.CreateNew(str(path))
+    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.z)
+    UsdGeom.SetStageMetersPerUnit(stage, 1.0)
+    UsdPhysics.SetStageKilogramsPerUnit(stage, 1.0)
+    xform = UsdGeom.Xform.Define(stage, f"/{root}")
+    stage.SetDefaultPrim(xform.GetPrim())
+    return stage, xform
+
+
 def _mesh_prim(stage, path: str, mesh: trimesh.Trimesh):
     from pxr import Gf, UsdGeom, Vt
 
@@ -48,14 +61,9 @@ def write_object_usd(
     density: float = 500.0,
 ) -> None:
     """Author ``path`` (.usda) for one rigid object; ``principal_quat`` is (w, x, y, z)."""
-    from pxr import Gf, Usd, UsdGeom, UsdPhysics, UsdShade
+    from pxr import Gf, UsdGeom, UsdPhysics, UsdShade
 
-    stage = Usd.Stage.CreateNew(str(path))
-    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.z)
-    UsdGeom.SetStageMetersPerUnit(stage, 1.0)
-    UsdPhysics.SetStageKilogramsPerUnit(stage, 1.0)
-    root = UsdGeom.Xform.Define(stage, "/Object")
-    stage.SetDefaultPrim(root.GetPrim())
+    stage, root = new_stage(path, "Object")
     root.GetPrim().SetCustomDataByKey("ugt:id", name)
 
     UsdPhysics.RigidBodyAPI.Apply(root.GetPrim())

@@ -76,17 +76,6 @@ def plan_batches(n_objects: int, episodes: int, worlds: int, worlds_per_object: 
     return wpo, [range(a, min(a + per_env, n_objects)) for a in range(0, n_objects, per_env)]
 
 
-def pose_env(objects, world_objects, env_cfg):
-    """A GraspEnv whose episodes start from chosen eval-pose indices (``reset_to``) and never time out on
-    their own: the evaluator runs synchronous rounds of T steps, so episode i of an object starts from its
-    eval pose i mod (number of poses) and every pose is used equally (the paper: 1K episodes on 1K poses)."""
-    from ugt.sim.env import GraspEnv
-
-    env = GraspEnv(objects, world_objects, env_cfg)
-    env.max_episode_length = 1 << 30  # rounds end at T steps by the evaluator, not by the env
-    return env
-
-
 def run_batch(policy, objects: Sequence, cfg: EvalConfig, env_cfg, progress=None) -> dict:
     """Evaluate ``policy`` on ``objects`` (EnvObjects) in one env: synchronous rounds of T steps, each world
     one episode per round. Returns per-object tallies and the kept success curves."""
@@ -98,6 +87,8 @@ def run_batch(policy, objects: Sequence, cfg: EvalConfig, env_cfg, progress=None
     slot = np.tile(np.arange(wpo), len(objects))
     n_poses = np.array([len(o.poses) for o in objects])[world_objects]
     t0 = time.perf_counter()
+    from ugt.sim.env import pose_env
+
     env = pose_env(objects, world_objects, env_cfg)
     policy.bind(env)
     build_s = time.perf_counter() - t0
@@ -301,5 +292,5 @@ def run_eval(library, policy_spec: str, out, preset="smoke", splits: Sequence[st
     return result
 
 
-__all__ = ["EvalConfig", "SPLIT_NAMES", "evaluate", "run_batch", "pose_env", "run_eval", "plan_batches", "select_splits",
+__all__ = ["EvalConfig", "SPLIT_NAMES", "evaluate", "run_batch", "run_eval", "plan_batches", "select_splits",
            "env_config"]

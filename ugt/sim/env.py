@@ -345,6 +345,14 @@ class GraspEnv:
         return self.obs_t, reward, dones.to(torch.long), extras
 
 
+def pose_env(objects, world_objects, cfg: EnvConfig) -> GraspEnv:
+    """A GraspEnv whose episodes never time out on their own: rollout and evaluation run synchronous rounds
+    of T steps and start each episode from a chosen stored pose with ``reset_to`` (every pose used once)."""
+    env = GraspEnv(objects, world_objects, cfg)
+    env.max_episode_length = 1 << 30
+    return env
+
+
 def wp_to_torch(a):
     import warp as wp
 

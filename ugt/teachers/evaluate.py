@@ -14,7 +14,8 @@ from pathlib import Path
 from typing import Sequence
 
 from ugt import UgtError
-from ugt.teachers.rollout import pose_env, run_batch
+from ugt.sim.env import pose_env
+from ugt.teachers.rollout import run_batch
 from ugt.teachers.train import file_sha256, load_policy, teacher_device, write_json
 
 

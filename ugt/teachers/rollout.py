@@ -28,20 +28,12 @@ from typing import Sequence
 import numpy as np
 
 from ugt import UgtError
+from ugt.sim.env import pose_env
 from ugt.teachers.config import RolloutConfig
 from ugt.teachers.train import NUM_ACTIONS, file_sha256, load_policy, teacher_device
 
 VISION_STORE_NAMES = ("partial_cloud", "partial_count", "vision_object_state", "vision_distance")
 _FAULT_KILL = "UGT_FAULT_KILL_ROLLOUT_AFTER"  # tests: SIGKILL self after this many stored episodes
-
-
-def pose_env(objects, world_objects, env_cfg):
-    """A GraspEnv whose episodes start from given pose indices (``reset_to``) and never time out."""
-    from ugt.sim.env import GraspEnv
-
-    env = GraspEnv(objects, world_objects, env_cfg)
-    env.max_episode_length = 1 << 30  # the caller ends episodes (see the module doc)
-    return env
 
 
 def vision_store_groups(num_points: int = 1024) -> dict:
