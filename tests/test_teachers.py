@@ -131,6 +131,33 @@ def test_many_teachers_at_once_keep_their_own_worlds(tmp_path):
     assert again["a"]["skipped"] and again["b"]["skipped"]
 
 
+def test_time_budget_finishes_teachers_below_their_iterations(tmp_path):
+    """teach.max_minutes: the loop stops once a teacher has spent its wall-clock budget (summed over
+    resumes); done.json records it, a re-run skips it, and the policy loads as a finished teacher."""
+    from ugt.teachers.train import load_policy, read_done, train_teachers
+
+    objs = {"a": _box(0.06, seed=0), "b": _box(0.05, seed=1)}
+    cfg = _cfg(iterations=1000, together=2, max_minutes=1e-4)  # 6 ms: one lockstep iteration, then stop
+    res = train_teachers(None, ["a", "b"], cfg, tmp_path, env_objects=objs, log=lambda *_: None)
+    for oid in ("a", "b"):
+        d = read_done(tmp_path / oid)
+        assert d["stopped_by"] == "max_minutes" and 1 <= d["iterations"] < 1000
+        assert d["train_seconds"] >= 60 * cfg.max_minutes and res[oid]["iterations"] == d["iterations"]
+        load_policy(tmp_path / oid, "cpu", require_done=True)
+    again = train_teachers(None, ["a", "b"], cfg, tmp_path, env_objects=objs, log=lambda *_: None)
+    assert all(again[o]["skipped"] for o in ("a", "b"))
+    # a larger budget resumes from the checkpoint and keeps counting the clock from where it was
+    first = read_done(tmp_path / "a")
+    more = cfg.model_copy(update={"max_minutes": first["train_seconds"] / 60 + 1e-4})
+    res = train_teachers(None, ["a"], more, tmp_path, env_objects=objs, log=lambda *_: None)
+    assert res["a"]["resumed_from"] == first["iterations"] and res["a"]["iterations"] > first["iterations"]
+    assert res["a"]["train_seconds"] > first["train_seconds"]
+    # one teacher (together 1) with a budget takes the same lockstep loop
+    one = _cfg(iterations=1000, max_minutes=1e-4)
+    r = train_teachers(None, ["c"], one, tmp_path, env_objects={"c": _box()}, log=lambda *_: None)
+    assert r["c"]["stopped_by"] == "max_minutes" and r["c"]["together"] == 1
+
+
 def test_eval_writes_success_rates(trained, tmp_path):
     from ugt.teachers.evaluate import evaluate_teachers
 

@@ -22,6 +22,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--preset", default="paper", help="smoke | demo | paper | a YAML file (default paper)")
     p.add_argument("--resume", action="store_true", help="continue the checkpoint in --out")
     p.add_argument("--steps", type=int, default=None, help="override student.steps")
+    p.add_argument("--blocks", type=int, default=None, help="override student.blocks (K; 0 = the MLP-only baseline)")
     p.add_argument("--device", default=None, help="override student.device (auto | cpu | cuda[:N])")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=_distill)
@@ -33,7 +34,7 @@ def _distill(args) -> int:
     from ugt.student.distill import DistillConfig, distill
     from ugt.student.train import StudentConfig
 
-    over = {k: v for k, v in (("steps", args.steps), ("device", args.device)) if v is not None}
+    over = {k: v for k, v in (("steps", args.steps), ("blocks", args.blocks), ("device", args.device)) if v is not None}
     scfg = load_section(args.preset, "student", StudentConfig, over)
     dcfg = load_section(args.preset, "distill", DistillConfig)
     s = distill(args.store, args.library, args.s_encoder, args.out, scfg, dcfg, v_encoder=args.v_encoder,

@@ -42,6 +42,9 @@ class TeachConfig(StrictModel):
 
     worlds: int = Field(1000, ge=1)  # worlds per teacher
     iterations: int = Field(10_000, ge=1)  # PPO updates; env steps = iterations * num_steps_per_env * worlds
+    # Wall-clock budget per teacher (minutes of its own training loop, summed over resumes); None = none.
+    # A teacher that spends it is finished (done.json says so) even below ``iterations``: a lease-sized run.
+    max_minutes: float | None = Field(None, gt=0)
     num_steps_per_env: int = Field(16, ge=1)
     checkpoint_every: int = Field(500, ge=1)  # iterations between checkpoints (the last one is always saved)
     keep_checkpoints: int = Field(2, ge=1)  # older model_<it>.pt files are deleted (about 60 MB each at paper size)

@@ -25,7 +25,7 @@ import numpy as np
 from ugt import UgtError
 from ugt.teachers.config import TeachConfig
 from ugt.teachers.train import (DONE, NUM_ACTIONS, checkpoints, env_config, newest_checkpoint, prepare_folder,
-                                read_done, runner_cfg, save_checkpoint, teacher_device, write_json)
+                                done_enough, read_done, runner_cfg, save_checkpoint, teacher_device, write_json)
 
 
 class _SliceEnv:
@@ -61,7 +61,7 @@ def train_teachers_together(library: Path | None, object_ids: Sequence[str], cfg
         raise UgtError(f"{len(given)} env objects given for {len(object_ids)} object ids; pass one per id")
     for i, oid in enumerate(object_ids):
         done = read_done(out / oid)
-        if done is not None and int(done.get("iterations", 0)) >= cfg.iterations:
+        if done_enough(done, cfg):
             results[oid] = {**done, "skipped": True}
             continue
         if require_resume and not checkpoints(out / oid):
@@ -88,18 +88,20 @@ def train_teachers_together(library: Path | None, object_ids: Sequence[str], cfg
         return TensorDict({"policy": env.obs_t.clone()}, batch_size=[W], device=env.torch_device)
 
     obs = observe()
-    algs, loggers, completed, started = [], [], [], []
+    algs, loggers, completed, started, spent_before = [], [], [], [], []
     base = runner_cfg(cfg)
     for k, oid in enumerate(ids):
         torch.manual_seed(cfg.seed)  # every teacher starts from the same init, as one-by-one training does
         c = copy.deepcopy(base)
         alg = PPO.construct_algorithm(obs[slices[k]], _SliceEnv(N, env.torch_device), c, tdev)
         ck = newest_checkpoint(out / oid)
-        n = 0
+        n, sec = 0, 0.0
         if ck is not None:
             state = torch.load(ck, map_location=tdev, weights_only=False)
             alg.load(state, None, True)
-            n = int((state.get("infos") or {}).get("completed", state["iter"] + 1))
+            infos = state.get("infos") or {}
+            n = int(infos.get("completed", state["iter"] + 1))
+            sec = float(infos.get("train_seconds", 0.0))
         lg = Logger(log_dir=str(out / oid), cfg=c, env_cfg=env.cfg.model_dump(), num_envs=N, is_distributed=False,
                     gpu_world_size=1, gpu_global_rank=0, device=tdev)
         lg.git_status_repos = []  # no git diff of site-packages per object
@@ -109,16 +111,26 @@ def train_teachers_together(library: Path | None, object_ids: Sequence[str], cfg
         loggers.append(lg)
         completed.append(n)
         started.append(n)
+        spent_before.append(sec)
     losses: list[list[dict]] = [[] for _ in ids]
     if cfg.random_episode_start and all(n == 0 for n in completed):
         env.progress_t.copy_(torch.randint_like(env.progress_t, high=int(env.max_episode_length)))
         obs = observe()
 
+    budget = None if cfg.max_minutes is None else 60.0 * cfg.max_minutes
+    saved_seconds = list(spent_before)
     t_start = time.perf_counter()
+
+    def spent(k: int) -> float:  # this teacher's training-loop seconds, over every run so far
+        return spent_before[k] + time.perf_counter() - t_start
+
+    def training(k: int) -> bool:
+        return completed[k] < cfg.iterations and (budget is None or spent(k) < budget)
+
     steps_run = 0
     lockstep = 0
-    while any(n < cfg.iterations for n in completed) and (stop_after is None or lockstep < stop_after):
-        active = [k for k in range(K) if completed[k] < cfg.iterations]
+    while any(training(k) for k in range(K)) and (stop_after is None or lockstep < stop_after):
+        active = [k for k in range(K) if training(k)]
         t0 = time.perf_counter()
         with torch.inference_mode():
             for _ in range(cfg.num_steps_per_env):
@@ -150,10 +162,11 @@ def train_teachers_together(library: Path | None, object_ids: Sequence[str], cfg
                            learn_time=time.perf_counter() - t1, loss_dict=d, learning_rate=algs[k].learning_rate,
                            action_std=algs[k].get_policy().output_std, rnd_weight=None, print_minimal=True)
             completed[k] = it + 1
-            if it % cfg.checkpoint_every == 0 or completed[k] >= cfg.iterations or \
+            if it % cfg.checkpoint_every == 0 or not training(k) or \
                     (stop_after is not None and lockstep + 1 >= stop_after):
                 state = algs[k].save()
-                state["iter"], state["infos"] = it, {"completed": it + 1}
+                saved_seconds[k] = round(spent(k), 3)
+                state["iter"], state["infos"] = it, {"completed": it + 1, "train_seconds": saved_seconds[k]}
                 save_checkpoint(state, out / ids[k] / f"model_{it}.pt", cfg.keep_checkpoints)
         lockstep += 1
     seconds = time.perf_counter() - t_start
@@ -171,8 +184,11 @@ def train_teachers_together(library: Path | None, object_ids: Sequence[str], cfg
              "env_steps_per_s_all": round(steps_run / seconds, 2) if seconds > 0 else None,
              "losses": losses[k][-1] if losses[k] else {},
              "losses_finite": all(math.isfinite(v) for d in losses[k] for v in d.values()),
-             "checkpoint": ck.name if ck else None, "device": tdev, "worlds": N}
-        if completed[k] >= cfg.iterations:
+             "checkpoint": ck.name if ck else None, "device": tdev, "worlds": N,
+             # The newest checkpoint's clock (this call's loop may have run on after a budget-stopped teacher).
+             "train_seconds": saved_seconds[k], "max_minutes": cfg.max_minutes}
+        if completed[k] >= cfg.iterations or (budget is not None and s["train_seconds"] >= budget):
+            s["stopped_by"] = "iterations" if completed[k] >= cfg.iterations else "max_minutes"
             write_json(out / oid / DONE, s)
         results[oid] = s
     if return_algs:

@@ -125,9 +125,18 @@ def read_done(folder: Path) -> dict | None:
         return None  # a torn marker counts as unfinished; training resumes from the checkpoint
 
 
-def is_done(folder: Path, iterations: int) -> bool:
-    d = read_done(folder)
-    return d is not None and int(d.get("iterations", 0)) >= iterations
+def is_done(folder: Path, cfg: TeachConfig) -> bool:
+    """Finished: done.json holds the configured iterations, or the configured time budget was spent."""
+    return done_enough(read_done(folder), cfg)
+
+
+def done_enough(done: dict | None, cfg: TeachConfig) -> bool:
+    if done is None:
+        return False
+    if int(done.get("iterations", 0)) >= cfg.iterations:
+        return True
+    spent = done.get("train_seconds")
+    return cfg.max_minutes is not None and spent is not None and float(spent) >= 60.0 * cfg.max_minutes
 
 
 def prepare_folder(folder: Path, cfg: TeachConfig) -> None:
@@ -166,7 +175,7 @@ def load_policy(folder: Path, device: str, require_done: bool = False):
     ck = newest_checkpoint(folder)
     if ck is None:
         raise UgtError(f"{folder} has no checkpoint (model_<it>.pt); train it with `ugt teach` first")
-    if require_done and not is_done(folder, cfg.iterations):
+    if require_done and not is_done(folder, cfg):
         raise UgtError(f"teacher {folder} is unfinished ({ck.name} of {cfg.iterations} iterations); "
                        "finish it with `ugt teach` (it resumes) before rollout")
     actor = make_actor(cfg, device)
@@ -239,8 +248,14 @@ def train_teacher(library: Path | None, object_id: str, cfg: TeachConfig, out_di
 
     folder = Path(out_dir) / object_id
     done = read_done(folder)
-    if done is not None and int(done.get("iterations", 0)) >= cfg.iterations:
+    if done_enough(done, cfg):
         return {**done, "skipped": True}
+    if cfg.max_minutes is not None:  # a time budget needs the lockstep loop, which checks the clock per update
+        from ugt.teachers.multi import train_teachers_together
+
+        return train_teachers_together(library, [object_id], cfg, out_dir, require_resume=require_resume,
+                                       env_objects=None if env_object is None else [env_object],
+                                       stop_after=stop_after)[object_id]
     if require_resume and not checkpoints(folder):
         raise UgtError(f"--resume: {folder} has no checkpoint to resume from; drop --resume to start it")
     prepare_folder(folder, cfg)
@@ -302,13 +317,13 @@ def train_teachers(library: Path | None, object_ids: Sequence[str], cfg: TeachCo
     results: dict[str, dict] = {}
     todo = []
     for oid in mine:
-        if is_done(out / oid, cfg.iterations):
+        if is_done(out / oid, cfg):
             results[oid] = {**read_done(out / oid), "skipped": True}
         else:
             todo.append(oid)
     log(f"teach: {len(mine)} objects on this rank ({len(results)} done, {len(todo)} to train), "
         f"{cfg.iterations} iterations x {cfg.num_steps_per_env} steps x {cfg.worlds} worlds each")
-    if cfg.together > 1:
+    if cfg.together > 1 or cfg.max_minutes is not None:
         from ugt.teachers.multi import train_teachers_together
 
         for i in range(0, len(todo), cfg.together):

@@ -1,0 +1,43 @@
+# demo_lease: the demo preset cut to fit one 30-minute GPU lease (the workplace's device budget), which is
+# how docs/results/{teachers,eval_demo}.json were made. The paper's task, network and PPO; far less of
+# everything else: 16 teachers (one per family) trained together for 6 minutes of wall clock, M = 100
+# trajectories each, a short student run. Use `--preset demo` where you have a GPU for an hour.
+#   ugt pipeline --preset configs/demo_lease.yaml --out runs/demo_lease
+pipeline:
+  library: default
+  train_objects: 16
+  test_seen_objects: 8
+  test_unseen_objects: 8
+poses:
+  train: 1024
+  rollout: 400
+  eval: 100
+  worlds: 16384
+encoder:
+  batch_size: 100
+  lr: 5.0e-4
+  iterations: 4000
+  checkpoint_every: 1000
+  log_every: 100
+teach:
+  worlds: 1024  # per teacher: 16 x 1,024 = 16,384 worlds in one Newton model
+  together: 16
+  iterations: 10000  # the paper's; the time budget ends training first
+  max_minutes: 6
+  checkpoint_every: 50
+  eval_episodes: 100
+  eval_worlds: 100
+rollout:
+  trajectories_per_object: 100
+  worlds: 400
+student:
+  batch_size: 8192
+  steps: 1500
+  checkpoint_every: 500
+  log_every: 50
+  compile: true
+distill:
+  num_workers: 4
+eval:
+  episodes_per_object: 100
+  worlds: 16384
