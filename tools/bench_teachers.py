@@ -1,8 +1,12 @@
 """K teachers in one env vs one by one, same worlds per teacher: env-steps/s and teachers per hour.
 
     python tools/bench_teachers.py --k 2 --worlds 2 --iterations 3 --device cpu [--out docs/results/x.json]
+    python tools/bench_teachers.py --k 16 --worlds 1024 --iterations 5 --steps 16 --episode-length 200 \
+        --hidden 1024 1024 512 512 --one-by-one 2 --device cuda:0 --out docs/results/bench_teachers.json
 
-Tiny networks and box objects; times the whole call (env build included) and the training loop.
+Box objects; times the whole call (env build included) and the training loop. ``--one-by-one N`` trains
+only N of the K teachers one after another and scales their mean time to K (they are the same size, so
+this only saves device time). ``teachers_per_gpu_hour`` assumes the paper's 10,000 iterations per teacher.
 """
 
 from __future__ import annotations
@@ -26,6 +30,9 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=8)
     ap.add_argument("--hidden", type=int, nargs="+", default=[64, 64])
     ap.add_argument("--device", default="cpu")
+    ap.add_argument("--one-by-one", type=int, default=None, help="time only N single teachers (default: K)")
+    ap.add_argument("--episode-length", type=int, default=32)
+    ap.add_argument("--paper-iterations", type=int, default=10_000)
     ap.add_argument("--out", type=Path, default=None)
     a = ap.parse_args()
 
@@ -38,7 +45,8 @@ def main() -> None:
 
     cfg = _cfg(worlds=a.worlds, iterations=a.iterations, num_steps_per_env=a.steps, checkpoint_every=a.iterations,
                model=ModelConfig(hidden_dims=a.hidden), ppo=PPOConfig(), device=a.device)
-    cfg.env = cfg.env.model_copy(update={"episode_length": 32})
+    cfg.env = cfg.env.model_copy(update={"episode_length": a.episode_length})
+    singles = min(a.k, a.one_by_one or a.k)
     objs = [_box(0.04 + 0.01 * i, seed=i) for i in range(a.k)]
     ids = [f"o{i}" for i in range(a.k)]
     steps = a.k * a.worlds * a.steps * a.iterations
@@ -48,9 +56,10 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as d:
         t0 = time.perf_counter()
         loop = 0.0
-        for oid, o in zip(ids, objs):
+        for oid, o in list(zip(ids, objs))[:singles]:
             loop += train_teacher(None, oid, cfg, Path(d), env_object=o)["seconds"]
-        one_wall = time.perf_counter() - t0
+        one_wall = (time.perf_counter() - t0) * a.k / singles  # scaled to K teachers
+        loop *= a.k / singles
     with tempfile.TemporaryDirectory() as d:
         t0 = time.perf_counter()
         r = train_teachers_together(None, ids, cfg, Path(d), env_objects=objs)
@@ -58,7 +67,9 @@ def main() -> None:
         k_loop = r[ids[0]]["seconds"]
     res = {
         "what": f"{a.k} teachers x {a.worlds} worlds, {a.iterations} iterations x {a.steps} steps, MLP {a.hidden}",
-        "device": a.device, "machine": f"{platform.node()} {platform.processor() or platform.machine()}, "
+        "date": time.strftime("%Y-%m-%d"), "device": a.device,
+        "card": torch.cuda.get_device_name(0) if a.device.startswith("cuda") else None,
+        "singles_timed": singles, "machine": f"{platform.node()} {platform.processor() or platform.machine()}, "
                                         f"torch threads {torch.get_num_threads()}",
         "env_steps": steps,
         "one_by_one": {"wall_s": round(one_wall, 2), "loop_s": round(loop, 2), "env_steps_per_s": round(steps / loop, 1),
@@ -66,6 +77,10 @@ def main() -> None:
         "together": {"wall_s": round(k_wall, 2), "loop_s": round(k_loop, 2), "env_steps_per_s": round(steps / k_loop, 1),
                      "teachers_per_hour_wall": round(a.k / k_wall * 3600, 1)},
     }
+    for key, lp in (("one_by_one", loop), ("together", k_loop)):
+        per_iter = lp / (a.k * a.iterations)  # loop seconds per teacher-iteration
+        res[key]["teachers_per_gpu_hour_paper_iterations"] = round(3600 / (per_iter * a.paper_iterations), 2)
+    res["paper_iterations"] = a.paper_iterations
     res["speedup_loop"] = round(loop / k_loop, 2)
     res["speedup_wall"] = round(one_wall / k_wall, 2)
     print(json.dumps(res, indent=1))

@@ -1,0 +1,91 @@
+#!/usr/bin/env bash
+# One GPU lease, as a queue of resumable steps (how docs/results/{teachers,eval_demo,bench_*}.json were made).
+#
+#   bash tools/device_session.sh [SECONDS]     # on the GPU machine, after ../shared/device/README.md's staging
+#
+# Each call works through the steps below until SECONDS (default 570) are nearly spent; a step that finished
+# in an earlier call on the same warm machine is skipped, one cut off by the deadline resumes (every ugt stage
+# resumes). The project travels as .devsrc/ugt.tar (`git archive HEAD`, so uncommitted edits stay home) and
+# the 64-object benchmark library as .devdata/slim/lib64. Logs and results are packed into $OUT/session.tar.gz.
+set -uo pipefail
+repo=$(pwd)
+deadline=$(( $(date +%s) + ${1:-570} ))
+W=${UGT_DEVICE_WORK:-/tmp/ugtw}
+mkdir -p "$W/done" "$W/logs" "$W/results" "${OUT:=/tmp/ugt_out}"
+[ -f /tmp/stage/env.sh ] && source /tmp/stage/env.sh  # absent: a local dry run (DEVICE=cpu PRESET=smoke)
+PY=${PY:-python3}
+DEVICE=${DEVICE:-cuda:0}
+export PYTHONUNBUFFERED=1 PYTHONPATH=/tmp/ugtsite:/tmp/site:${PYTHONPATH:-} PYTHONWARNINGS=ignore
+
+if ! cmp -s "$repo/.devsrc/ugt.tar" "$W/ugt.tar"; then  # (re)install the project when the snapshot changed
+  rm -rf "$W/src" /tmp/ugtsite && mkdir -p "$W/src"
+  tar -xf "$repo/.devsrc/ugt.tar" -C "$W/src"
+  $PY -m pip install -q --no-deps --no-build-isolation --target /tmp/ugtsite "$W/src" 2>&1 | tail -2
+  cp "$repo/.devsrc/ugt.tar" "$W/ugt.tar"
+  rm -f "$W"/done/*  # a new snapshot re-checks every step (the ugt stages themselves skip finished work)
+fi
+{ nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader 2>/dev/null || echo "$DEVICE"; } \
+  | tee "$W/results/card.txt"
+cd /tmp
+ugt() { $PY -m ugt.cli "$@"; }
+src=$W/src
+run=$W/run
+preset=${PRESET:-$src/configs/demo_lease.yaml}
+
+step() {  # step NAME MIN_SECONDS CMD...: run CMD unless done; give up when fewer than MIN_SECONDS are left
+  local name=$1 need=$2; shift 2
+  [ -z "${ONLY:-}" ] || [[ " $ONLY " == *" $name "* ]] || return 0  # ONLY="a b": just those steps
+  [ -f "$W/done/$name" ] && { echo "skip $name (done)"; return 0; }
+  local left=$(( deadline - $(date +%s) ))
+  if [ "$left" -lt "$need" ]; then echo "defer $name: $left s left, needs $need"; return 1; fi
+  echo "=== $name ($left s left) $(date +%T)"
+  local t0=$(date +%s)
+  timeout --kill-after=10 $(( left - 5 )) bash -c "$*" >>"$W/logs/$name.log" 2>&1
+  local rc=$?
+  echo "$name rc=$rc $(( $(date +%s) - t0 )) s" | tee -a "$W/logs/steps.txt"
+  grep -v "^Module\|^Warp\|it/s\]" "$W/logs/$name.log" | tail -n "${TAIL:-6}"
+  [ "$rc" -eq 0 ] && touch "$W/done/$name"
+  return "$rc"
+}
+export -f ugt
+export PY
+
+pack() {
+  mkdir -p "$W/results/run"
+  if [ -d "$run" ]; then  # the small files that the result files are built from
+    (cd "$run" && find teachers -maxdepth 2 \( -name "done.json" -o -name "config.json" -o -name "eval.json" \) \
+       -print0 2>/dev/null | xargs -0 -r cp --parents -t "$W/results/run")
+    (cd "$run" && for f in trajectories/manifest.json trajectories/config.json encoder_s/train.json \
+       encoder_s/eval.json encoder_s/log.csv student/train.json student/distill.json student/log.csv \
+       student_k0/train.json student_k0/distill.json student_k0/log.csv eval eval_k0 library/library.json \
+       poses.json; do [ -e "$f" ] && cp -r --parents "$f" "$W/results/run"; done)
+  fi
+  tar -czf "$OUT/session.tar.gz" -C "$W" results logs
+  ls -la "$OUT"
+}
+trap pack EXIT
+
+# 1. the demo pipeline (hand, library, poses, 16 teachers, teacher eval, rollout, S-Encoder, student K=12, eval)
+step pipeline 120 "ugt pipeline --preset $preset --out $run --device $DEVICE" || true
+# 2. the MLP-only baseline (K = 0) on the same trajectories, S-Encoder and eval poses
+if [ -f "$W/done/pipeline" ]; then
+  objs=$($PY -c "from pathlib import Path; from ugt.config import load_section; from ugt.pipeline import PipelineConfig, select_objects; c = load_section('$preset', 'pipeline', PipelineConfig); print(' '.join(i for v in select_objects(Path('$run/library'), c).values() for i in v))")
+  step distill_k0 90 "ugt distill --store $run/trajectories --library $run/library --s-encoder $run/encoder_s \
+     --out $run/student_k0 --preset $preset --blocks 0 --no-progress \$( [ -f $run/student_k0/checkpoint.pt ] && echo --resume ) --device $DEVICE" || true
+  [ -f "$W/done/distill_k0" ] && step eval_k0 60 "ugt eval --library $run/library --policy student:$run/student_k0 \
+     --s-encoder $run/encoder_s --out $run/eval_k0 --preset $preset --no-progress --device $DEVICE --objects $objs" || true
+fi
+# 3. teachers per GPU-hour: K = 16 together against one by one (2 timed, scaled to 16), the paper's network
+step bench_teachers 150 "$PY $src/tools/bench_teachers.py --k 16 --worlds 1024 --iterations 5 --steps 16 \
+   --episode-length 200 --hidden 1024 1024 512 512 --one-by-one 2 --device $DEVICE --out $W/results/bench_teachers.json" || true
+# 4. the environment at 16,384 worlds: one object, 64 objects, fewer solver iterations (same run, same card)
+lib64=$W/lib64
+[ -d "$lib64" ] || cp -r "$repo/.devdata/slim/lib64" "$lib64"
+step poses64 60 "ugt poses --library $lib64 --preset smoke --device $DEVICE --worlds 4096" || true
+step bench_env 200 "$PY $src/tools/bench_env.py --library $lib64 --cases \
+   ${BENCH_CASES:-16384x1,16384x64,16384x1/iterations=20/ls_iterations=10} --steps ${BENCH_STEPS:-1000} \
+   --device $DEVICE --out $W/results/bench_env.json" || true
+# 5. partial clouds per second: 4,096 worlds x 5 cameras
+step bench_camera 60 "$PY $src/tools/bench_camera.py --worlds 1024 4096 --resolution 128 256 --device $DEVICE \
+   --out $W/results/bench_camera.json" || true
+cat "$W/logs/steps.txt"
