@@ -10,7 +10,7 @@ pipeline:
   test_unseen_objects: 8
 poses:
   train: 1024
-  rollout: 400
+  rollout: 1000
   eval: 100
   worlds: 16384
 encoder:
@@ -27,9 +27,9 @@ teach:
   checkpoint_every: 50
   eval_episodes: 100
   eval_worlds: 100
-rollout:
+rollout:  # M = 100 from up to 1,000 poses: a teacher needs 10% success to fill its quota
   trajectories_per_object: 100
-  worlds: 400
+  worlds: 1000
 student:
   batch_size: 8192
   steps: 1500

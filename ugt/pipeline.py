@@ -51,11 +51,17 @@ def run_pipeline(preset: str, out: Path, device: str | None = None) -> Path:
     dev = ["--device", device] if device else []
     timings: dict[str, float] = {}
 
-    def stage(name: str, argv: list[str]) -> None:
+    def stage(name: str, argv: list[str], partial_ok: bool = False) -> None:
         print(f"\n=== {name}: ugt {' '.join(argv)}", flush=True)
         t0 = time.perf_counter()
         code = main(argv)
         timings[name] = round(time.perf_counter() - t0, 1)
+        if code == 1 and partial_ok:
+            # rollout's "some objects have fewer than M trajectories": weak teachers should not sink the
+            # run; the student trains on what was kept (the next stage fails if nothing was) and the
+            # shortfall is printed above and recorded in the store's manifest
+            print(f"pipeline: stage '{name}' is incomplete (exit 1); continuing with what it produced", flush=True)
+            return
         if code != 0:
             raise UgtError(f"pipeline stage '{name}' failed (exit {code}); fix the error above and re-run to resume")
 
@@ -73,7 +79,7 @@ def run_pipeline(preset: str, out: Path, device: str | None = None) -> Path:
     stage("teach eval", ["teach", "eval", "--library", str(lib), "--teachers", str(teachers),
                          "--out", str(teachers / "eval.json")] + dev)
     stage("rollout", ["rollout", "--library", str(lib), "--teachers", str(teachers), "--store", str(store),
-                      "--preset", preset] + dev)
+                      "--preset", preset] + dev, partial_ok=True)
     stage("encoder", ["encoder", "train", "--kind", "s", "--library", str(lib), "--out", str(encoder),
                       "--preset", preset] + dev)
     resume = ["--resume"] if (student / "checkpoint.pt").is_file() else []
