@@ -171,6 +171,22 @@ def test_eval_writes_success_rates(trained, tmp_path):
     assert 0.0 <= saved["mean_success_rate"] <= 1.0
 
 
+def test_eval_runs_teachers_together_as_it_runs_them_alone(tmp_path):
+    """One env, a block of worlds per teacher, each driven by its own teacher: the same episodes and
+    counts as evaluating each teacher alone (worlds are independent), with E not a multiple of the block."""
+    from ugt.teachers.evaluate import evaluate_teachers
+    from ugt.teachers.multi import train_teachers_together
+
+    objs = {"a": _box(0.06, seed=0), "b": _box(0.05, seed=1)}
+    train_teachers_together(None, ["a", "b"], _cfg(iterations=1, together=2), tmp_path / "t", env_objects=list(objs.values()))
+    both = evaluate_teachers(None, tmp_path / "t", tmp_path / "both.json", env_objects=objs, episodes=3, worlds=2,
+                             log=lambda *_: None)
+    for oid in ("a", "b"):
+        alone = evaluate_teachers(None, tmp_path / "t", tmp_path / f"{oid}.json", objects=[oid], env_objects=objs,
+                                  episodes=3, worlds=2, log=lambda *_: None)["objects"][oid]
+        assert both["objects"][oid] == alone and alone["episodes"] == 3
+
+
 def test_trim_rule():
     from ugt.teachers.rollout import trim_length
 

@@ -57,14 +57,19 @@ pack() {
        -print0 2>/dev/null | xargs -0 -r cp --parents -t "$W/results/run")
     (cd "$run" && for f in trajectories/manifest.json trajectories/config.json encoder_s/train.json \
        encoder_s/eval.json encoder_s/log.csv student/train.json student/distill.json student/log.csv \
-       student_k0/train.json student_k0/distill.json student_k0/log.csv eval eval_k0 library/library.json \
-       poses.json; do [ -e "$f" ] && cp -r --parents "$f" "$W/results/run"; done)
+       student_k0/train.json student_k0/distill.json student_k0/log.csv eval eval_k0 library/library.json library/poses.json \
+       ; do [ -e "$f" ] && cp -r --parents "$f" "$W/results/run"; done)
   fi
   tar -czf "$OUT/session.tar.gz" -C "$W" results logs
   ls -la "$OUT"
 }
 trap pack EXIT
 
+# A library built at home (.devdata/libdefault.tgz: `ugt assets build --preset default`, poses removed) saves
+# the lease the CPU-bound build; the pipeline's library stage then finds every object built and skips it.
+if [ ! -d "$run/library" ] && [ -f "$repo/.devdata/libdefault.tgz" ]; then
+  mkdir -p "$run" && tar -xzf "$repo/.devdata/libdefault.tgz" -C "$run" && mv "$run/libdefault" "$run/library"
+fi
 # 1. the demo pipeline (hand, library, poses, 16 teachers, teacher eval, rollout, S-Encoder, student K=12, eval)
 step pipeline 120 "ugt pipeline --preset $preset --out $run --device $DEVICE" || true
 # 2. the MLP-only baseline (K = 0) on the same trajectories, S-Encoder and eval poses

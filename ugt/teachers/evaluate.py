@@ -3,8 +3,9 @@
 E episodes per object (``teach.eval_episodes``, paper 1,000) in batches of worlds; episode i starts
 from evaluation pose i mod (number of poses), so every pose is used equally and a re-run gives the
 same episodes. Success = the env's sticky success flag after T steps; a world the env's guard reset
-mid-episode counts as a failure. Results are merged into the JSON file after every object, and an
-object whose entry names the same checkpoint hash is not evaluated again.
+mid-episode counts as a failure. All teachers that share an env config run in one env, a block of
+worlds each, every block driven by its own teacher. Results are merged into the JSON file after every
+env, and an object whose entry names the same checkpoint hash is not evaluated again.
 """
 
 from __future__ import annotations
@@ -42,8 +43,10 @@ def evaluate_teachers(library: Path | None, teachers_dir: Path, out: Path, *, ob
         except ValueError:
             raise UgtError(f"{out} is not a results JSON file; pass another --out or delete it") from None
     out.parent.mkdir(parents=True, exist_ok=True)
-    for i, oid in enumerate(objects):
-        dev = teacher_device(device or "auto")
+    dev = teacher_device(device or "auto")
+    todo: dict[str, list] = {}  # env config (JSON) -> [(oid, actor, ckpt, hash, E, worlds)]
+    cfgs: dict[str, object] = {}
+    for oid in objects:
         actor, tcfg, ck = load_policy(teachers_dir / oid, dev)
         h = file_sha256(ck)
         E = int(episodes or tcfg.eval_episodes)
@@ -51,25 +54,41 @@ def evaluate_teachers(library: Path | None, teachers_dir: Path, out: Path, *, ob
         if prev and prev.get("teacher_hash") == h and prev.get("episodes") == E:
             continue
         env_cfg = (env or tcfg.env).model_copy(update={"device": dev, "seed": tcfg.seed})
-        obj = env_objects[oid] if env_objects else objects_from_library(Path(library), [oid], "eval")[0]
-        P = len(obj.poses)
-        W = min(int(worlds or tcfg.eval_worlds), E)
-        e = pose_env([obj], [0] * W, env_cfg)
-        successes = broken = done = 0
-        while done < E:
-            n = min(W, E - done)
-            idx = [(done + w) % P for w in range(W)]
+        key = env_cfg.model_dump_json()
+        cfgs[key] = env_cfg
+        todo.setdefault(key, []).append((oid, actor, ck, h, E, min(int(worlds or tcfg.eval_worlds), E)))
+    done_n = 0
+    for key, group in todo.items():
+        # One env for every teacher that shares this env config: world block k holds object k and is
+        # driven by teacher k (heterogeneous worlds keep the GPU busy where one teacher's 100 would not).
+        env_cfg = cfgs[key]
+        ids = [g[0] for g in group]
+        objs = [env_objects[i] for i in ids] if env_objects else objects_from_library(Path(library), ids, "eval")
+        sizes = [g[5] for g in group]
+        starts = [sum(sizes[:k]) for k in range(len(group))]
+        e = pose_env(objs, [k for k, n in enumerate(sizes) for _ in range(n)], env_cfg)
+        policies = [(slice(a, a + n), g[1]) for a, n, g in zip(starts, sizes, group)]
+        successes, broken, done = [0] * len(group), [0] * len(group), [0] * len(group)
+        while any(d < g[4] for d, g in zip(done, group)):
+            idx = []
+            for k, (o, n) in enumerate(zip(objs, sizes)):  # episode i starts from pose i mod P
+                idx += [(done[k] + w) % len(o.poses) for w in range(n)]
             e.reset_to(idx)
-            r = run_batch(e, [(slice(0, W), actor)], env_cfg.episode_length)
-            successes += int(r["success"][:n].sum())
-            broken += int(r["broken"][:n].sum())
-            done += n
+            r = run_batch(e, policies, env_cfg.episode_length)
+            ok, bad = r["success"].cpu().numpy(), r["broken"].cpu().numpy()
+            for k, (a, n, g) in enumerate(zip(starts, sizes, group)):
+                m = max(0, min(n, g[4] - done[k]))  # a block that has its E episodes runs on, unused
+                successes[k] += int(ok[a:a + m].sum())
+                broken[k] += int(bad[a:a + m].sum())
+                done[k] += m
         del e
-        results["objects"][oid] = {"success_rate": successes / E, "episodes": E, "successes": successes,
-                                   "guard_resets": broken, "poses": P, "checkpoint": ck.name, "teacher_hash": h,
-                                   "iterations": int(ck.stem.split("_")[1]) + 1}
+        for k, (oid, _, ck, h, E, _) in enumerate(group):
+            results["objects"][oid] = {"success_rate": successes[k] / E, "episodes": E, "successes": successes[k],
+                                       "guard_resets": broken[k], "poses": len(objs[k].poses), "checkpoint": ck.name,
+                                       "teacher_hash": h, "iterations": int(ck.stem.split("_")[1]) + 1}
+            done_n += 1
+            log(f"teach eval: {oid} {successes[k]}/{E} = {successes[k] / E:.3f} ({done_n}/{len(objects)})")
         rates = [v["success_rate"] for v in results["objects"].values()]
         results["mean_success_rate"] = sum(rates) / len(rates)
         write_json(out, results)
-        log(f"teach eval: {oid} {successes}/{E} = {successes / E:.3f} ({i + 1}/{len(objects)})")
     return results
