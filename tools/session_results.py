@@ -1,0 +1,191 @@
+"""Turn one GPU lease's session.tar.gz (tools/device_session.sh) into the committed result files.
+
+    python tools/session_results.py SESSION.tar.gz [--out docs/results]
+
+Writes, from what the run itself recorded (nothing is typed in by hand):
+  teachers.json      one record per teacher: object, category, success_rate (ugt teach eval), training
+                     env_steps_per_s, gpu_minutes, iterations, trajectories kept (M target), and the run's
+                     teachers_per_gpu_hour; bench_teachers' K-together vs one-by-one figures beside it
+  eval_demo.json     the student (K = 12) and the MLP-only baseline (K = 0): success per split
+                     (train, test_seen_category, test_unseen_category), sizes, timings, card
+  demo/              the evaluation reports (Markdown + PNG) of both students
+  bench_env.json     this run's cases appended to the file's list of runs (each run names its card)
+  bench_camera.json, bench_teachers.json   as the tools wrote them
+Missing pieces (a step that did not finish) are reported and left out, never filled in.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import tarfile
+import tempfile
+from pathlib import Path
+
+
+def _load(path: Path):
+    return json.loads(path.read_text()) if path.is_file() else None
+
+
+def _write(path: Path, data) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(json.dumps(data, indent=1) + "\n")
+    tmp.replace(path)
+    print(f"wrote {path}")
+
+
+def _steps(logs: Path) -> dict:
+    out = {}
+    f = logs / "steps.txt"
+    for line in (f.read_text().splitlines() if f.is_file() else []):
+        name, rc, sec, _ = line.split(" ", 3) if line.count(" ") >= 3 else (line.split(" ") + ["", "", ""])[:4]
+        out.setdefault(name, []).append({"rc": int(rc.split("=")[1]), "seconds": int(sec)})
+    return out
+
+
+def _stage_seconds(logs: Path) -> dict:
+    """The pipeline's own per-stage timings (its last 'stage seconds:' line per call)."""
+    f = logs / "pipeline.log"
+    stages: dict[str, float] = {}
+    for line in (f.read_text().splitlines() if f.is_file() else []):
+        if line.startswith("stage seconds: "):
+            for part in line[len("stage seconds: "):].split(", "):
+                name, sec = part.rsplit(" ", 1)
+                stages[name] = stages.get(name, 0.0) + float(sec)  # resumed calls add up
+    return stages
+
+
+def teachers(run: Path, card: str, date: str, bench: dict | None, steps: dict, stages: dict,
+             target: int | None) -> dict | None:
+    tdir = run / "teachers"
+    if not tdir.is_dir():
+        return None
+    ev = (_load(tdir / "eval.json") or {}).get("objects", {})
+    lib = _load(run / "library" / "library.json") or {}
+    cats = {o["id"]: o.get("category") for o in lib.get("objects", [])} if isinstance(lib.get("objects"), list) else {}
+    man = _load(run / "trajectories" / "manifest.json") or {}
+    stored = man.get("objects", {})
+    records, walls = [], []
+    cfg = None
+    for d in sorted(p for p in tdir.iterdir() if p.is_dir()):
+        done, c = _load(d / "done.json"), _load(d / "config.json")
+        if done is None:
+            continue
+        cfg = cfg or c
+        K = int(done.get("together", 1))
+        sec = float(done.get("train_seconds") or done.get("seconds") or 0.0)
+        walls.append(sec)
+        e = ev.get(d.name, {})
+        records.append({
+            "object": d.name, "category": cats.get(d.name),
+            "success_rate": e.get("success_rate"), "eval_episodes": e.get("episodes"),
+            "iterations": done.get("iterations"), "stopped_by": done.get("stopped_by"),
+            "env_steps": done.get("env_steps"),
+            "env_steps_per_s": round(done["env_steps"] / sec, 1) if sec and done.get("env_steps") else None,
+            "env_steps_per_s_all_teachers": done.get("env_steps_per_s_all"),
+            "train_seconds": round(sec, 1), "gpu_minutes": round(sec / 60 / K, 3), "together": K,
+            "trajectories": stored.get(d.name, {}).get("trajectories", 0),
+            "trajectory_steps": stored.get(d.name, {}).get("steps", 0),
+        })
+    if not records:
+        return None
+    rates = [r["success_rate"] for r in records if r["success_rate"] is not None]
+    K = records[0]["together"]
+    wall = max(walls)
+    t = (cfg or {}).get("teach", cfg) or {}
+    out = {
+        "what": "dedicated PPO teachers trained together on one GPU (configs/demo_lease.yaml via tools/device_session.sh)",
+        "card": card, "date": date,
+        "config": {k: t.get(k) for k in ("worlds", "together", "iterations", "max_minutes", "num_steps_per_env")}
+        if isinstance(t, dict) else None,
+        "teachers": len(records),
+        "mean_success_rate": round(sum(rates) / len(rates), 4) if rates else None,
+        "teachers_at_or_above_0.8": sum(1 for r in rates if r >= 0.8),
+        "teachers_per_gpu_hour": round(3600 * K / wall, 2) if wall else None,  # K teachers per lockstep wall
+        "teachers_per_gpu_hour_note": "this run's teachers over the GPU time they took (K trained together share "
+                                      "the GPU: gpu_minutes = train_seconds / K); at this run's iterations, not the paper's",
+        "trajectories_target": target,
+        "trajectories_total": sum(r["trajectories"] for r in records),
+        "objects": records,
+        "pipeline_stage_seconds": stages,
+        "session_steps": steps,
+    }
+    if bench:
+        out["bench_teachers"] = {k: bench.get(k) for k in ("what", "card", "one_by_one", "together", "speedup_loop",
+                                                            "speedup_wall", "paper_iterations", "singles_timed")}
+    return out
+
+
+def eval_demo(run: Path, card: str, date: str) -> dict | None:
+    out = {"card": card, "date": date, "setting": "state", "students": {}}
+    for name, folder in (("K=12", "eval"), ("K=0", "eval_k0")):
+        e = _load(run / folder / "eval.json")
+        if e is None:
+            continue
+        tr = _load(run / ("student" if folder == "eval" else "student_k0") / "train.json") or {}
+        out["students"][name] = {
+            "splits": e["splits"], "sizes": e["sizes"], "timing": e["timing"], "device": e["device"],
+            "parameters": e["policy"].get("parameters"), "student_steps": e["policy"].get("step"),
+            "train": {k: tr.get(k) for k in ("steps", "loss", "seconds", "device", "world_size")},
+            "objects": {k: {kk: v[kk] for kk in ("split", "category", "success", "episodes")}
+                        for k, v in e["objects"].items()},
+        }
+    return out if out["students"] else None
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("session", type=Path, help="session.tar.gz from tools/device_session.sh")
+    ap.add_argument("--out", type=Path, default=Path("docs/results"))
+    ap.add_argument("--preset", default="configs/demo_lease.yaml", help="the preset the session ran (for M)")
+    a = ap.parse_args(argv)
+    with tempfile.TemporaryDirectory() as tmp:
+        with tarfile.open(a.session) as tf:
+            tf.extractall(tmp, filter="data")
+        root = Path(tmp)
+        res, logs, run = root / "results", root / "logs", root / "results" / "run"
+        card = (res / "card.txt").read_text().strip() if (res / "card.txt").is_file() else "unknown"
+        date = _load(res / "bench_env.json").get("date") if (res / "bench_env.json").is_file() else None
+        date = date or __import__("time").strftime("%Y-%m-%d", __import__("time").gmtime(a.session.stat().st_mtime))
+        steps, stages = _steps(logs), _stage_seconds(logs)
+        bench_t = _load(res / "bench_teachers.json")
+        from ugt.config import load_section
+        from ugt.teachers.config import RolloutConfig
+
+        target = load_section(a.preset, "rollout", RolloutConfig).trajectories_per_object
+        t = teachers(run, card, date, bench_t, steps, stages, target)
+        if t:
+            _write(a.out / "teachers.json", t)
+        else:
+            print("teachers: not in this session")
+        e = eval_demo(run, card, date)
+        if e:
+            e["pipeline_stage_seconds"] = stages
+            _write(a.out / "eval_demo.json", e)
+            for folder in ("eval", "eval_k0"):
+                src = run / folder
+                if src.is_dir():
+                    dst = a.out / "demo" / folder
+                    dst.mkdir(parents=True, exist_ok=True)
+                    for f in src.iterdir():
+                        if f.suffix in (".md", ".png", ".json") and f.name != "eval.json":
+                            shutil.copy2(f, dst / f.name)
+        else:
+            print("eval_demo: not in this session")
+        for name in ("bench_teachers.json", "bench_camera.json"):
+            if (res / name).is_file():
+                _write(a.out / name, _load(res / name))
+        new = _load(res / "bench_env.json")
+        if new:
+            old = _load(a.out / "bench_env.json") or {}
+            runs = old.get("runs") or ([old] if old else [])
+            _write(a.out / "bench_env.json", {"benchmark": new.get("benchmark"), "runs": runs + [new],
+                                              "note": "one entry per GPU run; compare cases only within a run"})
+        for f in sorted(logs.glob("*.log")):
+            print(f"log: {f.name} ({f.stat().st_size} bytes)")
+
+
+if __name__ == "__main__":
+    main()
