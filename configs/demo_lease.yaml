@@ -1,6 +1,6 @@
 # demo_lease: the demo preset cut to fit one 30-minute GPU lease (the workplace's device budget), which is
 # how docs/results/{teachers,eval_demo}.json were made. The paper's task, network and PPO; far less of
-# everything else: 16 teachers (one per family) trained together for 6 minutes of wall clock, M = 100
+# everything else: 16 teachers (one per family) trained together for 4 minutes of wall clock, M = 100
 # trajectories each, a short student run. Use `--preset demo` where you have a GPU for an hour.
 #   ugt pipeline --preset configs/demo_lease.yaml --out runs/demo_lease
 pipeline:
@@ -23,7 +23,7 @@ teach:
   worlds: 1024  # per teacher: 16 x 1,024 = 16,384 worlds in one Newton model
   together: 16
   iterations: 10000  # the paper's; the time budget ends training first
-  max_minutes: 6
+  max_minutes: 4
   checkpoint_every: 50
   eval_episodes: 100
   eval_worlds: 100
