@@ -78,3 +78,24 @@ def test_cli_poses_resume_and_errors(tmp_path, capsys):
     assert "unknown key 'trian'" in capsys.readouterr().err
     assert main(["poses", "--library", str(tmp_path / "nope"), "--preset", "smoke"]) == 2
     assert "no library.json" in capsys.readouterr().err
+
+
+def test_drop_scene_worlds_hold_their_own_object_and_table():
+    """The drop scene copies one template world per object (replicate): world w holds the table and
+    exactly the pieces of object world_object[w], for interleaved runs of objects too."""
+    from ugt.sim.poses import _DropScene
+
+    one = PoseObject("box", _pieces(trimesh.creation.box((0.05, 0.05, 0.05))))
+    two = PoseObject("two", _pieces(trimesh.creation.box((0.04, 0.04, 0.02))) * 2)
+    world_object = np.array([0, 0, 1, 1, 1, 0])
+    scene = _DropScene([one, two], world_object, PosesConfig(device="cpu"), "cpu")
+    m = scene.model
+    assert m.world_count == len(world_object) and m.body_count == len(world_object)
+    shape_world = m.shape_world.numpy()
+    shape_body = m.shape_body.numpy()
+    body_world = m.body_world.numpy()
+    for w, k in enumerate(world_object):
+        mine = shape_world == w
+        assert (shape_body[mine] == -1).sum() == 1  # its own table
+        body = np.flatnonzero(body_world == w)
+        assert len(body) == 1 and (shape_body[mine] == body[0]).sum() == len([one, two][k].pieces)

@@ -120,15 +120,23 @@ class _DropScene:
         builder = newton.ModelBuilder()
         table_cfg = newton.ModelBuilder.ShapeConfig(mu=1.0)
         obj_cfg = newton.ModelBuilder.ShapeConfig(density=500.0, mu=1.0)
-        meshes = [[newton.Mesh(v.astype(np.float32), f.astype(np.int32).ravel()) for v, f in o.pieces] for o in objects]
-        for k in world_object:
-            builder.begin_world()
-            builder.add_shape_box(-1, xform=wp.transform((0.0, 0.0, TABLE_HALF[2]), wp.quat_identity()),
-                                  hx=TABLE_HALF[0], hy=TABLE_HALF[1], hz=TABLE_HALF[2], cfg=table_cfg)
-            body = builder.add_body(xform=wp.transform((0.0, 0.0, 1.0), wp.quat_identity()))
-            for mesh in meshes[k]:
-                builder.add_shape_convex_hull(body, mesh=mesh, cfg=obj_cfg)
-            builder.end_world()
+        templates: dict[int, object] = {}
+        # One template world per object, copied with replicate() for each run of consecutive worlds: adding
+        # shapes world by world cost ~3 ms a shape in Python (200 s for 16,384 worlds of 16-piece mugs).
+        world_object = np.asarray(world_object)
+        runs = np.flatnonzero(np.diff(world_object)) + 1
+        for seg in np.split(world_object, runs):
+            k = int(seg[0])
+            if k not in templates:
+                t = newton.ModelBuilder()
+                t.add_shape_box(-1, xform=wp.transform((0.0, 0.0, TABLE_HALF[2]), wp.quat_identity()),
+                                hx=TABLE_HALF[0], hy=TABLE_HALF[1], hz=TABLE_HALF[2], cfg=table_cfg)
+                body = t.add_body(xform=wp.transform((0.0, 0.0, 1.0), wp.quat_identity()))
+                for v, f in objects[k].pieces:
+                    t.add_shape_convex_hull(body, mesh=newton.Mesh(v.astype(np.float32), f.astype(np.int32).ravel()),
+                                            cfg=obj_cfg)
+                templates[k] = t
+            builder.replicate(templates[k], len(seg))
         self.model = builder.finalize(device=device)
         max_pieces = max(len(o.pieces) for o in objects)
         self.solver = newton.solvers.SolverMuJoCo(
