@@ -1,7 +1,10 @@
-"""The whole pipeline end to end on the CPU (the smoke preset on the tiny library), and its resume."""
+"""The whole pipeline end to end on the CPU (the smoke preset on the tiny library, with the vision branch of
+``--vision``), and its resume."""
 
 import json
 from pathlib import Path
+
+import yaml
 
 from ugt.config import preset_path
 
@@ -9,11 +12,15 @@ from ugt.config import preset_path
 def test_smoke_pipeline_runs_every_stage_and_resumes(tmp_path, capsys):
     from ugt.cli import main
 
-    text = preset_path("smoke").read_text().replace("library: default", "library: tiny", 1)
+    cfg = yaml.safe_load(preset_path("smoke").read_text())
+    cfg["pipeline"]["library"] = "tiny"
+    assert cfg["pipeline"]["vision"] is False  # smoke: the vision branch only with --vision
+    cfg["rollout"]["cameras"] = {"resolution": 32}  # CPU rendering is slow
+    cfg["encoder"].update(iterations=10, checkpoint_every=5)  # both encoders: the loop, not the quality
     preset = tmp_path / "smoke.yaml"  # named smoke: the report flags its numbers as meaningless
-    preset.write_text(text)
+    preset.write_text(yaml.safe_dump(cfg))
     out = tmp_path / "run"
-    assert main(["pipeline", "--preset", str(preset), "--out", str(out)]) == 0
+    assert main(["pipeline", "--preset", str(preset), "--out", str(out), "--vision"]) == 0
     result = json.loads((out / "eval" / "eval.json").read_text())
     assert set(result["splits"]) == {"train", "test_seen_category", "test_unseen_category"}
     assert result["splits"]["train"]["objects"] == 2
@@ -23,11 +30,26 @@ def test_smoke_pipeline_runs_every_stage_and_resumes(tmp_path, capsys):
         assert (out / name).is_file(), name
     report = (out / "eval" / "report.md").read_text()
     assert "mean nothing" in report and "task differs" in report
-    assert "report:" in capsys.readouterr().out
-    # Re-running resumes: nothing is retrained, the student checkpoint stays the same file content.
-    ckpt = out / "student" / "checkpoint.pt"
-    before = ckpt.read_bytes()
-    assert main(["pipeline", "--preset", str(preset), "--out", str(out)]) == 0
-    assert ckpt.read_bytes() == before
+    # the vision branch: a vision rollout of the same teachers, V-Encoder pairs and training, the vision
+    # student, its evaluation, and one report with both settings
+    for name in ("trajectories_vision/manifest.json", "pairs_vision.npz", "encoder_v/checkpoint.pt",
+                 "student_vision/checkpoint.pt", "eval_vision/report.md", "report.md"):
+        assert (out / name).is_file(), name
+    vision = json.loads((out / "eval_vision" / "eval.json").read_text())
+    assert vision["policy"]["setting"] == "vision" and vision["config"]["env"]["vision"] is True
+    assert vision["config"]["env"]["cameras"]["resolution"] == 32  # the vision store's cameras
+    assert vision["splits"]["train"]["objects"] == 2 and 0 <= vision["splits"]["train"]["success"] <= 1
+    rec = json.loads((out / "student_vision" / "distill.json").read_text())
+    assert rec["setting"] == "vision" and rec["encoder"]["kind"] == "v"
+    both = (out / "report.md").read_text()
+    assert "| method | state | vision |" in both and "not evaluated" not in both and "mean nothing" in both
+    assert f"report: {out / 'report.md'}" in capsys.readouterr().out
+    # Re-running resumes: nothing is retrained, the student checkpoints stay the same file content.
+    ckpts = [out / "student" / "checkpoint.pt", out / "student_vision" / "checkpoint.pt",
+             out / "encoder_v" / "checkpoint.pt", out / "pairs_vision.npz"]
+    before = [c.read_bytes() for c in ckpts]
+    assert main(["pipeline", "--preset", str(preset), "--out", str(out), "--vision"]) == 0
+    assert [c.read_bytes() for c in ckpts] == before
+    assert "=== encoder pairs" not in capsys.readouterr().out  # built once
     teacher_dirs = sorted(p.name for p in (out / "teachers").iterdir() if p.is_dir())
     assert len(teacher_dirs) == 2 and all((out / "teachers" / d / "done.json").is_file() for d in teacher_dirs)

@@ -1,11 +1,18 @@
 """``ugt pipeline``: every stage end to end, resuming whatever is already done.
 
     hand -> library -> poses -> teachers -> teacher eval -> rollout -> S-Encoder -> student -> eval/report
+    (pipeline.vision)  -> vision rollout -> V-Encoder pairs -> V-Encoder -> vision student -> vision eval
+                       -> one report with the state and vision rows side by side (out/report.md)
 
 Each stage is the same sub-command a user runs by hand (called in-process), so the pipeline behaves exactly
 like the documented commands, and each stage resumes on its own (the library skips built objects, poses
 and teachers skip finished objects, rollout skips stored episodes, the encoder and student continue their
-checkpoints). The ``pipeline`` section of the preset says which library and how many objects per split.
+checkpoints). The ``pipeline`` section of the preset says which library and how many objects per split,
+and whether the vision branch runs (``vision``). The vision branch reuses the state branch's teachers and
+S-Encoder: the teachers (state policies) are rolled out again with the cameras on (``ugt rollout --vision``,
+cameras from the preset's ``rollout.cameras``) into ``trajectories_vision``; ``pairs_vision.npz`` is built
+once from that store (delete it to rebuild); the V-Encoder is distilled from the S-Encoder; the vision
+student is evaluated in an env rendering the same cameras (``StudentPolicy``).
 """
 
 from __future__ import annotations
@@ -27,6 +34,9 @@ class PipelineConfig(StrictModel):
     train_objects: int | None = Field(None, ge=1)  # teachers, rollout and the student's seen objects
     test_seen_objects: int | None = Field(None, ge=0)  # unseen objects of seen categories (eval only)
     test_unseen_objects: int | None = Field(None, ge=0)  # unseen categories (eval only)
+    vision: bool = False  # also run the vision branch (cameras: slow on a CPU) after the state stages
+    vision_trajectories: int | None = Field(None, ge=1)  # M of the vision rollout (None: rollout's); its store
+    # holds a [1024, 3] float16 cloud per step, ~40x a state step
 
 
 def select_objects(library: Path, cfg: PipelineConfig) -> dict[str, list[str]]:
@@ -39,11 +49,12 @@ def select_objects(library: Path, cfg: PipelineConfig) -> dict[str, list[str]]:
     return {split: lib.ids(split=split)[:n] if n is not None else lib.ids(split=split) for split, n in counts.items()}
 
 
-def run_pipeline(preset: str, out: Path, device: str | None = None) -> Path:
-    """Run every stage for ``preset`` into ``out``; return the path of the evaluation report."""
+def run_pipeline(preset: str, out: Path, device: str | None = None, vision: bool | None = None) -> Path:
+    """Run every stage for ``preset`` into ``out``; return the path of the evaluation report (with the
+    vision branch: the combined state + vision report ``out/report.md``)."""
     from ugt.cli import main
 
-    cfg = load_section(preset, "pipeline", PipelineConfig)
+    cfg = load_section(preset, "pipeline", PipelineConfig, None if vision is None else {"vision": vision})
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     lib, teachers, store = out / "library", out / "teachers", out / "trajectories"
@@ -87,10 +98,36 @@ def run_pipeline(preset: str, out: Path, device: str | None = None) -> Path:
                       "--out", str(student), "--preset", preset, "--no-progress"] + resume + dev)
     stage("eval", ["eval", "--library", str(lib), "--policy", f"student:{student}", "--s-encoder", str(encoder),
                    "--out", str(evaluation), "--preset", preset, "--no-progress", "--objects", *every] + dev)
-    print("\nstage seconds: " + ", ".join(f"{k} {v}" for k, v in timings.items()))
     report = evaluation / "report.md"
+    if cfg.vision:
+        report = _vision_branch(stage, cfg, preset, out, lib, teachers, encoder, every, dev, evaluation)
+    print("\nstage seconds: " + ", ".join(f"{k} {v}" for k, v in timings.items()))
     print(f"report: {report}")
     return report
+
+
+def _vision_branch(stage, cfg: PipelineConfig, preset: str, out: Path, lib: Path, teachers: Path, encoder_s: Path,
+                   every: list[str], dev: list[str], state_eval: Path) -> Path:
+    """The vision stages (after the state ones); returns the combined report's path."""
+    from ugt.evaluation.report import write_combined_report
+
+    store, pairs = out / "trajectories_vision", out / "pairs_vision.npz"
+    encoder, student, evaluation = out / "encoder_v", out / "student_vision", out / "eval_vision"
+    m = ["--trajectories", str(cfg.vision_trajectories)] if cfg.vision_trajectories else []
+    stage("rollout vision", ["rollout", "--library", str(lib), "--teachers", str(teachers), "--store", str(store),
+                             "--preset", preset, "--vision"] + m + dev, partial_ok=True)
+    if not pairs.is_file():  # written atomically once the store is complete (rollout fails the pipeline before)
+        stage("encoder pairs", ["encoder", "pairs", "--store", str(store), "--library", str(lib), "--out", str(pairs)])
+    stage("encoder v", ["encoder", "train", "--kind", "v", "--pairs", str(pairs), "--s-checkpoint", str(encoder_s),
+                        "--out", str(encoder), "--preset", preset] + dev)
+    resume = ["--resume"] if (student / "checkpoint.pt").is_file() else []
+    stage("distill vision", ["distill", "--store", str(store), "--library", str(lib), "--setting", "vision",
+                             "--v-encoder", str(encoder), "--out", str(student), "--preset", preset,
+                             "--no-progress"] + resume + dev)
+    stage("eval vision", ["eval", "--library", str(lib), "--policy", f"student:{student}", "--v-encoder", str(encoder),
+                          "--out", str(evaluation), "--preset", preset, "--no-progress", "--objects", *every] + dev)
+    write_combined_report({"state": state_eval / "eval.json", "vision": evaluation / "eval.json"}, out)
+    return out / "report.md"
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -99,10 +136,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--preset", default="smoke", help="smoke (CPU, minutes) | demo (one GPU) | paper | a YAML file")
     p.add_argument("--out", type=Path, default=None, help="run folder (default: runs/<preset>)")
     p.add_argument("--device", default=None, help="override every stage's device (cpu | cuda[:N] | auto)")
+    p.add_argument("--vision", action="store_true", default=None,
+                   help="override pipeline.vision: true (also the vision branch; off in smoke)")
     p.set_defaults(func=_pipeline)
 
 
 def _pipeline(args) -> int:
     out = args.out or Path("runs") / Path(str(args.preset)).stem
-    run_pipeline(args.preset, out, args.device)
+    run_pipeline(args.preset, out, args.device, args.vision)
     return 0

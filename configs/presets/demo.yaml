@@ -36,3 +36,4 @@ pipeline:  # 16 teachers (one per family) on one GPU; evaluation on 8 + 8 unseen
   train_objects: 16
   test_seen_objects: 8
   test_unseen_objects: 8
+  vision: true  # then the vision branch: vision rollout (256 px cameras), V-Encoder, vision student, eval

@@ -37,3 +37,5 @@ eval:  # 1,000 eval poses per object
   worlds: 16384
 pipeline:  # every object of the library
   library: default
+  vision: true  # the vision branch too; its store holds a [1024, 3] float16 cloud per step (~6 KB), so
+  # M = 1000 on 3,200 objects is ~2 TB: set vision_trajectories lower where disk is short

@@ -6,6 +6,10 @@ pipeline:
   train_objects: 2
   test_seen_objects: 1
   test_unseen_objects: 1
+  # The vision branch (vision rollout, V-Encoder, vision student, its eval) is off here: with it the smoke
+  # pipeline took 10.5 min on the 2-core CPU (loaded; its stages ~2 min), beyond the 12 min budget with
+  # set-up. `ugt pipeline --preset smoke --vision` runs it, with the 64-px cameras of rollout.cameras.
+  vision: false
 env: &smoke_env
   episode_length: 32
   goal: [0.0, 0.0, 0.65]
@@ -41,6 +45,8 @@ rollout:
   worlds: 4
   chunk_steps: 512
   device: cpu
+  cameras:  # used only by a vision rollout (`--vision`); 64 px keeps CPU rendering cheap (few points)
+    resolution: 64
 student:  # a tiny student, a few steps on the CPU: checks the loop, learns nothing
   blocks: 1
   d_model: 32

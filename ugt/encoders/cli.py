@@ -30,21 +30,54 @@ def register(sub: argparse._SubParsersAction) -> None:
     t.add_argument("--bf16", action="store_true", help="bf16 autocast on CUDA")
     t.set_defaults(func=_train)
 
-    e = a.add_parser("eval", help="reconstruction Chamfer per split on centred, randomly rotated clouds -> JSON")
+    e = a.add_parser("eval", help="reconstruction Chamfer per split (library clouds, random rotations) or on a "
+                                  "pairs file (partial + complete, feature distance to the S-Encoder) -> JSON",
+                     description="--library: every object's centred canonical cloud under random rotations, "
+                                 "Chamfer per split. --pairs: the partial (V-Encoder) or complete (S-Encoder) "
+                                 "cloud of each pair is reconstructed; Chamfer against the partial and the "
+                                 "complete posed cloud, and with --s-checkpoint the distance ||z - z_S||.")
     e.add_argument("--checkpoint", type=Path, required=True, help="checkpoint file or run folder")
-    e.add_argument("--library", type=Path, required=True, help="object library")
-    e.add_argument("--out", type=Path, default=None, help="JSON path (default: eval.json beside the checkpoint)")
-    e.add_argument("--rotations", type=int, default=None, help="random rotations per object (default: config's)")
-    e.add_argument("--seed", type=int, default=0, help="rotation seed (default 0)")
+    e.add_argument("--library", type=Path, default=None, help="object library (Chamfer per split)")
+    e.add_argument("--pairs", type=Path, default=None, help="a pairs .npz (or folder) from `ugt encoder pairs`")
+    e.add_argument("--s-checkpoint", type=Path, default=None, help="--pairs: S-Encoder for the feature distance")
+    e.add_argument("--input", choices=["partial", "complete"], default=None,
+                   help="--pairs: the cloud fed to the encoder (default: partial for a V-, complete for an S-Encoder)")
+    e.add_argument("--out", type=Path, default=None,
+                   help="JSON path (default: eval.json / eval_pairs.json beside the checkpoint)")
+    e.add_argument("--rotations", type=int, default=None, help="--library: random rotations per object (default: config's)")
+    e.add_argument("--seed", type=int, default=0, help="--library: rotation seed (default 0)")
     e.add_argument("--device", default="auto", help="cpu | cuda[:N] | auto")
     e.set_defaults(func=_eval)
 
-    q = a.add_parser("pairs", help="V-Encoder training pairs (partial + posed complete clouds) from a vision store")
-    q.add_argument("--store", type=Path, required=True, help="trajectory store written by a vision rollout")
-    q.add_argument("--library", type=Path, required=True, help="the object library the store came from")
+    q = a.add_parser("pairs", help="V-Encoder training pairs (partial + posed complete clouds): from a vision store, "
+                                   "or rendered from the library's settled poses (no teachers)",
+                     description="Exactly one source: --store (steps of a vision rollout store) or --split "
+                                 "(reset a grasp env to the split's stored poses, optionally take random-action "
+                                 "steps, render the five cameras once per pose). Pose set: train -> rollout "
+                                 "poses, held-out splits -> eval poses (--pose-use overrides). Writes a .npz "
+                                 "that `ugt encoder train --kind v --pairs` reads.")
+    q.add_argument("--library", type=Path, required=True, help="the object library (with settled poses for --split)")
     q.add_argument("--out", type=Path, required=True, help="pairs .npz for `ugt encoder train --kind v --pairs`")
-    q.add_argument("--max-pairs", type=int, default=100_000, help="sampled steps (default 100,000)")
-    q.add_argument("--seed", type=int, default=0, help="sampling seed (default 0)")
+    q.add_argument("--store", type=Path, default=None, help="source 1: a trajectory store written by a vision rollout")
+    q.add_argument("--max-pairs", type=int, default=None, help="--store: sampled steps (default 100,000)")
+    q.add_argument("--split", default=None, help="source 2: train | test_seen_category | test_unseen_category")
+    q.add_argument("--objects", nargs="+", default=None, help="--split: only these objects of the split")
+    q.add_argument("--poses-per-object", type=int, default=None, help="--split: the first N stored poses per object")
+    q.add_argument("--pose-use", choices=["train", "rollout", "eval"], default=None,
+                   help="--split: pose set (default: rollout for train, eval for the held-out splits)")
+    q.add_argument("--random-steps", type=int, default=None,
+                   help="--split: control steps of uniform random actions after each reset, so the hand moves "
+                        "and occludes (default 0: the hand at its start pose above the object)")
+    q.add_argument("--action-scale", type=float, default=None, help="--split: random actions in [-s, s] (default 1)")
+    q.add_argument("--descend", type=float, default=None,
+                   help="--split: add a downward palm-force action drawn per world in [0, d] over the random "
+                        "steps, so hands come down over the object (default 0)")
+    q.add_argument("--worlds", type=int, default=None, help="--split: worlds per env (default 64)")
+    q.add_argument("--resolution", type=int, default=None, help="--split: camera pixels per side (default 256)")
+    q.add_argument("--points", type=int, default=None,
+                   help="--split: points per partial and per complete cloud (default 1024)")
+    q.add_argument("--device", default=None, help="--split: cpu | cuda[:N] | auto (default auto)")
+    q.add_argument("--seed", type=int, default=0, help="sampling / random-action seed (default 0)")
     q.set_defaults(func=_pairs)
 
     f = a.add_parser("features", help="encode every object's centred canonical cloud -> .npz/.npy features")
@@ -81,18 +114,69 @@ def _train(args) -> int:
     return 0
 
 
-def _pairs(args) -> int:
-    from ugt.encoders.pairs import pairs_from_store, save_pairs
+_ENV_ONLY = ("objects", "poses_per_object", "pose_use", "random_steps", "action_scale", "descend", "worlds",
+             "resolution", "points", "device")
 
-    pairs = pairs_from_store(args.store, args.library, args.max_pairs, args.seed)
+
+def _pairs(args) -> int:
+    from ugt import UgtError
+    from ugt.encoders.pairs import pairs_from_env, pairs_from_store, save_pairs
+
+    if (args.store is None) == (args.split is None):
+        raise UgtError("encoder pairs needs exactly one source: --store DIR (a vision rollout store) or --split NAME "
+                       "(render the library's settled poses)" + (", not both" if args.store is not None else ""))
+    if args.store is not None:
+        extra = [k for k in _ENV_ONLY if getattr(args, k) is not None]
+        if extra:
+            raise UgtError(f"--{extra[0].replace('_', '-')} goes with --split, not --store")
+        pairs = pairs_from_store(args.store, args.library, 100_000 if args.max_pairs is None else args.max_pairs,
+                                 args.seed)
+        save_pairs(pairs, args.out)
+        print(f"encoder pairs: {len(pairs['object_id'])} pairs from {args.store} -> {args.out}")
+        return 0
+    if args.max_pairs is not None:
+        raise UgtError("--max-pairs goes with --store; with --split the count is objects x --poses-per-object")
+    if args.poses_per_object is None:
+        raise UgtError("--split needs --poses-per-object N (the first N stored poses of each object)")
+    from ugt.devices import resolve_device
+    from ugt.sim.cameras import CameraConfig
+
+    cams = CameraConfig(**{k: v for k, v in (("resolution", args.resolution), ("num_points", args.points))
+                           if v is not None})
+    device = resolve_device(args.device or "auto")
+    pairs = pairs_from_env(args.library, args.split, args.poses_per_object, objects=args.objects,
+                           pose_use=args.pose_use, random_steps=args.random_steps or 0,
+                           action_scale=1.0 if args.action_scale is None else args.action_scale,
+                           descend=args.descend or 0.0, complete_points=args.points or 1024,
+                           worlds=64 if args.worlds is None else args.worlds, cameras=cams, seed=args.seed,
+                           device=device)
     save_pairs(pairs, args.out)
-    print(f"encoder pairs: {len(pairs['object_id'])} pairs from {args.store} -> {args.out}")
+    m = pairs["meta"]
+    print(f"encoder pairs: {m['pairs']} pairs of {m['objects']} {args.split} objects ({m['pose_use']} poses, "
+          f"{m['random_steps']} random steps; dropped {m['dropped']['empty']} empty views, "
+          f"{m['dropped']['guard_reset']} guard resets) in {m['seconds']:.0f} s -> {args.out}")
     return 0
 
 
 def _eval(args) -> int:
-    from ugt.encoders.train import evaluate
+    from ugt import UgtError
+    from ugt.encoders.train import evaluate, evaluate_pairs
 
+    if (args.library is None) == (args.pairs is None):
+        raise UgtError("encoder eval needs exactly one of --library DIR (Chamfer per split) or --pairs FILE "
+                       "(partial/complete pairs)" + (", not both" if args.library is not None else ""))
+    if args.pairs is not None:
+        if args.rotations is not None:
+            raise UgtError("--rotations goes with --library, not --pairs")
+        r = evaluate_pairs(args.checkpoint, args.pairs, s_checkpoint=args.s_checkpoint, out=args.out,
+                           input=args.input, device=args.device)
+        for k, v in r["metrics"].items():
+            print(f"  {k}: mean {v['mean']:.3e} over {r['objects']} objects (median {v['median']:.3e})")
+        print(f"eval ({r['kind']}-encoder, iteration {r['iteration']}, {r['input']} input, {r['pairs_count']} pairs): "
+              f"{r['path']}")
+        return 0
+    if args.s_checkpoint is not None or args.input is not None:
+        raise UgtError("--s-checkpoint and --input go with --pairs, not --library")
     r = evaluate(args.checkpoint, args.library, out=args.out, rotations=args.rotations, seed=args.seed,
                  device=args.device)
     for split, v in r["splits"].items():

@@ -518,6 +518,102 @@ def evaluate(checkpoint: str | Path, library: str | Path, out: str | Path | None
     return result
 
 
+def _like(points: torch.Tensor, ref: torch.Tensor, normalize: str) -> torch.Tensor:
+    """``points`` [B,N,3] moved (and, for ``"unit"``, scaled) the way ``prepare`` moves ``ref`` [B,M,3]."""
+    c = ref.mean(dim=1, keepdim=True)
+    out = points - c
+    if normalize == "unit":
+        out = out / (ref - c).norm(dim=-1).amax(dim=1).clamp_min(1e-9)[:, None, None]
+    return out
+
+
+def _stats_by_object(values: np.ndarray, ids: np.ndarray) -> dict[str, Any]:
+    objs = list(dict.fromkeys(ids.tolist()))
+    per = {o: float(values[ids == o].mean()) for o in objs}
+    v = np.asarray(list(per.values()))
+    return {"mean": float(v.mean()), "median": float(np.median(v)), "max": float(v.max()),
+            "pairs_mean": float(values.mean()), "per_object": per}
+
+
+def evaluate_pairs(checkpoint: str | Path, pairs: str | Path, s_checkpoint: str | Path | None = None,
+                   out: str | Path | None = None, input: str | None = None, device: str = "auto",
+                   batch_size: int = 100) -> dict[str, Any]:
+    """Reconstruction quality of an encoder on a pairs file (``ugt encoder pairs``), as JSON.
+
+    The input cloud (``input``: "partial", the default for a V-Encoder, or "complete", the default for an
+    S-Encoder) is prepared as in training (centred by its own mean; unit-scaled for normalize=unit) and
+    reconstructed. Every metric lives in that input frame: the other cloud is moved (and scaled) by the
+    same amount, not re-centred, so a reconstruction in the wrong place costs too.
+
+        chamfer_partial      CD(partial, reconstruction)   the V-Encoder's training objective
+        chamfer_complete     CD(complete, reconstruction)  how much of the whole object it recovers
+        partial_vs_complete  CD(partial, complete)         the data's own gap: a reconstruction that copied
+                                                           the partial cloud would score this chamfer_complete
+        feature_distance     mean ||z - z_S||_2, z_S = the frozen S-Encoder (``s_checkpoint``) on the
+                             centred complete cloud: the distillation term's distance (raw, unweighted)
+        s_feature_norm       mean ||z_S||_2: the scale feature_distance compares with
+
+    Each metric: per object (mean over its pairs), then mean / median / max over objects, and the mean
+    over pairs. Units as in ``evaluate`` (m^2 for normalize=centre).
+    """
+    dev = resolve_device(device)
+    model, ckpt = load_encoder(checkpoint, dev)
+    kind = ckpt["kind"]
+    use = input or ("partial" if kind == "v" else "complete")
+    if use not in ("partial", "complete"):
+        raise UgtError(f"--input {use}: choose partial or complete")
+    norm = ckpt["config"].get("normalize", "centre")
+    p = load_pairs(pairs)
+    s_model = s_ckpt = None
+    if s_checkpoint is not None:
+        s_model, s_ckpt = load_encoder(s_checkpoint, dev)
+        if s_ckpt["kind"] != "s":
+            raise UgtError(f"--s-checkpoint {s_checkpoint} is a V-Encoder; pass the S-Encoder's checkpoint")
+        if s_ckpt["model_args"]["feature_dim"] != ckpt["model_args"]["feature_dim"]:
+            raise UgtError(f"--s-checkpoint {s_checkpoint} has feature_dim {s_ckpt['model_args']['feature_dim']}, "
+                           f"the encoder {ckpt['model_args']['feature_dim']}; pass a matching S-Encoder")
+    partial = torch.from_numpy(p["partial"])
+    complete = torch.from_numpy(p["complete"])
+    cols: dict[str, list[torch.Tensor]] = {"chamfer_partial": [], "chamfer_complete": [], "partial_vs_complete": [],
+                                           "feature_distance": [], "s_feature_norm": []}
+    with torch.no_grad():
+        for i in range(0, len(partial), batch_size):
+            pa, co = partial[i:i + batch_size].to(dev), complete[i:i + batch_size].to(dev)
+            x = pa if use == "partial" else co
+            z, recon = model(prepare(x, norm))
+            cols["chamfer_partial"].append(chamfer_distance(_like(pa, x, norm), recon, reduction="none").cpu())
+            cols["chamfer_complete"].append(chamfer_distance(_like(co, x, norm), recon, reduction="none").cpu())
+            cols["partial_vs_complete"].append(
+                chamfer_distance(_like(pa, pa, norm), _like(co, pa, norm), reduction="none").cpu())
+            if s_model is not None:
+                z_s = s_model.encode(prepare(co, s_ckpt["config"].get("normalize", "centre"))).float()
+                cols["feature_distance"].append(torch.linalg.vector_norm(z.float() - z_s, dim=1).cpu())
+                cols["s_feature_norm"].append(torch.linalg.vector_norm(z_s, dim=1).cpu())
+    ids = np.asarray(p["object_id"]).astype(str)
+    metrics = {k: _stats_by_object(torch.cat(v).double().numpy(), ids) for k, v in cols.items() if v}
+    meta = {}
+    try:
+        from ugt.encoders.pairs import read_pairs_meta
+
+        meta = read_pairs_meta(pairs) if Path(pairs).is_file() else {}
+    except Exception:  # bookkeeping only
+        meta = {}
+    result: dict[str, Any] = {
+        "checkpoint": str(checkpoint_file(checkpoint).resolve()), "kind": kind, "iteration": ckpt["iteration"],
+        "pairs": str(Path(pairs).resolve()), "pairs_count": int(len(ids)), "objects": len(set(ids.tolist())),
+        "split": meta.get("split"), "input": use, "normalize": norm,
+        "s_checkpoint": str(checkpoint_file(s_checkpoint).resolve()) if s_checkpoint else None,
+        "chamfer": CD_DEFINITION.replace("; mean over rotations per object", "; mean over pairs per object"),
+        "units": "m^2" if norm == "centre" else "(farthest point = 1)^2",
+        "frame": f"the {use} cloud's (centred{', unit-scaled' if norm == 'unit' else ''}); the other cloud moved alike",
+        "metrics": metrics, "evaluated": _now()}
+    path = Path(out) if out else checkpoint_file(checkpoint).parent / "eval_pairs.json"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write(path, lambda f: f.write(json.dumps(result, indent=1)), mode="w")
+    result["path"] = str(path)
+    return result
+
+
 def encode_library(checkpoint: str | Path, library: str | Path, out: str | Path, split: str | None = None,
                    device: str = "auto", batch_size: int = 256) -> dict[str, Any]:
     """Encode each object's centred canonical cloud (no rotation) -> [K, feature_dim] float32.

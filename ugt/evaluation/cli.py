@@ -12,9 +12,13 @@ def register(sub: argparse._SubParsersAction) -> None:
                                    "action, success = sticky flag at the time-out; score = mean over objects. "
                                    "Writes eval.json, diversity.json/.png, curves.npz, report.md/.json/.png.")
     p.add_argument("--library", type=Path, required=True, help="object library with eval poses (`ugt poses`)")
-    p.add_argument("--policy", required=True, help="student:CKPT (file or run folder) | teachers:DIR")
+    p.add_argument("--policy", required=True, help="student:CKPT (file or run folder; state or vision setting) | "
+                                                   "dagger:DIR | teachers:DIR")
     p.add_argument("--s-encoder", type=Path, default=None,
                    help="S-Encoder checkpoint (default: the one recorded in the student's distill.json)")
+    p.add_argument("--v-encoder", type=Path, default=None,
+                   help="vision-setting student: V-Encoder checkpoint (default: the one in its distill.json); "
+                        "the env then renders the cameras its stores were rendered with")
     p.add_argument("--splits", default="train,test_seen_category,test_unseen_category",
                    help="comma-separated splits (default all three)")
     p.add_argument("--out", type=Path, required=True, help="output folder")
@@ -34,11 +38,12 @@ def _eval(args) -> int:
     cfg = load_section(args.preset, "eval", EvalConfig, over)
     splits = [s.strip() for s in args.splits.split(",") if s.strip()]
     r = run_eval(args.library, args.policy, args.out, args.preset, splits, args.s_encoder, cfg,
-                 progress=not args.no_progress, objects=args.objects)
+                 progress=not args.no_progress, objects=args.objects, v_encoder=args.v_encoder)
     parts = []
     for name, v in r["splits"].items():
         rate = "n/a" if v["success"] is None else f"{100 * v['success']:.1f}%"
         parts.append(f"{name} {rate} ({v['objects']} objects)")
-    print(f"eval: {'; '.join(parts)}; {r['sizes']['episodes']} episodes in {r['timing']['wall_s']:.0f} s on "
+    tag = " (vision)" if r["policy"].get("setting") == "vision" else ""
+    print(f"eval{tag}: {'; '.join(parts)}; {r['sizes']['episodes']} episodes in {r['timing']['wall_s']:.0f} s on "
           f"{r['device']['type']}; {args.out / 'eval.json'}, {args.out / 'report.md'}")
     return 0

@@ -248,9 +248,13 @@ def _json_default(x):
 
 def run_eval(library, policy_spec: str, out, preset="smoke", splits: Sequence[str] = SPLIT_NAMES,
              s_encoder=None, cfg: EvalConfig | None = None, progress: bool = True,
-             objects: Sequence[str] | None = None) -> dict:
+             objects: Sequence[str] | None = None, v_encoder=None) -> dict:
     """``ugt eval``: load the library's objects with their eval poses, evaluate, write eval.json, the
-    diversity curves/plot and the report into ``out``. Returns the eval.json dict."""
+    diversity curves/plot and the report into ``out``. Returns the eval.json dict.
+
+    The env is the config's ``env`` section with eval's overrides, then adapted by the policy's
+    ``adapt_env_config`` when it has one (a vision-setting student turns the cameras on, rendered as its
+    stores were: see StudentPolicy)."""
     from ugt.assets.library import load_library
     from ugt.config import load_section, read_yaml
     from ugt.evaluation.diversity import diversity, plot_diversity
@@ -268,7 +272,10 @@ def run_eval(library, policy_spec: str, out, preset="smoke", splits: Sequence[st
     from ugt.devices import resolve_device
 
     device = torch.device(resolve_device(env_cfg.device))  # "cpu" or "cuda:N", as the env will use
-    policy = make_policy(policy_spec, s_encoder, device)
+    policy = make_policy(policy_spec, s_encoder, device, v_encoder)
+    adapt = getattr(policy, "adapt_env_config", None)
+    if adapt is not None:
+        env_cfg = adapt(env_cfg)
     out = Path(out)
     try:
         out.mkdir(parents=True, exist_ok=True)

@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from ugt import UgtError
 from ugt.evaluation.evaluate import SPLIT_NAMES, write_json
 
 SPLIT_TITLES = {"train": "seen objects (train)", "test_seen_category": "unseen objects, seen category",
@@ -134,4 +135,63 @@ def write_report(result: dict, out, setting: str = "state") -> dict:
     return rep
 
 
-__all__ = ["PAPER", "SPLIT_TITLES", "report_dict", "markdown", "write_report", "plot_report", "SMOKE_WARNING"]
+def _triple(vals) -> str:
+    return " / ".join("n/a" if v is None else f"{v:.1f}" for v in vals)
+
+
+def combined_markdown(reps: dict[str, dict], sources: dict[str, str]) -> str:
+    """One table in the paper's layout (method | state | vision, each cell seen / unseen object of a seen
+    category / unseen category) from the per-setting report dicts; a setting not evaluated shows n/a."""
+    settings = ("state", "vision")
+    lines = ["# Evaluation: state and vision settings", ""]
+    warns = [f"{st}: {w}" for st in settings if st in reps for w in reps[st]["warnings"]]
+    if any(st in reps and SMOKE_WARNING in reps[st]["warnings"] for st in settings):
+        warns = [SMOKE_WARNING] + [w for w in warns if not w.endswith(SMOKE_WARNING)]
+    lines += [f"> {w}" for w in warns] + ([""] if warns else [])
+    lines += ["Success rate, %: " + " / ".join(SPLIT_TITLES[s] for s in SPLIT_NAMES) + " (mean over objects of "
+              "the per-object success rate).", "", "| method | state | vision |", "|---|---|---|"]
+    ours = {st: (f"**{_triple([reps[st]['ours'][s] for s in SPLIT_NAMES])}**" if st in reps else "not evaluated")
+            for st in settings}
+    lines.append(f"| **ours** | {ours['state']} | {ours['vision']} |")
+    for m, row in PAPER.items():
+        lines.append(f"| {m} (paper) | {_triple(row['state'])} | {_triple(row['vision'])} |")
+    lines += ["", "## Sizes", "", "| setting | objects | episodes | episodes per object | T | device | wall s | policy |",
+              "|---|---|---|---|---|---|---|---|"]
+    for st in settings:
+        if st not in reps:
+            continue
+        r = reps[st]
+        z, d = r["sizes"], r["device"]
+        lines.append(f"| {st} | {z['objects']} | {z['episodes']} | {z['episodes_per_object']} | "
+                     f"{z['episode_length']} | {d['type']} | {r['timing']['wall_s']:.1f} | "
+                     f"{r['policy'].get('checkpoint', r['policy'].get('kind', '?'))} |")
+    lines += ["", f"- paper: {PAPER_SIZES}"]
+    lines += [f"- {st}: per-setting report {sources[st]}" for st in settings if st in sources]
+    return "\n".join(lines) + "\n"
+
+
+def write_combined_report(evals: dict[str, str | Path], out) -> dict:
+    """``report.md`` / ``report.json`` in ``out`` with the state and vision rows side by side, from the
+    eval.json files of each setting (``{"state": path, "vision": path}``; a missing file is left out).
+    The numbers are the eval.json's own; nothing is recomputed."""
+    out = Path(out)
+    reps, sources = {}, {}
+    for st, f in evals.items():
+        f = Path(f)
+        if not f.is_file():
+            continue
+        result = json.loads(f.read_text())
+        got = result.get("policy", {}).get("setting", "state")
+        if got != st:
+            raise UgtError(f"{f} evaluates a {got}-setting policy, not {st}; pass it as the {got} result")
+        reps[st] = report_dict(result, st)
+        sources[st] = str(f.parent / "report.md")
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "report.md").write_text(combined_markdown(reps, sources))
+    rep = {"settings": reps, "sources": sources}
+    write_json(out / "report.json", rep)
+    return rep
+
+
+__all__ = ["PAPER", "SPLIT_TITLES", "report_dict", "markdown", "write_report", "plot_report", "SMOKE_WARNING",
+           "combined_markdown", "write_combined_report"]

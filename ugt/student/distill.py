@@ -9,8 +9,11 @@ env observation groups by name and the 128-d object feature of the current posed
 function from the stored ``object_pose`` here and from the env's object pose there.
 
 Vision setting: the student reads ``vision_object_state`` (12) and ``vision_distance`` (36) from the store
-in place of object_state / hand_object_distance, and the V-Encoder feature of the stored ``partial_cloud``.
-It needs a store with those groups (the vision rollout is not built yet) and a V-Encoder checkpoint.
+in place of object_state / hand_object_distance (``SOURCES["vision"]``), and the V-Encoder feature of the
+stored ``partial_cloud`` (``ugt.student.features.partial_features``: float16 as stored, a zero feature where
+``partial_count`` is 0). It needs a store from a vision rollout (``ugt rollout --vision``, or
+``rollout.vision: true``) and a V-Encoder checkpoint. ``distill.json`` then also records the stores' cameras
+(``cameras``), which ``ugt eval`` renders the vision student's env with.
 
 Resume: ``batches(start_step)`` reproduces the stream from ``start_step`` (epoch = start // batches per
 epoch, then skips the epoch's first batches), so a resumed run sees the data it has not seen yet.
@@ -154,7 +157,8 @@ def distill(stores, library, s_encoder, out, student_cfg=None, distill_cfg: Dist
         lacking = [g for g in VISION_STORE_GROUPS if any(g not in s.groups for s in opened)]
         if lacking:
             raise UgtError(f"--setting vision needs the vision groups {lacking} in every store; these stores "
-                           f"lack them (the vision rollout is not built yet): use --setting state")
+                           f"lack them: roll out with `ugt rollout --vision` (rollout.vision: true) into "
+                           f"another --store, or use --setting state")
         if v_encoder is None:
             raise UgtError("--setting vision needs --v-encoder CKPT (a V-Encoder from `ugt encoder train --kind v`)")
     elif s_encoder is None:
@@ -170,7 +174,7 @@ def distill(stores, library, s_encoder, out, student_cfg=None, distill_cfg: Dist
     enc_kind = "v" if vision else "s"
     src = SOURCES[dcfg.setting]
     keys = [src[g] for g in groups if g != "object_feature"] + ["action"]
-    keys += ["partial_cloud"] if vision else ["object_pose", "object_index"]
+    keys += ["partial_cloud", "partial_count"] if vision else ["object_pose", "object_index"]
     for s in opened:
         for k in keys:
             if k not in s.groups and k != "object_index":
@@ -192,7 +196,8 @@ def distill(stores, library, s_encoder, out, student_cfg=None, distill_cfg: Dist
         raise UgtError(f"the stores hold {ds.steps} steps, fewer than one batch of student.batch_size="
                        f"{scfg.batch_size} per rank ({world} ranks); lower student.batch_size")
 
-    record = {"setting": dcfg.setting, "groups": groups, "sources": src,
+    cameras = _store_cameras(opened) if vision else None
+    record = {"setting": dcfg.setting, "groups": groups, "sources": src, "cameras": cameras,
               "encoder": {"kind": enc_kind, "path": str(Path(enc_path).resolve()),
                           "sha256": file_sha256(enc_file)},
               "stores": [str(s.root.resolve()) for s in opened], "library": None if isinstance(library, dict) else str(Path(library).resolve()),
@@ -212,7 +217,7 @@ def distill(stores, library, s_encoder, out, student_cfg=None, distill_cfg: Dist
             from ugt.student.features import partial_features
 
             batch["object_feature"] = partial_features(featurize.encoder, featurize.ckpt, b["partial_cloud"],
-                                                       dcfg.feature_chunk)
+                                                       b["partial_count"], dcfg.feature_chunk)
         else:
             batch["object_feature"] = featurize(b["object_index"], b["object_pose"])
         return batch
@@ -223,6 +228,24 @@ def distill(stores, library, s_encoder, out, student_cfg=None, distill_cfg: Dist
     summary.update({"setting": dcfg.setting, "objects": len(ds.objects), "store_steps": ds.steps,
                     "epochs": round(summary["step"] * scfg.batch_size * world / max(1, ds.steps), 4)})
     return summary
+
+
+def _store_cameras(stores) -> dict | None:
+    """The cameras the vision stores were rendered with (their rollout env config), or None when no store
+    records them (stores not written by ``ugt rollout``); stores rendered with different cameras are refused:
+    evaluation renders one camera setting."""
+    found = {}
+    for s in stores:
+        env = s.config.get("env") if isinstance(s.config, dict) else None
+        cams = env.get("cameras") if isinstance(env, dict) and env.get("vision") else None
+        if cams is not None:  # max_worlds_per_render bounds memory; it does not change the clouds
+            cams = {k: v for k, v in cams.items() if k != "max_worlds_per_render"}
+            found[json.dumps(cams, sort_keys=True)] = (cams, s.root)
+    if len(found) > 1:
+        (_, a), (_, b) = list(found.values())[:2]
+        raise UgtError(f"the vision stores {a} and {b} were rendered with different cameras (rollout.cameras); "
+                       f"distil from stores of one camera setting")
+    return next(iter(found.values()))[0] if found else None
 
 
 def encoder_file(path) -> Path:
@@ -243,6 +266,9 @@ def _check_record(out: Path, record: dict, resume: bool) -> None:
     for key, what in (("setting", "setting"), ("objects", "objects of the stores")):
         if old.get(key) != record[key]:
             raise UgtError(f"{f}: the run was started with other {what}; pass the same stores/--setting or another --out")
+    if "cameras" in old and old["cameras"] != record["cameras"]:
+        raise UgtError(f"{f}: the run was started on stores rendered with other cameras; pass those stores "
+                       f"or another --out")
     if old.get("encoder", {}).get("sha256") != record["encoder"]["sha256"]:
         raise UgtError(f"{f}: the run was started with encoder {old.get('encoder', {}).get('path')}; pass that "
                        f"checkpoint again or train into another --out")

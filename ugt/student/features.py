@@ -99,14 +99,39 @@ def object_features(encoder, ckpt: dict, clouds: torch.Tensor, object_index: tor
     return ObjectFeaturizer(encoder, ckpt, clouds, chunk)(object_index, object_pose)
 
 
-def partial_features(encoder, ckpt: dict, partial_cloud: torch.Tensor, chunk: int = 1024) -> torch.Tensor:
-    """Vision setting: V-Encoder features of stored partial clouds [B, P, 3] (world frame, already filled
-    to P points by the camera kernels), prepared the checkpoint's way."""
+def prepare_partial(partial_cloud: torch.Tensor, partial_count: torch.Tensor | None = None) -> torch.Tensor:
+    """The vision setting's partial clouds [B, P, 3] as the V-Encoder sees them, identically in distillation
+    (clouds read from the store) and evaluation (the env's sensor each step):
+
+    * float16 round trip: the store keeps ``partial_cloud`` as float16 (``ugt.teachers.rollout``), so the
+      sensor's float32 points are rounded the same way (a no-op on stored clouds);
+    * ``partial_count == 0`` (no object pixel kept): the cloud is all zeros (the sensor's ``EMPTY_FILL``,
+      enforced here so the rule does not depend on the fill value); ``partial_features`` gives such a
+      world a zero feature.
+    Centring / scaling is the encoder checkpoint's own (``encode_clouds``)."""
+    pts = partial_cloud.to(torch.float16).float()
+    if partial_count is not None:
+        empty = partial_count.reshape(-1).to(pts.device) <= 0
+        pts = torch.where(empty[:, None, None], torch.zeros((), device=pts.device), pts)
+    return pts
+
+
+def partial_features(encoder, ckpt: dict, partial_cloud: torch.Tensor, partial_count: torch.Tensor | None = None,
+                     chunk: int = 1024) -> torch.Tensor:
+    """Vision setting: V-Encoder features [B, feature_dim] of partial clouds [B, P, 3] (world frame, filled to
+    P points by the camera kernels), prepared by ``prepare_partial`` and then the checkpoint's way. A world
+    whose ``partial_count`` is 0 gets the zero feature (nothing seen: no shape to describe), the same
+    convention as its 12-d vision state (all zeros). Distillation and ``StudentPolicy`` both call this."""
     from ugt.encoders import encode_clouds
 
     dev = next(encoder.parameters()).device
-    return encode_clouds(encoder, ckpt, partial_cloud.to(dev, non_blocking=True).float(), batch_size=chunk)
+    pts = prepare_partial(partial_cloud.to(dev, non_blocking=True), partial_count)
+    out = encode_clouds(encoder, ckpt, pts, batch_size=chunk)
+    if partial_count is not None:
+        empty = partial_count.reshape(-1).to(out.device) <= 0
+        out = out.masked_fill(empty[:, None], 0.0)
+    return out
 
 
-__all__ = ["ObjectFeaturizer", "object_features", "partial_features", "posed_clouds", "quat_to_matrix",
+__all__ = ["ObjectFeaturizer", "object_features", "partial_features", "prepare_partial", "posed_clouds", "quat_to_matrix",
            "stack_clouds", "POINT_MACS"]

@@ -56,6 +56,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     r.add_argument("--objects", nargs="+", default=None, metavar="ID", help="object ids (default: finished teachers)")
     r.add_argument("--trajectories", type=int, default=None, help="override rollout.trajectories_per_object (M)")
     r.add_argument("--worlds", type=int, default=None, help="override rollout.worlds")
+    r.add_argument("--vision", action="store_true", default=None,
+                   help="override rollout.vision: true (render the cameras of rollout.cameras and store the "
+                        "partial clouds, for the V-Encoder and the vision student)")
     r.add_argument("--device", default=None, help="cpu | cuda[:N] | auto (default: the preset's)")
     r.set_defaults(func=_rollout)
 
@@ -107,7 +110,7 @@ def _rollout(args) -> int:
 
     cfg = load_section(args.preset, "rollout", RolloutConfig,
                        _overrides(args, {"trajectories": "trajectories_per_object", "worlds": "worlds",
-                                         "device": "device"}))
+                                         "vision": "vision", "device": "device"}))
     s = rollout_teachers(args.library, args.teachers, args.store, cfg, objects=args.objects)
     full = sum(1 for v in s.values() if v["complete"])
     print(f"rollout: {full}/{len(s)} objects have {cfg.trajectories_per_object} trajectories in {args.store}")
