@@ -2,7 +2,6 @@
 ``--vision``), and its resume."""
 
 import json
-from pathlib import Path
 
 import yaml
 

@@ -33,7 +33,6 @@ the splits with each other, not with the paper.
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
 import platform

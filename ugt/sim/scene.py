@@ -400,8 +400,6 @@ class Scene:
 
     def _tune_hand(self, act_dof, hand_joint, palm, nb, jqd_start):
         """Palm mass/damping, finger armature/kp, gravity compensation: written into the model arrays."""
-        import warp as wp
-
         m, cfg = self.model, self.cfg
         W = self.num_worlds
         mass = m.body_mass.numpy()
