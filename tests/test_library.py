@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 import trimesh
 
+from ugt import UgtError
 from ugt.assets.config import LibraryConfig
 from ugt.assets.library import build_library, import_library, library_info, load_library
 from ugt.assets.process import ProcessParams, check_mesh, sample_cloud
@@ -246,6 +247,19 @@ def test_worker_crash_becomes_failure(tmp_path, monkeypatch):
     assert sorted(result.built) == ["box_000", "t_shape_000"]
     assert [n for n, _ in result.failed] == ["cylinder_000"] and "worker process died" in result.failed[0][1]
     assert no_tmp_left(tmp_path)
+
+
+def test_hung_object_times_out_and_the_rest_build(tmp_path, monkeypatch):
+    # The worker building cylinder_000 never returns (as a stalled decomposition would): its SIGALRM kills
+    # it after the per-object limit, the others build, and the failure names the timeout and the fix.
+    monkeypatch.setenv("UGT_FAULT_HANG_OBJECT", "cylinder_000")
+    result = build_library(small_config(), tmp_path, preset="test", workers=2, limit=3, timeout_s=4)
+    assert sorted(result.built) == ["box_000", "t_shape_000"]
+    assert [n for n, _ in result.failed] == ["cylinder_000"]
+    assert "timed out after" in result.failed[0][1] and "--object-timeout 4" in result.failed[0][1]
+    assert no_tmp_left(tmp_path)
+    with pytest.raises(UgtError, match="--object-timeout -1"):
+        build_library(small_config(), tmp_path, preset="test", workers=1, limit=1, timeout_s=-1)
 
 
 # ------------------------------------------------------------------------------------------------ CLI

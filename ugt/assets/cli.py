@@ -20,6 +20,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     b.add_argument("--out", type=Path, required=True, help="library folder; re-running resumes")
     b.add_argument("--workers", type=int, default=None, help="processes (default: one per core)")
     b.add_argument("--limit", type=int, default=None, help="build only the first N objects (quick looks)")
+    b.add_argument("--object-timeout", type=int, default=None, metavar="S",
+                   help="seconds one object may take before its worker is killed and it is listed as failed "
+                        "(default 900; 0 = no limit)")
     b.set_defaults(func=_build)
 
     i = a.add_parser("import", help="import a folder of meshes or a UniDexGrasp++ / DexGraspNet dataset")
@@ -29,6 +32,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="dataset layout (default: detect)")
     i.add_argument("--workers", type=int, default=None, help="processes (default: one per core)")
     i.add_argument("--limit", type=int, default=None, help="import only the first N objects")
+    i.add_argument("--object-timeout", type=int, default=None, metavar="S",
+                   help="seconds one mesh may take before its worker is killed and it is listed as failed "
+                        "(default 900; 0 = no limit)")
     i.set_defaults(func=_import)
 
     n = a.add_parser("info", help="summarise a library: counts per split and category, sizes")
@@ -47,19 +53,22 @@ def _hand(args) -> int:
 
 def _build(args) -> int:
     from ugt.assets.config import load_library_config
-    from ugt.assets.library import build_library
+    from ugt.assets.library import DEFAULT_OBJECT_TIMEOUT_S, build_library
 
     cfg = load_library_config(args.preset, args.config)
+    timeout = DEFAULT_OBJECT_TIMEOUT_S if args.object_timeout is None else args.object_timeout
     result = build_library(cfg, args.out, preset=args.preset if not args.config else str(args.config),
-                           workers=args.workers, limit=args.limit)
+                           workers=args.workers, limit=args.limit, timeout_s=timeout)
     print(result.summary())
     return result.exit_code()
 
 
 def _import(args) -> int:
-    from ugt.assets.library import import_library
+    from ugt.assets.library import DEFAULT_OBJECT_TIMEOUT_S, import_library
 
-    result = import_library(args.path, args.out, fmt=args.format, workers=args.workers, limit=args.limit)
+    timeout = DEFAULT_OBJECT_TIMEOUT_S if args.object_timeout is None else args.object_timeout
+    result = import_library(args.path, args.out, fmt=args.format, workers=args.workers, limit=args.limit,
+                            timeout_s=timeout)
     print(result.summary())
     return result.exit_code()
 

@@ -23,6 +23,7 @@ import json
 import multiprocessing
 import os
 import shutil
+import signal
 import statistics
 import time
 from collections import Counter, deque
@@ -40,6 +41,7 @@ from ugt.io import atomic_write_json
 from ugt.assets.process import SPLITS, MeshError, ObjectJob, ProcessParams, job_key, object_complete
 
 LIBRARY_FORMAT = 1
+DEFAULT_OBJECT_TIMEOUT_S = 900  # one object's build; the slowest default-library object takes ~20 s on one core
 LIBRARY_JSON = "library.json"
 _SAVE_EVERY_S = 5.0
 
@@ -91,12 +93,29 @@ def _resolve_scale(mesh, job: ObjectJob) -> float:
     return 1.0
 
 
-def _build_one(job: ObjectJob, library_dir: str, params: ProcessParams) -> dict[str, Any]:
-    """Build one object; never raises (the result says built or failed, with the reason)."""
+def _build_one(job: ObjectJob, library_dir: str, params: ProcessParams, timeout_s: int = 0) -> dict[str, Any]:
+    """Build one object; never raises (the result says built or failed, with the reason).
+
+    ``timeout_s`` > 0 arms SIGALRM with its default action: a build stuck in native code (CoACD, a
+    boolean) cannot be interrupted from Python, so the worker process is killed instead and the parent
+    reports the object as timed out (``_run``)."""
     from ugt.assets.process import load_mesh, process_object
 
+    if timeout_s > 0 and hasattr(signal, "SIGALRM"):
+        signal.signal(signal.SIGALRM, signal.SIG_DFL)
+        signal.alarm(int(timeout_s))
     if os.environ.get("UGT_FAULT_CRASH_OBJECT") == job.id:
         os._exit(3)  # fault injection (tests): a worker dying in native code, without a Python exception
+    if os.environ.get("UGT_FAULT_HANG_OBJECT") == job.id:
+        time.sleep(3600)  # fault injection (tests): a build that never returns
+    try:
+        return _build_one_inner(job, library_dir, params, load_mesh, process_object)
+    finally:
+        if timeout_s > 0 and hasattr(signal, "SIGALRM"):
+            signal.alarm(0)
+
+
+def _build_one_inner(job: ObjectJob, library_dir: str, params: ProcessParams, load_mesh, process_object):
     try:
         src = job.source
         pieces = cloud = None
@@ -175,7 +194,7 @@ def _counts(objects: list[dict]) -> dict[str, Any]:
 
 
 def _run(jobs: list[ObjectJob], out: Path, params: ProcessParams, workers: int, limit: int | None,
-         header: dict[str, Any], notes: list[str]) -> BuildResult:
+         header: dict[str, Any], notes: list[str], timeout_s: int = DEFAULT_OBJECT_TIMEOUT_S) -> BuildResult:
     from tqdm import tqdm
 
     t_start = time.perf_counter()
@@ -183,6 +202,8 @@ def _run(jobs: list[ObjectJob], out: Path, params: ProcessParams, workers: int, 
         raise UgtError(f"--workers {workers}: give at least 1 (or leave it out for one per core)")
     if limit is not None and limit < 1:
         raise UgtError(f"--limit {limit}: give at least 1 (or leave it out for every object)")
+    if timeout_s < 0:
+        raise UgtError(f"--object-timeout {timeout_s}: give seconds >= 0 (0 = no limit)")
     ids = [j.id for j in jobs]
     dup = [i for i, n in Counter(ids).items() if n > 1]
     if dup:
@@ -257,8 +278,9 @@ def _run(jobs: list[ObjectJob], out: Path, params: ProcessParams, workers: int, 
             try:
                 futs = {}
                 batch = [todo.popleft()] if serial else [todo.popleft() for _ in range(len(todo))]
+                started = time.monotonic()
                 for job in batch:
-                    futs[pool.submit(_build_one, job, str(out), params)] = job
+                    futs[pool.submit(_build_one, job, str(out), params, timeout_s)] = job
                 not_done = set(futs)
                 while not_done:
                     done, not_done = wait(not_done, timeout=_SAVE_EVERY_S, return_when=FIRST_COMPLETED)
@@ -268,9 +290,13 @@ def _run(jobs: list[ObjectJob], out: Path, params: ProcessParams, workers: int, 
                             on_result(fut.result())
                         except BrokenProcessPool:
                             if serial:
-                                on_result({"status": "failed", "id": job.id, "reason":
-                                           "the worker process died while building it (out of memory or "
-                                           "a fault in native code)"})
+                                took = time.monotonic() - started
+                                why = (f"timed out after {int(took)} s (--object-timeout {timeout_s}); a broken "
+                                       "or huge mesh stalls the decomposition: repair or simplify it, or raise "
+                                       "the limit") if timeout_s and took >= timeout_s else \
+                                    ("the worker process died while building it (out of memory or a fault "
+                                     "in native code)")
+                                on_result({"status": "failed", "id": job.id, "reason": why})
                             else:
                                 todo.append(job)
                                 continue
@@ -336,17 +362,17 @@ def _params_from_config(cfg) -> ProcessParams:
 
 
 def build_library(cfg, out: Path, preset: str = "default", workers: int | None = None,
-                  limit: int | None = None) -> BuildResult:
+                  limit: int | None = None, timeout_s: int = DEFAULT_OBJECT_TIMEOUT_S) -> BuildResult:
     """Build (or resume) the procedural library of ``cfg`` (a LibraryConfig) into ``out``."""
     jobs = procedural_jobs(cfg)
     n_workers = workers or cfg.workers or os.cpu_count() or 1
     header = {"kind": "procedural", "preset": preset, "seed": int(cfg.seed), "config": cfg.model_dump(),
               "updated": datetime.now(timezone.utc).isoformat(timespec="seconds")}
-    return _run(jobs, Path(out), _params_from_config(cfg), n_workers, limit, header, [])
+    return _run(jobs, Path(out), _params_from_config(cfg), n_workers, limit, header, [], timeout_s)
 
 
 def import_library(path: Path, out: Path, fmt: str = "auto", workers: int | None = None,
-                   limit: int | None = None) -> BuildResult:
+                   limit: int | None = None, timeout_s: int = DEFAULT_OBJECT_TIMEOUT_S) -> BuildResult:
     """Import a folder of meshes or a UniDexGrasp++ / DexGraspNet dataset into the library ``out``."""
     from ugt.assets.config import LibraryConfig
     from ugt.assets.importers import scan
@@ -360,7 +386,7 @@ def import_library(path: Path, out: Path, fmt: str = "auto", workers: int | None
     header = {"kind": "import", "source_format": fmt, "source_path": str(Path(path).resolve()), "seed": params.seed,
               "config": params.key(), "preset": None,
               "updated": datetime.now(timezone.utc).isoformat(timespec="seconds")}
-    return _run(jobs, Path(out), params, workers or os.cpu_count() or 1, limit, header, notes)
+    return _run(jobs, Path(out), params, workers or os.cpu_count() or 1, limit, header, notes, timeout_s)
 
 
 # ------------------------------------------------------------------------------------------------ reader
