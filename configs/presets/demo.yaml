@@ -13,6 +13,10 @@ encoder:
 teach:  # the paper's network and PPO, far fewer iterations; 4 teachers share one env
   worlds: 1000
   iterations: 500
+  # One teacher of 1,024 worlds took 0.31 s an iteration on an H200 (docs/results/logs/
+  # bench_teachers_h200_partial.log): 500 iterations x 4 groups is ~10-40 min depending on how well
+  # K = 4 overlaps; the budget keeps the four groups within ~32 min whatever the card.
+  max_minutes: 8
   checkpoint_every: 100
   together: 4
   eval_episodes: 100
