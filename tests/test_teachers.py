@@ -134,7 +134,7 @@ def test_many_teachers_at_once_keep_their_own_worlds(tmp_path):
 def test_time_budget_finishes_teachers_below_their_iterations(tmp_path):
     """teach.max_minutes: the loop stops once a teacher has spent its wall-clock budget (summed over
     resumes); done.json records it, a re-run skips it, and the policy loads as a finished teacher."""
-    from ugt.teachers.train import load_policy, read_done, train_teachers
+    from ugt.teachers.train import done_enough, load_policy, read_done, train_teachers
 
     objs = {"a": _box(0.06, seed=0), "b": _box(0.05, seed=1)}
     cfg = _cfg(iterations=1000, together=2, max_minutes=1e-4)  # 6 ms: one lockstep iteration, then stop
@@ -144,8 +144,9 @@ def test_time_budget_finishes_teachers_below_their_iterations(tmp_path):
         assert d["stopped_by"] == "max_minutes" and 1 <= d["iterations"] < 1000
         assert d["train_seconds"] >= 60 * cfg.max_minutes and res[oid]["iterations"] == d["iterations"]
         load_policy(tmp_path / oid, "cpu", require_done=True)
+    assert all(done_enough(r, cfg) for r in res.values())  # what `ugt teach` counts as finished (exit 0)
     again = train_teachers(None, ["a", "b"], cfg, tmp_path, env_objects=objs, log=lambda *_: None)
-    assert all(again[o]["skipped"] for o in ("a", "b"))
+    assert all(again[o]["skipped"] and done_enough(again[o], cfg) for o in ("a", "b"))
     # a larger budget resumes from the checkpoint and keeps counting the clock from where it was
     first = read_done(tmp_path / "a")
     more = cfg.model_copy(update={"max_minutes": first["train_seconds"] / 60 + 1e-4})

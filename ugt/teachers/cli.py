@@ -27,6 +27,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--iterations", type=int, default=None, help="override teach.iterations")
     p.add_argument("--worlds", type=int, default=None, help="override teach.worlds (per teacher)")
     p.add_argument("--together", type=int, default=None, help="override teach.together (K teachers in one env)")
+    p.add_argument("--max-minutes", type=float, default=None,
+                   help="override teach.max_minutes (wall-clock budget per teacher, summed over resumes)")
     p.add_argument("--device", default=None, help="cpu | cuda[:N] | auto (default: the preset's)")
     p.set_defaults(func=_teach)
     a = p.add_subparsers(dest="teach_command", metavar="ACTION")
@@ -87,9 +89,11 @@ def _teach(args) -> int:
         raise UgtError(f"no objects selected from {args.library}; check --objects / --split / --limit")
     cfg = load_section(args.preset, "teach", TeachConfig,
                        _overrides(args, {"iterations": "iterations", "worlds": "worlds", "together": "together",
-                                         "device": "device"}))
+                                         "max_minutes": "max_minutes", "device": "device"}))
+    from ugt.teachers.train import done_enough
+
     res = train_teachers(args.library, ids, cfg, args.out, require_resume=args.resume)
-    done = sum(1 for r in res.values() if r.get("iterations", 0) >= cfg.iterations)
+    done = sum(1 for r in res.values() if done_enough(r, cfg))  # iterations reached, or the time budget spent
     print(f"teach: {done}/{len(res)} teachers of this rank finished in {args.out}")
     return 0 if done == len(res) else 1
 
