@@ -60,33 +60,44 @@ def main() -> None:
             loop += train_teacher(None, oid, cfg, Path(d), env_object=o)["seconds"]
         one_wall = (time.perf_counter() - t0) * a.k / singles  # scaled to K teachers
         loop *= a.k / singles
-    with tempfile.TemporaryDirectory() as d:
-        t0 = time.perf_counter()
-        r = train_teachers_together(None, ids, cfg, Path(d), env_objects=objs)
-        k_wall = time.perf_counter() - t0
-        k_loop = r[ids[0]]["seconds"]
+    steps_one = singles * a.worlds * a.steps * a.iterations  # what the timed singles actually ran
+
+    def half(wall: float, lp: float, n_steps: int, n_teachers: int) -> dict:
+        per_iter = lp / (n_teachers * a.iterations)  # loop seconds per teacher-iteration
+        return {"wall_s": round(wall, 2), "loop_s": round(lp, 2), "env_steps_per_s": round(n_steps / lp, 1),
+                "teachers_per_hour_wall": round(a.k / wall * 3600, 1),
+                "teachers_per_gpu_hour_paper_iterations": round(3600 / (per_iter * a.paper_iterations), 2)}
+
     res = {
         "what": f"{a.k} teachers x {a.worlds} worlds, {a.iterations} iterations x {a.steps} steps, MLP {a.hidden}",
         "date": time.strftime("%Y-%m-%d"), "device": a.device,
         "card": torch.cuda.get_device_name(0) if a.device.startswith("cuda") else None,
         "singles_timed": singles, "machine": f"{platform.node()} {platform.processor() or platform.machine()}, "
                                         f"torch threads {torch.get_num_threads()}",
-        "env_steps": steps,
-        "one_by_one": {"wall_s": round(one_wall, 2), "loop_s": round(loop, 2), "env_steps_per_s": round(steps / loop, 1),
-                       "teachers_per_hour_wall": round(a.k / one_wall * 3600, 1)},
-        "together": {"wall_s": round(k_wall, 2), "loop_s": round(k_loop, 2), "env_steps_per_s": round(steps / k_loop, 1),
-                     "teachers_per_hour_wall": round(a.k / k_wall * 3600, 1)},
+        "env_steps": steps, "paper_iterations": a.paper_iterations,
+        "one_by_one": half(one_wall, loop, steps_one * a.k / singles, a.k),  # both scaled to K
+        "together": None, "partial": "the K-together half has not finished",
     }
-    for key, lp in (("one_by_one", loop), ("together", k_loop)):
-        per_iter = lp / (a.k * a.iterations)  # loop seconds per teacher-iteration
-        res[key]["teachers_per_gpu_hour_paper_iterations"] = round(3600 / (per_iter * a.paper_iterations), 2)
-    res["paper_iterations"] = a.paper_iterations
+    _save(res, a.out)  # a run cut off during the (long) K-together build still leaves the one-by-one half
+    with tempfile.TemporaryDirectory() as d:
+        t0 = time.perf_counter()
+        r = train_teachers_together(None, ids, cfg, Path(d), env_objects=objs)
+        k_wall = time.perf_counter() - t0
+        k_loop = r[ids[0]]["seconds"]
+    res["together"] = half(k_wall, k_loop, steps, a.k)
+    del res["partial"]
     res["speedup_loop"] = round(loop / k_loop, 2)
     res["speedup_wall"] = round(one_wall / k_wall, 2)
     print(json.dumps(res, indent=1))
-    if a.out:
-        a.out.parent.mkdir(parents=True, exist_ok=True)
-        a.out.write_text(json.dumps(res, indent=1) + "\n")
+    _save(res, a.out)
+
+
+def _save(res: dict, out: Path | None) -> None:
+    if out:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        tmp = out.with_suffix(out.suffix + ".tmp")
+        tmp.write_text(json.dumps(res, indent=1) + "\n")
+        tmp.replace(out)
 
 
 if __name__ == "__main__":
