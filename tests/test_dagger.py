@@ -122,3 +122,39 @@ def test_runner_teacher_matches_each_teacher_on_env_observations(teachers):
         for k, oid in enumerate(IDS):
             sl = slice(2 * k, 2 * k + 2)  # worlds grouped by object, 2 each
             assert torch.equal(got[sl], load_policy(teachers / oid, "cpu")[0](obs[sl]))
+
+
+def test_dagger_student_gets_the_object_feature(teachers, tmp_path):
+    """With s_encoder the MLP's input is the 272-d state plus the 128-d S-Encoder feature of each world's
+    posed cloud, in training (rsl-rl's obs groups) and in evaluation (DaggerPolicy), and the feature is
+    the one ObjectFeaturizer gives for that world's object and pose."""
+    from test_distill import make_encoder
+
+    from ugt.evaluation.policies import make_policy
+    from ugt.sim.env import EnvConfig, GraspEnv
+    from ugt.student.dagger import DaggerConfig, student_groups, train_dagger
+    from ugt.student.features import ObjectFeaturizer, stack_clouds, world_object_poses
+
+    enc = make_encoder(tmp_path / "enc.pt", points=64)
+    cfg = dict(DAGGER, s_encoder=str(enc))
+    s = train_dagger(None, teachers, IDS, cfg, tmp_path / "dagger_f", env_objects=_objects())
+    assert s["iterations"] == 2 and s["losses_finite"]
+    state = torch.load(s["checkpoint"], weights_only=False)["student_state_dict"]
+    first = next(v for k, v in state.items() if k.startswith("mlp") and k.endswith("weight"))
+    assert first.shape[1] == 272 + 128
+    policy = make_policy(f"dagger:{tmp_path / 'dagger_f'}")
+    env = GraspEnv(_objects(), [1, 0, 1], EnvConfig(episode_length=5, device="cpu"))
+    policy.bind(env)
+    a = policy.act(env)
+    assert a.shape == (3, 24) and torch.isfinite(a).all()
+    feat = ObjectFeaturizer.from_checkpoint(enc, stack_clouds([o.cloud for o in env.objects]))
+    want = feat(torch.tensor([1, 0, 1]), world_object_poses(env))
+    assert torch.allclose(policy._feature(env), want)
+    assert not torch.allclose(want[0], want[1])  # different objects, different features
+    # bad input: the group without an encoder; a resume with another encoder
+    with pytest.raises(UgtError, match="no s_encoder"):
+        student_groups(DaggerConfig(student_obs=["policy", "object_feature"]))
+    other = make_encoder(tmp_path / "other.pt", points=64, seed=1)
+    with pytest.raises(UgtError, match="another S-Encoder"):
+        train_dagger(None, teachers, IDS, dict(DAGGER, s_encoder=str(other)), tmp_path / "dagger_f",
+                     env_objects=_objects())

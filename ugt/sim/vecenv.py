@@ -14,8 +14,13 @@ from ugt.sim.env import GraspEnv
 
 
 class GraspVecEnv(VecEnv):
-    def __init__(self, env: GraspEnv):
+    """``object_feature``: optional ``f(env) -> [W, F]`` tensor; when given, the observations also carry an
+    ``object_feature`` group computed each time they are read (e.g. the S-Encoder feature of the posed
+    cloud, which the env itself does not compute)."""
+
+    def __init__(self, env: GraspEnv, object_feature=None):
         self.env = env
+        self.object_feature = object_feature
         self.num_envs = env.num_envs
         self.num_actions = env.num_actions
         self.max_episode_length = env.max_episode_length
@@ -38,6 +43,8 @@ class GraspVecEnv(VecEnv):
         env = self.env
         policy = env.obs_t.clone()
         groups = {name: policy[:, a:a + n] for name, (a, n) in env.layout.items()}
+        if self.object_feature is not None:
+            groups["object_feature"] = self.object_feature(env)
         return TensorDict({"policy": policy, **groups}, batch_size=[self.num_envs], device=self.device)
 
     def step(self, actions: torch.Tensor):

@@ -12,10 +12,10 @@ DAgger with beta = 0), the teachers label every visited state, and each iteratio
 those labels (MSE by default) over the ``num_steps_per_env`` steps just collected.
 
 Student input: observation groups of the env (``student_obs``, default the 272-d teacher vector
-"policy"). The paper's student also gets the S-Encoder's object feature; the env's ``object_feature``
-buffer is not part of GraspVecEnv's observations, so this baseline leaves it out. With several
-objects in one run the student can still tell them apart only through the state (object pose,
-distances), which is what makes this a baseline.
+"policy"), plus, with ``s_encoder`` set, the 128-d ``object_feature`` of UniGraspTransformer's student:
+the S-Encoder feature of each world's posed canonical cloud, computed every step from the object poses
+(``GraspVecEnv(object_feature=...)``), so the MLP baseline sees what the transformer sees. Without it
+the student can tell objects apart only through the state (object pose, distances).
 
 Run folder ``OUT/``: model_<it>.pt (rsl-rl ``runner.save``: student/teacher/optimizer state dicts,
 ``iter``), TensorBoard events, and dagger.json (config, object ids, teacher checkpoints).
@@ -54,6 +54,8 @@ class DaggerConfig(StrictModel):
     init_std: float = Field(0.1, gt=0)  # exploration noise of the acting student
     obs_normalization: bool = False
     student_obs: list[str] = Field(default_factory=lambda: ["policy"], min_length=1)
+    # S-Encoder checkpoint (file or run folder): adds the object_feature group to the student's input
+    s_encoder: str | None = None
     learning_rate: float = Field(1e-3, gt=0)
     num_learning_epochs: int = Field(1, ge=1)
     gradient_length: int | None = Field(None, ge=1)  # steps per gradient step; None = all collected steps
@@ -166,13 +168,23 @@ def teacher_state_dicts(folders: Sequence[Path]) -> tuple[dict, list[str]]:
 
 # -------------------------------------------------------------------------------------------- runner
 
+def student_groups(cfg: DaggerConfig) -> list[str]:
+    """The student's observation groups: ``student_obs``, plus ``object_feature`` with an S-Encoder."""
+    groups = list(cfg.student_obs)
+    if "object_feature" in groups and cfg.s_encoder is None:
+        raise UgtError("student_obs names object_feature but no s_encoder is set; pass --s-encoder CKPT")
+    if cfg.s_encoder is not None and "object_feature" not in groups:
+        groups.append("object_feature")
+    return groups
+
+
 def runner_cfg(cfg: DaggerConfig, folders: Sequence[Path], world_objects: Sequence[int]) -> dict:
     """The DistillationRunner train_cfg (rsl-rl-lib 5.x keys)."""
     total = cfg.num_learning_epochs * cfg.num_steps_per_env
     return {
         "num_steps_per_env": cfg.num_steps_per_env,
         "save_interval": cfg.save_interval,
-        "obs_groups": {"student": list(cfg.student_obs), "teacher": ["policy"]},
+        "obs_groups": {"student": student_groups(cfg), "teacher": ["policy"]},
         "algorithm": {"class_name": "rsl_rl.algorithms.Distillation", "learning_rate": cfg.learning_rate,
                       "num_learning_epochs": cfg.num_learning_epochs,
                       "gradient_length": cfg.gradient_length or total, "max_grad_norm": cfg.max_grad_norm,
@@ -226,7 +238,13 @@ def build_runner(library: Path | None, teachers_dir: Path, object_ids: Sequence[
     device = resolve_device(cfg.device)
     world_objects = np.repeat(np.arange(len(objs)), cfg.worlds)  # worlds grouped by object
     env = GraspEnv(objs, world_objects, _env_cfg(folders, cfg, device))
-    venv = GraspVecEnv(env)
+    feature = None
+    if cfg.s_encoder is not None:
+        from ugt.student.distill import encoder_file
+        from ugt.student.features import env_featurizer
+
+        feature = env_featurizer(env, encoder_file(cfg.s_encoder))
+    venv = GraspVecEnv(env, object_feature=feature)
     torch.manual_seed(cfg.seed)
     runner = DistillationRunner(venv, runner_cfg(cfg, folders, world_objects),
                                 log_dir=str(out_dir) if out_dir is not None else None, device=str(env.torch_device))
@@ -254,9 +272,10 @@ def train_dagger(library: Path | None, teachers_dir: Path, object_ids: Sequence[
     ck = newest_checkpoint(out)
     if ck is not None and old.is_file():
         prev = json.loads(old.read_text())
-        if prev.get("object_ids") != info["object_ids"] or prev["config"].get("hidden_dims") != list(cfg.hidden_dims):
-            raise UgtError(f"{out} holds a DAgger run over other objects or another student size; "
-                           "use another --out, or delete it to start over")
+        if prev.get("object_ids") != info["object_ids"] or prev["config"].get("hidden_dims") != list(cfg.hidden_dims) \
+                or prev["config"].get("s_encoder") != cfg.s_encoder:
+            raise UgtError(f"{out} holds a DAgger run over other objects, another student size or another "
+                           "S-Encoder; use another --out, or delete it to start over")
     runner, world_objects = build_runner(library, teachers_dir, object_ids, cfg, out, env_objects=env_objects)
     losses: list[dict] = []
     update = runner.alg.update
@@ -304,7 +323,7 @@ def train_dagger(library: Path | None, teachers_dir: Path, object_ids: Sequence[
 
 class DaggerPolicy:
     """The DAgger student as an evaluation policy (``ugt eval --policy dagger:DIR``): the MLP's mean action
-    on the observation groups it was trained on; it needs no object feature."""
+    on the observation groups it was trained on, with the object feature of its run's S-Encoder if it had one."""
 
     def __init__(self, run_dir: str | Path, device="cpu"):
         from rsl_rl.models import MLPModel
@@ -321,8 +340,15 @@ class DaggerPolicy:
                            "folder of `ugt dagger`")
         self.record = json.loads(record.read_text())
         cfg = DaggerConfig(**self.record["config"])
-        self.groups = list(cfg.student_obs)
+        self.groups = student_groups(cfg)
+        self.s_encoder = cfg.s_encoder
+        self._feature = None
         sizes = {"policy": TEACHER_DIM, **{g: n for g, (_, n) in TEACHER_LAYOUT.items()}}
+        if self.s_encoder is not None:
+            from ugt.encoders import load_encoder
+            from ugt.student.distill import encoder_file
+
+            sizes["object_feature"] = int(load_encoder(encoder_file(self.s_encoder))[0].feature_dim)
         obs = TensorDict({g: torch.zeros(1, sizes[g]) for g in self.groups}, batch_size=[1])
         kw = {k: v for k, v in runner_cfg(cfg, [], [])["student"].items() if k != "class_name"}
         self.model = MLPModel(obs, {"student": self.groups}, "student", NUM_ACTIONS, **kw)
@@ -336,12 +362,20 @@ class DaggerPolicy:
     def bind(self, env) -> None:
         self.device = env.torch_device
         self.model.to(self.device)
+        if self.s_encoder is not None:
+            from ugt.student.distill import encoder_file
+            from ugt.student.features import env_featurizer
+
+            self._feature = env_featurizer(env, encoder_file(self.s_encoder))
 
     @torch.no_grad()
     def act(self, env) -> torch.Tensor:
         from tensordict import TensorDict
 
-        obs = TensorDict({g: env.obs_t if g == "policy" else env.obs_group(g) for g in self.groups},
+        if self.s_encoder is not None and self._feature is None:
+            raise UgtError("DaggerPolicy.act before bind(env); the evaluator binds each env first")
+        obs = TensorDict({g: env.obs_t if g == "policy" else self._feature(env) if g == "object_feature"
+                          else env.obs_group(g) for g in self.groups},
                          batch_size=[env.num_envs], device=self.device)
         return self.model(obs).float().clamp_(-1.0, 1.0)
 
@@ -394,6 +428,8 @@ def register(sub) -> None:
     p.add_argument("--config", type=Path, default=None, help="YAML mapping of DaggerConfig fields")
     p.add_argument("--iterations", type=int, default=None, help="override iterations")
     p.add_argument("--worlds", type=int, default=None, help="override worlds per object")
+    p.add_argument("--s-encoder", default=None,
+                   help="S-Encoder checkpoint: the student also gets the object feature, as the transformer does")
     p.add_argument("--device", default=None, help="override device (auto | cpu | cuda[:N])")
     p.set_defaults(func=_cli)
 
@@ -403,6 +439,7 @@ def _cli(args) -> int:
 
     body = dict(read_yaml(args.config)[1]) if args.config else {}
     body.update({k: v for k, v in (("iterations", args.iterations), ("worlds", args.worlds),
+                                   ("s_encoder", str(Path(args.s_encoder).resolve()) if args.s_encoder else None),
                                    ("device", args.device)) if v is not None})
     cfg = validate(DaggerConfig, body, str(args.config or "dagger"))
     if not Path(args.teachers).is_dir():
