@@ -3,6 +3,14 @@
 
     nice -n 5 python tools/encoder_report.py                       # ~30 min on the 2-core CPU (one core used)
     python tools/encoder_report.py --out /tmp/enc --json /tmp/enc.json --iterations 50   # a quick look
+    nice -n 5 python tools/encoder_report.py --normalize unit --v-seeds 1 --library runs/enc/library \
+        --pairs runs/enc/pairs --out runs/enc_unit    # every encoder on unit-sphere clouds (~9 min)
+
+--normalize unit trains and evaluates every encoder (S and both V) on clouds centred and scaled to a farthest
+point at 1 (``EncoderConfig.normalize``); Chamfer is then in unit-sphere units, not m^2. Pairs files hold raw
+clouds (normalised at load), so those of a centre run are reused as they are (--pairs DIR). A run with
+--normalize other than centre writes its report under the top-level key ``normalize_<mode>`` of --json
+(the rest of the file kept; --json-key overrides); centre writes the whole file, as before.
 
 Stages (each timed; each resumes: the library and poses skip finished objects, training resumes from its
 checkpoint, a pairs file already written is reused unless --fresh):
@@ -149,6 +157,14 @@ def main(argv: list[str] | None = None) -> int:
                     help="train both V-Encoders with this many seeds (seed, seed+1, ...) for the seed spread")
     ap.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1: one core)")
     ap.add_argument("--fresh", action="store_true", help="re-make pairs files that exist")
+    ap.add_argument("--normalize", choices=("centre", "unit"), default="centre",
+                    help="encoder input normalisation for every encoder: centre (default, clouds in metres) or "
+                         "unit (centred and scaled to the unit sphere)")
+    ap.add_argument("--pairs", type=Path, default=None,
+                    help="pairs folder (default OUT/pairs); files there are reused (raw clouds: any --normalize)")
+    ap.add_argument("--json-key", default=None,
+                    help="write the report under this top-level key of --json, keeping the rest of the file "
+                         "(default: none for --normalize centre, normalize_<mode> otherwise)")
     args = ap.parse_args(argv)
 
     import torch
@@ -209,7 +225,7 @@ def main(argv: list[str] | None = None) -> int:
     # 3. S-Encoder ----------------------------------------------------------------------------------
     enc = dict(batch_size=args.batch, lr=args.lr, iterations=args.iterations, points=args.points,
                checkpoint_every=max(1, args.iterations // 4), log_every=max(1, min(50, args.iterations // 10)),
-               eval_rotations=args.rotations, seed=args.seed, device="cpu")
+               eval_rotations=args.rotations, seed=args.seed, normalize=args.normalize, device="cpu")
     s_dir = out / "s_encoder"
     with stage("s_encoder"):
         s_sum = train("s", s_dir, EncoderConfig(**enc), library=lib_dir, progress=True)
@@ -222,13 +238,22 @@ def main(argv: list[str] | None = None) -> int:
     pair_meta: dict[str, dict] = {}
     reused: list[str] = []
     for name, (split, use, n) in jobs.items():
-        f = out / "pairs" / f"{name}.npz"
+        f = (args.pairs or out / "pairs") / f"{name}.npz"
         if not use_ids[split]:
             print(f"   pairs {name}: no objects with poses in {split}; skipped")
             continue
         with stage(f"pairs_{name}"):
             if f.is_file() and not args.fresh:
                 print(f"   {f} exists; reused (--fresh re-makes it)")
+                m = read_pairs_meta(f)
+                want = {"split": split, "pose_use": use, "poses_per_object": n, "random_steps": args.random_steps,
+                        "descend": args.descend, "seed": args.seed}
+                bad = {k: (m.get(k), v) for k, v in want.items() if m.get(k) != v}
+                cam = m.get("cameras") or {}
+                if cam.get("resolution") != args.resolution or cam.get("num_points") != args.points:
+                    bad["cameras"] = ((cam.get("resolution"), cam.get("num_points")), (args.resolution, args.points))
+                if bad:
+                    raise SystemExit(f"{f} was made with other settings (file, asked): {bad}; --fresh re-makes it")
                 reused.append(name)
             else:
                 p = pairs_from_env(lib_dir, split, n, objects=use_ids[split], pose_use=use,
@@ -321,6 +346,11 @@ def main(argv: list[str] | None = None) -> int:
         return {"iterations": sm["iterations"], "resumed_from": sm["resumed_from"], "final_loss": sm["final_loss"],
                 "samples_per_s": sm["samples_per_s"], "elapsed_s": round(sm["elapsed_s"], 1)}
 
+    units = "m^2: clouds centred, not scaled" if args.normalize == "centre" else \
+        "unit-sphere units^2: each cloud centred and scaled to a farthest point at 1; not comparable with m^2"
+    loss_terms = {k: {"chamfer_term": v["cd"], "distill_term_0.1x": v["distill_weighted"],
+                      "distill_over_chamfer": (v["distill_weighted"] / v["cd"]) if v["cd"] else None}
+                  for k, v in loss_share.items()}
     report = {
         "what": "issue 5: reconstruction Chamfer of the S-Encoder and V-Encoder on training and held-out objects, "
                 "and the V-Encoder's distillation ablation (weight 0.1 vs 0), measured by tools/encoder_report.py",
@@ -332,7 +362,8 @@ def main(argv: list[str] | None = None) -> int:
         "threads": args.threads,
         "commit": _git_commit(),
         "command": "python tools/encoder_report.py " + " ".join(argv if argv is not None else sys.argv[1:]),
-        "chamfer_definition": s_sum["chamfer"] + " (m^2: clouds centred, not scaled)",
+        "chamfer_definition": s_sum["chamfer"] + f" ({units})",
+        "normalize": args.normalize,
         "library": {"preset": args.library_preset, "path": str(lib_dir), "limit": args.limit,
                     "objects": {s: len(v) for s, v in ids.items()},
                     "with_poses": {s: len(v) for s, v in use_ids.items()},
@@ -349,9 +380,10 @@ def main(argv: list[str] | None = None) -> int:
                     "note": "partial_count = object pixels kept after the crop; clouds with fewer pixels than "
                             "points repeat them cyclically (the sensor's rule)"},
         "training": {"batch": args.batch, "lr": args.lr, "iterations": args.iterations, "points": args.points,
-                     "feature_dim": 128, "seed": args.seed, "normalize": "centre", "device": "cpu",
+                     "feature_dim": 128, "seed": args.seed, "normalize": args.normalize, "device": "cpu",
                      "v_loss": "1.0 * Chamfer(partial, recon) + w * ||z_V - z_S||, z_S = frozen S-Encoder on the "
-                               "centred complete cloud; w = 0.1 (distill) or 0 (no distill), same seed and batches"},
+                               "complete cloud prepared alike (normalize); w = 0.1 (distill) or 0 (no distill), same seed "
+                               "and batches"},
         "seconds": {**seconds, "total": total},
         "seconds_note": "wall seconds of this run per stage; a stage that found its work done (library built, "
                         "poses settled, a checkpoint finished: train.*.resumed_from, pairs reused: "
@@ -362,6 +394,7 @@ def main(argv: list[str] | None = None) -> int:
         "v_train_fit": fit,
         "ablation": ablation,
         "v_final_log_row": loss_share,
+        "loss_terms_end_of_training": loss_terms,
         "metrics": {
             "s_encoder.library": "Chamfer(canonical cloud centred + randomly rotated, reconstruction), mean over "
                                  f"{args.rotations} rotations per object, then over the split's objects",
@@ -374,14 +407,28 @@ def main(argv: list[str] | None = None) -> int:
                       "objects where distill is lower; per_seed / seed_spread / *_per_seed: the same for each "
                       "V-Encoder training seed (the S-Encoder and the pairs are shared)",
             "v_final_log_row": "last log window of each V run: Chamfer, weighted distill term and its share of "
-                               "the loss (Chamfer is in m^2, so 0.1 ||z_V - z_S|| dominates the loss)",
+                               "the loss" + (" (Chamfer is in m^2, so 0.1 ||z_V - z_S|| dominates the loss)"
+                                             if args.normalize == "centre" else ""),
+            "loss_terms_end_of_training": "from v_final_log_row: the Chamfer term, the weighted distill term "
+                                          "0.1 ||z_V - z_S|| and their ratio, last log window of each V run",
         },
     }
     report["table"] = table(report)
     from ugt.io import atomic_write_json
 
     args.json.parent.mkdir(parents=True, exist_ok=True)
-    atomic_write_json(args.json, report)
+    key = args.json_key or (None if args.normalize == "centre" else f"normalize_{args.normalize}")
+    if key is None:  # the whole file; sections of other --normalize runs are kept
+        import json
+
+        old = json.loads(args.json.read_text()) if args.json.is_file() else {}
+        atomic_write_json(args.json, {**report, **{k: v for k, v in old.items() if k.startswith("normalize_")}})
+    else:
+        import json
+
+        doc = json.loads(args.json.read_text()) if args.json.is_file() else {}
+        doc[key] = report
+        atomic_write_json(args.json, doc)
     print(report["table"])
     print(f"encoder report: {total:.0f} s -> {args.json}")
     return 0
