@@ -14,7 +14,6 @@ import json
 import os
 import platform
 import statistics
-import subprocess
 import sys
 import tempfile
 import time
@@ -22,26 +21,10 @@ from collections import defaultdict
 from datetime import datetime, timezone
 from pathlib import Path
 
+from provenance import cpu_model, git_commit  # tools/provenance.py (the script's folder is on sys.path)
+
 ROOT = Path(__file__).resolve().parents[1]
 TARGET_S = 600.0
-
-
-def _cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.lower().startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
-
-
-def _git_commit() -> str | None:
-    try:
-        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True,
-                              check=True).stdout.strip() or None
-    except (OSError, subprocess.CalledProcessError):
-        return None
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -86,8 +69,8 @@ def main(argv: list[str] | None = None) -> int:
     bench = {
         "benchmark": "ugt assets build (procedural object library)",
         "date": datetime.now(timezone.utc).isoformat(timespec="seconds"),
-        "git_commit": _git_commit(),
-        "machine": {"cpu_model": _cpu_model(), "cores": os.cpu_count(), "python": platform.python_version(),
+        "git_commit": git_commit(short=True),
+        "machine": {"cpu_model": cpu_model(), "cores": os.cpu_count(), "python": platform.python_version(),
                     "loadavg_before": [round(x, 2) for x in load_before],
                     "loadavg_after": [round(x, 2) for x in load_after],
                     "note": "cores shared with other jobs when the load average exceeds the core count"},

@@ -18,6 +18,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from provenance import cpu_model  # tools/provenance.py (the script's folder is on sys.path)
+
 import numpy as np
 
 from ugt.data import TrajectoryDataset, TrajectoryWriter, make_loader, open_store, store_bytes
@@ -33,16 +35,6 @@ def time_embedding(steps: int) -> np.ndarray:
     emb = np.empty((steps, 28))
     emb[:, 0::2], emb[:, 1::2] = np.sin(t * div), np.cos(t * div)
     return np.concatenate([t, emb], 1).astype(np.float32)
-
-
-def cpu_name() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
 
 
 def main() -> None:
@@ -98,7 +90,7 @@ def main() -> None:
         print(f"workers={workers}: {best:,.0f} samples/s (epochs: {', '.join(f'{x:,.0f}' for x in per_epoch)})")
 
     result = {
-        "machine": {"cpu": cpu_name(), "cores": os.cpu_count(), "python": platform.python_version(),
+        "machine": {"cpu": cpu_model(), "cores": os.cpu_count(), "python": platform.python_version(),
                     "note": "CPU cores shared with other jobs while measured"},
         "date": dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds"),
         "config": {"objects": args.objects, "trajectories": args.trajectories, "steps": args.steps,

@@ -43,37 +43,18 @@ from __future__ import annotations
 import argparse
 import math
 import os
-import platform
 import sys
 import time
 from datetime import datetime, timezone
 from pathlib import Path
+
+from provenance import cpu_model, git_commit  # tools/provenance.py (the script's folder is on sys.path)
 
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 SPLITS = ("train", "test_seen_category", "test_unseen_category")
 METRICS = ("chamfer_partial", "chamfer_complete", "feature_distance")
-
-
-def _cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.lower().startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
-
-
-def _git_commit() -> str | None:
-    import subprocess
-
-    try:
-        return subprocess.run(["git", "-C", str(ROOT), "rev-parse", "HEAD"], capture_output=True, text=True,
-                              check=True).stdout.strip() or None
-    except (OSError, subprocess.CalledProcessError):
-        return None
 
 
 def paired(a: dict[str, float], b: dict[str, float]) -> dict[str, float | int] | None:
@@ -358,9 +339,9 @@ def main(argv: list[str] | None = None) -> int:
                   f"iterations per encoder (the paper: 1,024 points, batch 100, 800K iterations, lr 5e-4 on an "
                   f"A100). The numbers compare the encoders, the splits and the ablation with each other only."),
         "date": datetime.now(timezone.utc).isoformat(timespec="seconds"),
-        "card": f"cpu: {_cpu_model()}, {os.cpu_count()} cores",
+        "card": f"cpu: {cpu_model()}, {os.cpu_count()} cores",
         "threads": args.threads,
-        "commit": _git_commit(),
+        "commit": git_commit(),
         "command": "python tools/encoder_report.py " + " ".join(argv if argv is not None else sys.argv[1:]),
         "chamfer_definition": s_sum["chamfer"] + f" ({units})",
         "normalize": args.normalize,
