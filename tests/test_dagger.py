@@ -133,7 +133,7 @@ def test_dagger_student_gets_the_object_feature(teachers, tmp_path):
     from ugt.evaluation.policies import make_policy
     from ugt.sim.env import EnvConfig, GraspEnv
     from ugt.student.dagger import DaggerConfig, student_groups, train_dagger
-    from ugt.student.features import ObjectFeaturizer, stack_clouds, world_object_poses
+    from ugt.student.features import ObjectFeaturizer, stack_clouds
 
     enc = make_encoder(tmp_path / "enc.pt", points=64)
     cfg = dict(DAGGER, s_encoder=str(enc))
@@ -148,7 +148,7 @@ def test_dagger_student_gets_the_object_feature(teachers, tmp_path):
     a = policy.act(env)
     assert a.shape == (3, 24) and torch.isfinite(a).all()
     feat = ObjectFeaturizer.from_checkpoint(enc, stack_clouds([o.cloud for o in env.objects]))
-    want = feat(torch.tensor([1, 0, 1]), world_object_poses(env))
+    want = feat(torch.tensor([1, 0, 1]), env.object_pose_t())
     assert torch.allclose(policy._feature(env), want)
     assert not torch.allclose(want[0], want[1])  # different objects, different features
     # bad input: the group without an encoder; a resume with another encoder

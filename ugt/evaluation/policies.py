@@ -135,8 +135,6 @@ class StudentPolicy:
         return env_cfg.model_copy(update=upd)
 
     def bind(self, env) -> None:
-        import warp as wp
-
         from ugt.sim.env import VISION_GROUPS
         from ugt.student.features import ObjectFeaturizer, stack_clouds
 
@@ -156,14 +154,7 @@ class StudentPolicy:
             self._featurizer = ObjectFeaturizer(self.encoder, self.enc_ckpt,
                                                 stack_clouds([o.cloud for o in env.objects]))
             self._world_object = torch.as_tensor(env.world_objects, dtype=torch.long, device=self.device)
-            self._obj_body = wp.to_torch(env.scene.obj_body).long()
         self._bound = True
-
-    def object_pose(self, env) -> torch.Tensor:
-        """[W, 7] (x, y, z, qx, qy, qz, qw) of each world's object, read on the device (no host copy)."""
-        import warp as wp
-
-        return wp.to_torch(env.scene.state_0.body_q)[self._obj_body]  # state_0 is re-read: the scene may swap it
 
     @torch.no_grad()
     def object_feature(self, env) -> torch.Tensor:
@@ -176,7 +167,7 @@ class StudentPolicy:
 
             return partial_features(self.encoder, self.enc_ckpt, env.obs_group("partial_cloud"),
                                     env.obs_group("partial_count"))
-        return self._featurizer(self._world_object, self.object_pose(env))
+        return self._featurizer(self._world_object, env.object_pose_t())
 
     @torch.no_grad()
     def act(self, env) -> torch.Tensor:

@@ -120,6 +120,7 @@ class GraspEnv:
         self.world_objects = np.asarray(world_objects, np.int64).ravel()
         device = resolve_device(cfg.device)
         self.scene = build_scene([o.asset for o in objects], self.world_objects, cfg.scene, device)
+        self._obj_body_t = wp_to_torch(self.scene.obj_body).long()  # each world's object body (object_pose_t)
         sc = self.scene
         self.device = sc.device
         self.torch_device = torch.device(wp.device_to_torch(self.device))
@@ -198,6 +199,10 @@ class GraspEnv:
         self.reset()
 
     # ---- views
+
+    def object_pose_t(self):
+        """[W, 7] (x, y, z, qx, qy, qz, qw) of each world's object, on the device (no host copy)."""
+        return wp_to_torch(self.scene.state_0.body_q)[self._obj_body_t]  # state_0 re-read: the scene swaps it
 
     def obs_group(self, name: str):
         """Torch view [W, size] of one observation group (shares memory with the Warp buffer)."""

@@ -137,17 +137,9 @@ __all__ = ["ObjectFeaturizer", "object_features", "partial_features", "prepare_p
            "stack_clouds", "POINT_MACS"]
 
 
-def world_object_poses(env) -> torch.Tensor:
-    """[W, 7] (x, y, z, qx, qy, qz, qw) of each world's object in a GraspEnv, read on the device."""
-    import warp as wp
-
-    # state_0 is re-read each call: the scene may swap its state buffers while stepping
-    return wp.to_torch(env.scene.state_0.body_q)[wp.to_torch(env.scene.obj_body).long()]
-
-
 def env_featurizer(env, s_encoder, device=None):
     """``f(env) -> [W, feature_dim]``: the S-Encoder feature of every world's posed canonical cloud."""
     device = device or env.torch_device
     feat = ObjectFeaturizer.from_checkpoint(s_encoder, stack_clouds([o.cloud for o in env.objects]), device)
     world_object = torch.as_tensor(np.asarray(env.world_objects), dtype=torch.long, device=device)
-    return lambda e: feat(world_object, world_object_poses(e))
+    return lambda e: feat(world_object, e.object_pose_t())

@@ -69,7 +69,6 @@ def run_batch(env, policies, steps: int, record: bool = False) -> dict:
     from tensordict import TensorDict
 
     W, T, dev = env.num_envs, int(steps), env.torch_device
-    obj_body = wp.to_torch(env.scene.obj_body).long()
     goal = wp.to_torch(env.goal)
     thr = float(env.cfg.reward.success_threshold)
     broken = torch.zeros(W, dtype=torch.bool, device=dev)
@@ -94,7 +93,7 @@ def run_batch(env, policies, steps: int, record: bool = False) -> dict:
                 for name, (a, n) in env.layout.items():
                     arrays[name][t] = obs[:, a:a + n]
                 # state_0 is read each step: the scene may swap its state buffers while stepping
-                arrays["object_pose"][t] = wp.to_torch(env.scene.state_0.body_q)[obj_body]
+                arrays["object_pose"][t] = env.object_pose_t()
                 if env.sensor is not None:  # the clouds rendered from the state the action is taken in
                     for name in VISION_STORE_NAMES:
                         arrays[name][t] = env.obs_group(name)
@@ -102,7 +101,7 @@ def run_batch(env, policies, steps: int, record: bool = False) -> dict:
             broken |= dones.bool()
             if record:
                 arrays["action"][t] = env.actions_t
-            pos = wp.to_torch(env.scene.state_0.body_q)[obj_body, :3]
+            pos = env.object_pose_t()[:, :3]
             hit[t] = torch.linalg.norm(pos - goal, dim=1) < thr
     success = env.success_t.bool() & ~broken
     return {"success": success, "broken": broken, "hit": hit & ~broken[None], "arrays": arrays}
