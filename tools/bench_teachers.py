@@ -93,11 +93,11 @@ def main() -> None:
 
 
 def _save(res: dict, out: Path | None) -> None:
+    from ugt.io import atomic_write_text
+
     if out:
         out.parent.mkdir(parents=True, exist_ok=True)
-        tmp = out.with_suffix(out.suffix + ".tmp")
-        tmp.write_text(json.dumps(res, indent=1) + "\n")
-        tmp.replace(out)
+        atomic_write_text(out, json.dumps(res, indent=1) + "\n")
 
 
 if __name__ == "__main__":

@@ -21,6 +21,7 @@ import json
 import shutil
 import tarfile
 import tempfile
+import time
 from pathlib import Path
 
 
@@ -29,10 +30,10 @@ def _load(path: Path):
 
 
 def _write(path: Path, data) -> None:
+    from ugt.io import atomic_write_text
+
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps(data, indent=1) + "\n")
-    tmp.replace(path)
+    atomic_write_text(path, json.dumps(data, indent=1) + "\n")
     print(f"wrote {path}")
 
 
@@ -40,7 +41,7 @@ def _steps(logs: Path) -> dict:
     out = {}
     f = logs / "steps.txt"
     for line in (f.read_text().splitlines() if f.is_file() else []):
-        name, rc, sec, _ = line.split(" ", 3) if line.count(" ") >= 3 else (line.split(" ") + ["", "", ""])[:4]
+        name, rc, sec = line.split()[:3]  # "<step> rc=<code> <seconds> s", as device_session.sh writes it
         out.setdefault(name, []).append({"rc": int(rc.split("=")[1]), "seconds": int(sec)})
     return out
 
@@ -148,7 +149,7 @@ def main(argv=None) -> None:
         res, logs, run = root / "results", root / "logs", root / "results" / "run"
         card = (res / "card.txt").read_text().strip() if (res / "card.txt").is_file() else "unknown"
         date = _load(res / "bench_env.json").get("date") if (res / "bench_env.json").is_file() else None
-        date = date or __import__("time").strftime("%Y-%m-%d", __import__("time").gmtime(a.session.stat().st_mtime))
+        date = date or time.strftime("%Y-%m-%d", time.gmtime(a.session.stat().st_mtime))
         steps, stages = _steps(logs), _stage_seconds(logs)
         bench_t = _load(res / "bench_teachers.json")
         from ugt.config import load_section

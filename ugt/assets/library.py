@@ -99,9 +99,8 @@ def _build_one(job: ObjectJob, library_dir: str, params: ProcessParams, timeout_
     ``timeout_s`` > 0 arms SIGALRM with its default action: a build stuck in native code (CoACD, a
     boolean) cannot be interrupted from Python, so the worker process is killed instead and the parent
     reports the object as timed out (``_run``)."""
-    from ugt.assets.process import load_mesh, process_object
-
-    if timeout_s > 0 and hasattr(signal, "SIGALRM"):
+    armed = timeout_s > 0 and hasattr(signal, "SIGALRM")
+    if armed:
         signal.signal(signal.SIGALRM, signal.SIG_DFL)
         signal.alarm(int(timeout_s))
     if os.environ.get("UGT_FAULT_CRASH_OBJECT") == job.id:
@@ -109,13 +108,15 @@ def _build_one(job: ObjectJob, library_dir: str, params: ProcessParams, timeout_
     if os.environ.get("UGT_FAULT_HANG_OBJECT") == job.id:
         time.sleep(3600)  # fault injection (tests): a build that never returns
     try:
-        return _build_one_inner(job, library_dir, params, load_mesh, process_object)
+        return _build_one_inner(job, library_dir, params)
     finally:
-        if timeout_s > 0 and hasattr(signal, "SIGALRM"):
+        if armed:
             signal.alarm(0)
 
 
-def _build_one_inner(job: ObjectJob, library_dir: str, params: ProcessParams, load_mesh, process_object):
+def _build_one_inner(job: ObjectJob, library_dir: str, params: ProcessParams) -> dict[str, Any]:
+    from ugt.assets.process import load_mesh, process_object
+
     try:
         src = job.source
         pieces = cloud = None
