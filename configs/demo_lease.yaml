@@ -1,7 +1,9 @@
 # demo_lease: the demo preset cut to fit one 30-minute GPU lease (the workplace's device budget), which is
 # how docs/results/{teachers,eval_demo}.json were made. The paper's task, network and PPO; far less of
-# everything else: 16 teachers (one per family) trained together for 4 minutes of wall clock, M = 100
-# trajectories each, a short student run. Use `--preset demo` where you have a GPU for an hour.
+# everything else: 16 teachers (one per family) trained together for 5 minutes of wall clock, M = 100
+# trajectories each from 500 poses, a short student run. Pose counts are cut too: settling 68K poses took
+# a whole 10-minute call in the first lease (before the drop scene was replicated). Use `--preset demo`
+# where you have a GPU for an hour.
 #   ugt pipeline --preset configs/demo_lease.yaml --out runs/demo_lease
 pipeline:
   library: default
@@ -9,8 +11,8 @@ pipeline:
   test_seen_objects: 8
   test_unseen_objects: 8
 poses:
-  train: 1024
-  rollout: 1000
+  train: 512
+  rollout: 500
   eval: 100
   worlds: 16384
 encoder:
@@ -23,13 +25,13 @@ teach:
   worlds: 1024  # per teacher: 16 x 1,024 = 16,384 worlds in one Newton model
   together: 16
   iterations: 10000  # the paper's; the time budget ends training first
-  max_minutes: 4
+  max_minutes: 5
   checkpoint_every: 50
   eval_episodes: 100
   eval_worlds: 100
-rollout:  # M = 100 from up to 1,000 poses: a teacher needs 10% success to fill its quota
+rollout:  # M = 100 from up to 500 poses: a teacher needs 20% success to fill its quota
   trajectories_per_object: 100
-  worlds: 1000
+  worlds: 500
 student:
   batch_size: 8192
   steps: 1500

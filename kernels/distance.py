@@ -22,7 +22,9 @@ Neighbouring threads are the same world's keypoints, so a warp reads the same cl
 
 Public API
 ----------
-``object_distance_kernel(keypoints, clouds, world_object, body_q, object_body, dist)``, ``dim=(W, K)``:
+``object_distance_kernel(world_mask, keypoints, clouds, world_object, body_q, object_body, dist)``, ``dim=(W, K)``:
+    world_mask   wp.array(dtype=wp.int32)      [W] or [0]    worlds to write (0 = skip); [0] = every world
+                                                             (kernels/mask.py)
     keypoints    wp.array2d(dtype=wp.vec3)     [W, K]        world frame [m]
     clouds       wp.array2d(dtype=wp.vec3)     [n_obj, P]    canonical clouds in the object body frame [m]
     world_object wp.array(dtype=wp.int32)      [W]           row of ``clouds`` used by each world
@@ -39,12 +41,12 @@ Public API
 
 ``object_distance4_kernel`` / ``partial_distance4_kernel``: the same arguments, ``dim=(W, ceil(K/4))``.
 
-``row_mean_kernel(dist, mean)``, ``dim=W``: mean over the K columns, float32 [W].
+``row_mean_kernel(world_mask, dist, mean)``, ``dim=W``: mean over the K columns, float32 [W].
 
 Wrappers (launch on the keypoints' device, allocate outputs when not given, return ``(dist, mean)``;
 ``mean`` is None when ``with_mean=False``; ``variant`` is "blocked" or "simple"):
     ``object_distance(keypoints, clouds, world_object, body_q, object_body, dist=None, mean=None,
-                      with_mean=True, variant="blocked")``
+                      with_mean=True, variant="blocked", world_mask=None)``
     ``partial_distance(keypoints, clouds, n_valid, empty_value=EMPTY_DISTANCE, dist=None, mean=None,
                        with_mean=True, variant="blocked")``
 Precision: float32 throughout; against a float64 reference the error was <= 2e-7 m on the GPU benchmark.
@@ -53,6 +55,8 @@ Precision: float32 throughout; against a float64 reference the error was <= 2e-7
 from __future__ import annotations
 
 import warp as wp
+
+from ugt.kernels.mask import world_mask_or_all, world_skipped
 
 EMPTY_DISTANCE = 10.0
 """Distance [m] reported for a partial cloud with no valid point (see the module docstring)."""
@@ -92,6 +96,7 @@ def nearest_sq4(
 
 @wp.kernel
 def object_distance4_kernel(
+    world_mask: wp.array(dtype=wp.int32),
     keypoints: wp.array2d(dtype=wp.vec3),
     clouds: wp.array2d(dtype=wp.vec3),
     world_object: wp.array(dtype=wp.int32),
@@ -101,6 +106,8 @@ def object_distance4_kernel(
 ):
     # dim=(W, ceil(K/4)): thread g owns keypoints 4g..4g+3 (the last group repeats K-1 where K % 4 != 0).
     w, g = wp.tid()
+    if world_skipped(world_mask, w):
+        return
     kmax = keypoints.shape[1] - 1
     x_inv = wp.transform_inverse(body_q[object_body[w]])
     k0 = 4 * g
@@ -116,6 +123,7 @@ def object_distance4_kernel(
 
 @wp.kernel
 def object_distance_kernel(
+    world_mask: wp.array(dtype=wp.int32),
     keypoints: wp.array2d(dtype=wp.vec3),
     clouds: wp.array2d(dtype=wp.vec3),
     world_object: wp.array(dtype=wp.int32),
@@ -124,6 +132,8 @@ def object_distance_kernel(
     dist: wp.array2d(dtype=wp.float32),
 ):
     w, k = wp.tid()
+    if world_skipped(world_mask, w):
+        return
     # One inverse transform per keypoint instead of P forward transforms of the cloud.
     x_inv = wp.transform_inverse(body_q[object_body[w]])
     p = wp.transform_point(x_inv, keypoints[w, k])
@@ -179,9 +189,13 @@ def partial_distance4_kernel(
 
 
 @wp.kernel
-def row_mean_kernel(dist: wp.array2d(dtype=wp.float32), mean: wp.array(dtype=wp.float32)):
+def row_mean_kernel(
+    world_mask: wp.array(dtype=wp.int32), dist: wp.array2d(dtype=wp.float32), mean: wp.array(dtype=wp.float32)
+):
     # A second small launch instead of atomics: deterministic, and no zeroing pass needed.
     w = wp.tid()
+    if world_skipped(world_mask, w):
+        return
     s = float(0.0)
     for k in range(dist.shape[1]):
         s += dist[w, k]
@@ -209,9 +223,9 @@ def _pick(variant: str, keypoints: wp.array, simple, blocked):
     raise ValueError(f"unknown distance variant '{variant}' (choose simple or blocked)")
 
 
-def _launch_mean(dist: wp.array, mean):
+def _launch_mean(dist: wp.array, mean, world_mask: wp.array):
     if mean is not None:
-        wp.launch(row_mean_kernel, dim=dist.shape[0], inputs=[dist], outputs=[mean], device=dist.device)
+        wp.launch(row_mean_kernel, dim=dist.shape[0], inputs=[world_mask, dist], outputs=[mean], device=dist.device)
 
 
 def object_distance(
@@ -224,18 +238,21 @@ def object_distance(
     mean: wp.array | None = None,
     with_mean: bool = True,
     variant: str = "blocked",
+    world_mask: wp.array | None = None,
 ):
-    """Nearest-point distances [W, K] to each world's canonical object cloud, and their mean [W]."""
+    """Nearest-point distances [W, K] to each world's canonical object cloud, and their mean [W]; with
+    ``world_mask`` (int32 [W]) only the worlds whose entry is non-zero are written."""
     dist, mean = _outputs(keypoints, dist, mean, with_mean)
+    world_mask = world_mask_or_all(world_mask, keypoints.shape[0], keypoints.device)
     kernel, dim = _pick(variant, keypoints, object_distance_kernel, object_distance4_kernel)
     wp.launch(
         kernel,
         dim=dim,
-        inputs=[keypoints, clouds, world_object, body_q, object_body],
+        inputs=[world_mask, keypoints, clouds, world_object, body_q, object_body],
         outputs=[dist],
         device=keypoints.device,
     )
-    _launch_mean(dist, mean)
+    _launch_mean(dist, mean, world_mask)
     return dist, mean
 
 
@@ -261,5 +278,5 @@ def partial_distance(
         outputs=[dist],
         device=keypoints.device,
     )
-    _launch_mean(dist, mean)
+    _launch_mean(dist, mean, world_mask_or_all(None, keypoints.shape[0], keypoints.device))
     return dist, mean

@@ -42,6 +42,7 @@ Public API
 ``ObsScales``: dataclass of joint_vel_scale, joint_force_scale, wrench_scale, obj_angvel_scale,
   time_scale, clip.
 ``obs_kernel(...)``, ``dim=W``; inputs:
+    world_mask      wp.array(int32)   [W] or [0]  worlds to write (0 = skip); [0] = every world
     body_q          wp.array(wp.transform)       [n_bodies]  Newton's state.body_q
     body_qd         wp.array(wp.spatial_vector)  [n_bodies]  Newton's state.body_qd
     hand_body_start wp.array(int32)   [W]   global index of each world's first hand body
@@ -70,7 +71,7 @@ Public API
 ``assemble_teacher_obs(obs, *, body_q, body_qd, hand_body_start, palm_body, fingertip_body, joint_q,
   joint_qd, finger_q_start, finger_q_offset, finger_qd_start, finger_qd_offset, q_lower, q_upper, actions,
   object_body, goal, dist, progress, joint_force=None, body_wrench=None, scales=ObsScales(),
-  layout=TEACHER_LAYOUT)``: launches obs_kernel (groups missing from ``layout`` are skipped).
+  layout=TEACHER_LAYOUT, world_mask=None)``: launches obs_kernel (groups missing from ``layout`` are skipped).
 ``time_embedding_kernel(progress, time_scale, clip, out [W, 29])`` and ``time_embedding(progress,
   out=None, time_scale=1.0, clip=5.0)``: the time group alone.
 """
@@ -81,6 +82,8 @@ import math
 from dataclasses import dataclass
 
 import warp as wp
+
+from ugt.kernels.mask import world_mask_or_all, world_skipped
 
 N_FINGERTIPS = 5
 N_FINGER_JOINTS = 22
@@ -180,6 +183,7 @@ def time_embedding_kernel(
 
 @wp.kernel
 def obs_kernel(
+    world_mask: wp.array(dtype=wp.int32),
     body_q: wp.array(dtype=wp.transform),
     body_qd: wp.array(dtype=wp.spatial_vector),
     hand_body_start: wp.array(dtype=wp.int32),
@@ -216,6 +220,8 @@ def obs_kernel(
     obs: wp.array2d(dtype=wp.float32),
 ):
     w = wp.tid()
+    if world_skipped(world_mask, w):
+        return
     hb = hand_body_start[w]
 
     if col_prop >= 0:
@@ -311,8 +317,10 @@ def assemble_teacher_obs(
     body_wrench: wp.array | None = None,
     scales: ObsScales = ObsScales(),
     layout: dict[str, tuple[int, int]] = TEACHER_LAYOUT,
+    world_mask: wp.array | None = None,
 ) -> wp.array:
-    """Fill ``obs`` [W, D] with the groups named in ``layout``; see the module docstring."""
+    """Fill ``obs`` [W, D] with the groups named in ``layout`` (with ``world_mask``, int32 [W], only the
+    rows of the worlds whose entry is non-zero); see the module docstring."""
     dev = obs.device
     n_worlds = obs.shape[0]
     n_j = finger_q_offset.shape[0]
@@ -345,7 +353,7 @@ def assemble_teacher_obs(
         obs_kernel,
         dim=n_worlds,
         inputs=[
-            body_q, body_qd, hand_body_start, int(palm_body), fingertip_body,
+            world_mask_or_all(world_mask, n_worlds, dev), body_q, body_qd, hand_body_start, int(palm_body), fingertip_body,
             joint_q, joint_qd, dummy_f, int(joint_force is not None),
             finger_q_start, finger_q_offset, finger_qd_start, finger_qd_offset, q_lower, q_upper,
             dummy_w, int(body_wrench is not None),

@@ -19,6 +19,7 @@ ungated (R_o even when f_c = 1, etc.), so a logger sees each one; the reward app
 config mapping.
 
 ``reward_kernel(...)``, ``dim=W``; inputs:
+    world_mask      wp.array(int32)          [W] or [0] worlds to write (0 = skip); [0] = every world
     mean_dist       wp.array(float32)        [W]       mean keypoint distance (distance.py's ``mean``)
     joint_q         wp.array(float32)        [n_coords] Newton's state.joint_q (flat over worlds)
     finger_q_start  wp.array(int32)          [W]       index in joint_q of each world's first finger coord
@@ -38,7 +39,7 @@ outputs:
                                                        zeroes it on reset)
 
 ``compute_rewards(params, mean_dist, joint_q, finger_q_start, finger_q_offset, q_open, actions, body_q,
-object_body, goal, success, reward=None, terms=None, lift_index=2) -> (reward, terms)``.
+object_body, goal, success, reward=None, terms=None, lift_index=2, world_mask=None) -> (reward, terms)``.
 """
 
 from __future__ import annotations
@@ -46,6 +47,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import warp as wp
+
+from ugt.kernels.mask import world_mask_or_all, world_skipped
 
 TERM_NAMES = ("R_d", "f_c", "R_o", "R_l", "R_g", "R_s")
 
@@ -80,6 +83,7 @@ class RewardParams:
 
 @wp.kernel
 def reward_kernel(
+    world_mask: wp.array(dtype=wp.int32),
     mean_dist: wp.array(dtype=wp.float32),
     joint_q: wp.array(dtype=wp.float32),
     finger_q_start: wp.array(dtype=wp.int32),
@@ -102,6 +106,8 @@ def reward_kernel(
     success: wp.array(dtype=wp.int32),
 ):
     w = wp.tid()
+    if world_skipped(world_mask, w):
+        return
     md = mean_dist[w]
     r_d = -w_d * md
     f_c = float(0.0)
@@ -148,8 +154,10 @@ def compute_rewards(
     reward: wp.array | None = None,
     terms: wp.array | None = None,
     lift_index: int = 2,
+    world_mask: wp.array | None = None,
 ):
-    """Reward [W] and its terms [W, 6]; updates the sticky ``success`` flags in place."""
+    """Reward [W] and its terms [W, 6]; updates the sticky ``success`` flags in place (with ``world_mask``,
+    int32 [W], only in the worlds whose entry is non-zero)."""
     n_worlds = mean_dist.shape[0]
     dev = mean_dist.device
     if finger_q_offset.shape[0] != q_open.shape[0]:
@@ -165,7 +173,7 @@ def compute_rewards(
         reward_kernel,
         dim=n_worlds,
         inputs=[
-            mean_dist, joint_q, finger_q_start, finger_q_offset, q_open, actions, int(lift_index),
+            world_mask_or_all(world_mask, n_worlds, dev), mean_dist, joint_q, finger_q_start, finger_q_offset, q_open, actions, int(lift_index),
             body_q, object_body, goal,
             float(p.w_d), float(p.w_o), float(p.w_l), float(p.w_g), float(p.w_s),
             float(p.contact_threshold), float(p.success_threshold),

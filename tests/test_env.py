@@ -126,6 +126,23 @@ def test_bad_actions_and_broken_worlds_are_contained(env):
     assert ex["log"]["/nan_worlds"] == 0 and torch.isfinite(obs).all()
 
 
+def test_pass_after_a_reset_equals_a_full_pass(env):
+    # The step recomputes only the reset worlds after a reset; a full recomputation must change nothing.
+    env.reset()
+    for _ in range(2):
+        env.step(torch.full((W, 24), 0.2))
+    q = env.scene.state_0.joint_q.numpy()
+    q[env.scene.finger_coord[0, 0]] = np.nan  # world 0 breaks and is reset; world 1 runs on
+    env.scene.state_0.joint_q.assign(q)
+    obs, _, d, ex = env.step(torch.full((W, 24), 0.2))
+    assert d.tolist() == [1, 0] and ex["log"]["/nan_worlds"] == 1
+    assert env.scene.reset_mask.numpy().tolist() == [1, 0]
+    after = (obs.clone(), env.dist.numpy().copy(), env.success_t.clone())
+    env._post_physics()
+    assert torch.equal(env.obs_t, after[0]) and np.array_equal(env.dist.numpy(), after[1])
+    assert torch.equal(env.success_t, after[2])
+
+
 def test_rsl_rl_ppo_learns_a_few_iterations(env, tmp_path):
     from rsl_rl.runners import OnPolicyRunner
 

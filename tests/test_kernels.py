@@ -390,3 +390,79 @@ def test_euler_matches_scipy_and_identity():
     back = Rotation.from_euler("xyz", got.astype(np.float64))
     assert (back.inv() * Rotation.from_quat(rots.astype(np.float64))).magnitude().max() < 2e-3
     np.testing.assert_allclose(got[0], 0, atol=1e-6)
+
+
+# ---------------------------------------------------------------- world masks (the env's pass after a reset)
+
+
+def test_world_masks_write_only_the_masked_worlds():
+    # Every masked kernel: a masked-out world keeps its old outputs (a sentinel here), a masked-in world
+    # gets exactly what the unmasked launch writes.
+    rng = np.random.default_rng(10)
+    n_w = 6
+    mask = np.array([1, 0, 0, 1, 0, 1], np.int32)
+    keep = mask == 0
+    m = wa(mask, wp.int32)
+
+    s = obs_setup(rng, n_w)
+    full = run_obs(s, wp.zeros((n_w, ko.TEACHER_DIM), dtype=wp.float32, device=DEV))
+    obs = wp.full((n_w, ko.TEACHER_DIM), 123.0, dtype=wp.float32, device=DEV)
+    ko.assemble_teacher_obs(
+        obs, body_q=wa(s["body_q"], wp.transform), body_qd=wa(s["body_qd"], wp.spatial_vector),
+        hand_body_start=wa(s["hand_start"], wp.int32), palm_body=s["palm"], fingertip_body=wa(s["tips"], wp.int32),
+        joint_q=wa(s["joint_q"], wp.float32), joint_qd=wa(s["joint_qd"], wp.float32),
+        finger_q_start=wa(s["q_start"], wp.int32), finger_q_offset=wa(s["q_off"], wp.int32),
+        finger_qd_start=wa(s["qd_start"], wp.int32), finger_qd_offset=wa(s["qd_off"], wp.int32),
+        q_lower=wa(s["lo"], wp.float32), q_upper=wa(s["hi"], wp.float32), actions=wa(s["actions"], wp.float32),
+        object_body=wa(s["object_body"], wp.int32), goal=wa(s["goal"], wp.vec3), dist=wa(s["dist"], wp.float32),
+        progress=wa(s["progress"], wp.int32), joint_force=wa(s["joint_f"], wp.float32),
+        body_wrench=wa(s["wrench"], wp.spatial_vector), world_mask=m,
+    )  # fmt: skip
+    got = obs.numpy()
+    assert (got[keep] == 123.0).all()
+    np.testing.assert_array_equal(got[~keep], full[~keep])
+
+    n_k = 36
+    body_q = random_poses(rng, n_w * N_BODY)
+    kp_body = rng.integers(0, N_HAND, size=n_k).astype(np.int32)
+    kp_off = rng.uniform(-0.03, 0.03, size=(n_k, 3)).astype(np.float32)
+    start = (np.arange(n_w) * N_BODY).astype(np.int32)
+    args = (wa(body_q, wp.transform), wa(kp_body, wp.int32), wa(kp_off, wp.vec3), wa(start, wp.int32))
+    kp_full = kk.compute_keypoints(*args).numpy()
+    kp = wa(np.full((n_w, n_k, 3), 9.0, np.float32), wp.vec3)
+    kk.compute_keypoints(*args, out=kp, world_mask=m)
+    assert (kp.numpy()[keep] == 9.0).all()
+    np.testing.assert_array_equal(kp.numpy()[~keep], kp_full[~keep])
+
+    clouds = (rng.normal(size=(2, 64, 3)) * 0.05).astype(np.float32)
+    object_body = (np.arange(n_w) * N_BODY + N_HAND).astype(np.int32)
+    dargs = (wa(kp_full, wp.vec3), wa(clouds, wp.vec3), wa(rng.integers(0, 2, n_w).astype(np.int32), wp.int32),
+             wa(body_q, wp.transform), wa(object_body, wp.int32))
+    for variant in ("simple", "blocked"):
+        d_full, mean_full = kd.object_distance(*dargs, variant=variant)
+        dist = wa(np.full((n_w, n_k), -1.0, np.float32), wp.float32)
+        mean = wa(np.full(n_w, -1.0, np.float32), wp.float32)
+        kd.object_distance(*dargs, dist=dist, mean=mean, variant=variant, world_mask=m)
+        assert (dist.numpy()[keep] == -1.0).all() and (mean.numpy()[keep] == -1.0).all()
+        np.testing.assert_array_equal(dist.numpy()[~keep], d_full.numpy()[~keep])
+        np.testing.assert_array_equal(mean.numpy()[~keep], mean_full.numpy()[~keep])
+
+    r = reward_setup(rng, [0.01] * n_w, [[0, 0, 0.01]] * n_w)  # every world at the goal: success would be set
+    success_full = wa(np.zeros(n_w, np.int32), wp.int32)
+    reward_full, terms_full = run_reward(kr.RewardParams(), r, success_full)
+    success = wa(np.zeros(n_w, np.int32), wp.int32)
+    reward = wa(np.full(n_w, 5.0, np.float32), wp.float32)
+    terms = wa(np.full((n_w, 6), 5.0, np.float32), wp.float32)
+    kr.compute_rewards(
+        kr.RewardParams(), wa(r["mean_dist"], wp.float32), wa(r["joint_q"], wp.float32), wa(r["q_start"], wp.int32),
+        wa(r["q_off"], wp.int32), wa(np.array(kr.Q_OPEN, np.float32), wp.float32), wa(r["actions"], wp.float32),
+        wa(r["body_q"], wp.transform), wa(r["object_body"], wp.int32), wa(r["goal"], wp.vec3), success,
+        reward=reward, terms=terms, world_mask=m,
+    )  # fmt: skip
+    np.testing.assert_array_equal(success.numpy(), mask)  # the sticky flag is set only where the mask is
+    assert (reward.numpy()[keep] == 5.0).all() and (terms.numpy()[keep] == 5.0).all()
+    np.testing.assert_array_equal(reward.numpy()[~keep], reward_full[~keep])
+    np.testing.assert_array_equal(terms.numpy()[~keep], terms_full[~keep])
+
+    with pytest.raises(ValueError, match="world_mask must be int32"):
+        kk.compute_keypoints(*args, world_mask=wa(np.ones(n_w - 1, np.int32), wp.int32))

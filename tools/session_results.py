@@ -11,6 +11,7 @@ Writes, from what the run itself recorded (nothing is typed in by hand):
   demo/              the evaluation reports (Markdown + PNG) of both students
   bench_env.json     this run's cases appended to the file's list of runs (each run names its card)
   bench_camera.json, bench_teachers.json   as the tools wrote them
+  encoders.json      its ``gpu_training`` entry: the pipeline's S-Encoder training run (samples/s, card)
 Missing pieces (a step that did not finish) are reported and left out, never filled in.
 """
 
@@ -136,6 +137,18 @@ def eval_demo(run: Path, card: str, date: str) -> dict | None:
     return out if out["students"] else None
 
 
+def encoder_training(run: Path, card: str, date: str) -> dict | None:
+    """The pipeline's S-Encoder run as the encoder's training-speed figure (its own train.json)."""
+    tr = _load(run / "encoder_s" / "train.json")
+    if not tr:
+        return None
+    cfg = tr.get("config") or {}
+    return {"card": card, "date": date, "what": "S-Encoder training inside the demo pipeline (ugt encoder train --kind s)",
+            "samples_per_s": tr.get("samples_per_s"), "batch_size": cfg.get("batch_size"),
+            "points": cfg.get("points"), "iterations": tr.get("iterations"), "elapsed_s": tr.get("elapsed_s"),
+            "bf16": tr.get("bf16"), "final_loss": tr.get("final_loss"), "device": tr.get("device")}
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("session", type=Path, help="session.tar.gz from tools/device_session.sh")
@@ -178,6 +191,9 @@ def main(argv=None) -> None:
         for name in ("bench_teachers.json", "bench_camera.json"):
             if (res / name).is_file():
                 _write(a.out / name, _load(res / name))
+        enc = encoder_training(run, card, date)
+        if enc:
+            _write(a.out / "encoders.json", {**(_load(a.out / "encoders.json") or {}), "gpu_training": enc})
         new = _load(res / "bench_env.json")
         if new:
             old = _load(a.out / "bench_env.json") or {}

@@ -267,8 +267,11 @@ class GraspEnv:
         self._post_physics()
         return self.obs_t
 
-    def _post_physics(self) -> None:
-        """keypoints -> distances -> rewards/success -> observations, all Warp kernels on the device."""
+    def _post_physics(self, world_mask=None) -> None:
+        """keypoints -> distances -> rewards/success -> observations, all Warp kernels on the device.
+
+        ``world_mask`` (Warp int32 [W]): only those worlds (the pass after a reset; every other world's
+        state is untouched by the reset, so its outputs would come out the same)."""
         from ugt.kernels.distance import object_distance
         from ugt.kernels.keypoints import compute_keypoints
         from ugt.kernels.observations import ObsScales, assemble_teacher_obs
@@ -276,12 +279,14 @@ class GraspEnv:
 
         sc, c = self.scene, self.cfg
         st = sc.state_0
-        compute_keypoints(st.body_q, self.kp_body, self.kp_offset, self.hand_body_start, out=self.keypoints)
+        m = world_mask
+        compute_keypoints(st.body_q, self.kp_body, self.kp_offset, self.hand_body_start, out=self.keypoints,
+                          world_mask=m)
         object_distance(self.keypoints, self.clouds, self.world_object, st.body_q, sc.obj_body,
-                        dist=self.dist, mean=self.mean_dist)
+                        dist=self.dist, mean=self.mean_dist, world_mask=m)
         compute_rewards(c.reward, self.mean_dist, st.joint_q, self.finger_q_start,
                         self.finger_q_offset, self.q_open, sc.actions, st.body_q, sc.obj_body, self.goal,
-                        self.success, reward=self.reward, terms=self.terms)
+                        self.success, reward=self.reward, terms=self.terms, world_mask=m)
         o = c.obs
         scales = ObsScales(o.joint_vel_scale, o.joint_force_scale, o.wrench_scale, o.obj_angvel_scale,
                            1.0 / c.episode_length, o.clip)
@@ -295,7 +300,7 @@ class GraspEnv:
             goal=self.goal, dist=self.dist, progress=self.progress,
             joint_force=obs_f.qfrc_actuator if obs_f is not None else None,
             body_wrench=obs_f.body_parent_f if obs_f is not None else None,
-            scales=scales, layout=self.layout,
+            scales=scales, layout=self.layout, world_mask=m,
         )
         if self.sensor is not None:
             self._vision_observations()
@@ -346,7 +351,9 @@ class GraspEnv:
         extras["episode_success"] = self.success_t.clone()
         if n_done or n_nonfinite or n_speed or n_workspace:
             self.reset_idx(dones)
-            self._post_physics()
+            # Only the reset worlds: a full second pass cost as much as the first on nearly every step,
+            # since with 16,384 worlds some world resets almost every step.
+            self._post_physics(self.scene.reset_mask)
         return self.obs_t, reward, dones.to(torch.long), extras
 
 

@@ -561,6 +561,11 @@ class Scene:
         m[worlds.astype(np.int64)] = 1
         return m
 
+    @property
+    def reset_mask(self):
+        """Warp int32 [W]: 1 for the worlds of the last ``reset_worlds`` call."""
+        return self._reset_mask
+
     def _set_reset_mask(self, worlds) -> None:
         """Fill the reset masks; a torch bool/int mask on the device stays there (no host round trip)."""
         import warp as wp
