@@ -159,6 +159,26 @@ def test_time_budget_finishes_teachers_below_their_iterations(tmp_path):
     assert r["c"]["stopped_by"] == "max_minutes" and r["c"]["together"] == 1
 
 
+@pytest.mark.parametrize("budget_s", [5.5, 9.5, 14.5])
+def test_every_budget_stopped_teacher_saves_its_final_checkpoint(tmp_path, monkeypatch, budget_s):
+    """A clock that runs on while the other teachers update must not let a teacher stop unsaved: each one
+    that stops by its budget leaves a final checkpoint whose clock is past the budget, and done.json."""
+    import types
+
+    from ugt.teachers import multi
+    from ugt.teachers.train import read_done
+
+    clock = iter(range(10**6))  # every reading of the loop's clock is one second later
+    monkeypatch.setattr(multi, "time", types.SimpleNamespace(perf_counter=lambda: float(next(clock))))
+    objs = [_box(0.06, seed=0), _box(0.05, seed=1), _box(0.055, seed=2)]
+    cfg = _cfg(iterations=1000, together=3, max_minutes=budget_s / 60, checkpoint_every=1000)
+    res = multi.train_teachers_together(None, ["a", "b", "c"], cfg, tmp_path, env_objects=objs)
+    for oid in ("a", "b", "c"):
+        d = read_done(tmp_path / oid)
+        assert d is not None and d["stopped_by"] == "max_minutes", oid
+        assert d["train_seconds"] >= budget_s and d["iterations"] == res[oid]["iterations"] >= 1
+
+
 def test_eval_writes_success_rates(trained, tmp_path):
     from ugt.teachers.evaluate import evaluate_teachers
 

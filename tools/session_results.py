@@ -69,7 +69,7 @@ def teachers(run: Path, card: str, date: str, bench: dict | None, steps: dict, s
     cats = {o["id"]: o.get("category") for o in lib.get("objects", [])} if isinstance(lib.get("objects"), list) else {}
     man = _load(run / "trajectories" / "manifest.json") or {}
     stored = man.get("objects", {})
-    records, walls = [], []
+    records = []
     cfg = None
     for d in sorted(p for p in tdir.iterdir() if p.is_dir()):
         done, c = _load(d / "done.json"), _load(d / "config.json")
@@ -78,7 +78,6 @@ def teachers(run: Path, card: str, date: str, bench: dict | None, steps: dict, s
         cfg = cfg or c
         K = int(done.get("together", 1))
         sec = float(done.get("train_seconds") or done.get("seconds") or 0.0)
-        walls.append(sec)
         e = ev.get(d.name, {})
         records.append({
             "object": d.name, "category": cats.get(d.name),
@@ -94,8 +93,8 @@ def teachers(run: Path, card: str, date: str, bench: dict | None, steps: dict, s
     if not records:
         return None
     rates = [r["success_rate"] for r in records if r["success_rate"] is not None]
-    K = records[0]["together"]
-    wall = max(walls)
+    gpu_h = sum(r["gpu_minutes"] for r in records) / 60  # each teacher's share of the lockstep walls it ran in
+    paper = ((bench or {}).get("together") or {}).get("teachers_per_gpu_hour_paper_iterations")
     t = (cfg or {}).get("teach", cfg) or {}
     out = {
         "what": "dedicated PPO teachers trained together on one GPU (configs/demo_lease.yaml via tools/device_session.sh)",
@@ -105,9 +104,12 @@ def teachers(run: Path, card: str, date: str, bench: dict | None, steps: dict, s
         "teachers": len(records),
         "mean_success_rate": round(sum(rates) / len(rates), 4) if rates else None,
         "teachers_at_or_above_0.8": sum(1 for r in rates if r >= 0.8),
-        "teachers_per_gpu_hour": round(3600 * K / wall, 2) if wall else None,  # K teachers per lockstep wall
-        "teachers_per_gpu_hour_note": "this run's teachers over the GPU time they took (K trained together share "
-                                      "the GPU: gpu_minutes = train_seconds / K); at this run's iterations, not the paper's",
+        "teachers_per_gpu_hour": paper,
+        "teachers_per_gpu_hour_this_run": round(len(records) / gpu_h, 2) if gpu_h else None,
+        "teachers_per_gpu_hour_note": "teachers_per_gpu_hour: at the paper's 10,000 iterations, from bench_teachers "
+                                      "(K trained together, same card); _this_run: these teachers over the GPU time "
+                                      "they took (gpu_minutes = train_seconds / K of the run that finished them), at "
+                                      "this run's iterations",
         "trajectories_target": target,
         "trajectories_total": sum(r["trajectories"] for r in records),
         "objects": records,

@@ -121,16 +121,20 @@ def train_teachers_together(library: Path | None, object_ids: Sequence[str], cfg
     saved_seconds = list(spent_before)
     t_start = time.perf_counter()
 
-    def spent(k: int) -> float:  # this teacher's training-loop seconds, over every run so far
-        return spent_before[k] + time.perf_counter() - t_start
+    def spent(k: int, now: float) -> float:  # this teacher's training-loop seconds, over every run so far
+        return spent_before[k] + now - t_start
 
-    def training(k: int) -> bool:
-        return completed[k] < cfg.iterations and (budget is None or spent(k) < budget)
+    def training(k: int, now: float) -> bool:
+        return completed[k] < cfg.iterations and (budget is None or spent(k, now) < budget)
 
+    # One clock reading per lockstep decides both which teacher stops (and so saves its final checkpoint)
+    # and which trains next: read twice, a teacher could pass its check, run out of budget during the
+    # others' updates and stop unsaved, without its done.json (seen on the GPU with 16 teachers).
+    now = t_start
     steps_run = 0
     lockstep = 0
-    while any(training(k) for k in range(K)) and (stop_after is None or lockstep < stop_after):
-        active = [k for k in range(K) if training(k)]
+    while any(training(k, now) for k in range(K)) and (stop_after is None or lockstep < stop_after):
+        active = [k for k in range(K) if training(k, now)]
         t0 = time.perf_counter()
         with torch.inference_mode():
             for _ in range(cfg.num_steps_per_env):
@@ -157,15 +161,17 @@ def train_teachers_together(library: Path | None, object_ids: Sequence[str], cfg
             t1 = time.perf_counter()
             d = algs[k].update()
             losses[k].append(d)
-            it = completed[k]
-            loggers[k].log(it=it, start_it=started[k], total_it=cfg.iterations, collect_time=collect,
+            loggers[k].log(it=completed[k], start_it=started[k], total_it=cfg.iterations, collect_time=collect,
                            learn_time=time.perf_counter() - t1, loss_dict=d, learning_rate=algs[k].learning_rate,
                            action_std=algs[k].get_policy().output_std, rnd_weight=None, print_minimal=True)
-            completed[k] = it + 1
-            if it % cfg.checkpoint_every == 0 or not training(k) or \
-                    (stop_after is not None and lockstep + 1 >= stop_after):
+            completed[k] += 1
+        now = time.perf_counter()
+        last_call = stop_after is not None and lockstep + 1 >= stop_after
+        for k in active:
+            it = completed[k] - 1
+            if it % cfg.checkpoint_every == 0 or not training(k, now) or last_call:
                 state = algs[k].save()
-                saved_seconds[k] = round(spent(k), 3)
+                saved_seconds[k] = round(spent(k, now), 3)
                 state["iter"], state["infos"] = it, {"completed": it + 1, "train_seconds": saved_seconds[k]}
                 save_checkpoint(state, out / ids[k] / f"model_{it}.pt", cfg.keep_checkpoints)
         lockstep += 1
