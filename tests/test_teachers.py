@@ -117,8 +117,12 @@ def test_many_teachers_at_once_keep_their_own_worlds(tmp_path):
     res = train_teachers_together(None, ["a", "b"], cfg, tmp_path, env_objects=objs, return_algs=True)
     algs = res.pop("_algs")
     for oid in ("a", "b"):
-        assert res[oid]["iterations"] == 1 and res[oid]["losses_finite"]
+        assert res[oid]["iterations"] == 1 and res[oid]["losses_finite"] and res[oid]["batched_update"]
         assert (tmp_path / oid / "done.json").is_file() and (tmp_path / oid / "model_0.pt").is_file()
+        # a checkpoint holds its own teacher only (the batched update's stacks are not saved with it)
+        ck = torch.load(tmp_path / oid / "model_0.pt", weights_only=False)
+        w = ck["actor_state_dict"]["mlp.0.weight"]
+        assert w.untyped_storage().nbytes() == w.numel() * w.element_size()
         assert algs[oid].storage.num_envs == cfg.worlds  # each PPO stores only its own slice
     # same init (seeded) -> different parameters after training on different worlds
     torch.manual_seed(cfg.seed)

@@ -70,6 +70,9 @@ trap pack EXIT
 if [ ! -d "$run/library" ] && [ -f "$repo/.devdata/libdefault.tgz" ]; then
   mkdir -p "$run" && tar -xzf "$repo/.devdata/libdefault.tgz" -C "$run" && mv "$run/libdefault" "$run/library"
 fi
+# 0. the PPO update of 16 teachers (paper network, 1,024 worlds each): 16 rsl-rl updates vs one batched update
+step bench_ppo 60 "$PY $src/tools/bench_ppo_update.py --k 16 --worlds 1024 --device $DEVICE \
+   --out $W/results/bench_ppo_update.json" || true
 # 1. the demo pipeline (hand, library, poses, 16 teachers, teacher eval, rollout, S-Encoder, student K=12, eval)
 step pipeline 120 "ugt pipeline --preset $preset --out $run --device $DEVICE" || true
 # 2. the MLP-only baseline (K = 0) on the same trajectories, S-Encoder and eval poses

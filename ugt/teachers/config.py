@@ -49,6 +49,9 @@ class TeachConfig(StrictModel):
     checkpoint_every: int = Field(500, ge=1)  # iterations between checkpoints (the last one is always saved)
     keep_checkpoints: int = Field(2, ge=1)  # older model_<it>.pt files are deleted (about 60 MB each at paper size)
     together: int = Field(1, ge=1)  # K: objects trained at once in one env (K independent policies)
+    # K teachers together: one batched PPO update for all K (ugt.teachers.batched: rsl-rl's PPO.update, term by
+    # term, K at once) instead of K separate rsl-rl updates, which left the GPU waiting on the host.
+    batched_update: bool = True
     random_episode_start: bool = False  # rsl-rl's init_at_random_ep_len (de-synchronises the time-outs)
     model: ModelConfig = Field(default_factory=ModelConfig)
     ppo: PPOConfig = Field(default_factory=PPOConfig)

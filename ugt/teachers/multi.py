@@ -23,9 +23,24 @@ from typing import Sequence
 import numpy as np
 
 from ugt import UgtError
+from ugt.teachers.batched import compact_state
 from ugt.teachers.config import TeachConfig
 from ugt.teachers.train import (DONE, NUM_ACTIONS, checkpoints, env_config, newest_checkpoint, prepare_folder,
                                 done_enough, read_done, runner_cfg, save_checkpoint, teacher_device, write_json)
+
+
+def _batched_update(algs):
+    """A BatchedPPOUpdate for these teachers, or None (printing why) where it cannot take them."""
+    from ugt.teachers.batched import BatchedPPOUpdate, supported
+
+    why = supported(algs)
+    if why is None:
+        try:
+            return BatchedPPOUpdate(algs)
+        except ValueError as exc:
+            why = str(exc)
+    print(f"teach: separate rsl-rl updates ({why})", flush=True)
+    return None
 
 
 class _SliceEnv:
@@ -131,6 +146,7 @@ def train_teachers_together(library: Path | None, object_ids: Sequence[str], cfg
     # and which trains next: read twice, a teacher could pass its check, run out of budget during the
     # others' updates and stop unsaved, without its done.json (seen on the GPU with 16 teachers).
     now = t_start
+    use_batched, batched = cfg.batched_update and K > 1, None
     steps_run = 0
     lockstep = 0
     while any(training(k, now) for k in range(K)) and (stop_after is None or lockstep < stop_after):
@@ -157,12 +173,22 @@ def train_teachers_together(library: Path | None, object_ids: Sequence[str], cfg
             for k in active:
                 algs[k].compute_returns(obs[slices[k]])
         collect = (time.perf_counter() - t0) / len(active)
+        if use_batched and (batched is None or batched.algs != [algs[k] for k in active]):
+            batched = _batched_update([algs[k] for k in active])  # (re)built when the active set changes
+            use_batched = batched is not None
+        t1 = time.perf_counter()
+        if use_batched:
+            updates = dict(zip(active, batched.update()))
+            learn = (time.perf_counter() - t1) / len(active)
         for k in active:
-            t1 = time.perf_counter()
-            d = algs[k].update()
+            if not use_batched:
+                t1 = time.perf_counter()
+                updates = {k: algs[k].update()}
+                learn = time.perf_counter() - t1
+            d = updates[k]
             losses[k].append(d)
             loggers[k].log(it=completed[k], start_it=started[k], total_it=cfg.iterations, collect_time=collect,
-                           learn_time=time.perf_counter() - t1, loss_dict=d, learning_rate=algs[k].learning_rate,
+                           learn_time=learn, loss_dict=d, learning_rate=algs[k].learning_rate,
                            action_std=algs[k].get_policy().output_std, rnd_weight=None, print_minimal=True)
             completed[k] += 1
         now = time.perf_counter()
@@ -170,7 +196,7 @@ def train_teachers_together(library: Path | None, object_ids: Sequence[str], cfg
         for k in active:
             it = completed[k] - 1
             if it % cfg.checkpoint_every == 0 or not training(k, now) or last_call:
-                state = algs[k].save()
+                state = compact_state(algs[k].save())  # batched: the tensors are views into K-teacher stacks
                 saved_seconds[k] = round(spent(k, now), 3)
                 state["iter"], state["infos"] = it, {"completed": it + 1, "train_seconds": saved_seconds[k]}
                 save_checkpoint(state, out / ids[k] / f"model_{it}.pt", cfg.keep_checkpoints)
@@ -192,7 +218,7 @@ def train_teachers_together(library: Path | None, object_ids: Sequence[str], cfg
              "losses_finite": all(math.isfinite(v) for d in losses[k] for v in d.values()),
              "checkpoint": ck.name if ck else None, "device": tdev, "worlds": N,
              # The newest checkpoint's clock (this call's loop may have run on after a budget-stopped teacher).
-             "train_seconds": saved_seconds[k], "max_minutes": cfg.max_minutes}
+             "train_seconds": saved_seconds[k], "max_minutes": cfg.max_minutes, "batched_update": use_batched}
         if completed[k] >= cfg.iterations or (budget is not None and s["train_seconds"] >= budget):
             s["stopped_by"] = "iterations" if completed[k] >= cfg.iterations else "max_minutes"
             write_json(out / oid / DONE, s)
