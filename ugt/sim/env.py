@@ -342,7 +342,7 @@ class GraspEnv:
                 "/guard/workspace": n_workspace,  # palm or object left the workspace (e.g. knocked off the table)
                 "/bad_actions": n_bad,
                 "/overflow_worlds": n_overflow,  # solver capacity overflow (raise scene.nconmax / njmax)
-                **{f"/reward/{n}": self.terms_t[:, i].mean() for i, n in enumerate(self.term_names)},
+                **dict(zip((f"/reward/{n}" for n in self.term_names), self.terms_t.mean(0))),  # one launch
             },
         }
         if n_done:

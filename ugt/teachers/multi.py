@@ -161,10 +161,11 @@ def train_teachers_together(library: Path | None, object_ids: Sequence[str], cfg
                 _, rew, dones, extras = env.step(actions)
                 obs = observe()
                 steps_run += W
+                term_means = env.terms_t.view(K, N, -1).mean(1)  # [K, terms]: one launch, not K x terms
                 for k in active:
                     sl = slices[k]
                     ex = {"time_outs": extras["time_outs"][sl],
-                          "log": {f"/reward/{n}": env.terms_t[sl, i].mean() for i, n in enumerate(env.term_names)}}
+                          "log": {f"/reward/{n}": term_means[k, i] for i, n in enumerate(env.term_names)}}
                     if "/success" in extras["log"]:  # the env synced already: some episode ended this step
                         t = extras["time_outs"][sl]
                         ex["log"]["/success"] = (extras["episode_success"][sl].bool() & t).sum() / t.sum().clamp(min=1)
