@@ -1,4 +1,4 @@
-"""The batched K-teacher PPO update against K sequential rsl-rl PPO.update calls, on the CPU, tiny sizes."""
+"""The batched K-teacher PPO (act and update) against K rsl-rl PPO objects, on the CPU, tiny sizes."""
 
 import copy
 
@@ -6,7 +6,7 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from ugt.teachers.batched import BatchedPPOUpdate, compact_state, supported
+from ugt.teachers.batched import BatchedPPO, compact_state, supported
 from ugt.teachers.config import ModelConfig, PPOConfig, TeachConfig
 from ugt.teachers.train import NUM_ACTIONS, OBS_DIM, runner_cfg
 
@@ -66,7 +66,7 @@ def _close(a, b, what):
 def test_batched_update_equals_sequential_rsl_rl_updates(ppo):
     ref = _algs(3, **ppo)
     ours = copy.deepcopy(ref)
-    batched = BatchedPPOUpdate(ours)
+    batched = BatchedPPO(ours)
     real_randperm = torch.randperm
     for it in range(3):
         _fill(ref, it)
@@ -98,9 +98,32 @@ def test_batched_update_equals_sequential_rsl_rl_updates(ppo):
             _close(so["state"][i]["exp_avg_sq"], st["exp_avg_sq"], f"exp_avg_sq {k} {i}")
 
 
+def test_batched_act_fills_each_teachers_transition_like_rsl_rl():
+    ref = _algs(3)
+    ours = copy.deepcopy(ref)
+    batched = BatchedPPO(ours)
+    obs = TensorDict({"policy": torch.randn(3 * N, OBS_DIM)}, batch_size=[3 * N])
+    slices = [obs[k * N:(k + 1) * N] for k in range(3)]
+    with torch.inference_mode():
+        acts = batched.act(obs["policy"].view(3, N, -1), slices)
+        for k in range(3):
+            a = ref[k].act(slices[k])
+            t, r = ours[k].transition, ref[k].transition
+            assert acts[k].shape == a.shape and torch.equal(t.actions, acts[k])
+            _close(t.values, r.values, f"values {k}")
+            for p, q in zip(t.distribution_params, r.distribution_params):
+                _close(p, q, f"distribution {k}")
+            mu, sigma = r.distribution_params  # our log-probabilities of our samples, rsl-rl's formula
+            want = torch.distributions.Normal(mu, sigma).log_prob(t.actions).sum(-1)
+            _close(t.actions_log_prob, want, f"log prob {k}")
+            assert t.observations is slices[k]
+            z = (t.actions - mu) / sigma  # samples from the right Gaussian (loose: 144 draws)
+            assert abs(z.mean().item()) < 0.3 and 0.7 < z.std().item() < 1.3
+
+
 def test_checkpoints_hold_one_teacher_and_resume_into_a_new_batch():
     algs = _algs(2)
-    batched = BatchedPPOUpdate(algs)
+    batched = BatchedPPO(algs)
     _fill(algs, 0)
     batched.update()
     state = compact_state(algs[1].save())
@@ -109,7 +132,7 @@ def test_checkpoints_hold_one_teacher_and_resume_into_a_new_batch():
     fresh = _algs(2)
     for a in fresh:
         a.load(copy.deepcopy(state), None, True)
-    again = BatchedPPOUpdate(fresh)  # Adam moments and step come from the loaded optimizer state
+    again = BatchedPPO(fresh)  # Adam moments and step come from the loaded optimizer state
     assert again.step == 2 * 3
     for p, q in zip(algs[1].actor.parameters(), fresh[0].actor.parameters()):
         assert torch.equal(p.detach(), q.detach())
@@ -122,4 +145,4 @@ def test_unsupported_settings_are_named():
     algs[1].clip_param = 0.3
     assert supported(algs) == "teachers with different PPO settings"
     with pytest.raises(ValueError, match="does not support teachers with different PPO settings"):
-        BatchedPPOUpdate(algs)
+        BatchedPPO(algs)

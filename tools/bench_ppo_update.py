@@ -1,5 +1,5 @@
 """Benchmark the PPO update of K teachers: K separate rsl-rl ``PPO.update`` calls against one
-``BatchedPPOUpdate`` (ugt.teachers.batched), on the same rollout data, in one run.
+``BatchedPPO`` (ugt.teachers.batched), on the same rollout data, in one run.
 
     python tools/bench_ppo_update.py --k 16 --worlds 1024 --device cuda:0 --out docs/results/bench_ppo_update.json
     python tools/bench_ppo_update.py --k 4 --worlds 64 --hidden 64 64 --device cpu --out /tmp/p.json   # smoke
@@ -78,7 +78,7 @@ def time_updates(run, algs, steps: int, reps: int, sync) -> float:
 def main(argv=None) -> int:
     import torch
 
-    from ugt.teachers.batched import BatchedPPOUpdate
+    from ugt.teachers.batched import BatchedPPO
 
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--k", type=int, default=16, help="teachers")
@@ -97,13 +97,13 @@ def main(argv=None) -> int:
 
     seq_algs = build(a.k, a.worlds, a.steps, a.hidden, dev)
     bat_algs = build(a.k, a.worlds, a.steps, a.hidden, dev)
-    batched = BatchedPPOUpdate(bat_algs)
+    batched = BatchedPPO(bat_algs)
     seq = time_updates(lambda: [x.update() for x in seq_algs], seq_algs, a.steps, a.reps, sync)
     bat = time_updates(batched.update, bat_algs, a.steps, a.reps, sync)
     card = torch.cuda.get_device_name(dev) if dev.startswith("cuda") else f"cpu ({platform.processor() or platform.machine()}, {torch.get_num_threads()} threads)"
     samples = a.k * a.worlds * a.steps
     out = {
-        "benchmark": "PPO update of K teachers: K rsl-rl PPO.update calls vs one BatchedPPOUpdate, same run",
+        "benchmark": "PPO update of K teachers: K rsl-rl PPO.update calls vs one BatchedPPO, same run",
         "card": card, "date": dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds"),
         "versions": {"torch": torch.__version__, "python": platform.python_version()},
         "config": {"k": a.k, "worlds": a.worlds, "steps": a.steps, "hidden": a.hidden, "reps": a.reps,

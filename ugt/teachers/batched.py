@@ -1,11 +1,13 @@
-"""K rsl-rl PPO updates as one batched update (the teachers trained together, ugt.teachers.multi).
+"""K rsl-rl PPO teachers driven as one: batched act and batched update (ugt.teachers.multi).
 
 Measured on an H100 (docs/results/bench_teachers.json): with 16 teachers in one env, the 16 separate
 ``PPO.update`` calls took 0.16-0.18 s per teacher-iteration against 0.074 s of collection. Each update is
 20 mini-batch steps of a 1024-1024-512-512 actor-critic, each with several host synchronisations (the
-adaptive-KL test and three ``.item()`` calls), so the GPU mostly waits for Python. ``BatchedPPOUpdate``
+adaptive-KL test and three ``.item()`` calls), so the GPU mostly waits for Python. ``BatchedPPO``
 runs the same algorithm for all K teachers at once: the weights of layer j of every teacher are one
 [K, out, in] tensor, a mini-batch step is one ``bmm`` chain, and nothing leaves the device until the end.
+``act`` does the same for collection: one batched actor and critic forward for the K teachers' worlds,
+whose results go into each teacher's own rsl-rl transition (``process_env_step`` stays rsl-rl's).
 
 It is rsl-rl's ``PPO.update`` (rsl-rl-lib 5.5), term by term, for K independent teachers:
   * mini-batches: one ``torch.randperm`` per teacher per update, drawn in teacher order and reused by every
@@ -15,6 +17,8 @@ It is rsl-rl's ``PPO.update`` (rsl-rl-lib 5.5), term by term, for K independent 
     set before that mini-batch's optimizer step;
   * clipped surrogate, clipped value loss, entropy term, gradient-norm clipping of actor and critic
     separately, Adam (torch's defaults) with each teacher's learning rate.
+``act`` is rsl-rl's ``PPO.act`` for each teacher: Gaussian sample around the actor's mean, log-probability,
+critic value, distribution parameters and observation into ``alg.transition``.
 The K rsl-rl PPO objects stay the source of truth for everything else: their parameters and Adam moments
 are re-pointed into the stacked tensors (shared storage), so their ``act``, ``save`` and the checkpoints
 are unchanged. ``tests/test_batched_ppo.py`` checks that one batched update gives the K sequential
@@ -34,7 +38,7 @@ from torch import nn
 
 
 def supported(algs) -> str | None:
-    """None if ``BatchedPPOUpdate`` can take these PPO objects, else the reason it cannot."""
+    """None if ``BatchedPPO`` can take these PPO objects, else the reason it cannot."""
     from rsl_rl.modules.distribution import GaussianDistribution
 
     a0 = algs[0]
@@ -64,6 +68,8 @@ def supported(algs) -> str | None:
             return "Adam settings other than torch's defaults"
         if any(getattr(alg, k) != getattr(a0, k) for k in keys):
             return "teachers with different PPO settings"
+        if alg.actor.obs_groups != alg.critic.obs_groups or alg.actor.obs_groups != a0.actor.obs_groups:
+            return "actor and critic reading different observation groups"
         if [tuple(p.shape) for p in _params(alg)] != [tuple(p.shape) for p in _params(a0)]:
             return "teachers with different network shapes"
     return None
@@ -73,14 +79,14 @@ def _params(alg) -> list[nn.Parameter]:
     return list(alg.actor.parameters()) + list(alg.critic.parameters())  # the optimizer's order
 
 
-class BatchedPPOUpdate:
-    """One ``update()`` for K rsl-rl PPO objects (see the module docstring). Build it after loading
-    checkpoints; build a new one whenever the set of teachers being updated changes."""
+class BatchedPPO:
+    """``act`` and ``update`` for K rsl-rl PPO objects (see the module docstring). Build it after loading
+    checkpoints; build a new one whenever the set of teachers being trained changes."""
 
     def __init__(self, algs):
         why = supported(algs)
         if why is not None:
-            raise ValueError(f"BatchedPPOUpdate does not support {why}")
+            raise ValueError(f"BatchedPPO does not support {why}")
         self.algs = list(algs)
         self.K = len(self.algs)
         a0 = self.algs[0]
@@ -144,6 +150,26 @@ class BatchedPPOUpdate:
                 x = layer(x)
         return x
 
+    @torch.no_grad()
+    def act(self, obs: torch.Tensor, observations: list) -> torch.Tensor:
+        """rsl-rl's ``PPO.act`` for every teacher: ``obs`` [K, N, D] (the actor's and critic's input),
+        ``observations[k]`` what teacher k's storage records (its TensorDict slice). Returns actions [K, N, A]."""
+        from torch.distributions import Normal
+
+        mu = self._mlp(self.actor_layers, obs)
+        sigma = self.std.clamp(self.std_range[0], self.std_range[1]).unsqueeze(1).expand_as(mu)
+        dist = Normal(mu, sigma)
+        actions = dist.sample()
+        logp = dist.log_prob(actions).sum(-1)
+        values = self._mlp(self.critic_layers, obs)
+        for k, a in enumerate(self.algs):
+            t = a.transition
+            t.hidden_states = (a.actor.get_hidden_state(), a.critic.get_hidden_state())
+            t.actions, t.values, t.actions_log_prob = actions[k], values[k], logp[k]
+            t.distribution_params = (mu[k], sigma[k])
+            t.observations = observations[k]
+        return actions
+
     def update(self) -> list[dict[str, float]]:
         """rsl-rl's PPO.update for every teacher at once; returns each teacher's loss dict."""
         from torch.distributions import Normal, kl_divergence
@@ -161,8 +187,6 @@ class BatchedPPOUpdate:
             return torch.stack([get(a.storage).flatten(0, 1) for a in algs])  # [K, T*N, ...]
 
         obs = flat(lambda s: torch.cat([s.observations[g] for g in a0.actor.obs_groups], dim=-1))
-        cobs = obs if a0.critic.obs_groups == a0.actor.obs_groups else \
-            flat(lambda s: torch.cat([s.observations[g] for g in a0.critic.obs_groups], dim=-1))
         actions, values_old, returns = flat(lambda s: s.actions), flat(lambda s: s.values), flat(lambda s: s.returns)
         logp_old, adv = flat(lambda s: s.actions_log_prob), flat(lambda s: s.advantages)
         mu_old, sigma_old = flat(lambda s: s.distribution_params[0]), flat(lambda s: s.distribution_params[1])
@@ -175,7 +199,7 @@ class BatchedPPOUpdate:
         for _ in range(a0.num_learning_epochs):
             for i in range(n_mb):
                 bi = idx[:, i * mb:(i + 1) * mb]
-                x, xc = obs[rows, bi], cobs[rows, bi]
+                x = obs[rows, bi]
                 adv_b = adv[rows, bi].squeeze(-1)
                 if a0.normalize_advantage_per_mini_batch:
                     with torch.no_grad():
@@ -185,7 +209,7 @@ class BatchedPPOUpdate:
                 dist = Normal(mu, sigma)
                 logp = dist.log_prob(actions[rows, bi]).sum(-1)  # [K, B]
                 entropy = dist.entropy().sum(-1)
-                values = self._mlp(self.critic_layers, xc)
+                values = self._mlp(self.critic_layers, x)
                 if adaptive:
                     with torch.no_grad():
                         kl = kl_divergence(Normal(mu_old[rows, bi], sigma_old[rows, bi]), Normal(mu, sigma))

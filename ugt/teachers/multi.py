@@ -29,18 +29,26 @@ from ugt.teachers.train import (DONE, NUM_ACTIONS, checkpoints, env_config, newe
                                 done_enough, read_done, runner_cfg, save_checkpoint, teacher_device, write_json)
 
 
-def _batched_update(algs):
-    """A BatchedPPOUpdate for these teachers, or None (printing why) where it cannot take them."""
-    from ugt.teachers.batched import BatchedPPOUpdate, supported
+def _batched(algs):
+    """A BatchedPPO for these teachers, or None (printing why) where it cannot take them."""
+    from ugt.teachers.batched import BatchedPPO, supported
 
     why = supported(algs)
     if why is None:
         try:
-            return BatchedPPOUpdate(algs)
+            return BatchedPPO(algs)
         except ValueError as exc:
             why = str(exc)
     print(f"teach: separate rsl-rl updates ({why})", flush=True)
     return None
+
+
+def _action_std(alg):
+    """The actor's action std for the log (rsl-rl's ``output_std`` needs a forward of rsl-rl's own act)."""
+    d = alg.actor.distribution
+    if getattr(d, "std_type", None) == "scalar":
+        return d.std_param.detach().clamp(d.std_range[0], d.std_range[1])
+    return alg.get_policy().output_std
 
 
 class _SliceEnv:
@@ -151,13 +159,23 @@ def train_teachers_together(library: Path | None, object_ids: Sequence[str], cfg
     lockstep = 0
     while any(training(k, now) for k in range(K)) and (stop_after is None or lockstep < stop_after):
         active = [k for k in range(K) if training(k, now)]
+        if use_batched and (batched is None or batched.algs != [algs[k] for k in active]):
+            batched = _batched([algs[k] for k in active])  # (re)built when the active set changes
+            use_batched = batched is not None
         t0 = time.perf_counter()
         with torch.inference_mode():
             for _ in range(cfg.num_steps_per_env):
                 actions = torch.empty(W, NUM_ACTIONS, device=env.torch_device)
+                if use_batched:
+                    x = obs["policy"].view(K, N, -1)
+                    acts = batched.act(x[active] if len(active) < K else x, [obs[slices[k]] for k in active])
+                    actions.view(K, N, -1)[active] = acts
                 for k in range(K):
                     sl = slices[k]
-                    actions[sl] = algs[k].act(obs[sl]) if k in active else algs[k].actor(obs[sl])
+                    if k not in active:
+                        actions[sl] = algs[k].actor(obs[sl])  # finished: its mean action
+                    elif not use_batched:
+                        actions[sl] = algs[k].act(obs[sl])
                 _, rew, dones, extras = env.step(actions)
                 obs = observe()
                 steps_run += W
@@ -174,9 +192,6 @@ def train_teachers_together(library: Path | None, object_ids: Sequence[str], cfg
             for k in active:
                 algs[k].compute_returns(obs[slices[k]])
         collect = (time.perf_counter() - t0) / len(active)
-        if use_batched and (batched is None or batched.algs != [algs[k] for k in active]):
-            batched = _batched_update([algs[k] for k in active])  # (re)built when the active set changes
-            use_batched = batched is not None
         t1 = time.perf_counter()
         if use_batched:
             updates = dict(zip(active, batched.update()))
@@ -190,7 +205,7 @@ def train_teachers_together(library: Path | None, object_ids: Sequence[str], cfg
             losses[k].append(d)
             loggers[k].log(it=completed[k], start_it=started[k], total_it=cfg.iterations, collect_time=collect,
                            learn_time=learn, loss_dict=d, learning_rate=algs[k].learning_rate,
-                           action_std=algs[k].get_policy().output_std, rnd_weight=None, print_minimal=True)
+                           action_std=_action_std(algs[k]), rnd_weight=None, print_minimal=True)
             completed[k] += 1
         now = time.perf_counter()
         last_call = stop_after is not None and lockstep + 1 >= stop_after
