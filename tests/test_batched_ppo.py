@@ -146,3 +146,18 @@ def test_unsupported_settings_are_named():
     assert supported(algs) == "teachers with different PPO settings"
     with pytest.raises(ValueError, match="does not support teachers with different PPO settings"):
         BatchedPPO(algs)
+
+
+def test_bench_ppo_update_tool_writes_its_result(tmp_path):
+    # The lease's first step (tools/device_session.sh): it must run before it meets a GPU.
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    out = tmp_path / "p.json"
+    tool = Path(__file__).resolve().parents[1] / "tools" / "bench_ppo_update.py"
+    subprocess.run([sys.executable, str(tool), "--k", "2", "--worlds", "8", "--steps", "4", "--hidden", "16",
+                    "--reps", "1", "--device", "cpu", "--out", str(out)], check=True, capture_output=True)
+    r = json.loads(out.read_text())
+    assert r["config"]["k"] == 2 and r["sequential_s"] > 0 and r["batched_s"] > 0 and r["card"].startswith("cpu")

@@ -35,6 +35,16 @@ def _pick_objects(library: Path, k: int, pose_use: str):
     return objects_from_library(library, ids[:k], pose_use)
 
 
+def _value(text: str):
+    """A case override's value: int, float, true/false, else the string (e.g. cone=pyramidal)."""
+    for cast in (int, float):
+        try:
+            return cast(text)
+        except ValueError:
+            pass
+    return {"true": True, "false": False}.get(text.lower(), text)
+
+
 def _sync(device):
     import warp as wp
 
@@ -148,7 +158,7 @@ def main(argv=None) -> int:
         # WORLDSxOBJECTS[/key=value...]: scene overrides for a variant, e.g. 4096x1/nconmax=96/njmax=400
         head, *kv = case.split("/")
         w, k = (int(x) for x in head.split("x"))
-        over = {a: float(b) if "." in b else int(b) for a, b in (x.split("=") for x in kv)}
+        over = {a: _value(b) for a, b in (x.split("=") for x in kv)}
         print(f"case {w} worlds x {k} objects ...", flush=True)
         try:
             r = run_case(args.library, w, k, args.steps, args.physics_steps, args.device, args.seed, args.hand, over)

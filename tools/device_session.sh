@@ -83,12 +83,13 @@ if [ -f "$W/done/pipeline" ]; then
   [ -f "$W/done/distill_k0" ] && step eval_k0 60 "ugt eval --library $run/library --policy student:$run/student_k0 \
      --s-encoder $run/encoder_s --out $run/eval_k0 --preset $preset --no-progress --device $DEVICE --objects $objs" || true
 fi
-# 3. the environment at 16,384 worlds: one object, 64 objects, fewer solver iterations (same run, same card)
+# 3. the environment at 16,384 worlds: one object, then without multi-CCD, with a pyramidal cone, 64 objects
+#    (same run, same card; fewer solver iterations did not help in the H100 lease)
 lib64=$W/lib64
 [ -d "$lib64" ] || cp -r "$repo/.devdata/slim/lib64" "$lib64"
 step poses64 60 "ugt poses --library $lib64 --preset smoke --device $DEVICE --worlds 4096" || true
 step bench_env 200 "$PY $src/tools/bench_env.py --library $lib64 --cases \
-   ${BENCH_CASES:-16384x1,16384x64,16384x1/iterations=20/ls_iterations=10} --steps ${BENCH_STEPS:-1000} \
+   ${BENCH_CASES:-16384x1,16384x1/multiccd=false,16384x1/cone=pyramidal,16384x64} --steps ${BENCH_STEPS:-1000} \
    --device $DEVICE --out $W/results/bench_env.json" || true
 # 4. teachers per GPU-hour: K = 16 together against one by one (2 timed, scaled to 16), the paper's network
 step bench_teachers 100 "$PY $src/tools/bench_teachers.py --k 16 --worlds 1024 --iterations 3 --steps 16 \
