@@ -7,6 +7,7 @@
 No simulator: every teacher's storage is filled with random observations and rewards through rsl-rl's own
 ``act`` / ``process_env_step`` / ``compute_returns``, so the update sees the shapes and the work of a real
 iteration (``--steps`` x ``--worlds`` transitions per teacher, the paper's 5 epochs x 4 mini-batches).
+On a GPU the batched update is timed a second time with TF32 matmuls (``teach.tf32``).
 """
 
 from __future__ import annotations
@@ -100,6 +101,11 @@ def main(argv=None) -> int:
     batched = BatchedPPO(bat_algs)
     seq = time_updates(lambda: [x.update() for x in seq_algs], seq_algs, a.steps, a.reps, sync)
     bat = time_updates(batched.update, bat_algs, a.steps, a.reps, sync)
+    tf32 = None
+    if dev.startswith("cuda"):  # teach.tf32: the batched update again with TF32 matmuls, same run
+        torch.set_float32_matmul_precision("high")
+        tf32 = time_updates(batched.update, bat_algs, a.steps, a.reps, sync)
+        torch.set_float32_matmul_precision("highest")
     card = torch.cuda.get_device_name(dev) if dev.startswith("cuda") else f"cpu ({platform.processor() or platform.machine()}, {torch.get_num_threads()} threads)"
     samples = a.k * a.worlds * a.steps
     out = {
@@ -110,6 +116,8 @@ def main(argv=None) -> int:
                    "epochs": bat_algs[0].num_learning_epochs, "mini_batches": bat_algs[0].num_mini_batches},
         "sequential_s": round(seq, 4), "batched_s": round(bat, 4), "speedup": round(seq / bat, 2),
         "sequential_s_per_teacher": round(seq / a.k, 4), "batched_s_per_teacher": round(bat / a.k, 4),
+        "batched_tf32_s": round(tf32, 4) if tf32 else None,
+        "speedup_tf32": round(seq / tf32, 2) if tf32 else None,
         "transitions_per_update": samples,
     }
     a.out.parent.mkdir(parents=True, exist_ok=True)

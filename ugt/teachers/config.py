@@ -52,6 +52,9 @@ class TeachConfig(StrictModel):
     # K teachers together: one batched PPO update for all K (ugt.teachers.batched: rsl-rl's PPO.update, term by
     # term, K at once) instead of K separate rsl-rl updates, which left the GPU waiting on the host.
     batched_update: bool = True
+    # TF32 tensor-core matmuls for the teachers' networks on Ampere or newer GPUs (torch's "high" float32
+    # matmul precision); off by default until measured (tools/bench_ppo_update.py times both).
+    tf32: bool = False
     random_episode_start: bool = False  # rsl-rl's init_at_random_ep_len (de-synchronises the time-outs)
     model: ModelConfig = Field(default_factory=ModelConfig)
     ppo: PPOConfig = Field(default_factory=PPOConfig)

@@ -312,6 +312,9 @@ def train_teachers(library: Path | None, object_ids: Sequence[str], cfg: TeachCo
     With ``cfg.together = K > 1`` the shard is trained K objects at a time in one env (multi.py).
     Returns ``{object_id: summary}``.
     """
+    import torch
+
+    torch.set_float32_matmul_precision("high" if cfg.tf32 else "highest")  # process-wide (see TeachConfig.tf32)
     mine = shard(object_ids, rank, world_size)
     out = Path(out_dir)
     results: dict[str, dict] = {}
