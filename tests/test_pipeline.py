@@ -52,3 +52,14 @@ def test_smoke_pipeline_runs_every_stage_and_resumes(tmp_path, capsys):
     assert "=== encoder pairs" not in capsys.readouterr().out  # built once
     teacher_dirs = sorted(p.name for p in (out / "teachers").iterdir() if p.is_dir())
     assert len(teacher_dirs) == 2 and all((out / "teachers" / d / "done.json").is_file() for d in teacher_dirs)
+
+
+def test_student_is_evaluated_on_the_train_objects_it_has_trajectories_of(tmp_path):
+    # A teacher that did not finish (teach is partial_ok in the pipeline) leaves its object without
+    # trajectories: it is not a seen object of the student, so it leaves the train split of the evaluation.
+    from ugt.pipeline import evaluated_objects
+
+    (tmp_path / "manifest.json").write_text(json.dumps({"objects": {
+        "a": {"trajectories": 3, "steps": 30}, "b": {"trajectories": 0, "steps": 0}}}))
+    chosen = {"train": ["a", "b", "c"], "test_seen_category": ["d"], "test_unseen_category": ["e"]}
+    assert evaluated_objects(chosen, tmp_path) == (["a", "d", "e"], ["b", "c"])

@@ -77,7 +77,7 @@ step bench_ppo 60 "$PY $src/tools/bench_ppo_update.py --k 16 --worlds 1024 --dev
 step pipeline 120 "ugt pipeline --preset $preset --out $run --device $DEVICE" || true
 # 2. the MLP-only baseline (K = 0) on the same trajectories, S-Encoder and eval poses
 if [ -f "$W/done/pipeline" ]; then
-  objs=$($PY -c "from pathlib import Path; from ugt.config import load_section; from ugt.pipeline import PipelineConfig, select_objects; c = load_section('$preset', 'pipeline', PipelineConfig); print(' '.join(i for v in select_objects(Path('$run/library'), c).values() for i in v))")
+  objs=$($PY -c "from pathlib import Path; from ugt.config import load_section; from ugt.pipeline import PipelineConfig, evaluated_objects, select_objects; c = load_section('$preset', 'pipeline', PipelineConfig); print(' '.join(evaluated_objects(select_objects(Path('$run/library'), c), Path('$run/trajectories'))[0]))")
   step distill_k0 90 "ugt distill --store $run/trajectories --library $run/library --s-encoder $run/encoder_s \
      --out $run/student_k0 --preset $preset --blocks 0 --no-progress \$( [ -f $run/student_k0/checkpoint.pt ] && echo --resume ) --device $DEVICE" || true
   [ -f "$W/done/distill_k0" ] && step eval_k0 60 "ugt eval --library $run/library --policy student:$run/student_k0 \

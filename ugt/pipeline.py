@@ -68,9 +68,10 @@ def run_pipeline(preset: str, out: Path, device: str | None = None, vision: bool
         code = main(argv)
         timings[name] = round(time.perf_counter() - t0, 1)
         if code == 1 and partial_ok:
-            # rollout's "some objects have fewer than M trajectories": weak teachers should not sink the
-            # run; the student trains on what was kept (the next stage fails if nothing was) and the
-            # shortfall is printed above and recorded in the store's manifest
+            # teach's "some teachers did not finish" and rollout's "some objects have fewer than M
+            # trajectories": a few weak or stopped teachers should not sink the run; the later stages use
+            # the finished teachers and the trajectories kept (a stage fails if there are none), and the
+            # shortfall is printed above (and recorded in the store's manifest)
             print(f"pipeline: stage '{name}' is incomplete (exit 1); continuing with what it produced", flush=True)
             return
         if code != 0:
@@ -86,7 +87,7 @@ def run_pipeline(preset: str, out: Path, device: str | None = None, vision: bool
         raise UgtError(f"{lib}: no train objects selected; check the pipeline section of preset '{preset}'")
     stage("poses", ["poses", "--library", str(lib), "--preset", preset, "--objects", *every] + dev)
     stage("teach", ["teach", "--library", str(lib), "--objects", *train_ids, "--out", str(teachers),
-                    "--preset", preset] + dev)
+                    "--preset", preset] + dev, partial_ok=True)
     stage("teach eval", ["teach", "eval", "--library", str(lib), "--teachers", str(teachers),
                          "--out", str(teachers / "eval.json")] + dev)
     stage("rollout", ["rollout", "--library", str(lib), "--teachers", str(teachers), "--store", str(store),
@@ -96,6 +97,10 @@ def run_pipeline(preset: str, out: Path, device: str | None = None, vision: bool
     resume = ["--resume"] if (student / "checkpoint.pt").is_file() else []
     stage("distill", ["distill", "--store", str(store), "--library", str(lib), "--s-encoder", str(encoder),
                       "--out", str(student), "--preset", preset, "--no-progress"] + resume + dev)
+    every, dropped = evaluated_objects(chosen, store)
+    if dropped:
+        print(f"pipeline: {len(dropped)} train objects have no trajectories and are left out of the evaluation: "
+              + " ".join(dropped), flush=True)
     stage("eval", ["eval", "--library", str(lib), "--policy", f"student:{student}", "--s-encoder", str(encoder),
                    "--out", str(evaluation), "--preset", preset, "--no-progress", "--objects", *every] + dev)
     report = evaluation / "report.md"
@@ -104,6 +109,17 @@ def run_pipeline(preset: str, out: Path, device: str | None = None, vision: bool
     print("\nstage seconds: " + ", ".join(f"{k} {v}" for k, v in timings.items()))
     print(f"report: {report}")
     return report
+
+
+def evaluated_objects(chosen: dict[str, list[str]], store: Path) -> tuple[list[str], list[str]]:
+    """(objects the student is evaluated on, train objects left out): the train objects it has trajectories
+    of (its seen objects; a teacher that did not finish left none), then every test object."""
+    import json
+
+    manifest = json.loads((Path(store) / "manifest.json").read_text()).get("objects", {})
+    seen = [o for o in chosen["train"] if manifest.get(o, {}).get("trajectories", 0) > 0]
+    dropped = [o for o in chosen["train"] if o not in seen]
+    return seen + [o for split, ids in chosen.items() if split != "train" for o in ids], dropped
 
 
 def _vision_branch(stage, cfg: PipelineConfig, preset: str, out: Path, lib: Path, teachers: Path, encoder_s: Path,
