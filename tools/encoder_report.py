@@ -92,12 +92,13 @@ def table(report: dict) -> str:
         row("S-Encoder", label, {s: v["chamfer_partial" if key == "partial" else "chamfer_complete"]["mean"]
                                  for s, v in ch["s_encoder"][f"pairs_{key}_input"].items()})
     for name in ("v_encoder_distill", "v_encoder_no_distill"):
-        label = "V-Encoder (distill 0.1)" if name == "v_encoder_distill" else "V-Encoder (no distill)"
+        w = report.get("distill_weight", 0.1)
+        label = f"V-Encoder (distill {w:g})" if name == "v_encoder_distill" else "V-Encoder (no distill)"
         row(label, "partial -> partial", {s: v["chamfer_partial"]["mean"] for s, v in ch[name].items()})
         row(label, "partial -> complete", {s: v["chamfer_complete"]["mean"] for s, v in ch[name].items()})
         row(label, "feature distance to S (raw)", {s: v["feature_distance"]["mean"] for s, v in ch[name].items()})
     out = "\n".join(lines)
-    ab = ["", "| split | metric | distill 0.1 | no distill | paired diff (± s.e.) | distill lower on | "
+    ab = ["", f"| split | metric | distill {report.get('distill_weight', 0.1):g} | no distill | paired diff (± s.e.) | distill lower on | "
               "diff of the means, each seed |", "|---|---|---|---|---|---|---|"]
     for s, per in report["ablation"].items():
         for m, v in per.items():
@@ -137,6 +138,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--v-seeds", type=int, default=2,
                     help="train both V-Encoders with this many seeds (seed, seed+1, ...) for the seed spread")
     ap.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1: one core)")
+    ap.add_argument("--distill-weight", type=float, default=0.1,
+                    help="the V-Encoder's distillation weight against 0 (default the paper's 0.1)")
     ap.add_argument("--fresh", action="store_true", help="re-make pairs files that exist")
     ap.add_argument("--normalize", choices=("centre", "unit"), default="centre",
                     help="encoder input normalisation for every encoder: centre (default, clouds in metres) or "
@@ -252,8 +255,10 @@ def main(argv: list[str] | None = None) -> int:
     seeds = [args.seed + k for k in range(args.v_seeds)]
     v_sum, v_dirs = {}, {}
     for sd in seeds:
-        for kind, w in (("v_encoder_distill", 0.1), ("v_encoder_no_distill", 0.0)):
-            name = kind if sd == args.seed else f"{kind}_seed{sd}"
+        for kind, w in (("v_encoder_distill", args.distill_weight), ("v_encoder_no_distill", 0.0)):
+            # the paper's 0.1 keeps the folder names of earlier runs; another weight gets its own folders
+            folder = kind if kind != "v_encoder_distill" or w == 0.1 else f"{kind}_w{w:g}"
+            name = folder if sd == args.seed else f"{folder}_seed{sd}"
             v_dirs[name] = (kind, sd, out / name)
             with stage(name):
                 v_sum[name] = train("v", out / name, EncoderConfig(**{**enc, "seed": sd}, distill_weight=w),
@@ -329,12 +334,14 @@ def main(argv: list[str] | None = None) -> int:
 
     units = "m^2: clouds centred, not scaled" if args.normalize == "centre" else \
         "unit-sphere units^2: each cloud centred and scaled to a farthest point at 1; not comparable with m^2"
-    loss_terms = {k: {"chamfer_term": v["cd"], "distill_term_0.1x": v["distill_weighted"],
+    loss_terms = {k: {"chamfer_term": v["cd"], f"distill_term_{args.distill_weight:g}x": v["distill_weighted"],
                       "distill_over_chamfer": (v["distill_weighted"] / v["cd"]) if v["cd"] else None}
                   for k, v in loss_share.items()}
     report = {
         "what": "issue 5: reconstruction Chamfer of the S-Encoder and V-Encoder on training and held-out objects, "
-                "and the V-Encoder's distillation ablation (weight 0.1 vs 0), measured by tools/encoder_report.py",
+                f"and the V-Encoder's distillation ablation (weight {args.distill_weight:g} vs 0), measured by "
+                "tools/encoder_report.py",
+        "distill_weight": args.distill_weight,
         "scale": (f"CPU scale, not the paper's: {args.points}-point clouds, batch {args.batch}, {args.iterations} "
                   f"iterations per encoder (the paper: 1,024 points, batch 100, 800K iterations, lr 5e-4 on an "
                   f"A100). The numbers compare the encoders, the splits and the ablation with each other only."),
@@ -403,7 +410,8 @@ def main(argv: list[str] | None = None) -> int:
         import json
 
         old = json.loads(args.json.read_text()) if args.json.is_file() else {}
-        atomic_write_json(args.json, {**report, **{k: v for k, v in old.items() if k.startswith("normalize_")}})
+        kept = ("normalize_", "distill_weight_", "gpu_training")  # other runs' sections, the GPU training figure
+        atomic_write_json(args.json, {**report, **{k: v for k, v in old.items() if k.startswith(kept)}})
     else:
         import json
 
