@@ -70,6 +70,7 @@ def main() -> None:
 
     res = {
         "what": f"{a.k} teachers x {a.worlds} worlds, {a.iterations} iterations x {a.steps} steps, MLP {a.hidden}",
+        "batched_update": cfg.batched_update,  # the K-together half's PPO update (one-by-one: rsl-rl's own)
         "date": time.strftime("%Y-%m-%d"), "device": a.device,
         "card": torch.cuda.get_device_name(0) if a.device.startswith("cuda") else None,
         "singles_timed": singles, "machine": f"{platform.node()} {platform.processor() or platform.machine()}, "
