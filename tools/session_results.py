@@ -73,14 +73,17 @@ def teachers(run: Path, card: str, date: str, bench: dict | None, steps: dict, s
     cfg = None
     for d in sorted(p for p in tdir.iterdir() if p.is_dir()):
         done, c = _load(d / "done.json"), _load(d / "config.json")
-        if done is None:
-            continue
         cfg = cfg or c
+        e = ev.get(d.name, {})
+        if done is None:  # trained but not finished (no done.json): listed, with its eval if it had one
+            records.append({"object": d.name, "category": cats.get(d.name), "finished": False,
+                            "success_rate": e.get("success_rate"), "eval_episodes": e.get("episodes"),
+                            "trajectories": stored.get(d.name, {}).get("trajectories", 0)})
+            continue
         K = int(done.get("together", 1))
         sec = float(done.get("train_seconds") or done.get("seconds") or 0.0)
-        e = ev.get(d.name, {})
         records.append({
-            "object": d.name, "category": cats.get(d.name),
+            "object": d.name, "category": cats.get(d.name), "finished": True,
             "success_rate": e.get("success_rate"), "eval_episodes": e.get("episodes"),
             "iterations": done.get("iterations"), "stopped_by": done.get("stopped_by"),
             "env_steps": done.get("env_steps"),
@@ -93,7 +96,8 @@ def teachers(run: Path, card: str, date: str, bench: dict | None, steps: dict, s
     if not records:
         return None
     rates = [r["success_rate"] for r in records if r["success_rate"] is not None]
-    gpu_h = sum(r["gpu_minutes"] for r in records) / 60  # each teacher's share of the lockstep walls it ran in
+    finished = [r for r in records if r["finished"]]
+    gpu_h = sum(r["gpu_minutes"] for r in finished) / 60  # each teacher's share of the lockstep walls it ran in
     paper = ((bench or {}).get("together") or {}).get("teachers_per_gpu_hour_paper_iterations")
     t = (cfg or {}).get("teach", cfg) or {}
     out = {
@@ -102,10 +106,11 @@ def teachers(run: Path, card: str, date: str, bench: dict | None, steps: dict, s
         "config": {k: t.get(k) for k in ("worlds", "together", "iterations", "max_minutes", "num_steps_per_env")}
         if isinstance(t, dict) else None,
         "teachers": len(records),
+        "teachers_finished": len(finished),
         "mean_success_rate": round(sum(rates) / len(rates), 4) if rates else None,
         "teachers_at_or_above_0.8": sum(1 for r in rates if r >= 0.8),
         "teachers_per_gpu_hour": paper,
-        "teachers_per_gpu_hour_this_run": round(len(records) / gpu_h, 2) if gpu_h else None,
+        "teachers_per_gpu_hour_this_run": round(len(finished) / gpu_h, 2) if gpu_h else None,
         "teachers_per_gpu_hour_note": "teachers_per_gpu_hour: at the paper's 10,000 iterations, from bench_teachers "
                                       "(K trained together, same card); _this_run: these teachers over the GPU time "
                                       "they took (gpu_minutes = train_seconds / K of the run that finished them), at "
@@ -200,6 +205,8 @@ def main(argv=None) -> None:
         if new:
             old = _load(a.out / "bench_env.json") or {}
             runs = old.get("runs") or ([old] if old else [])
+            # re-running on the same tarball must not add the run twice
+            runs = [r for r in runs if (r.get("card"), r.get("date")) != (new.get("card"), new.get("date"))]
             _write(a.out / "bench_env.json", {"benchmark": new.get("benchmark"), "runs": runs + [new],
                                               "note": "one entry per GPU run; compare cases only within a run"})
         for f in sorted(logs.glob("*.log")):
