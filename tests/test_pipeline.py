@@ -16,6 +16,7 @@ def test_smoke_pipeline_runs_every_stage_and_resumes(tmp_path, capsys):
     assert cfg["pipeline"]["vision"] is False  # smoke: the vision branch only with --vision
     cfg["rollout"]["cameras"] = {"resolution": 32}  # CPU rendering is slow
     cfg["encoder"].update(iterations=10, checkpoint_every=5)  # both encoders: the loop, not the quality
+    cfg["teach"]["together"] = 2  # the two teachers in one env with the batched PPO (the GPU presets' path)
     preset = tmp_path / "smoke.yaml"  # named smoke: the report flags its numbers as meaningless
     preset.write_text(yaml.safe_dump(cfg))
     out = tmp_path / "run"
@@ -52,6 +53,7 @@ def test_smoke_pipeline_runs_every_stage_and_resumes(tmp_path, capsys):
     assert "=== encoder pairs" not in capsys.readouterr().out  # built once
     teacher_dirs = sorted(p.name for p in (out / "teachers").iterdir() if p.is_dir())
     assert len(teacher_dirs) == 2 and all((out / "teachers" / d / "done.json").is_file() for d in teacher_dirs)
+    assert all(json.loads((out / "teachers" / d / "done.json").read_text())["batched_update"] for d in teacher_dirs)
 
 
 def test_student_is_evaluated_on_the_train_objects_it_has_trajectories_of(tmp_path):
