@@ -334,7 +334,9 @@ def train_teachers(library: Path | None, object_ids: Sequence[str], cfg: TeachCo
             objs = [env_objects[o] for o in group] if env_objects else None
             results.update(train_teachers_together(library, group, cfg, out, env_objects=objs,
                                                    stop_after=stop_after, require_resume=require_resume))
-            log(f"teach: finished {i + len(group)}/{len(todo)}")
+            res = [results[o] for o in group]
+            log(f"teach: trained {i + len(group)}/{len(todo)} (this group: {sum(done_enough(r, cfg) for r in res)}/"
+                f"{len(group)} finished)")
     else:
         for i, oid in enumerate(todo):
             results[oid] = train_teacher(library, oid, cfg, out, stop_after=stop_after, require_resume=require_resume,
