@@ -97,4 +97,6 @@ step bench_teachers 100 "$PY $src/tools/bench_teachers.py --k 16 --worlds 1024 -
 # 5. partial clouds per second: 4,096 worlds x 5 cameras
 step bench_camera 60 "$PY $src/tools/bench_camera.py --worlds 1024 4096 --resolution 128 256 --device $DEVICE \
    --out $W/results/bench_camera.json" || true
+# 6. the trajectory reader on this machine's CPUs (the student's data loader feeds the GPU from them)
+step bench_reader 60 "$PY $src/tools/bench_reader.py --workers 0 4 8 --out $W/results/bench_reader_gpuhost.json" || true
 cat "$W/logs/steps.txt"

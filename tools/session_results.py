@@ -10,7 +10,8 @@ Writes, from what the run itself recorded (nothing is typed in by hand):
                      (train, test_seen_category, test_unseen_category), sizes, timings, card
   demo/              the evaluation reports (Markdown + PNG) of both students
   bench_env.json     this run's cases appended to the file's list of runs (each run names its card)
-  bench_camera.json, bench_teachers.json, bench_ppo_update.json   as the tools wrote them
+  bench_camera.json, bench_teachers.json, bench_ppo_update.json, bench_reader_gpuhost.json   as the tools
+                     wrote them
   encoders.json      its ``gpu_training`` entry: the pipeline's S-Encoder training run (samples/s, card)
 Missing pieces (a step that did not finish) are reported and left out, never filled in.
 """
@@ -195,7 +196,7 @@ def main(argv=None) -> None:
                             shutil.copy2(f, dst / f.name)
         else:
             print("eval_demo: not in this session")
-        for name in ("bench_teachers.json", "bench_camera.json", "bench_ppo_update.json"):
+        for name in ("bench_teachers.json", "bench_camera.json", "bench_ppo_update.json", "bench_reader_gpuhost.json"):
             if (res / name).is_file():
                 _write(a.out / name, _load(res / name))
         enc = encoder_training(run, card, date)
