@@ -8,14 +8,10 @@ from tensordict import TensorDict
 
 from ugt.teachers.batched import BatchedPPO, compact_state, supported
 from ugt.teachers.config import ModelConfig, PPOConfig, TeachConfig
-from ugt.teachers.train import NUM_ACTIONS, OBS_DIM, runner_cfg
+from ugt.teachers.multi import SliceEnv
+from ugt.teachers.train import OBS_DIM, runner_cfg
 
 N, STEPS = 6, 4  # worlds per teacher, steps per update
-
-
-class _Slice:
-    def __init__(self):
-        self.num_envs, self.num_actions, self.device, self.cfg = N, NUM_ACTIONS, "cpu", {}
 
 
 def _algs(k, **ppo):
@@ -27,7 +23,7 @@ def _algs(k, **ppo):
     out = []
     for i in range(k):
         torch.manual_seed(100 + i)  # different initial weights per teacher
-        out.append(PPO.construct_algorithm(obs, _Slice(), copy.deepcopy(runner_cfg(cfg)), "cpu"))
+        out.append(PPO.construct_algorithm(obs, SliceEnv(N, "cpu"), copy.deepcopy(runner_cfg(cfg)), "cpu"))
     return out
 
 

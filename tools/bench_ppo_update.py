@@ -27,18 +27,15 @@ def build(k: int, worlds: int, steps: int, hidden: list[int], device: str):
     from tensordict import TensorDict
 
     from ugt.teachers.config import ModelConfig, TeachConfig
-    from ugt.teachers.train import NUM_ACTIONS, OBS_DIM, runner_cfg
+    from ugt.teachers.multi import SliceEnv
+    from ugt.teachers.train import OBS_DIM, runner_cfg
 
-    class Slice:
-        num_envs, num_actions, cfg = worlds, NUM_ACTIONS, {}
-
-    Slice.device = device
     cfg = TeachConfig(worlds=worlds, num_steps_per_env=steps, model=ModelConfig(hidden_dims=hidden), device=device)
     obs = TensorDict({"policy": torch.zeros(worlds, OBS_DIM, device=device)}, batch_size=[worlds], device=device)
     algs = []
     for i in range(k):
         torch.manual_seed(i)
-        algs.append(PPO.construct_algorithm(obs, Slice(), copy.deepcopy(runner_cfg(cfg)), device))
+        algs.append(PPO.construct_algorithm(obs, SliceEnv(worlds, device), copy.deepcopy(runner_cfg(cfg)), device))
     return algs
 
 

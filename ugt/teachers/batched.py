@@ -120,14 +120,14 @@ class BatchedPPO:
         if len(self.actor_params) != len(list(a0.actor.mlp.parameters())) + 1 or \
                 len(self.critic_params) != len(list(a0.critic.mlp.parameters())):
             raise ValueError("actor or critic has parameters outside its MLP and Gaussian std")
-        # Re-point each teacher's parameters and Adam state into the stacks (shared storage, no copies).
-        self._step_t = []
+        # Re-point each teacher's parameters and Adam state into the stacks (shared storage, no copies); the
+        # step count is one tensor that every teacher's optimizer state holds.
+        self._step_t = torch.tensor(float(self.step))
         for k, (a, ps) in enumerate(zip(self.algs, per_alg)):
-            step_t = torch.tensor(float(self.step))
-            self._step_t.append(step_t)
             for j, p in enumerate(ps):
                 p.data = self.params[j].data[k]
-                a.optimizer.state[p] = {"step": step_t, "exp_avg": self.exp_avg[j][k], "exp_avg_sq": self.exp_avg_sq[j][k]}
+                a.optimizer.state[p] = {"step": self._step_t, "exp_avg": self.exp_avg[j][k],
+                                        "exp_avg_sq": self.exp_avg_sq[j][k]}
         self.std_range = a0.actor.distribution.std_range
         self.device = self.params[0].device
 
@@ -150,14 +150,18 @@ class BatchedPPO:
                 x = layer(x)
         return x
 
+    def _gaussian(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The actors' Gaussian for inputs [K, B, D]: mean [K, B, A] and the clamped std broadcast to it."""
+        mu = self._mlp(self.actor_layers, x)
+        return mu, self.std.clamp(self.std_range[0], self.std_range[1]).unsqueeze(1).expand_as(mu)
+
     @torch.no_grad()
     def act(self, obs: torch.Tensor, observations: list) -> torch.Tensor:
         """rsl-rl's ``PPO.act`` for every teacher: ``obs`` [K, N, D] (the actor's and critic's input),
         ``observations[k]`` what teacher k's storage records (its TensorDict slice). Returns actions [K, N, A]."""
         from torch.distributions import Normal
 
-        mu = self._mlp(self.actor_layers, obs)
-        sigma = self.std.clamp(self.std_range[0], self.std_range[1]).unsqueeze(1).expand_as(mu)
+        mu, sigma = self._gaussian(obs)
         dist = Normal(mu, sigma)
         actions = dist.sample()
         logp = dist.log_prob(actions).sum(-1)
@@ -204,8 +208,7 @@ class BatchedPPO:
                 if a0.normalize_advantage_per_mini_batch:
                     with torch.no_grad():
                         adv_b = (adv_b - adv_b.mean(1, keepdim=True)) / (adv_b.std(1, keepdim=True) + 1e-8)
-                mu = self._mlp(self.actor_layers, x)
-                sigma = self.std.clamp(self.std_range[0], self.std_range[1]).unsqueeze(1).expand_as(mu)
+                mu, sigma = self._gaussian(x)
                 dist = Normal(mu, sigma)
                 logp = dist.log_prob(actions[rows, bi]).sum(-1)  # [K, B]
                 entropy = dist.entropy().sum(-1)
@@ -265,8 +268,7 @@ class BatchedPPO:
         """torch.optim.Adam's update (betas 0.9 / 0.999, eps 1e-8) with each teacher's learning rate."""
         b1, b2, eps = 0.9, 0.999, 1e-8
         self.step += 1
-        for t in self._step_t:
-            t.fill_(float(self.step))
+        self._step_t.fill_(float(self.step))
         bc1 = 1.0 - b1 ** self.step
         bc2_sqrt = math.sqrt(1.0 - b2 ** self.step)
         for p, m, v in zip(self.params, self.exp_avg, self.exp_avg_sq):

@@ -51,7 +51,7 @@ def _action_std(alg):
     return alg.get_policy().output_std
 
 
-class _SliceEnv:
+class SliceEnv:
     """What ``PPO.construct_algorithm`` reads from an env: the size of one teacher's slice."""
 
     def __init__(self, num_envs: int, device):
@@ -116,7 +116,7 @@ def train_teachers_together(library: Path | None, object_ids: Sequence[str], cfg
     for k, oid in enumerate(ids):
         torch.manual_seed(cfg.seed)  # every teacher starts from the same init, as one-by-one training does
         c = copy.deepcopy(base)
-        alg = PPO.construct_algorithm(obs[slices[k]], _SliceEnv(N, env.torch_device), c, tdev)
+        alg = PPO.construct_algorithm(obs[slices[k]], SliceEnv(N, env.torch_device), c, tdev)
         ck = newest_checkpoint(out / oid)
         n, sec = 0, 0.0
         if ck is not None:
@@ -192,19 +192,20 @@ def train_teachers_together(library: Path | None, object_ids: Sequence[str], cfg
             for k in active:
                 algs[k].compute_returns(obs[slices[k]])
         collect = (time.perf_counter() - t0) / len(active)
-        t1 = time.perf_counter()
         if use_batched:
-            updates = dict(zip(active, batched.update()))
-            learn = (time.perf_counter() - t1) / len(active)
-        for k in active:
-            if not use_batched:
+            t1 = time.perf_counter()
+            updates = batched.update()
+            learn = [(time.perf_counter() - t1) / len(active)] * len(active)
+        else:
+            updates, learn = [], []
+            for k in active:
                 t1 = time.perf_counter()
-                updates = {k: algs[k].update()}
-                learn = time.perf_counter() - t1
-            d = updates[k]
+                updates.append(algs[k].update())
+                learn.append(time.perf_counter() - t1)
+        for k, d, lt in zip(active, updates, learn):
             losses[k].append(d)
             loggers[k].log(it=completed[k], start_it=started[k], total_it=cfg.iterations, collect_time=collect,
-                           learn_time=learn, loss_dict=d, learning_rate=algs[k].learning_rate,
+                           learn_time=lt, loss_dict=d, learning_rate=algs[k].learning_rate,
                            action_std=_action_std(algs[k]), rnd_weight=None, print_minimal=True)
             completed[k] += 1
         now = time.perf_counter()
@@ -235,7 +236,7 @@ def train_teachers_together(library: Path | None, object_ids: Sequence[str], cfg
              "checkpoint": ck.name if ck else None, "device": tdev, "worlds": N,
              # The newest checkpoint's clock (this call's loop may have run on after a budget-stopped teacher).
              "train_seconds": saved_seconds[k], "max_minutes": cfg.max_minutes, "batched_update": use_batched}
-        if completed[k] >= cfg.iterations or (budget is not None and s["train_seconds"] >= budget):
+        if done_enough(s, cfg):
             s["stopped_by"] = "iterations" if completed[k] >= cfg.iterations else "max_minutes"
             write_json(out / oid / DONE, s)
         results[oid] = s
