@@ -15,6 +15,16 @@ GROUPS = {"proprioception": 167, "previous_action": 24, "object_state": 16, "han
 TINY = dict(blocks=1, d_model=16, heads=2, ffn=32, head_dims=[32], batch_size=8, log_every=1, device="cpu")
 
 
+def random_steps(rng, length, groups=GROUPS):
+    """One episode's random float32 steps of ``groups`` (name -> width): actions in (-1, 1), unit object
+    quaternions."""
+    arr = {k: rng.standard_normal((length, d)).astype(np.float32) for k, d in groups.items()}
+    arr["action"] = np.tanh(arr["action"])
+    q = rng.standard_normal((length, 4))
+    arr["object_pose"][:, 3:] = q / np.linalg.norm(q, axis=1, keepdims=True)
+    return arr
+
+
 def make_store(root, ids, episodes=3, length=10, seed=0, extra=None):
     """A shape-correct store of random steps (unit quaternions in object_pose)."""
     from ugt.data.store import TrajectoryWriter
@@ -25,11 +35,7 @@ def make_store(root, ids, episodes=3, length=10, seed=0, extra=None):
                           chunk_steps=64, durable=False) as w:
         for oid in ids:
             for e in range(episodes):
-                arr = {k: rng.standard_normal((length, d)).astype(np.float32) for k, d in groups.items()}
-                arr["action"] = np.tanh(arr["action"])
-                q = rng.standard_normal((length, 4))
-                arr["object_pose"][:, 3:] = q / np.linalg.norm(q, axis=1, keepdims=True)
-                w.add_episode(oid, e, arr, "teacher0")
+                w.add_episode(oid, e, random_steps(rng, length, groups), "teacher0")
     return root
 
 

@@ -180,12 +180,12 @@ def reward_setup(rng, mean_dist, obj_offset):
     )  # fmt: skip
 
 
-def run_reward(params, s, success, lift_index=2):
+def run_reward(params, s, success, lift_index=2, reward=None, terms=None, world_mask=None):
     reward, terms = kr.compute_rewards(
         params, wa(s["mean_dist"], wp.float32), wa(s["joint_q"], wp.float32), wa(s["q_start"], wp.int32),
         wa(s["q_off"], wp.int32), wa(np.array(kr.Q_OPEN, np.float32), wp.float32), wa(s["actions"], wp.float32),
         wa(s["body_q"], wp.transform), wa(s["object_body"], wp.int32), wa(s["goal"], wp.vec3), success,
-        lift_index=lift_index,
+        reward=reward, terms=terms, lift_index=lift_index, world_mask=world_mask,
     )  # fmt: skip
     return reward.numpy(), terms.numpy()
 
@@ -320,7 +320,7 @@ def obs_ref(s, sc: ko.ObsScales, with_force=True, with_wrench=True):
     return np.clip(np.array(rows), -sc.clip, sc.clip)
 
 
-def run_obs(s, obs, sc=ko.ObsScales(), with_force=True, with_wrench=True, layout=ko.TEACHER_LAYOUT):
+def run_obs(s, obs, sc=ko.ObsScales(), with_force=True, with_wrench=True, layout=ko.TEACHER_LAYOUT, world_mask=None):
     return ko.assemble_teacher_obs(
         obs, body_q=wa(s["body_q"], wp.transform), body_qd=wa(s["body_qd"], wp.spatial_vector),
         hand_body_start=wa(s["hand_start"], wp.int32), palm_body=s["palm"], fingertip_body=wa(s["tips"], wp.int32),
@@ -332,7 +332,7 @@ def run_obs(s, obs, sc=ko.ObsScales(), with_force=True, with_wrench=True, layout
         progress=wa(s["progress"], wp.int32),
         joint_force=wa(s["joint_f"], wp.float32) if with_force else None,
         body_wrench=wa(s["wrench"], wp.spatial_vector) if with_wrench else None,
-        scales=sc, layout=layout,
+        scales=sc, layout=layout, world_mask=world_mask,
     ).numpy()  # fmt: skip
 
 
@@ -406,19 +406,7 @@ def test_world_masks_write_only_the_masked_worlds():
 
     s = obs_setup(rng, n_w)
     full = run_obs(s, wp.zeros((n_w, ko.TEACHER_DIM), dtype=wp.float32, device=DEV))
-    obs = wp.full((n_w, ko.TEACHER_DIM), 123.0, dtype=wp.float32, device=DEV)
-    ko.assemble_teacher_obs(
-        obs, body_q=wa(s["body_q"], wp.transform), body_qd=wa(s["body_qd"], wp.spatial_vector),
-        hand_body_start=wa(s["hand_start"], wp.int32), palm_body=s["palm"], fingertip_body=wa(s["tips"], wp.int32),
-        joint_q=wa(s["joint_q"], wp.float32), joint_qd=wa(s["joint_qd"], wp.float32),
-        finger_q_start=wa(s["q_start"], wp.int32), finger_q_offset=wa(s["q_off"], wp.int32),
-        finger_qd_start=wa(s["qd_start"], wp.int32), finger_qd_offset=wa(s["qd_off"], wp.int32),
-        q_lower=wa(s["lo"], wp.float32), q_upper=wa(s["hi"], wp.float32), actions=wa(s["actions"], wp.float32),
-        object_body=wa(s["object_body"], wp.int32), goal=wa(s["goal"], wp.vec3), dist=wa(s["dist"], wp.float32),
-        progress=wa(s["progress"], wp.int32), joint_force=wa(s["joint_f"], wp.float32),
-        body_wrench=wa(s["wrench"], wp.spatial_vector), world_mask=m,
-    )  # fmt: skip
-    got = obs.numpy()
+    got = run_obs(s, wp.full((n_w, ko.TEACHER_DIM), 123.0, dtype=wp.float32, device=DEV), world_mask=m)
     assert (got[keep] == 123.0).all()
     np.testing.assert_array_equal(got[~keep], full[~keep])
 
@@ -451,18 +439,12 @@ def test_world_masks_write_only_the_masked_worlds():
     success_full = wa(np.zeros(n_w, np.int32), wp.int32)
     reward_full, terms_full = run_reward(kr.RewardParams(), r, success_full)
     success = wa(np.zeros(n_w, np.int32), wp.int32)
-    reward = wa(np.full(n_w, 5.0, np.float32), wp.float32)
-    terms = wa(np.full((n_w, 6), 5.0, np.float32), wp.float32)
-    kr.compute_rewards(
-        kr.RewardParams(), wa(r["mean_dist"], wp.float32), wa(r["joint_q"], wp.float32), wa(r["q_start"], wp.int32),
-        wa(r["q_off"], wp.int32), wa(np.array(kr.Q_OPEN, np.float32), wp.float32), wa(r["actions"], wp.float32),
-        wa(r["body_q"], wp.transform), wa(r["object_body"], wp.int32), wa(r["goal"], wp.vec3), success,
-        reward=reward, terms=terms, world_mask=m,
-    )  # fmt: skip
+    reward, terms = run_reward(kr.RewardParams(), r, success, reward=wa(np.full(n_w, 5.0, np.float32), wp.float32),
+                               terms=wa(np.full((n_w, 6), 5.0, np.float32), wp.float32), world_mask=m)
     np.testing.assert_array_equal(success.numpy(), mask)  # the sticky flag is set only where the mask is
-    assert (reward.numpy()[keep] == 5.0).all() and (terms.numpy()[keep] == 5.0).all()
-    np.testing.assert_array_equal(reward.numpy()[~keep], reward_full[~keep])
-    np.testing.assert_array_equal(terms.numpy()[~keep], terms_full[~keep])
+    assert (reward[keep] == 5.0).all() and (terms[keep] == 5.0).all()
+    np.testing.assert_array_equal(reward[~keep], reward_full[~keep])
+    np.testing.assert_array_equal(terms[~keep], terms_full[~keep])
 
     with pytest.raises(ValueError, match="world_mask must be int32"):
         kk.compute_keypoints(*args, world_mask=wa(np.ones(n_w - 1, np.int32), wp.int32))

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import torch
 
-from test_distill import GROUPS, TINY, make_encoder, make_store
+from test_distill import GROUPS, TINY, make_encoder, make_store, random_steps
 from ugt import UgtError
 from ugt.sim.cameras import CameraConfig
 from ugt.student.train import StudentConfig
@@ -33,10 +33,7 @@ def make_vision_store(root, ids, cameras=CAMS, episodes=2, length=8, seed=0):
     with TrajectoryWriter(root, config, groups, chunk_steps=64, durable=False) as w:
         for oid in ids:
             for e in range(episodes):
-                arr = {k: rng.standard_normal((length, d)).astype(np.float32) for k, d in GROUPS.items()}
-                arr["action"] = np.tanh(arr["action"])
-                q = rng.standard_normal((length, 4))
-                arr["object_pose"][:, 3:] = q / np.linalg.norm(q, axis=1, keepdims=True)
+                arr = random_steps(rng, length)
                 arr["vision_object_state"] = rng.standard_normal((length, 12)).astype(np.float32)
                 arr["vision_distance"] = rng.uniform(0, 0.3, (length, 36)).astype(np.float32)
                 count = rng.integers(1, 400, length).astype(np.int32)
