@@ -136,7 +136,7 @@ class StudentPolicy:
 
     def bind(self, env) -> None:
         from ugt.sim.env import VISION_GROUPS
-        from ugt.student.features import ObjectFeaturizer, stack_clouds
+        from ugt.student.features import env_featurizer
 
         if env.torch_device != self.device:  # the env decides where things run
             self.device = env.torch_device
@@ -151,9 +151,7 @@ class StudentPolicy:
             raise UgtError(f"the student reads groups {unknown} that the env does not provide "
                            f"(it has {', '.join(sorted(have))}); distil it with the env's groups")
         if self.setting == "state":
-            self._featurizer = ObjectFeaturizer(self.encoder, self.enc_ckpt,
-                                                stack_clouds([o.cloud for o in env.objects]))
-            self._world_object = torch.as_tensor(env.world_objects, dtype=torch.long, device=self.device)
+            self._featurizer = env_featurizer(env, self.encoder, self.enc_ckpt)
         self._bound = True
 
     @torch.no_grad()
@@ -167,7 +165,7 @@ class StudentPolicy:
 
             return partial_features(self.encoder, self.enc_ckpt, env.obs_group("partial_cloud"),
                                     env.obs_group("partial_count"))
-        return self._featurizer(self._world_object, env.object_pose_t())
+        return self._featurizer(env)
 
     @torch.no_grad()
     def act(self, env) -> torch.Tensor:

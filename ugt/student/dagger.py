@@ -241,9 +241,9 @@ def build_runner(library: Path | None, teachers_dir: Path, object_ids: Sequence[
     feature = None
     if cfg.s_encoder is not None:
         from ugt.student.distill import encoder_file
-        from ugt.student.features import env_featurizer
+        from ugt.student.features import env_featurizer, load_encoder_of_kind
 
-        feature = env_featurizer(env, encoder_file(cfg.s_encoder))
+        feature = env_featurizer(env, *load_encoder_of_kind(encoder_file(cfg.s_encoder), env.torch_device))
     venv = GraspVecEnv(env, object_feature=feature)
     torch.manual_seed(cfg.seed)
     runner = DistillationRunner(venv, runner_cfg(cfg, folders, world_objects),
@@ -342,13 +342,14 @@ class DaggerPolicy:
         cfg = DaggerConfig(**self.record["config"])
         self.groups = student_groups(cfg)
         self.s_encoder = cfg.s_encoder
-        self._feature = None
+        self._feature = self._encoder = None
         sizes = {"policy": TEACHER_DIM, **{g: n for g, (_, n) in TEACHER_LAYOUT.items()}}
-        if self.s_encoder is not None:
-            from ugt.encoders import load_encoder
+        if self.s_encoder is not None:  # loaded once; bind() moves it to each env's device
             from ugt.student.distill import encoder_file
+            from ugt.student.features import load_encoder_of_kind
 
-            sizes["object_feature"] = int(load_encoder(encoder_file(self.s_encoder))[0].feature_dim)
+            self._encoder = load_encoder_of_kind(encoder_file(self.s_encoder))
+            sizes["object_feature"] = int(self._encoder[0].feature_dim)
         obs = TensorDict({g: torch.zeros(1, sizes[g]) for g in self.groups}, batch_size=[1])
         kw = {k: v for k, v in runner_cfg(cfg, [], [])["student"].items() if k != "class_name"}
         self.model = MLPModel(obs, {"student": self.groups}, "student", NUM_ACTIONS, **kw)
@@ -362,11 +363,11 @@ class DaggerPolicy:
     def bind(self, env) -> None:
         self.device = env.torch_device
         self.model.to(self.device)
-        if self.s_encoder is not None:
-            from ugt.student.distill import encoder_file
+        if self._encoder is not None:
             from ugt.student.features import env_featurizer
 
-            self._feature = env_featurizer(env, encoder_file(self.s_encoder))
+            model, ckpt = self._encoder
+            self._feature = env_featurizer(env, model.to(self.device), ckpt)
 
     @torch.no_grad()
     def act(self, env) -> torch.Tensor:

@@ -58,6 +58,17 @@ def stack_clouds(clouds: Sequence[np.ndarray], points: int | None = None) -> tor
     return torch.from_numpy(np.stack([np.resize(np.asarray(c, np.float32), (P, 3)) for c in clouds]))
 
 
+def load_encoder_of_kind(path: str | Path, device="cpu", kind: str = "s"):
+    """(model, checkpoint dict) of an encoder checkpoint that must be of ``kind`` ("s" or "v")."""
+    from ugt.encoders import load_encoder
+
+    model, ckpt = load_encoder(path, device)
+    if ckpt.get("kind") != kind:
+        want = {"s": "an S-Encoder (`ugt encoder train --kind s`)", "v": "a V-Encoder (`--kind v`)"}[kind]
+        raise UgtError(f"{path} is a {ckpt.get('kind')!r}-encoder checkpoint; pass {want}")
+    return model, ckpt
+
+
 class ObjectFeaturizer:
     """Batched, no-grad object features on the encoder's device: ``f(object_index [B], object_pose [B, 7])``."""
 
@@ -72,13 +83,7 @@ class ObjectFeaturizer:
     @classmethod
     def from_checkpoint(cls, path: str | Path, clouds: torch.Tensor, device="cpu", kind: str = "s",
                         chunk: int = 1024) -> "ObjectFeaturizer":
-        from ugt.encoders import load_encoder
-
-        model, ckpt = load_encoder(path, device)
-        if ckpt.get("kind") != kind:
-            want = {"s": "an S-Encoder (`ugt encoder train --kind s`)", "v": "a V-Encoder (`--kind v`)"}[kind]
-            raise UgtError(f"{path} is a {ckpt.get('kind')!r}-encoder checkpoint; pass {want}")
-        return cls(model, ckpt, clouds, chunk)
+        return cls(*load_encoder_of_kind(path, device, kind), clouds, chunk)
 
     def __call__(self, object_index: torch.Tensor, object_pose: torch.Tensor) -> torch.Tensor:
         from ugt.encoders import encode_clouds
@@ -133,13 +138,13 @@ def partial_features(encoder, ckpt: dict, partial_cloud: torch.Tensor, partial_c
     return out
 
 
-__all__ = ["ObjectFeaturizer", "object_features", "partial_features", "prepare_partial", "posed_clouds", "quat_to_matrix",
-           "stack_clouds", "POINT_MACS"]
+__all__ = ["ObjectFeaturizer", "env_featurizer", "load_encoder_of_kind", "object_features", "partial_features",
+           "prepare_partial", "posed_clouds", "quat_to_matrix", "stack_clouds", "POINT_MACS"]
 
 
-def env_featurizer(env, s_encoder, device=None):
-    """``f(env) -> [W, feature_dim]``: the S-Encoder feature of every world's posed canonical cloud."""
-    device = device or env.torch_device
-    feat = ObjectFeaturizer.from_checkpoint(s_encoder, stack_clouds([o.cloud for o in env.objects]), device)
-    world_object = torch.as_tensor(np.asarray(env.world_objects), dtype=torch.long, device=device)
+def env_featurizer(env, encoder, ckpt):
+    """``f(env) -> [W, feature_dim]``: the feature of every world's posed canonical cloud, by a loaded
+    S-Encoder (``load_encoder_of_kind``) on the env's device."""
+    feat = ObjectFeaturizer(encoder, ckpt, stack_clouds([o.cloud for o in env.objects]))
+    world_object = torch.as_tensor(np.asarray(env.world_objects), dtype=torch.long, device=env.torch_device)
     return lambda e: feat(world_object, e.object_pose_t())
