@@ -1,7 +1,8 @@
 """K rsl-rl PPO teachers driven as one: batched act and batched update (ugt.teachers.multi).
 
-Measured on an H100 (docs/results/bench_teachers.json): with 16 teachers in one env, the 16 separate
-``PPO.update`` calls took 0.16-0.18 s per teacher-iteration against 0.074 s of collection. Each update is
+Measured on an H100 (docs/results/logs/lease_h100_pipeline_excerpt.log): with 16 teachers in one env, the
+16 separate ``PPO.update`` calls took a median 0.18 s per teacher-iteration against 0.061 s of collection.
+Each update is
 20 mini-batch steps of a 1024-1024-512-512 actor-critic, each with several host synchronisations (the
 adaptive-KL test and three ``.item()`` calls), so the GPU mostly waits for Python. ``BatchedPPO``
 runs the same algorithm for all K teachers at once: the weights of layer j of every teacher are one
