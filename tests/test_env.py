@@ -120,7 +120,10 @@ def test_bad_actions_and_broken_worlds_are_contained(env):
     q[env.scene.finger_coord[1, 0]] = np.nan
     env.scene.state_0.joint_q.assign(q)
     obs, r, d, ex = env.step(torch.zeros(W, 24))
-    assert ex["log"]["/nan_worlds"] == 1 and d.tolist() == [0, 1] and not ex["time_outs"].any()
+    assert ex["log"]["/nan_worlds"] == 1 and d.tolist() == [0, 1]
+    # a guard reset is a truncation: PPO bootstraps through it, so ending an episode early earns nothing
+    assert ex["time_outs"].tolist() == [False, True] and ex["guard_resets"].tolist() == [False, True]
+    assert not ex["episode_success"][1]
     assert torch.isfinite(obs).all() and env.progress_t.tolist() == [2, 0]
     obs, r, d, ex = env.step(torch.zeros(W, 24))
     assert ex["log"]["/nan_worlds"] == 0 and torch.isfinite(obs).all()

@@ -19,8 +19,14 @@ Choices:
 - Joint forces are MuJoCo's actuator forces per finger dof (``qfrc_actuator``); fingertip force/torque
   is the parent-joint wrench of each distal body (``body_parent_f``), both SolverMuJoCo observables
   read on the last substep.
-- A world flagged by the guard is reset at once and reported in ``extras["log"]["/nan_worlds"]``; its
-  transition is marked done but not a time-out, so PPO does not bootstrap through it.
+- A world flagged by the guard is reset at once and reported in ``extras["log"]`` (``/nan_worlds``,
+  ``/guard/*``) and ``extras["guard_resets"]``. Its transition counts as a truncation (in
+  ``extras["time_outs"]``), so PPO bootstraps through it: the paper resets on time-out only, and with
+  per-step rewards that are negative (R_d, R_o) a guard reset that ended the return at 0 made leaving the
+  workspace worth more than staying (about 0 against -0.5 / (1 - 0.96) = -12). In the H100 lease of
+  session 3 episodes ended after a mean 30-75 steps for the first tens of iterations. The value it
+  bootstraps from is V of the last finite observation, taken before the step. The success log counts a
+  guard-cut episode as a failure, as evaluation does.
 """
 
 from __future__ import annotations
@@ -329,13 +335,15 @@ class GraspEnv:
         flags = self.flags_t
         broken = flags != 0
         dones = time_out | broken
+        won = self.success_t.bool() & ~broken
         # One host synchronisation per step: the counts that decide whether to reset and what to log.
         n_done, n_nonfinite, n_speed, n_workspace, n_bad, n_success, n_overflow = torch.stack([
-            time_out.sum(), ((flags & 1) != 0).sum(), ((flags & 2) != 0).sum(), ((flags & 4) != 0).sum(),
-            self.bad_actions_t.sum(), (self.success_t.bool() & time_out).sum(),
+            dones.sum(), ((flags & 1) != 0).sum(), ((flags & 2) != 0).sum(), ((flags & 4) != 0).sum(),
+            self.bad_actions_t.sum(), (won & time_out).sum(),
             (self.overflow_t != 0).sum()]).tolist()
         extras = {
-            "time_outs": time_out & ~broken,
+            "time_outs": dones,  # every reset is a truncation (bootstrapped); see the module docstring
+            "guard_resets": broken,
             "log": {
                 "/nan_worlds": n_nonfinite,  # non-finite state: reset and recovered
                 "/guard/speed": n_speed,  # palm or object faster than the guard's bound
@@ -348,8 +356,8 @@ class GraspEnv:
         if n_done:
             extras["log"]["/success"] = n_success / n_done
             self.episode_count += n_done
-        extras["episode_success"] = self.success_t.clone()
-        if n_done or n_nonfinite or n_speed or n_workspace:
+        extras["episode_success"] = won  # this step's ended episodes succeeded where dones & episode_success
+        if n_done:
             self.reset_idx(dones)
             # Only the reset worlds: a full second pass cost as much as the first on nearly every step,
             # since with 16,384 worlds some world resets almost every step.

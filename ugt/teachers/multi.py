@@ -185,8 +185,8 @@ def train_teachers_together(library: Path | None, object_ids: Sequence[str], cfg
                     ex = {"time_outs": extras["time_outs"][sl],
                           "log": {f"/reward/{n}": term_means[k, i] for i, n in enumerate(env.term_names)}}
                     if "/success" in extras["log"]:  # the env synced already: some episode ended this step
-                        t = extras["time_outs"][sl]
-                        ex["log"]["/success"] = (extras["episode_success"][sl].bool() & t).sum() / t.sum().clamp(min=1)
+                        t = dones[sl].bool()
+                        ex["log"]["/success"] = (extras["episode_success"][sl] & t).sum() / t.sum().clamp(min=1)
                     algs[k].process_env_step(obs[sl], rew[sl], dones[sl], ex)
                     loggers[k].process_env_step(rew[sl], dones[sl], ex)
             for k in active:
