@@ -5,8 +5,15 @@
     f_c = 1[mean_i d_i < contact_threshold]
     R_o = -w_o * ||q - q_open||              q: the 22 finger joint angles
     R_l =  w_l * (1 + a_z)                   a_z: the wrist-force z action, in [-1, 1]
-    R_g = -w_g * ||x_obj - x_goal||
+    R_g =  g_0 - w_g * ||x_obj - x_goal||
     R_s =  w_s * 1[||x_obj - x_goal|| < success_threshold]
+The goal offset g_0 = 0.9 is the authors' code (their goal reward is ``0.9 - 2 * goal_dist`` once the hand holds
+the object); the paper's appendix writes R_g without it, and ``goal_offset: 0`` gives that literal form. Why
+it matters: without it, making contact *lowers* the reward. A scripted grasp of a 6 cm box measured on the
+CPU went from -0.24 per step (hovering, f_c = 0: R_d + R_o) to -0.48 on contact (R_g = -0.54 with the object
+still on the table, 0.27 m below the goal), and only beat hovering once the object was 0.15 m up. A PPO
+teacher then learns to hover next to the object and never touch it, which is what the session-3 H100
+teachers did (0/100 each). With g_0 = 0.9 contact pays (+0.3 per step at 0.3 m) and every cm of lift pays more.
 Both thresholds are strict (``<``), as in the paper. ``x_obj`` is the object body's origin (the frame of its
 canonical cloud), read from ``body_q``.
 
@@ -30,7 +37,7 @@ config mapping.
     body_q          wp.array(wp.transform)   [n_bodies] Newton's state.body_q
     object_body     wp.array(int32)          [W]       index in body_q of each world's object
     goal            wp.array(wp.vec3)        [W]       goal position per world [m]
-    w_d, w_o, w_l, w_g, w_s, contact_threshold, success_threshold: float
+    w_d, w_o, w_l, w_g, goal_offset, w_s, contact_threshold, success_threshold: float
 outputs:
     reward          wp.array(float32)        [W]
     terms           wp.array2d(float32)      [W, 6]    TERM_NAMES
@@ -64,12 +71,13 @@ Q_OPEN = (
 
 @dataclass(frozen=True)
 class RewardParams:
-    """Weights and thresholds of eq. (1); defaults are the paper's appendix values."""
+    """Weights and thresholds of eq. (1); defaults are the paper's appendix values, plus the authors' goal offset."""
 
     w_d: float = 1.0
     w_o: float = 0.1
     w_l: float = 0.1
     w_g: float = 2.0
+    goal_offset: float = 0.9  # g_0 of R_g (authors' code; 0 = the paper's written form): see the module docstring
     w_s: float = 1.0
     contact_threshold: float = 0.06
     success_threshold: float = 0.05
@@ -98,6 +106,7 @@ def reward_kernel(
     w_o: float,
     w_l: float,
     w_g: float,
+    goal_offset: float,
     w_s: float,
     contact_threshold: float,
     success_threshold: float,
@@ -124,7 +133,7 @@ def reward_kernel(
     r_l = w_l * (1.0 + actions[w, lift_index])
 
     gd = wp.length(wp.transform_get_translation(body_q[object_body[w]]) - goal[w])
-    r_g = -w_g * gd
+    r_g = goal_offset - w_g * gd
     r_s = float(0.0)
     if gd < success_threshold:
         r_s = w_s
@@ -175,7 +184,7 @@ def compute_rewards(
         inputs=[
             world_mask_or_all(world_mask, n_worlds, dev), mean_dist, joint_q, finger_q_start, finger_q_offset, q_open, actions, int(lift_index),
             body_q, object_body, goal,
-            float(p.w_d), float(p.w_o), float(p.w_l), float(p.w_g), float(p.w_s),
+            float(p.w_d), float(p.w_o), float(p.w_l), float(p.w_g), float(p.goal_offset), float(p.w_s),
             float(p.contact_threshold), float(p.success_threshold),
         ],
         outputs=[reward, terms, success],

@@ -156,7 +156,7 @@ def reward_ref(p: kr.RewardParams, mean_dist, q, q_open, a_z, x_obj, goal):
     r_o = -p.w_o * np.linalg.norm(q - q_open, axis=1)
     r_l = p.w_l * (1.0 + a_z)
     gd = np.linalg.norm(x_obj - goal, axis=1)
-    r_g = -p.w_g * gd
+    r_g = p.goal_offset - p.w_g * gd
     r_s = p.w_s * (gd < p.success_threshold)
     total = r_d + (1 - f_c) * r_o + f_c * (r_l + r_g + r_s)
     return total, np.stack([r_d, f_c, r_o, r_l, r_g, r_s], 1), gd < p.success_threshold
@@ -190,7 +190,10 @@ def run_reward(params, s, success, lift_index=2, reward=None, terms=None, world_
     return reward.numpy(), terms.numpy()
 
 
-@pytest.mark.parametrize("params", [kr.RewardParams(), kr.RewardParams(0.5, 0.3, 0.2, 1.5, 4.0, 0.1, 0.02)])
+@pytest.mark.parametrize("params", [
+    kr.RewardParams(), kr.RewardParams(goal_offset=0.0),  # the authors' R_g and the paper's written one
+    kr.RewardParams(w_d=0.5, w_o=0.3, w_l=0.2, w_g=1.5, goal_offset=0.4, w_s=4.0, contact_threshold=0.1,
+                    success_threshold=0.02)])
 def test_reward_matches_numpy_with_threshold_edges(params):
     rng = np.random.default_rng(4)
     c, g = params.contact_threshold, params.success_threshold
@@ -211,6 +214,20 @@ def test_reward_matches_numpy_with_threshold_edges(params):
     np.testing.assert_array_equal(terms[:, 1], [1, 0, 0, 0, 1, 1])  # f_c, strict at the threshold
     np.testing.assert_array_equal(success.numpy(), [1, 1, 1, 1, 0, 0])
     np.testing.assert_array_equal(terms[:, 5] > 0, success.numpy() == 1)
+
+
+def test_contact_pays_with_the_goal_offset():
+    # Object on the table (0.3 m below the goal), open hand, no lift action: touching it (mean distance 5 cm)
+    # must beat hovering 7 cm away with the authors' goal offset, and loses under the paper's written R_g:
+    # the trap that kept the session-3 teachers from ever touching their objects.
+    rng = np.random.default_rng(6)
+    s = reward_setup(rng, [0.05, 0.07], [[0, 0, -0.3], [0, 0, -0.3]])
+    s["joint_q"][(s["q_start"][:, None] + s["q_off"][None, :]).ravel()] = np.tile(np.float32(kr.Q_OPEN), 2)
+    s["actions"][:, 2] = 0.0
+    touch, hover = run_reward(kr.RewardParams(), s, wa(np.zeros(2, np.int32), wp.int32))[0]
+    assert touch > hover
+    touch, hover = run_reward(kr.RewardParams(goal_offset=0.0), s, wa(np.zeros(2, np.int32), wp.int32))[0]
+    assert touch < hover
 
 
 def test_success_is_sticky_and_lift_index_is_an_argument():
