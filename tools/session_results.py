@@ -145,14 +145,28 @@ def eval_demo(run: Path, card: str, date: str) -> dict | None:
     return out if out["students"] else None
 
 
+def _log_rows(path: Path) -> list[dict]:
+    import csv
+
+    if not path.is_file():
+        return []
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
 def encoder_training(run: Path, card: str, date: str) -> dict | None:
     """The pipeline's S-Encoder run as the encoder's training-speed figure (its own train.json)."""
     tr = _load(run / "encoder_s" / "train.json")
     if not tr:
         return None
     cfg = tr.get("config") or {}
+    rate, source = tr.get("samples_per_s"), "train.json"
+    if rate is None:  # a no-op re-run overwrote train.json (fixed since); the run's own log windows still have it
+        rows = _log_rows(run / "encoder_s" / "log.csv")
+        rates = sorted(float(r["samples_per_s"]) for r in rows[1:] if r.get("samples_per_s"))  # first window: warm-up
+        rate, source = (rates[len(rates) // 2], "median of log.csv windows after the first") if rates else (None, None)
     return {"card": card, "date": date, "what": "S-Encoder training inside the demo pipeline (ugt encoder train --kind s)",
-            "samples_per_s": tr.get("samples_per_s"), "batch_size": cfg.get("batch_size"),
+            "samples_per_s": rate, "samples_per_s_source": source, "batch_size": cfg.get("batch_size"),
             "points": cfg.get("points"), "iterations": tr.get("iterations"), "elapsed_s": tr.get("elapsed_s"),
             "bf16": tr.get("bf16"), "final_loss": tr.get("final_loss"), "device": tr.get("device")}
 

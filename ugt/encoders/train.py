@@ -457,6 +457,10 @@ def train(kind: str, out: str | Path, cfg: EncoderConfig, library: str | Path | 
     finally:
         bar.close()
         log_f.close()
+    if start >= cfg.iterations and (out / SUMMARY).is_file():
+        # Nothing left to train (a pipeline re-run): keep the summary of the run that trained, whose
+        # samples_per_s a no-op run would otherwise overwrite with None.
+        return json.loads((out / SUMMARY).read_text())
     elapsed = elapsed0 + time.perf_counter() - t0
     summary = {"kind": kind, "iterations": max(start, cfg.iterations), "resumed_from": start, "final_loss": last,
                "device": str(device), "bf16": use_bf16, "elapsed_s": elapsed,

@@ -193,8 +193,14 @@ def distill(stores, library, s_encoder, out, student_cfg=None, distill_cfg: Dist
     _check_groups(groups, dcfg.setting, opened[0], featurize.feature_dim)
     per_epoch = _per_epoch(ds, rank, world, dcfg.num_workers)
     if per_epoch == 0:
-        raise UgtError(f"the stores hold {ds.steps} steps, fewer than one batch of student.batch_size="
-                       f"{scfg.batch_size} per rank ({world} ranks); lower student.batch_size")
+        # Batches are cut from whole chunks within each loader shard (rank x worker), so a shard needs a
+        # batch's worth of steps in its own chunks: few chunks can leave every shard short (demo_lease's
+        # H100 run: 17,159 steps in 3 chunks over 4 workers at batch 8,192).
+        shards = world * max(1, dcfg.num_workers)
+        raise UgtError(f"no loader shard gets a full batch: the stores hold {ds.steps} steps in {len(ds._units)} "
+                       f"chunks, dealt over {shards} shards ({world} ranks x {max(1, dcfg.num_workers)} workers), "
+                       f"and student.batch_size is {scfg.batch_size}; lower student.batch_size (below a shard's "
+                       f"steps) or distill.num_workers")
 
     cameras = _store_cameras(opened) if vision else None
     record = {"setting": dcfg.setting, "groups": groups, "sources": src, "cameras": cameras,
