@@ -115,6 +115,15 @@ def test_scripted_grasp_lifts_box_and_cylinder(scene):
     assert (near[-20:] < 0.05).all(), f"final distances to the goal {near[-1]}, max over the hold {near[-20:].max(0)}"
 
 
+def test_constraint_rows_cover_a_full_contact_buffer(scene):
+    # njmax must hold nconmax elliptic contacts (condim rows each) plus every joint, equality and tendon row:
+    # the H100 lease of session 4 overflowed 400 rows once trained teachers pressed on object and table.
+    m, cfg = scene.solver.mjw_model, scene.cfg
+    assert cfg.cone == "elliptic"
+    rows = cfg.nconmax * int(m.geom_condim.numpy().max()) + m.njnt + m.neq + m.ntendon
+    assert cfg.njmax >= rows, f"njmax {cfg.njmax} < {rows} rows a full contact buffer can need"
+
+
 def test_random_actions_stay_finite_or_get_reset(scene):
     scene.reset_worlds()
     rng = np.random.default_rng(0)

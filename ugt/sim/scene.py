@@ -39,9 +39,10 @@ Physics choices (measured on the CPU, MuJoCo Warp, W = 2-8; tools/bench_physics.
   (``add_shape_convex_hull``), the table a static box, friction 1 everywhere (hand geoms keep the MJCF's
   ``1 0.005 0.0001``). ``multiccd`` on (boxes rest flat: 0.1 mm deep, not tilted on one point 2.4 mm
   deep) and shape gap 0 (Newton's default 0.1 m made ~53 inactive contacts per world). Measured contact
-  counts: 2-5 per world at rest, <= 14 per world while grasping. nconmax 96 / njmax 400 per world keep a
-  wide margin: on an H100 (docs/results/bench_env.json) they stepped 4,096 worlds 15% faster than
-  400 / 1200 (546K vs 476K physics steps/s) with no NaN; reference.md's nconmax >= 400 came from the
+  counts: 2-5 per world at rest, <= 14 per world while grasping (the scripted box and cylinder grasps:
+  <= 81 constraint rows per world). nconmax 96 per world keeps a wide margin and njmax 480 rows covers a
+  full nconmax (see ``njmax``). On an H100 (docs/results/bench_env.json) nconmax 96 / njmax 400 stepped
+  4,096 worlds 15% faster than 400 / 1200 (546K vs 476K physics steps/s) with no NaN; reference.md's nconmax >= 400 came from the
   0.1 m gap. Overflowing worlds are counted every step (``overflow``, env log ``/overflow_worlds``).
 
 Differences from reference.md: palm damping is expressed as a MuJoCo dof damping (above); the finger
@@ -92,7 +93,11 @@ class SceneConfig(StrictModel):
     ls_iterations: int = Field(50, ge=1)
     # Per world; see the module docstring for the measurement behind these sizes.
     nconmax: int = Field(96, ge=16)
-    njmax: int = Field(400, ge=64)
+    # Rows: an elliptic contact takes condim rows (the fingertips have condim 4), plus joint limits, the mimic
+    # equalities and tendon limits. 400 overflowed in the H100 lease of session 4 ("nefc overflow") once
+    # trained teachers pressed the hand onto object and table: a full nconmax of fingertip contacts alone is
+    # 96 x 4 = 384 rows. 480 covers nconmax x 4 + every joint, equality and tendon row of the hand (tested).
+    njmax: int = Field(480, ge=64)
     # Newton's default shape gap (0.1 m) makes MuJoCo report every geom pair within 10 cm as an inactive
     # contact (53 per world with the hand hovering, all dist > 0); 0 keeps only contacts the solver uses.
     contact_gap: float = Field(0.0, ge=0)
