@@ -124,6 +124,10 @@ def test_many_teachers_at_once_keep_their_own_worlds(tmp_path):
         w = ck["actor_state_dict"]["mlp.0.weight"]
         assert w.untyped_storage().nbytes() == w.numel() * w.element_size()
         assert algs[oid].storage.num_envs == cfg.worlds  # each PPO stores only its own slice
+        split = res[oid]["loop_split_s"]  # where the loop's time went: parts of it, each measured
+        assert set(split) == {"env_step", "collect_other", "update", "log_and_checkpoint"}
+        assert all(v >= 0 for v in split.values()) and split["env_step"] > 0 and split["update"] > 0
+        assert sum(split.values()) <= res[oid]["seconds"] + 1e-3
     # same init (seeded) -> different parameters after training on different worlds
     torch.manual_seed(cfg.seed)
     init = make_actor(cfg, "cpu").state_dict()

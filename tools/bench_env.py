@@ -7,6 +7,14 @@ physics alone on the same model in the same run, GPU memory, and NaN worlds unde
 Cases are WORLDSxOBJECTS (objects taken in library order, one family after another; worlds split evenly
 among them). Random actions are uniform in [-1, 1] on all 24 dims, wrist wrenches included, so the hand
 really hits the table and the object. ``--mjx`` adds the MJX peer (tools/peer_mjx.py) at its world count.
+
+``--policy TEACHER_DIR`` measures the states a trained teacher drives instead (its object, from --library):
+random actions barely touch the object, while a grasping policy keeps many fingers pressed on it, and the
+solver's cost follows the constraint rows. One closed-loop episode from reset records the teacher's mean
+actions (untimed); the full env and the physics alone then replay them from the same reset, each timed
+over one episode (T steps, so the physics-only pass needs no reset).
+
+    python tools/bench_env.py --library RUN/library --policy RUN/teachers/bowl_000 --cases 16384x1,16384x1/iterations=20 --out b.json
 """
 
 from __future__ import annotations
@@ -22,10 +30,14 @@ from pathlib import Path
 import numpy as np
 
 
-def _pick_objects(library: Path, k: int, pose_use: str):
+def _pick_objects(library: Path, k: int, pose_use: str, object_id: str | None = None):
     from ugt.assets.library import load_library
     from ugt.sim.env import objects_from_library
 
+    if object_id is not None:  # a teacher's own object
+        if k != 1:
+            raise SystemExit(f"--policy drives one object (its teacher's); the case asks for {k}")
+        return objects_from_library(library, [object_id], pose_use)
     lib = load_library(library)
     ids = [o.id for o in lib]
     if k == 1:  # the one-object cases use a box (the reference's standard object)
@@ -61,7 +73,7 @@ def _gpu_used_mb() -> float | None:
 
 
 def run_case(library: Path, worlds: int, k: int, steps: int, phys_steps: int, device: str, seed: int,
-             hand: str | None = None, scene_overrides: dict | None = None) -> dict:
+             hand: str | None = None, scene_overrides: dict | None = None, policy: Path | None = None) -> dict:
     import torch
 
     from ugt.sim.env import EnvConfig, GraspEnv
@@ -74,7 +86,7 @@ def run_case(library: Path, worlds: int, k: int, steps: int, phys_steps: int, de
         torch.cuda.empty_cache()
     mem0 = _gpu_used_mb()
     t0 = time.perf_counter()
-    objects = _pick_objects(library, k, "train")
+    objects = _pick_objects(library, k, "train", Path(policy).name if policy else None)
     world_objects = np.repeat(np.arange(k), int(np.ceil(worlds / k)))[:worlds]
     env = GraspEnv(objects, world_objects, EnvConfig(device=device, seed=seed, scene=SceneConfig(hand_path=hand, **(scene_overrides or {}))))
     build_s = time.perf_counter() - t0
@@ -84,6 +96,11 @@ def run_case(library: Path, worlds: int, k: int, steps: int, phys_steps: int, de
     def actions():
         return torch.rand(worlds, 24, generator=gen, device=dev) * 2.0 - 1.0
 
+    if policy is not None:
+        out = _policy_case(env, Path(policy), worlds, build_s, mem0, scene_overrides)
+        out["object_ids"] = [objects[0].asset.id]
+        del env
+        return out
     for _ in range(5):  # warm-up: kernel loading, CUDA graph capture
         env.step(actions())
     _sync(env.device)
@@ -125,6 +142,59 @@ def run_case(library: Path, worlds: int, k: int, steps: int, phys_steps: int, de
     return out
 
 
+def _policy_case(env, policy: Path, worlds: int, build_s: float, mem0, scene_overrides) -> dict:
+    """Record one closed-loop teacher episode, then time its replay through the full env and the physics."""
+    import torch
+    from tensordict import TensorDict
+
+    from ugt.teachers.train import load_policy
+
+    actor, _, ck = load_policy(policy, str(env.torch_device))
+    W, T, dev = env.num_envs, env.max_episode_length, env.torch_device
+    start = np.arange(W) % len(env.objects[0].poses)
+    acts = torch.empty(T, W, env.num_actions, device=dev)
+    contacts, overflow, guard, nan = [], 0, 0, 0
+    env.reset_to(start)
+    with torch.inference_mode():
+        for t in range(T):  # closed loop, untimed; also the warm-up (kernel loading, graph capture)
+            acts[t] = actor(TensorDict({"policy": env.obs_t}, batch_size=[W], device=dev))
+            _, _, _, ex = env.step(acts[t])
+            overflow += ex["log"]["/overflow_worlds"]
+            guard += ex["log"]["/guard/speed"] + ex["log"]["/guard/workspace"]
+            nan += ex["log"]["/nan_worlds"]
+            if t % 20 == 19:
+                contacts.append(env.scene.contact_count() / W)
+    success = float(ex["log"].get("/success", 0.0))  # the last step timed every episode out
+    env.reset_to(start)
+    _sync(env.device)
+    t0 = time.perf_counter()
+    for t in range(T):
+        env.step(acts[t])
+    _sync(env.device)
+    env_s = time.perf_counter() - t0
+    env.reset_to(start)
+    _sync(env.device)
+    t0 = time.perf_counter()
+    for t in range(T):
+        env.scene.step(acts[t])
+    _sync(env.device)
+    phys_s = time.perf_counter() - t0
+    mem1 = _gpu_used_mb()
+    env_rate, phys_rate = W * T / env_s, W * T / phys_s
+    return {
+        "worlds": W, "objects": 1, "steps": T, "physics_steps": T, "build_s": round(build_s, 2),
+        "actions": f"teacher {policy.name} ({ck.name}): one closed-loop episode from reset, replayed open-loop",
+        "env_steps_per_s": round(env_rate), "physics_only_steps_per_s": round(phys_rate),
+        "kernel_overhead": round(phys_rate / env_rate - 1.0, 4),
+        "gpu_mem_mb": None if mem0 is None else round(mem1 - mem0, 1),
+        "scene_overrides": scene_overrides or {},
+        "contacts_per_world_mean": round(float(np.mean(contacts)), 2) if contacts else None,
+        "contacts_per_world_by_20_steps": [round(c, 2) for c in contacts],
+        "overflow_world_steps": int(overflow), "nan_worlds": int(nan), "guard_resets_closed_loop": int(guard),
+        "closed_loop_success_fraction_at_end": round(success, 4),
+    }
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--library", type=Path, required=True, help="library with settled poses (ugt poses)")
@@ -135,6 +205,8 @@ def main(argv=None) -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--mjx", type=int, default=0, help="also time the MJX peer at this many worlds (0: skip)")
     p.add_argument("--hand", default=None, help="hand.xml from `ugt assets hand` (default: convert here)")
+    p.add_argument("--policy", type=Path, default=None,
+                   help="a teacher folder (ugt teach): its mean actions on its own object instead of random ones")
     p.add_argument("--out", type=Path, required=True)
     args = p.parse_args(argv)
 
@@ -145,7 +217,8 @@ def main(argv=None) -> int:
     wp.config.log_level = max(wp.config.log_level, wp.LOG_WARNING)
     card = torch.cuda.get_device_name(0) if args.device.startswith("cuda") and torch.cuda.is_available() else "cpu"
     result = {
-        "benchmark": "grasp env: physics + our kernels vs physics only (random actions, wrist wrenches on)",
+        "benchmark": "grasp env: physics + our kernels vs physics only " + (
+            "(a teacher's actions, replayed)" if args.policy else "(random actions, wrist wrenches on)"),
         "card": card, "date": dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds"),
         "versions": {"warp": wp.__version__, "newton": __import__("newton").__version__, "torch": torch.__version__,
                      "python": platform.python_version()},
@@ -161,7 +234,8 @@ def main(argv=None) -> int:
         over = {a: _value(b) for a, b in (x.split("=") for x in kv)}
         print(f"case {w} worlds x {k} objects ...", flush=True)
         try:
-            r = run_case(args.library, w, k, args.steps, args.physics_steps, args.device, args.seed, args.hand, over)
+            r = run_case(args.library, w, k, args.steps, args.physics_steps, args.device, args.seed, args.hand, over,
+                         args.policy)
         except Exception as exc:  # record and go on: one broken case must not lose the others' numbers
             import traceback
 

@@ -83,6 +83,14 @@ if [ -f "$W/done/pipeline" ]; then
   [ -f "$W/done/distill_k0" ] && step eval_k0 60 "ugt eval --library $run/library --policy student:$run/student_k0 \
      --s-encoder $run/encoder_s --out $run/eval_k0 --preset $preset --no-progress --device $DEVICE --objects $objs" || true
 fi
+# 2b. the env in the states a trained teacher drives (contacts load the solver; random actions barely touch the
+#     object): the best teacher of the pipeline's teach eval, with the solver's iteration caps as variants
+if [ -f "$run/teachers/eval.json" ]; then
+  best=$($PY -c "import json; d = json.load(open('$run/teachers/eval.json'))['objects']; print(max(d, key=lambda k: d[k]['success_rate']))")
+  step bench_env_policy 120 "$PY $src/tools/bench_env.py --library $run/library --policy $run/teachers/$best --cases \
+     ${BENCH_POLICY_CASES:-16384x1,16384x1/iterations=20/ls_iterations=10,16384x1/iterations=8/ls_iterations=4} \
+     --device $DEVICE --out $W/results/bench_env_policy.json" || true
+fi
 # 3. the environment at 16,384 worlds: one object, then without multi-CCD, with a pyramidal cone, 64 objects
 #    (same run, same card; fewer solver iterations did not help in the H100 lease)
 lib64=$W/lib64

@@ -10,7 +10,8 @@ Writes, from what the run itself recorded (nothing is typed in by hand):
                      (train, test_seen_category, test_unseen_category), sizes, timings, card
   demo/              the evaluation reports (Markdown + PNG) of both students
   bench_env.json     this run's cases appended to the file's list of runs (each run names its card)
-  bench_camera.json, bench_teachers.json, bench_ppo_update.json, bench_reader_gpuhost.json   as the tools
+  bench_camera.json, bench_teachers.json, bench_ppo_update.json, bench_reader_gpuhost.json,
+  bench_env_policy.json   as the tools
                      wrote them
   encoders.json      its ``gpu_training`` entry: the pipeline's S-Encoder training run (samples/s, card)
 Missing pieces (a step that did not finish) are reported and left out, never filled in.
@@ -25,6 +26,9 @@ import tarfile
 import tempfile
 import time
 from pathlib import Path
+
+
+PAPER_ITERATIONS = 10_000  # reference.md: 10K PPO iterations per teacher
 
 
 def _load(path: Path):
@@ -93,6 +97,7 @@ def teachers(run: Path, card: str, date: str, bench: dict | None, steps: dict, s
             "train_seconds": round(sec, 1), "gpu_minutes": round(sec / 60 / K, 3), "together": K,
             "trajectories": stored.get(d.name, {}).get("trajectories", 0),
             "trajectory_steps": stored.get(d.name, {}).get("steps", 0),
+            "loop_split_s": done.get("loop_split_s"),  # the finishing call's loop: env.step / rest / update / ...
         })
     if not records:
         return None
@@ -112,10 +117,14 @@ def teachers(run: Path, card: str, date: str, bench: dict | None, steps: dict, s
         "teachers_at_or_above_0.8": sum(1 for r in rates if r >= 0.8),
         "teachers_per_gpu_hour": paper,
         "teachers_per_gpu_hour_this_run": round(len(finished) / gpu_h, 2) if gpu_h else None,
+        # the run's own loop, scaled to the paper's iterations (each teacher counts iterations / 10,000)
+        "teachers_per_gpu_hour_this_run_at_paper_iterations": round(
+            sum((r["iterations"] or 0) / PAPER_ITERATIONS for r in finished) / gpu_h, 2) if gpu_h else None,
         "teachers_per_gpu_hour_note": "teachers_per_gpu_hour: at the paper's 10,000 iterations, from bench_teachers "
                                       "(K trained together, same card); _this_run: these teachers over the GPU time "
                                       "they took (gpu_minutes = train_seconds / K of the run that finished them), at "
-                                      "this run's iterations",
+                                      "this run's iterations; _this_run_at_paper_iterations: the same loop time "
+                                      "per teacher-iteration, scaled to 10,000 iterations each",
         "trajectories_target": target,
         "trajectories_total": sum(r["trajectories"] for r in records),
         "objects": records,
@@ -210,7 +219,8 @@ def main(argv=None) -> None:
                             shutil.copy2(f, dst / f.name)
         else:
             print("eval_demo: not in this session")
-        for name in ("bench_teachers.json", "bench_camera.json", "bench_ppo_update.json", "bench_reader_gpuhost.json"):
+        for name in ("bench_teachers.json", "bench_camera.json", "bench_ppo_update.json", "bench_reader_gpuhost.json",
+                     "bench_env_policy.json"):
             if (res / name).is_file():
                 _write(a.out / name, _load(res / name))
         enc = encoder_training(run, card, date)

@@ -157,6 +157,9 @@ def train_teachers_together(library: Path | None, object_ids: Sequence[str], cfg
     use_batched, batched = cfg.batched_update and K > 1, None
     steps_run = 0
     lockstep = 0
+    # Where this call's loop time went (summed over lockstep iterations; env.step ends with the env's one
+    # host sync per step, so its share is the GPU time of physics + our kernels, a lower bound of it).
+    split = {"env_step": 0.0, "collect_other": 0.0, "update": 0.0, "log_and_checkpoint": 0.0}
     while any(training(k, now) for k in range(K)) and (stop_after is None or lockstep < stop_after):
         active = [k for k in range(K) if training(k, now)]
         if use_batched and (batched is None or batched.algs != [algs[k] for k in active]):
@@ -176,7 +179,9 @@ def train_teachers_together(library: Path | None, object_ids: Sequence[str], cfg
                         actions[sl] = algs[k].actor(obs[sl])  # finished: its mean action
                     elif not use_batched:
                         actions[sl] = algs[k].act(obs[sl])
+                t_env = time.perf_counter()
                 _, rew, dones, extras = env.step(actions)
+                split["env_step"] += time.perf_counter() - t_env
                 obs = observe()
                 steps_run += W
                 term_means = env.terms_t.view(K, N, -1).mean(1)  # [K, terms]: one launch, not K x terms
@@ -191,7 +196,9 @@ def train_teachers_together(library: Path | None, object_ids: Sequence[str], cfg
                     loggers[k].process_env_step(rew[sl], dones[sl], ex)
             for k in active:
                 algs[k].compute_returns(obs[slices[k]])
-        collect = (time.perf_counter() - t0) / len(active)
+        t_update = time.perf_counter()
+        collect = (t_update - t0) / len(active)
+        split["collect_other"] += t_update - t0
         if use_batched:
             t1 = time.perf_counter()
             updates = batched.update()
@@ -202,6 +209,8 @@ def train_teachers_together(library: Path | None, object_ids: Sequence[str], cfg
                 t1 = time.perf_counter()
                 updates.append(algs[k].update())
                 learn.append(time.perf_counter() - t1)
+        t_log = time.perf_counter()
+        split["update"] += t_log - t_update
         for k, d, lt in zip(active, updates, learn):
             losses[k].append(d)
             loggers[k].log(it=completed[k], start_it=started[k], total_it=cfg.iterations, collect_time=collect,
@@ -218,6 +227,8 @@ def train_teachers_together(library: Path | None, object_ids: Sequence[str], cfg
                 state["iter"], state["infos"] = it, {"completed": it + 1, "train_seconds": saved_seconds[k]}
                 save_checkpoint(state, out / ids[k] / f"model_{it}.pt", cfg.keep_checkpoints)
         lockstep += 1
+        split["log_and_checkpoint"] += time.perf_counter() - t_log
+    split["collect_other"] -= split["env_step"]
     seconds = time.perf_counter() - t_start
     for lg in loggers:
         lg.stop_logging_writer()
@@ -235,7 +246,8 @@ def train_teachers_together(library: Path | None, object_ids: Sequence[str], cfg
              "losses_finite": all(math.isfinite(v) for d in losses[k] for v in d.values()),
              "checkpoint": ck.name if ck else None, "device": tdev, "worlds": N,
              # The newest checkpoint's clock (this call's loop may have run on after a budget-stopped teacher).
-             "train_seconds": saved_seconds[k], "max_minutes": cfg.max_minutes, "batched_update": use_batched}
+             "train_seconds": saved_seconds[k], "max_minutes": cfg.max_minutes, "batched_update": use_batched,
+             "loop_split_s": {n: round(v, 3) for n, v in split.items()}, "lockstep_iterations": lockstep}
         if done_enough(s, cfg):
             s["stopped_by"] = "iterations" if completed[k] >= cfg.iterations else "max_minutes"
             write_json(out / oid / DONE, s)
