@@ -25,14 +25,14 @@ def random_steps(rng, length, groups=GROUPS):
     return arr
 
 
-def make_store(root, ids, episodes=3, length=10, seed=0, extra=None):
+def make_store(root, ids, episodes=3, length=10, seed=0, extra=None, chunk_steps=64):
     """A shape-correct store of random steps (unit quaternions in object_pose)."""
     from ugt.data.store import TrajectoryWriter
 
     groups = {**GROUPS, **(extra or {})}
     rng = np.random.default_rng(seed)
     with TrajectoryWriter(root, {"test": True}, {k: ((d,), "float32") for k, d in groups.items()},
-                          chunk_steps=64, durable=False) as w:
+                          chunk_steps=chunk_steps, durable=False) as w:
         for oid in ids:
             for e in range(episodes):
                 w.add_episode(oid, e, random_steps(rng, length, groups), "teacher0")
@@ -104,6 +104,20 @@ def test_distill_trains_checkpoints_and_resumes(tmp_path):
     other = make_encoder(tmp_path / "enc2.pt", seed=1)
     with pytest.raises(UgtError, match="started with encoder"):
         distill([tmp_path / "st"], clouds, other, out, StudentConfig(**TINY, steps=6), resume=True, progress=False)
+
+
+def test_batch_larger_than_every_loader_shard_is_named(tmp_path):
+    # Batches are cut within a loader shard's chunks: 60 steps over 4 workers cannot fill a batch of 40
+    # even though the store holds more than 40 steps (the H100 lease's 17,159 steps vs 8,192 over 4 workers).
+    from ugt.student.distill import DistillConfig, distill
+
+    make_store(tmp_path / "st", ["a", "b"], chunk_steps=20)  # 3 chunks of 20 steps
+    enc = make_encoder(tmp_path / "enc.pt")
+    clouds = {"a": np.random.rand(64, 3).astype(np.float32), "b": np.random.rand(50, 3).astype(np.float32)}
+    with pytest.raises(UgtError, match=r"no loader shard gets a full batch: the stores hold 60 steps in \d+ chunks, "
+                                       r"dealt over 4 shards .*lower student.batch_size"):
+        distill([tmp_path / "st"], clouds, enc, tmp_path / "run", StudentConfig(**dict(TINY, batch_size=40), steps=1),
+                DistillConfig(num_workers=4), progress=False)
 
 
 def test_stream_resumes_where_it_stopped(tmp_path):

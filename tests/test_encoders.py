@@ -153,8 +153,10 @@ def test_kill_and_resume_continue_the_curve(library, tmp_path):
     assert s["resumed_from"] == 3 and load_checkpoint(run)["iteration"] == 8
     assert [r["iteration"] for r in got] == list(range(1, 9))  # rows 4-5 of the killed run were replaced
     np.testing.assert_allclose([r["loss"] for r in got], [r["loss"] for r in ref], rtol=1e-5)
-    # A finished run re-run is a no-op; asking for more iterations continues it.
-    assert train("s", run, cfg, library=library, progress=False)["resumed_from"] == 8
+    # A finished run re-run is a no-op that keeps the training run's summary (its samples/s: the H100 lease
+    # of session 4 lost the encoder's speed to a pipeline re-run); asking for more iterations continues it.
+    again = train("s", run, cfg, library=library, progress=False)
+    assert again == json.loads((run / "train.json").read_text()) == s and s["samples_per_s"] > 0
     more = train("s", run, cfg.model_copy(update={"iterations": 10}), library=library, progress=False)
     assert more["iterations"] == 10 and [r["iteration"] for r in read_log(run)][-2:] == [9, 10]
 
