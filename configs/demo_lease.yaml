@@ -1,7 +1,7 @@
 # demo_lease: the demo preset cut to fit one 30-minute GPU lease (the workplace's device budget), which is
 # how docs/results/{teachers,eval_demo}.json were made. The paper's task, network and PPO; far less of
 # everything else: 16 teachers (one per family) trained together for 11 minutes of wall clock, M = 100
-# trajectories each from 500 poses, a short student run. Pose counts are cut too: settling 68K poses took
+# trajectories each from 500 poses, a short student run, then the vision branch. Pose counts are cut too: settling 68K poses took
 # a whole 10-minute call in the first lease (before the drop scene was replicated). Use `--preset demo`
 # where you have a GPU for an hour.
 #   ugt pipeline --preset configs/demo_lease.yaml --out runs/demo_lease
@@ -10,6 +10,8 @@ pipeline:
   train_objects: 16
   test_seen_objects: 8
   test_unseen_objects: 8
+  vision: true  # the vision branch after the state stages (the third call): vision rollout, V-Encoder, student, eval
+  rollout_min_teacher_success: 0.0  # 11 of 16 teachers never succeeded in session 4: their rollouts filled nothing
 poses:
   train: 512
   rollout: 500

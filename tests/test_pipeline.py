@@ -3,6 +3,7 @@
 
 import json
 
+import pytest
 import yaml
 
 from ugt.config import preset_path
@@ -65,3 +66,19 @@ def test_student_is_evaluated_on_the_train_objects_it_has_trajectories_of(tmp_pa
         "a": {"trajectories": 3, "steps": 30}, "b": {"trajectories": 0, "steps": 0}}}))
     chosen = {"train": ["a", "b", "c"], "test_seen_category": ["d"], "test_unseen_category": ["e"]}
     assert evaluated_objects(chosen, tmp_path) == (["a", "d", "e"], ["b", "c"])
+
+
+def test_rollout_skips_teachers_that_never_succeeded(tmp_path, capsys):
+    # pipeline.rollout_min_teacher_success: only teachers above it are rolled out; None keeps rollout's default
+    from ugt import UgtError
+    from ugt.pipeline import rollout_objects
+
+    ev = tmp_path / "eval.json"
+    ev.write_text(json.dumps({"objects": {"a": {"success_rate": 0.81}, "b": {"success_rate": 0.0},
+                                          "c": {"success_rate": 0.03}}}))
+    assert rollout_objects(ev, None) == []
+    assert rollout_objects(ev, 0.0) == ["--objects", "a", "c"]
+    assert "left out: b" in capsys.readouterr().out
+    assert rollout_objects(ev, 0.5) == ["--objects", "a"]
+    with pytest.raises(UgtError, match="above pipeline.rollout_min_teacher_success=0.9 .best 0.81."):
+        rollout_objects(ev, 0.9)

@@ -58,9 +58,19 @@ pack() {
     (cd "$run" && for f in trajectories/manifest.json trajectories/config.json encoder_s/train.json \
        encoder_s/eval.json encoder_s/log.csv student/train.json student/distill.json student/log.csv \
        student_k0/train.json student_k0/distill.json student_k0/log.csv eval eval_k0 library/library.json library/poses.json \
+       trajectories_vision/manifest.json encoder_v/train.json encoder_v/eval.json encoder_v/log.csv \
+       student_vision/train.json student_vision/distill.json student_vision/log.csv eval_vision report.md \
        ; do [ -e "$f" ] && cp -r --parents "$f" "$W/results/run"; done)
   fi
   tar -czf "$OUT/session.tar.gz" -C "$W" results logs
+  # the two best teachers' actors (~8 MB each at paper size), for studying their behaviour at home
+  if [ -f "$run/teachers/eval.json" ]; then
+    for oid in $($PY -c "import json; d = json.load(open('$run/teachers/eval.json'))['objects']; print(' '.join(sorted(d, key=lambda k: -d[k]['success_rate'])[:2]))"); do
+      ck=$(ls -t "$run/teachers/$oid"/model_*.pt 2>/dev/null | head -1)
+      [ -n "$ck" ] && $PY -c "import torch, sys; s = torch.load(sys.argv[1], map_location='cpu', weights_only=False); torch.save({'actor_state_dict': s['actor_state_dict'], 'iter': s.get('iter'), 'object_id': sys.argv[3]}, sys.argv[2])" \
+        "$ck" "$OUT/actor_$oid.pt" "$oid" && cp "$run/teachers/$oid/config.json" "$OUT/actor_$oid.config.json"
+    done
+  fi
   ls -la "$OUT"
 }
 trap pack EXIT
@@ -70,13 +80,12 @@ trap pack EXIT
 if [ ! -d "$run/library" ] && [ -f "$repo/.devdata/libdefault.tgz" ]; then
   mkdir -p "$run" && tar -xzf "$repo/.devdata/libdefault.tgz" -C "$run" && mv "$run/libdefault" "$run/library"
 fi
-# 0. the PPO update of 16 teachers (paper network, 1,024 worlds each): 16 rsl-rl updates vs one batched update
-step bench_ppo 60 "$PY $src/tools/bench_ppo_update.py --k 16 --worlds 1024 --device $DEVICE \
-   --out $W/results/bench_ppo_update.json" || true
-# 1. the demo pipeline (hand, library, poses, 16 teachers, teacher eval, rollout, S-Encoder, student K=12, eval)
+# 1. the demo pipeline (hand, library, poses, 16 teachers, teacher eval, rollout, S-Encoder, student K=12, eval,
+#    then the vision branch: vision rollout, V-Encoder, vision student, vision eval)
 step pipeline 120 "ugt pipeline --preset $preset --out $run --device $DEVICE" || true
-# 2. the MLP-only baseline (K = 0) on the same trajectories, S-Encoder and eval poses
-if [ -f "$W/done/pipeline" ]; then
+# 2. the MLP-only baseline (K = 0) on the same trajectories, S-Encoder and eval poses (once the state eval is
+#    in: a vision branch still running or failed does not hold it back)
+if [ -f "$run/eval/eval.json" ]; then
   objs=$($PY -c "from pathlib import Path; from ugt.config import load_section; from ugt.pipeline import PipelineConfig, evaluated_objects, select_objects; c = load_section('$preset', 'pipeline', PipelineConfig); print(' '.join(evaluated_objects(select_objects(Path('$run/library'), c), Path('$run/trajectories'))[0]))")
   step distill_k0 90 "ugt distill --store $run/trajectories --library $run/library --s-encoder $run/encoder_s \
      --out $run/student_k0 --preset $preset --blocks 0 --no-progress \$( [ -f $run/student_k0/checkpoint.pt ] && echo --resume ) --device $DEVICE" || true
@@ -99,12 +108,15 @@ step poses64 60 "ugt poses --library $lib64 --preset smoke --device $DEVICE --wo
 step bench_env 200 "$PY $src/tools/bench_env.py --library $lib64 --cases \
    ${BENCH_CASES:-16384x1,16384x1/multiccd=false,16384x1/cone=pyramidal,16384x64} --steps ${BENCH_STEPS:-1000} \
    --device $DEVICE --out $W/results/bench_env.json" || true
-# 4. teachers per GPU-hour: K = 16 together against one by one (2 timed, scaled to 16), the paper's network
+# 4. the PPO update of 16 teachers (paper network, 1,024 worlds each): 16 rsl-rl updates vs one batched update
+step bench_ppo 60 "$PY $src/tools/bench_ppo_update.py --k 16 --worlds 1024 --device $DEVICE \
+   --out $W/results/bench_ppo_update.json" || true
+# 5. teachers per GPU-hour: K = 16 together against one by one (2 timed, scaled to 16), the paper's network
 step bench_teachers 100 "$PY $src/tools/bench_teachers.py --k 16 --worlds 1024 --iterations 3 --steps 16 \
    --episode-length 200 --hidden 1024 1024 512 512 --one-by-one 2 --device $DEVICE --out $W/results/bench_teachers.json" || true
-# 5. partial clouds per second: 4,096 worlds x 5 cameras
+# 6. partial clouds per second: 4,096 worlds x 5 cameras
 step bench_camera 60 "$PY $src/tools/bench_camera.py --worlds 1024 4096 --resolution 128 256 --device $DEVICE \
    --out $W/results/bench_camera.json" || true
-# 6. the trajectory reader on this machine's CPUs (the student's data loader feeds the GPU from them)
+# 7. the trajectory reader on this machine's CPUs (the student's data loader feeds the GPU from them)
 step bench_reader 60 "$PY $src/tools/bench_reader.py --workers 0 4 8 --out $W/results/bench_reader_gpuhost.json" || true
 cat "$W/logs/steps.txt"

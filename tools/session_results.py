@@ -138,12 +138,14 @@ def teachers(run: Path, card: str, date: str, bench: dict | None, steps: dict, s
 
 
 def eval_demo(run: Path, card: str, date: str) -> dict | None:
-    out = {"card": card, "date": date, "setting": "state", "students": {}}
-    for name, folder in (("K=12", "eval"), ("K=0", "eval_k0")):
+    out = {"card": card, "date": date, "setting": "state (and vision where the pipeline's vision branch ran)",
+           "students": {}}
+    for name, folder, student in (("K=12", "eval", "student"), ("K=0", "eval_k0", "student_k0"),
+                                  ("K=12 vision", "eval_vision", "student_vision")):
         e = _load(run / folder / "eval.json")
         if e is None:
             continue
-        tr = _load(run / ("student" if folder == "eval" else "student_k0") / "train.json") or {}
+        tr = _load(run / student / "train.json") or {}
         out["students"][name] = {
             "splits": e["splits"], "sizes": e["sizes"], "timing": e["timing"], "device": e["device"],
             "parameters": e["policy"].get("parameters"), "student_steps": e["policy"].get("step"),
@@ -209,7 +211,7 @@ def main(argv=None) -> None:
         if e:
             e["pipeline_stage_seconds"] = stages
             _write(a.out / "eval_demo.json", e)
-            for folder in ("eval", "eval_k0"):
+            for folder in ("eval", "eval_k0", "eval_vision"):
                 src = run / folder
                 if src.is_dir():
                     dst = a.out / "demo" / folder

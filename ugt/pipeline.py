@@ -37,6 +37,10 @@ class PipelineConfig(StrictModel):
     vision: bool = False  # also run the vision branch (cameras: slow on a CPU) after the state stages
     vision_trajectories: int | None = Field(None, ge=1)  # M of the vision rollout (None: rollout's); its store
     # holds a [1024, 3] float16 cloud per step, ~40x a state step
+    # Roll out (state and vision) only the teachers whose `teach eval` success rate is above this; None: all.
+    # A teacher that succeeded on none of its evaluation poses fills no quota: in the session-4 H100 lease 11 of
+    # 16 such teachers ran all 500 rollout poses for nothing.
+    rollout_min_teacher_success: float | None = Field(None, ge=0.0, lt=1.0)
 
 
 def select_objects(library: Path, cfg: PipelineConfig) -> dict[str, list[str]]:
@@ -90,8 +94,9 @@ def run_pipeline(preset: str, out: Path, device: str | None = None, vision: bool
                     "--preset", preset] + dev, partial_ok=True)
     stage("teach eval", ["teach", "eval", "--library", str(lib), "--teachers", str(teachers),
                          "--out", str(teachers / "eval.json")] + dev)
+    rolled = rollout_objects(teachers / "eval.json", cfg.rollout_min_teacher_success)
     stage("rollout", ["rollout", "--library", str(lib), "--teachers", str(teachers), "--store", str(store),
-                      "--preset", preset] + dev, partial_ok=True)
+                      "--preset", preset] + rolled + dev, partial_ok=True)
     stage("encoder", ["encoder", "train", "--kind", "s", "--library", str(lib), "--out", str(encoder),
                       "--preset", preset] + dev)
     resume = ["--resume"] if (student / "checkpoint.pt").is_file() else []
@@ -105,10 +110,28 @@ def run_pipeline(preset: str, out: Path, device: str | None = None, vision: bool
                    "--out", str(evaluation), "--preset", preset, "--no-progress", "--objects", *every] + dev)
     report = evaluation / "report.md"
     if cfg.vision:
-        report = _vision_branch(stage, cfg, preset, out, lib, teachers, encoder, every, dev, evaluation)
+        report = _vision_branch(stage, cfg, preset, out, lib, teachers, encoder, every, dev, evaluation, rolled)
     print("\nstage seconds: " + ", ".join(f"{k} {v}" for k, v in timings.items()))
     print(f"report: {report}")
     return report
+
+
+def rollout_objects(teach_eval: Path, min_success: float | None) -> list[str]:
+    """``--objects`` for rollout: the teachers whose evaluation success is above ``min_success`` ([] = every
+    finished teacher, rollout's default). Raises when the threshold leaves none."""
+    import json
+
+    if min_success is None:
+        return []
+    rates = {o: r["success_rate"] for o, r in json.loads(Path(teach_eval).read_text())["objects"].items()}
+    keep = [o for o, r in rates.items() if r > min_success]
+    if not keep:
+        raise UgtError(f"no teacher in {teach_eval} has an evaluation success rate above "
+                       f"pipeline.rollout_min_teacher_success={min_success} (best {max(rates.values(), default=0):.2f}); "
+                       "train the teachers longer or lower the threshold")
+    print(f"pipeline: rolling out {len(keep)} of {len(rates)} teachers (evaluation success > {min_success}); "
+          f"left out: {' '.join(o for o in rates if o not in keep) or 'none'}", flush=True)
+    return ["--objects", *keep]
 
 
 def evaluated_objects(chosen: dict[str, list[str]], store: Path) -> tuple[list[str], list[str]]:
@@ -123,7 +146,7 @@ def evaluated_objects(chosen: dict[str, list[str]], store: Path) -> tuple[list[s
 
 
 def _vision_branch(stage, cfg: PipelineConfig, preset: str, out: Path, lib: Path, teachers: Path, encoder_s: Path,
-                   every: list[str], dev: list[str], state_eval: Path) -> Path:
+                   every: list[str], dev: list[str], state_eval: Path, rolled: list[str]) -> Path:
     """The vision stages (after the state ones); returns the combined report's path."""
     from ugt.evaluation.report import write_combined_report
 
@@ -131,7 +154,7 @@ def _vision_branch(stage, cfg: PipelineConfig, preset: str, out: Path, lib: Path
     encoder, student, evaluation = out / "encoder_v", out / "student_vision", out / "eval_vision"
     m = ["--trajectories", str(cfg.vision_trajectories)] if cfg.vision_trajectories else []
     stage("rollout vision", ["rollout", "--library", str(lib), "--teachers", str(teachers), "--store", str(store),
-                             "--preset", preset, "--vision"] + m + dev, partial_ok=True)
+                             "--preset", preset, "--vision"] + m + rolled + dev, partial_ok=True)
     if not pairs.is_file():  # written atomically once the store is complete (rollout fails the pipeline before)
         stage("encoder pairs", ["encoder", "pairs", "--store", str(store), "--library", str(lib), "--out", str(pairs)])
     stage("encoder v", ["encoder", "train", "--kind", "v", "--pairs", str(pairs), "--s-checkpoint", str(encoder_s),

@@ -10,15 +10,15 @@ encoder:
   iterations: 20000
   checkpoint_every: 2000
   log_every: 100
-teach:  # the paper's network and PPO, far fewer iterations; 4 teachers share one env
-  worlds: 1000
-  iterations: 500
-  # One teacher of 1,024 worlds took 0.31 s an iteration on an H200 (docs/results/logs/
-  # bench_teachers_h200_partial.log): 500 iterations x 4 groups is ~10-40 min depending on how well
-  # K = 4 overlaps; the budget keeps the four groups within ~32 min whatever the card.
-  max_minutes: 8
-  checkpoint_every: 100
-  together: 4
+teach:  # the paper's network and PPO, far fewer iterations; all 16 teachers share one env
+  worlds: 1024
+  iterations: 10000  # the budget below ends training first
+  # 16 together with the batched update and TF32 ran 316 iterations in 11 minutes on an H100 (session 4,
+  # docs/results/teachers.json; 2 of 16 teachers at 78-81% success); 25 minutes give about 700.
+  max_minutes: 25
+  checkpoint_every: 50
+  together: 16
+  tf32: true
   eval_episodes: 100
   eval_worlds: 100
 rollout:
@@ -41,3 +41,4 @@ pipeline:  # 16 teachers (one per family) on one GPU; evaluation on 8 + 8 unseen
   test_seen_objects: 8
   test_unseen_objects: 8
   vision: true  # then the vision branch: vision rollout (256 px cameras), V-Encoder, vision student, eval
+  rollout_min_teacher_success: 0.0  # teachers that never succeeded in `teach eval` are not rolled out
