@@ -279,3 +279,41 @@ def test_rollout_trims_counts_and_resumes_after_a_kill_mid_chunk(trained, tmp_pa
     # M reached: a re-run runs nothing
     again = rollout_teachers(None, out, store, _rollout_cfg(), env_objects={"box": _box()}, progress=False)
     assert again["box"]["new"] == 0 and again["box"]["episodes_run"] == 0
+
+
+def test_episode_sums_match_rsl_rl_loggers(tmp_path):
+    # The lockstep loop's one-buffer episode bookkeeping gives each teacher's logger what rsl-rl's own
+    # Logger.process_env_step would (returns, lengths, extras), inactive teachers untouched.
+    from rsl_rl.utils.logger import Logger
+
+    from ugt.teachers.multi import EpisodeSums
+
+    K, N, T = 3, 4, 40
+    active = [0, 2]
+
+    def loggers(tag):
+        out = []
+        for k in range(K):
+            lg = Logger(log_dir=str(tmp_path / tag / str(k)), cfg={"algorithm": {}}, env_cfg={}, num_envs=N,
+                        is_distributed=False, gpu_world_size=1, gpu_global_rank=0, device="cpu")
+            lg.git_status_repos = []
+            lg.init_logging_writer()
+            out.append(lg)
+        return out
+
+    ref, got = loggers("ref"), loggers("got")
+    sums = EpisodeSums(K * N, N, "cpu")
+    g = torch.Generator().manual_seed(0)
+    for _ in range(T):
+        rew = torch.randn(K * N, generator=g)
+        dones = (torch.rand(K * N, generator=g) < 0.15).long()
+        extras = {k: {"log": {"/x": torch.tensor(float(k))}} for k in active}
+        for k in active:
+            sl = slice(k * N, (k + 1) * N)
+            ref[k].process_env_step(rew[sl], dones[sl], extras[k])
+        sums.step(got, active, rew, dones, extras, bool(dones.any()))
+    for k in range(K):
+        assert list(got[k].lenbuffer) == list(ref[k].lenbuffer)
+        np.testing.assert_allclose(list(got[k].rewbuffer), list(ref[k].rewbuffer), rtol=1e-6)
+        assert len(got[k].ep_extras) == len(ref[k].ep_extras)
+    assert len(ref[0].rewbuffer) > 3 and not got[1].rewbuffer and not got[1].ep_extras

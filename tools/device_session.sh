@@ -83,7 +83,15 @@ fi
 # 1. the demo pipeline (hand, library, poses, 16 teachers, teacher eval, rollout, S-Encoder, student K=12, eval,
 #    then the vision branch: vision rollout, V-Encoder, vision student, vision eval)
 step pipeline 120 "ugt pipeline --preset $preset --out $run --device $DEVICE" || true
-# 2. the MLP-only baseline (K = 0) on the same trajectories, S-Encoder and eval poses (once the state eval is
+# 2. the env in the states a trained teacher drives (contacts load the solver; random actions barely touch the
+#     object): the best teacher of the pipeline's teach eval, with the solver's iteration caps as variants
+if [ -f "$run/teachers/eval.json" ]; then
+  best=$($PY -c "import json; d = json.load(open('$run/teachers/eval.json'))['objects']; print(max(d, key=lambda k: d[k]['success_rate']))")
+  step bench_env_policy 120 "$PY $src/tools/bench_env.py --library $run/library --policy $run/teachers/$best --cases \
+     ${BENCH_POLICY_CASES:-16384x1,16384x1/iterations=20/ls_iterations=10,16384x1/iterations=8/ls_iterations=4} \
+     --device $DEVICE --out $W/results/bench_env_policy.json" || true
+fi
+# 2b. the MLP-only baseline (K = 0) on the same trajectories, S-Encoder and eval poses (once the state eval is
 #    in: a vision branch still running or failed does not hold it back)
 if [ -f "$run/eval/eval.json" ]; then
   objs=$($PY -c "from pathlib import Path; from ugt.config import load_section; from ugt.pipeline import PipelineConfig, evaluated_objects, select_objects; c = load_section('$preset', 'pipeline', PipelineConfig); print(' '.join(evaluated_objects(select_objects(Path('$run/library'), c), Path('$run/trajectories'))[0]))")
@@ -91,14 +99,6 @@ if [ -f "$run/eval/eval.json" ]; then
      --out $run/student_k0 --preset $preset --blocks 0 --no-progress \$( [ -f $run/student_k0/checkpoint.pt ] && echo --resume ) --device $DEVICE" || true
   [ -f "$W/done/distill_k0" ] && step eval_k0 60 "ugt eval --library $run/library --policy student:$run/student_k0 \
      --s-encoder $run/encoder_s --out $run/eval_k0 --preset $preset --no-progress --device $DEVICE --objects $objs" || true
-fi
-# 2b. the env in the states a trained teacher drives (contacts load the solver; random actions barely touch the
-#     object): the best teacher of the pipeline's teach eval, with the solver's iteration caps as variants
-if [ -f "$run/teachers/eval.json" ]; then
-  best=$($PY -c "import json; d = json.load(open('$run/teachers/eval.json'))['objects']; print(max(d, key=lambda k: d[k]['success_rate']))")
-  step bench_env_policy 120 "$PY $src/tools/bench_env.py --library $run/library --policy $run/teachers/$best --cases \
-     ${BENCH_POLICY_CASES:-16384x1,16384x1/iterations=20/ls_iterations=10,16384x1/iterations=8/ls_iterations=4} \
-     --device $DEVICE --out $W/results/bench_env_policy.json" || true
 fi
 # 3. the environment at 16,384 worlds: one object, then without multi-CCD, with a pyramidal cone, 64 objects
 #    (same run, same card; fewer solver iterations did not help in the H100 lease)

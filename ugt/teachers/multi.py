@@ -29,6 +29,44 @@ from ugt.teachers.train import (DONE, NUM_ACTIONS, checkpoints, env_config, newe
                                 done_enough, read_done, runner_cfg, save_checkpoint, teacher_device, write_json)
 
 
+class EpisodeSums:
+    """rsl-rl ``Logger.process_env_step`` for the K loggers of the lockstep loop at once.
+
+    Per teacher and step, rsl-rl's logger accumulates the episode return and length and, for the episodes
+    that ended, copies them to the host (two synchronisations each): 2K per env step. Here the sums of
+    all W worlds live in one buffer and the ended episodes go to their teachers' ``rewbuffer`` /
+    ``lenbuffer`` in one copy, only on steps where some episode ended (the env has counted them already).
+    """
+
+    def __init__(self, num_worlds: int, worlds_per_teacher: int, device):
+        import torch
+
+        self.ret = torch.zeros(num_worlds, device=device)
+        self.len = torch.zeros(num_worlds, device=device)
+        self.N = int(worlds_per_teacher)
+
+    def step(self, loggers, active, rewards, dones, extras_per_teacher, any_done: bool) -> None:
+        import torch
+
+        for k in active:  # the extras each logger averages at its next log (no synchronisation)
+            if loggers[k].writer is not None:
+                loggers[k].ep_extras.append(extras_per_teacher[k]["log"])
+        self.ret += rewards
+        self.len += 1
+        if not any_done:
+            return
+        ids = (dones > 0).nonzero().squeeze(1)
+        rows = torch.stack([self.ret[ids], self.len[ids], ids.to(self.ret.dtype)], 1).tolist()  # one copy
+        self.ret[ids] = 0
+        self.len[ids] = 0
+        keep = set(active)
+        for r, n, w in rows:
+            lg = loggers[int(w) // self.N]
+            if int(w) // self.N in keep and lg.writer is not None:
+                lg.rewbuffer.append(r)
+                lg.lenbuffer.append(n)
+
+
 def _batched(algs):
     """A BatchedPPO for these teachers, or None (printing why) where it cannot take them."""
     from ugt.teachers.batched import BatchedPPO, supported
@@ -155,6 +193,7 @@ def train_teachers_together(library: Path | None, object_ids: Sequence[str], cfg
     # others' updates and stop unsaved, without its done.json (seen on the GPU with 16 teachers).
     now = t_start
     use_batched, batched = cfg.batched_update and K > 1, None
+    episodes = EpisodeSums(W, N, env.torch_device)
     steps_run = 0
     lockstep = 0
     # Where this call's loop time went (summed over lockstep iterations; env.step ends with the env's one
@@ -185,15 +224,18 @@ def train_teachers_together(library: Path | None, object_ids: Sequence[str], cfg
                 obs = observe()
                 steps_run += W
                 term_means = env.terms_t.view(K, N, -1).mean(1)  # [K, terms]: one launch, not K x terms
+                ended = "/success" in extras["log"]  # the env synced already: some episode ended this step
+                per_teacher = {}
                 for k in active:
                     sl = slices[k]
                     ex = {"time_outs": extras["time_outs"][sl],
                           "log": {f"/reward/{n}": term_means[k, i] for i, n in enumerate(env.term_names)}}
-                    if "/success" in extras["log"]:  # the env synced already: some episode ended this step
+                    if ended:
                         t = dones[sl].bool()
                         ex["log"]["/success"] = (extras["episode_success"][sl] & t).sum() / t.sum().clamp(min=1)
                     algs[k].process_env_step(obs[sl], rew[sl], dones[sl], ex)
-                    loggers[k].process_env_step(rew[sl], dones[sl], ex)
+                    per_teacher[k] = ex
+                episodes.step(loggers, active, rew, dones, per_teacher, ended)
             for k in active:
                 algs[k].compute_returns(obs[slices[k]])
         t_update = time.perf_counter()
