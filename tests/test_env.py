@@ -91,13 +91,17 @@ def test_observations_and_rewards_match_numpy(env):
 
 def test_time_out_resets_with_stored_poses(env):
     env.reset()
+    env.pop_episode_stats()
     dones_seen = []
     for _ in range(env.max_episode_length):
         _, r, d, ex = env.step(torch.zeros(W, 24))
         dones_seen.append(d.clone())
         assert torch.isfinite(r).all()
     assert dones_seen[-1].all() and not torch.stack(dones_seen[:-1]).any()
-    assert ex["time_outs"].all() and "/success" in ex["log"]
+    assert ex["time_outs"].all()
+    ended, won = env.pop_episode_stats()  # one episode per world ended (none succeeded: zero actions)
+    assert ended.tolist() == [1] * W and won.tolist() == [0] * W
+    assert env.pop_episode_stats()[0].sum() == 0  # popped: cleared
     assert (env.progress_t == 0).all()
     poses = env.scene.object_pose()
     for w in range(W):  # the object stands at one of its object's two stored poses
@@ -174,6 +178,12 @@ def test_rsl_rl_ppo_learns_a_few_iterations(env, tmp_path):
 def test_vecenv_observations_are_snapshots_and_reset_to_uses_given_poses(env):
     from ugt.sim.vecenv import GraspVecEnv
 
+    # /success: the success rate of the episodes that ended in each window of success_every steps
+    env.reset()
+    env.pop_episode_stats()
+    wins = GraspVecEnv(env, success_every=3)
+    logged = [("/success" in wins.step(torch.zeros(W, 24))[3]["log"]) for _ in range(2 * env.max_episode_length)]
+    assert logged == [False] * 5 + [True] + [False] * 5 + [True]  # 6-step episodes end in windows 2 and 4
     venv = GraspVecEnv(env)
     before = venv.get_observations()
     kept = before["policy"].clone()

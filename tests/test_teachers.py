@@ -282,8 +282,9 @@ def test_rollout_trims_counts_and_resumes_after_a_kill_mid_chunk(trained, tmp_pa
 
 
 def test_episode_sums_match_rsl_rl_loggers(tmp_path):
-    # The lockstep loop's one-buffer episode bookkeeping gives each teacher's logger what rsl-rl's own
-    # Logger.process_env_step would (returns, lengths, extras), inactive teachers untouched.
+    # The lockstep loop's device-side episode bookkeeping gives each teacher's logger what rsl-rl's own
+    # Logger.process_env_step would over a window: as many episodes, the same mean return and length, the
+    # same extras; plus the window's success rate. Inactive teachers stay untouched.
     from rsl_rl.utils.logger import Logger
 
     from ugt.teachers.multi import EpisodeSums
@@ -302,7 +303,7 @@ def test_episode_sums_match_rsl_rl_loggers(tmp_path):
         return out
 
     ref, got = loggers("ref"), loggers("got")
-    sums = EpisodeSums(K * N, N, "cpu")
+    sums = EpisodeSums(K, N, "cpu")
     g = torch.Generator().manual_seed(0)
     for _ in range(T):
         rew = torch.randn(K * N, generator=g)
@@ -311,9 +312,12 @@ def test_episode_sums_match_rsl_rl_loggers(tmp_path):
         for k in active:
             sl = slice(k * N, (k + 1) * N)
             ref[k].process_env_step(rew[sl], dones[sl], extras[k])
-        sums.step(got, active, rew, dones, extras, bool(dones.any()))
-    for k in range(K):
-        assert list(got[k].lenbuffer) == list(ref[k].lenbuffer)
-        np.testing.assert_allclose(list(got[k].rewbuffer), list(ref[k].rewbuffer), rtol=1e-6)
-        assert len(got[k].ep_extras) == len(ref[k].ep_extras)
-    assert len(ref[0].rewbuffer) > 3 and not got[1].rewbuffer and not got[1].ep_extras
+        sums.step(got, active, rew, dones, extras)
+    sums.flush(got, active, torch.tensor([2, 0, 1]))
+    for k in active:
+        assert 3 < len(ref[k].rewbuffer) < 100 and len(got[k].rewbuffer) == len(ref[k].rewbuffer)
+        np.testing.assert_allclose(np.mean(got[k].rewbuffer), np.mean(ref[k].rewbuffer), rtol=1e-5)
+        np.testing.assert_allclose(np.mean(got[k].lenbuffer), np.mean(ref[k].lenbuffer), rtol=1e-6)
+        assert len(got[k].ep_extras) == len(ref[k].ep_extras) + 1  # + the window's success rate
+        assert got[k].ep_extras[-1]["/success"] == pytest.approx([2, 0, 1][k] / len(ref[k].rewbuffer))
+    assert not got[1].rewbuffer and not got[1].ep_extras

@@ -155,6 +155,7 @@ def _policy_case(env, policy: Path, worlds: int, build_s: float, mem0, scene_ove
     acts = torch.empty(T, W, env.num_actions, device=dev)
     contacts, overflow, guard, nan = [], 0, 0, 0
     env.reset_to(start)
+    env.pop_episode_stats()
     with torch.inference_mode():
         for t in range(T):  # closed loop, untimed; also the warm-up (kernel loading, graph capture)
             acts[t] = actor(TensorDict({"policy": env.obs_t}, batch_size=[W], device=dev))
@@ -164,7 +165,8 @@ def _policy_case(env, policy: Path, worlds: int, build_s: float, mem0, scene_ove
             nan += ex["log"]["/nan_worlds"]
             if t % 20 == 19:
                 contacts.append(env.scene.contact_count() / W)
-    success = float(ex["log"].get("/success", 0.0))  # the last step timed every episode out
+    ended, won = env.pop_episode_stats()  # the last step timed every episode out
+    success = float(won.sum()) / max(1, int(ended.sum()))
     env.reset_to(start)
     _sync(env.device)
     t0 = time.perf_counter()

@@ -7,7 +7,8 @@ One ``step(actions)``:
   post-physics  keypoints -> distances -> rewards (+ sticky success) -> observations
   dones         time-out at T steps, or a guard flag (an unrecoverable world is reset, not trained on)
   reset_idx     the done worlds get a fresh hand and an object pose drawn from that object's stored
-                poses, and their observations are recomputed
+                poses, and their observations are recomputed (masked on the device, every step: a step
+                never waits for the host; the vision setting checks on the host first, see ``step``)
 
 Observation groups (kernels/observations.py, TEACHER_LAYOUT) live in one float32 [W, 272] Warp buffer;
 ``obs_group(name)`` hands out a torch view that shares its memory (no copies). The student's 128-d
@@ -25,8 +26,10 @@ Choices:
   per-step rewards that are negative (R_d, R_o) a guard reset that ended the return at 0 made leaving the
   workspace worth more than staying (about 0 against -0.5 / (1 - 0.96) = -12). In the H100 lease of
   session 3 episodes ended after a mean 30-75 steps for the first tens of iterations. The value it
-  bootstraps from is V of the last finite observation, taken before the step. The success log counts a
-  guard-cut episode as a failure, as evaluation does.
+  bootstraps from is V of the last finite observation, taken before the step. ``pop_episode_stats()``
+  counts a guard-cut episode as ended and failed, as evaluation does.
+- Logged counts are 0-d device tensors and success rates are read once per logging window
+  (``pop_episode_stats``): a per-step host read made the GPU wait on the host every step.
 """
 
 from __future__ import annotations
@@ -201,8 +204,18 @@ class GraspEnv:
         self._gen = torch.Generator(device=self.torch_device).manual_seed(cfg.seed)
         self._pose_index = torch.zeros(W, dtype=torch.long, device=self.torch_device)
         self._object_pose = torch.zeros(W, 7, dtype=torch.float32, device=self.torch_device)
-        self.episode_count = 0
+        # Episodes ended and succeeded (timed out with the sticky flag set, not guard-cut) per world, since
+        # the last pop_episode_stats(): success rates are read once per logging window, not every step.
+        self.ended_t = torch.zeros(W, dtype=torch.int32, device=self.torch_device)
+        self.won_t = torch.zeros(W, dtype=torch.int32, device=self.torch_device)
         self.reset()
+
+    def pop_episode_stats(self):
+        """(ended [W], succeeded [W]) episodes per world since the last call, on the device; clears them."""
+        out = self.ended_t.clone(), self.won_t.clone()
+        self.ended_t.zero_()
+        self.won_t.zero_()
+        return out
 
     # ---- views
 
@@ -336,31 +349,30 @@ class GraspEnv:
         broken = flags != 0
         dones = time_out | broken
         won = self.success_t.bool() & ~broken
-        # One host synchronisation per step: the counts that decide whether to reset and what to log.
-        n_done, n_nonfinite, n_speed, n_workspace, n_bad, n_success, n_overflow = torch.stack([
-            dones.sum(), ((flags & 1) != 0).sum(), ((flags & 2) != 0).sum(), ((flags & 4) != 0).sum(),
-            self.bad_actions_t.sum(), (won & time_out).sum(),
-            (self.overflow_t != 0).sum()]).tolist()
+        self.ended_t += dones
+        self.won_t += won & time_out
+        # No host synchronisation: the counts stay on the device (0-d tensors; a logger averages them when it
+        # writes) and the reset is masked on the device. The host then queues the next step while the GPU
+        # runs this one: the sync that decided whether to reset left the GPU idle for the host's launches.
+        counts = torch.stack([((flags & 1) != 0).sum(), ((flags & 2) != 0).sum(), ((flags & 4) != 0).sum(),
+                              self.bad_actions_t.sum(), (self.overflow_t != 0).sum()])
         extras = {
             "time_outs": dones,  # every reset is a truncation (bootstrapped); see the module docstring
             "guard_resets": broken,
+            "episode_success": won,  # this step's ended episodes succeeded where dones & episode_success
             "log": {
-                "/nan_worlds": n_nonfinite,  # non-finite state: reset and recovered
-                "/guard/speed": n_speed,  # palm or object faster than the guard's bound
-                "/guard/workspace": n_workspace,  # palm or object left the workspace (e.g. knocked off the table)
-                "/bad_actions": n_bad,
-                "/overflow_worlds": n_overflow,  # solver capacity overflow (raise scene.nconmax / njmax)
+                "/nan_worlds": counts[0],  # non-finite state: reset and recovered
+                "/guard/speed": counts[1],  # palm or object faster than the guard's bound
+                "/guard/workspace": counts[2],  # palm or object left the workspace (e.g. knocked off the table)
+                "/bad_actions": counts[3],
+                "/overflow_worlds": counts[4],  # solver capacity overflow (raise scene.nconmax / njmax)
                 **dict(zip((f"/reward/{n}" for n in self.term_names), self.terms_t.mean(0))),  # one launch
             },
         }
-        if n_done:
-            extras["log"]["/success"] = n_success / n_done
-            self.episode_count += n_done
-        extras["episode_success"] = won  # this step's ended episodes succeeded where dones & episode_success
-        if n_done:
+        # The vision pass renders every world: only worth it when some world did reset (one sync, small
+        # beside the rendering). Otherwise the masked pass runs every step and skips the worlds not reset.
+        if self.sensor is None or bool(dones.any()):
             self.reset_idx(dones)
-            # Only the reset worlds: a full second pass cost as much as the first on nearly every step,
-            # since with 16,384 worlds some world resets almost every step.
             self._post_physics(self.scene.reset_mask)
         return self.obs_t, reward, dones.to(torch.long), extras
 

@@ -16,11 +16,17 @@ from ugt.sim.env import GraspEnv
 class GraspVecEnv(VecEnv):
     """``object_feature``: optional ``f(env) -> [W, F]`` tensor; when given, the observations also carry an
     ``object_feature`` group computed each time they are read (e.g. the S-Encoder feature of the posed
-    cloud, which the env itself does not compute)."""
+    cloud, which the env itself does not compute).
 
-    def __init__(self, env: GraspEnv, object_feature=None):
+    ``success_every``: every this many steps (a runner's num_steps_per_env) the extras' log gets
+    ``/success``, the success rate of the episodes that ended since (one host read per window), when any did.
+    """
+
+    def __init__(self, env: GraspEnv, object_feature=None, success_every: int = 1):
         self.env = env
         self.object_feature = object_feature
+        self.success_every = max(1, int(success_every))
+        self._steps = 0
         self.num_envs = env.num_envs
         self.num_actions = env.num_actions
         self.max_episode_length = env.max_episode_length
@@ -49,4 +55,9 @@ class GraspVecEnv(VecEnv):
 
     def step(self, actions: torch.Tensor):
         _, reward, dones, extras = self.env.step(actions)
+        self._steps += 1
+        if self._steps % self.success_every == 0:
+            ended, won = (int(x) for x in torch.stack([t.sum() for t in self.env.pop_episode_stats()]).tolist())
+            if ended:
+                extras["log"]["/success"] = won / ended
         return self.get_observations(), reward, dones, extras

@@ -244,7 +244,7 @@ def build_runner(library: Path | None, teachers_dir: Path, object_ids: Sequence[
         from ugt.student.features import env_featurizer, load_encoder_of_kind
 
         feature = env_featurizer(env, *load_encoder_of_kind(encoder_file(cfg.s_encoder), env.torch_device))
-    venv = GraspVecEnv(env, object_feature=feature)
+    venv = GraspVecEnv(env, object_feature=feature, success_every=cfg.num_steps_per_env)
     torch.manual_seed(cfg.seed)
     runner = DistillationRunner(venv, runner_cfg(cfg, folders, world_objects),
                                 log_dir=str(out_dir) if out_dir is not None else None, device=str(env.torch_device))

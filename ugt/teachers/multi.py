@@ -30,41 +30,50 @@ from ugt.teachers.train import (DONE, NUM_ACTIONS, checkpoints, env_config, newe
 
 
 class EpisodeSums:
-    """rsl-rl ``Logger.process_env_step`` for the K loggers of the lockstep loop at once.
+    """rsl-rl ``Logger.process_env_step`` for the K loggers of the lockstep loop at once, without host reads.
 
-    Per teacher and step, rsl-rl's logger accumulates the episode return and length and, for the episodes
-    that ended, copies them to the host (two synchronisations each): 2K per env step. Here the sums of
-    all W worlds live in one buffer and the ended episodes go to their teachers' ``rewbuffer`` /
-    ``lenbuffer`` in one copy, only on steps where some episode ended (the env has counted them already).
+    Per teacher and step, rsl-rl's logger accumulates episode returns and lengths and copies the ended ones
+    to the host (two synchronisations each): 2K per env step. Here the sums of all W worlds live in one
+    buffer, each teacher's ended episodes add up on the device, and ``flush`` (once per iteration) hands
+    each logger its window's mean return and length, once per episode that ended in it (rsl-rl's 100-episode
+    means then weigh windows by their episodes), and the window's success rate from the env.
     """
 
-    def __init__(self, num_worlds: int, worlds_per_teacher: int, device):
+    def __init__(self, num_teachers: int, worlds_per_teacher: int, device):
         import torch
 
-        self.ret = torch.zeros(num_worlds, device=device)
-        self.len = torch.zeros(num_worlds, device=device)
-        self.N = int(worlds_per_teacher)
+        self.K, self.N = int(num_teachers), int(worlds_per_teacher)
+        self.ret = torch.zeros(self.K * self.N, device=device)
+        self.len = torch.zeros(self.K * self.N, device=device)
+        self.ended = torch.zeros(3, self.K, device=device)  # rows: return sum, length sum, episodes
 
-    def step(self, loggers, active, rewards, dones, extras_per_teacher, any_done: bool) -> None:
-        import torch
-
+    def step(self, loggers, active, rewards, dones, extras_per_teacher) -> None:
         for k in active:  # the extras each logger averages at its next log (no synchronisation)
             if loggers[k].writer is not None:
                 loggers[k].ep_extras.append(extras_per_teacher[k]["log"])
         self.ret += rewards
         self.len += 1
-        if not any_done:
-            return
-        ids = (dones > 0).nonzero().squeeze(1)
-        rows = torch.stack([self.ret[ids], self.len[ids], ids.to(self.ret.dtype)], 1).tolist()  # one copy
-        self.ret[ids] = 0
-        self.len[ids] = 0
-        keep = set(active)
-        for r, n, w in rows:
-            lg = loggers[int(w) // self.N]
-            if int(w) // self.N in keep and lg.writer is not None:
-                lg.rewbuffer.append(r)
-                lg.lenbuffer.append(n)
+        d = (dones > 0).to(self.ret.dtype)
+        self.ended[0] += (self.ret * d).view(self.K, self.N).sum(1)
+        self.ended[1] += (self.len * d).view(self.K, self.N).sum(1)
+        self.ended[2] += d.view(self.K, self.N).sum(1)
+        self.ret *= 1.0 - d
+        self.len *= 1.0 - d
+
+    def flush(self, loggers, active, won) -> None:
+        """``won`` [K]: each teacher's successful episodes of the window (the env's ``pop_episode_stats``)."""
+        import torch
+
+        rows = torch.cat([self.ended, won.reshape(1, self.K).to(self.ended.dtype)]).tolist()  # one host read
+        self.ended.zero_()
+        for k in active:
+            r, n, count, wins = (row[k] for row in rows)
+            lg = loggers[k]
+            if count and lg.writer is not None:
+                c = int(count)
+                lg.rewbuffer.extend([r / count] * min(c, lg.rewbuffer.maxlen))
+                lg.lenbuffer.extend([n / count] * min(c, lg.lenbuffer.maxlen))
+                lg.ep_extras.append({"/success": wins / count})
 
 
 def _batched(algs):
@@ -193,7 +202,7 @@ def train_teachers_together(library: Path | None, object_ids: Sequence[str], cfg
     # others' updates and stop unsaved, without its done.json (seen on the GPU with 16 teachers).
     now = t_start
     use_batched, batched = cfg.batched_update and K > 1, None
-    episodes = EpisodeSums(W, N, env.torch_device)
+    episodes = EpisodeSums(K, N, env.torch_device)
     steps_run = 0
     lockstep = 0
     # Where this call's loop time went (summed over lockstep iterations; env.step ends with the env's one
@@ -224,20 +233,18 @@ def train_teachers_together(library: Path | None, object_ids: Sequence[str], cfg
                 obs = observe()
                 steps_run += W
                 term_means = env.terms_t.view(K, N, -1).mean(1)  # [K, terms]: one launch, not K x terms
-                ended = "/success" in extras["log"]  # the env synced already: some episode ended this step
                 per_teacher = {}
                 for k in active:
                     sl = slices[k]
                     ex = {"time_outs": extras["time_outs"][sl],
                           "log": {f"/reward/{n}": term_means[k, i] for i, n in enumerate(env.term_names)}}
-                    if ended:
-                        t = dones[sl].bool()
-                        ex["log"]["/success"] = (extras["episode_success"][sl] & t).sum() / t.sum().clamp(min=1)
                     algs[k].process_env_step(obs[sl], rew[sl], dones[sl], ex)
                     per_teacher[k] = ex
-                episodes.step(loggers, active, rew, dones, per_teacher, ended)
+                episodes.step(loggers, active, rew, dones, per_teacher)
             for k in active:
                 algs[k].compute_returns(obs[slices[k]])
+            # this iteration's episode means and success rates: one host read
+            episodes.flush(loggers, active, env.pop_episode_stats()[1].view(K, N).sum(1))
         t_update = time.perf_counter()
         collect = (t_update - t0) / len(active)
         split["collect_other"] += t_update - t0

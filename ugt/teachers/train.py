@@ -263,7 +263,7 @@ def train_teacher(library: Path | None, object_id: str, cfg: TeachConfig, out_di
     obj = env_object if env_object is not None else objects_from_library(Path(library), [object_id], "train")[0]
     torch.manual_seed(cfg.seed)  # same init for every object: differences come from data, not luck
     env = GraspEnv([obj], [0] * cfg.worlds, env_config(cfg, device))
-    venv = GraspVecEnv(env)
+    venv = GraspVecEnv(env, success_every=cfg.num_steps_per_env)
     tdev = str(env.torch_device)
     runner = _make_runner(venv, cfg, folder, tdev)
     completed = _resume(runner, folder, tdev)
