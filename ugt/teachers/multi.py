@@ -76,6 +76,45 @@ class EpisodeSums:
                 lg.ep_extras.append({"/success": wins / count})
 
 
+class StepTimer:
+    """Seconds spent in env.step, summed: on CUDA from event pairs on torch's stream (the env's Warp stream
+    is a blocking stream, so an event there waits for the Warp work queued before it), read once per
+    iteration and without making the host wait per step; on the CPU from the host clock."""
+
+    def __init__(self, device):
+        import torch
+
+        self.cuda = torch.device(device).type == "cuda"
+        self.pairs, self.total = [], 0.0
+
+    def start(self):
+        import torch
+
+        if self.cuda:
+            e = torch.cuda.Event(enable_timing=True)
+            e.record()
+            return e
+        return time.perf_counter()
+
+    def stop(self, begin) -> None:
+        import torch
+
+        if self.cuda:
+            e = torch.cuda.Event(enable_timing=True)
+            e.record()
+            self.pairs.append((begin, e))
+        else:
+            self.total += time.perf_counter() - begin
+
+    def read(self) -> float:
+        """The total so far (waits for the recorded events)."""
+        for a, b in self.pairs:
+            b.synchronize()
+            self.total += a.elapsed_time(b) / 1000.0
+        self.pairs.clear()
+        return self.total
+
+
 def _batched(algs):
     """A BatchedPPO for these teachers, or None (printing why) where it cannot take them."""
     from ugt.teachers.batched import BatchedPPO, supported
@@ -205,9 +244,10 @@ def train_teachers_together(library: Path | None, object_ids: Sequence[str], cfg
     episodes = EpisodeSums(K, N, env.torch_device)
     steps_run = 0
     lockstep = 0
-    # Where this call's loop time went (summed over lockstep iterations; env.step ends with the env's one
-    # host sync per step, so its share is the GPU time of physics + our kernels, a lower bound of it).
+    # Where this call's loop time went, summed over lockstep iterations: env.step's GPU time (physics + our
+    # kernels, StepTimer), the rest of collection (policy, PPO storage, bookkeeping), update, log + checkpoint.
     split = {"env_step": 0.0, "collect_other": 0.0, "update": 0.0, "log_and_checkpoint": 0.0}
+    env_timer = StepTimer(env.torch_device)
     while any(training(k, now) for k in range(K)) and (stop_after is None or lockstep < stop_after):
         active = [k for k in range(K) if training(k, now)]
         if use_batched and (batched is None or batched.algs != [algs[k] for k in active]):
@@ -227,9 +267,9 @@ def train_teachers_together(library: Path | None, object_ids: Sequence[str], cfg
                         actions[sl] = algs[k].actor(obs[sl])  # finished: its mean action
                     elif not use_batched:
                         actions[sl] = algs[k].act(obs[sl])
-                t_env = time.perf_counter()
+                t_env = env_timer.start()
                 _, rew, dones, extras = env.step(actions)
-                split["env_step"] += time.perf_counter() - t_env
+                env_timer.stop(t_env)
                 obs = observe()
                 steps_run += W
                 term_means = env.terms_t.view(K, N, -1).mean(1)  # [K, terms]: one launch, not K x terms
@@ -245,6 +285,7 @@ def train_teachers_together(library: Path | None, object_ids: Sequence[str], cfg
                 algs[k].compute_returns(obs[slices[k]])
             # this iteration's episode means and success rates: one host read
             episodes.flush(loggers, active, env.pop_episode_stats()[1].view(K, N).sum(1))
+            env_timer.read()  # the host waited just now anyway; keeps the event list short
         t_update = time.perf_counter()
         collect = (t_update - t0) / len(active)
         split["collect_other"] += t_update - t0
@@ -277,7 +318,8 @@ def train_teachers_together(library: Path | None, object_ids: Sequence[str], cfg
                 save_checkpoint(state, out / ids[k] / f"model_{it}.pt", cfg.keep_checkpoints)
         lockstep += 1
         split["log_and_checkpoint"] += time.perf_counter() - t_log
-    split["collect_other"] -= split["env_step"]
+    split["env_step"] = env_timer.read()
+    split["collect_other"] = max(0.0, split["collect_other"] - split["env_step"])
     seconds = time.perf_counter() - t_start
     for lg in loggers:
         lg.stop_logging_writer()
