@@ -534,7 +534,9 @@ class Scene:
         if actions is not None:
             self.set_actions(actions)
         if self.use_graph and self._graph is None and self.steps >= 1:
-            # the first step ran eagerly (kernel loading); capture from the second on
+            # the first step ran eagerly (kernel loading); capture from the second on, once the device is idle
+            # (the env no longer waits for the host each step, so the caller's work may still be queued)
+            wp.synchronize_device(self.device)
             with wp.ScopedCapture(device=self.device) as cap:
                 self._simulate()
             self._graph = cap.graph
