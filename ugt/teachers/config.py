@@ -55,7 +55,10 @@ class TeachConfig(StrictModel):
     # TF32 tensor-core matmuls for the teachers' networks on Ampere or newer GPUs (torch's "high" float32
     # matmul precision); off by default until measured (tools/bench_ppo_update.py times both).
     tf32: bool = False
-    random_episode_start: bool = False  # rsl-rl's init_at_random_ep_len (de-synchronises the time-outs)
+    # rsl-rl's init_at_random_ep_len: each world's first episode starts at a random step, so every PPO batch
+    # mixes episode phases instead of all 1,024 worlds sitting at the same step. The authors' dedicated
+    # teachers do this (dedicated_policy.yaml `random_time: True`: their first reset draws the progress in [0, T)).
+    random_episode_start: bool = True
     model: ModelConfig = Field(default_factory=ModelConfig)
     ppo: PPOConfig = Field(default_factory=PPOConfig)
     logger: Literal["tensorboard", "none"] = "tensorboard"
