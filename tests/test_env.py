@@ -127,6 +127,7 @@ def test_bad_actions_and_broken_worlds_are_contained(env):
     assert ex["log"]["/nan_worlds"] == 1 and d.tolist() == [0, 1]
     # a guard reset is a truncation: PPO bootstraps through it, so ending an episode early earns nothing
     assert ex["time_outs"].tolist() == [False, True] and ex["guard_resets"].tolist() == [False, True]
+    assert ex["guard_flags"].tolist() == [0, 1]  # FLAG_NONFINITE
     assert not ex["episode_success"][1]
     assert torch.isfinite(obs).all() and env.progress_t.tolist() == [2, 0]
     obs, r, d, ex = env.step(torch.zeros(W, 24))

@@ -198,6 +198,9 @@ def test_eval_writes_success_rates(trained, tmp_path):
     e = saved["objects"]["box"]
     assert 0.0 <= e["success_rate"] <= 1.0 and e["episodes"] == 3 and e["checkpoint"] == "model_1.pt"
     assert 0.0 <= saved["mean_success_rate"] <= 1.0
+    # why the guard cut episodes short: each cut episode counts under at least one reason
+    assert set(e["guard_reasons"]) == {"non_finite", "too_fast", "left_workspace"}
+    assert sum(e["guard_reasons"].values()) >= e["guard_resets"]
 
 
 def test_eval_runs_teachers_together_as_it_runs_them_alone(tmp_path):

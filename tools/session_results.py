@@ -90,6 +90,7 @@ def teachers(run: Path, card: str, date: str, bench: dict | None, steps: dict, s
         records.append({
             "object": d.name, "category": cats.get(d.name), "finished": True,
             "success_rate": e.get("success_rate"), "eval_episodes": e.get("episodes"),
+            "eval_guard_resets": e.get("guard_resets"), "eval_guard_reasons": e.get("guard_reasons"),
             "iterations": done.get("iterations"), "stopped_by": done.get("stopped_by"),
             "env_steps": done.get("env_steps"),
             "env_steps_per_s": round(done["env_steps"] / sec, 1) if sec and done.get("env_steps") else None,
@@ -138,8 +139,7 @@ def teachers(run: Path, card: str, date: str, bench: dict | None, steps: dict, s
 
 
 def eval_demo(run: Path, card: str, date: str) -> dict | None:
-    out = {"card": card, "date": date, "setting": "state (and vision where the pipeline's vision branch ran)",
-           "students": {}}
+    out = {"card": card, "date": date, "setting": "state", "students": {}}
     for name, folder, student in (("K=12", "eval", "student"), ("K=0", "eval_k0", "student_k0"),
                                   ("K=12 vision", "eval_vision", "student_vision")):
         e = _load(run / folder / "eval.json")
@@ -153,6 +153,8 @@ def eval_demo(run: Path, card: str, date: str) -> dict | None:
             "objects": {k: {kk: v[kk] for kk in ("split", "category", "success", "episodes")}
                         for k, v in e["objects"].items()},
         }
+    if "K=12 vision" in out["students"]:
+        out["setting"] = "state and vision"
     return out if out["students"] else None
 
 

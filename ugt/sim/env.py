@@ -359,6 +359,7 @@ class GraspEnv:
         extras = {
             "time_outs": dones,  # every reset is a truncation (bootstrapped); see the module docstring
             "guard_resets": broken,
+            "guard_flags": flags.clone(),  # per world: 1 non-finite, 2 too fast, 4 left the workspace (physics.py)
             "episode_success": won,  # this step's ended episodes succeeded where dones & episode_success
             "log": {
                 "/nan_worlds": counts[0],  # non-finite state: reset and recovered

@@ -16,8 +16,13 @@ from typing import Sequence
 
 from ugt import UgtError
 from ugt.sim.env import pose_env
+from ugt.sim.physics import FLAG_FAR, FLAG_NONFINITE, FLAG_SPEED
 from ugt.teachers.rollout import run_batch
 from ugt.teachers.train import file_sha256, load_policy, teacher_device, write_json
+
+
+# The guard's flag bits: an episode cut short counts under every reason it showed.
+GUARD_REASONS = {FLAG_NONFINITE: "non_finite", FLAG_SPEED: "too_fast", FLAG_FAR: "left_workspace"}
 
 
 def evaluate_teachers(library: Path | None, teachers_dir: Path, out: Path, *, objects: Sequence[str] | None = None,
@@ -69,22 +74,26 @@ def evaluate_teachers(library: Path | None, teachers_dir: Path, out: Path, *, ob
         e = pose_env(objs, [k for k, n in enumerate(sizes) for _ in range(n)], env_cfg)
         policies = [(slice(a, a + n), g[1]) for a, n, g in zip(starts, sizes, group)]
         successes, broken, done = [0] * len(group), [0] * len(group), [0] * len(group)
+        reasons = [dict.fromkeys(GUARD_REASONS.values(), 0) for _ in group]
         while any(d < g[4] for d, g in zip(done, group)):
             idx = []
             for k, (o, n) in enumerate(zip(objs, sizes)):  # episode i starts from pose i mod P
                 idx += [(done[k] + w) % len(o.poses) for w in range(n)]
             e.reset_to(idx)
             r = run_batch(e, policies, env_cfg.episode_length)
-            ok, bad = r["success"].cpu().numpy(), r["broken"].cpu().numpy()
+            ok, bad, why = (r[k].cpu().numpy() for k in ("success", "broken", "guard_flags"))
             for k, (a, n, g) in enumerate(zip(starts, sizes, group)):
                 m = max(0, min(n, g[4] - done[k]))  # a block that has its E episodes runs on, unused
                 successes[k] += int(ok[a:a + m].sum())
                 broken[k] += int(bad[a:a + m].sum())
+                for bit, name in GUARD_REASONS.items():
+                    reasons[k][name] += int(((why[a:a + m] & bit) != 0).sum())
                 done[k] += m
         del e
         for k, (oid, _, ck, h, E, _) in enumerate(group):
             results["objects"][oid] = {"success_rate": successes[k] / E, "episodes": E, "successes": successes[k],
-                                       "guard_resets": broken[k], "poses": len(objs[k].poses), "checkpoint": ck.name,
+                                       "guard_resets": broken[k], "guard_reasons": reasons[k],
+                                       "poses": len(objs[k].poses), "checkpoint": ck.name,
                                        "teacher_hash": h, "iterations": int(ck.stem.split("_")[1]) + 1}
             done_n += 1
             log(f"teach eval: {oid} {successes[k]}/{E} = {successes[k] / E:.3f} ({done_n}/{len(objects)})")

@@ -60,7 +60,8 @@ def run_batch(env, policies, steps: int, record: bool = False) -> dict:
     """Run one synchronous episode batch from the current reset state.
 
     ``policies``: [(slice of worlds, actor)] covering all worlds. Returns on the device:
-    ``success`` [W] bool (sticky flag, guard-reset worlds False), ``broken`` [W] bool,
+    ``success`` [W] bool (sticky flag, guard-reset worlds False), ``broken`` [W] bool, ``guard_flags`` [W]
+    int32 (the guard's reasons, OR-ed over the episode: 1 non-finite, 2 too fast, 4 left the workspace),
     ``hit`` [T, W] bool (state after action t within the success threshold) and, with ``record``,
     ``arrays`` {group: [T, W, ...]} as described in the module doc.
     """
@@ -72,6 +73,7 @@ def run_batch(env, policies, steps: int, record: bool = False) -> dict:
     goal = wp.to_torch(env.goal)
     thr = float(env.cfg.reward.success_threshold)
     broken = torch.zeros(W, dtype=torch.bool, device=dev)
+    why = torch.zeros(W, dtype=torch.int32, device=dev)
     hit = torch.zeros(T, W, dtype=torch.bool, device=dev)
     arrays = {}
     if record:
@@ -97,14 +99,15 @@ def run_batch(env, policies, steps: int, record: bool = False) -> dict:
                 if env.sensor is not None:  # the clouds rendered from the state the action is taken in
                     for name in VISION_STORE_NAMES:
                         arrays[name][t] = env.obs_group(name)
-            _, _, dones, _ = env.step(actions)
+            _, _, dones, ex = env.step(actions)
             broken |= dones.bool()
+            why |= ex["guard_flags"]
             if record:
                 arrays["action"][t] = env.actions_t
             pos = env.object_pose_t()[:, :3]
             hit[t] = torch.linalg.norm(pos - goal, dim=1) < thr
     success = env.success_t.bool() & ~broken
-    return {"success": success, "broken": broken, "hit": hit & ~broken[None], "arrays": arrays}
+    return {"success": success, "broken": broken, "guard_flags": why, "hit": hit & ~broken[None], "arrays": arrays}
 
 
 def trim_length(hit_w: np.ndarray, window: int) -> int:
