@@ -82,37 +82,67 @@ def test_sanitiser_counts_and_neutralises(scene):
     assert scene.bad_actions.numpy().tolist() == [0, 0]
 
 
+def _scripted_actions(scene, t, params, top, q_start) -> np.ndarray:
+    """Step t of the scripted grasp, one parameter set per world: above the object open, down, close, lift."""
+    P, O = scene.palm_pose(), scene.object_pose()
+    a = np.zeros((scene.num_worlds, 24), np.float32)
+    for w, p in enumerate(params):
+        grasp = np.array([0.0, p["dy"], top[w] + p["dz"]])
+        if t < 25:  # above the object, open
+            tgt, fq, lim = grasp + [0, 0, 0.06], {}, 1.0
+        elif t < 50:  # down, open
+            tgt, fq, lim = grasp, {}, 1.0
+        elif t < 80:  # close
+            tgt, fq, lim = grasp, _closed(p), 1.0
+        else:  # lift: move the palm so that the object goes to the goal, slowly (0.3 m/s)
+            tgt, fq, lim = P[w, :3] + (GOAL - O[w, :3]), _closed(p), 0.15
+        a[w, :3] = np.clip(6.0 * (tgt - P[w, :3]), -lim, lim)
+        a[w, 3:6] = np.clip(8.0 * _rot_err(q_start, P[w, 3:]), -1.0, 1.0)
+        a[w, 6:] = _finger_actions(scene, fq)
+    return a
+
+
 def test_scripted_grasp_lifts_box_and_cylinder(scene):
     scene.reset_worlds()
-    W = scene.num_worlds
     params = [GRASPS[o] for o in ("box", "cylinder")]
-    o0 = scene.object_pose()
-    top = o0[:, 2] + np.array([0.03, 0.04])
-    q_start = scene.hand_start_q[3:7]
+    top = scene.object_pose()[:, 2] + np.array([0.03, 0.04])
     near = []
     for t in range(200):
-        P, O = scene.palm_pose(), scene.object_pose()
-        a = np.zeros((W, 24), np.float32)
-        for w in range(W):
-            p = params[w]
-            grasp = np.array([0.0, p["dy"], top[w] + p["dz"]])
-            if t < 25:  # above the object, open
-                tgt, fq, lim = grasp + [0, 0, 0.06], {}, 1.0
-            elif t < 50:  # down, open
-                tgt, fq, lim = grasp, {}, 1.0
-            elif t < 80:  # close
-                tgt, fq, lim = grasp, _closed(p), 1.0
-            else:  # lift: move the palm so that the object goes to the goal, slowly (0.3 m/s)
-                tgt, fq, lim = P[w, :3] + (GOAL - O[w, :3]), _closed(p), 0.15
-            a[w, :3] = np.clip(6.0 * (tgt - P[w, :3]), -lim, lim)
-            a[w, 3:6] = np.clip(8.0 * _rot_err(q_start, P[w, 3:]), -1.0, 1.0)
-            a[w, 6:] = _finger_actions(scene, fq)
-        scene.step(a)
+        scene.step(_scripted_actions(scene, t, params, top, scene.hand_start_q[3:7]))
         near.append(np.linalg.norm(scene.object_pose()[:, :3] - GOAL, axis=1))
     near = np.array(near)
     assert not scene.flags.numpy().any()
     # within 0.05 m of the goal, and held there for the last 0.33 s (20 control steps)
     assert (near[-20:] < 0.05).all(), f"final distances to the goal {near[-1]}, max over the hold {near[-20:].max(0)}"
+
+
+def test_episode_batch_reports_what_a_scripted_grasp_did():
+    # run_batch (teacher eval and rollout) on the env: the scripted grasp succeeds, touched its box (f_c on
+    # for most of the episode) and lifted it 0.3 m; a policy that holds still does none of it.
+    import torch
+    import trimesh
+
+    from ugt.sim.env import EnvObject, GraspEnv
+    from ugt.teachers.rollout import run_batch
+
+    box = ObjectAsset.box(0.06, id="box")
+    cloud = trimesh.Trimesh(*box.pieces[0]).sample(1024, seed=0).astype(np.float32)
+    pose = np.array([[0, 0, 0.6 + box.half_height, 0, 0, 0, 1]], np.float32)
+    env = GraspEnv([EnvObject(box, cloud, pose)], [0, 0])
+    env.max_episode_length = 1 << 30  # run_batch ends the episodes itself, as pose_env does
+    sc, top = env.scene, None
+    env.reset_to([0, 0])
+    top = sc.object_pose()[:, 2] + 0.03
+    step = {"t": 0}
+
+    def scripted(td):  # world 0 grasps, world 1 holds still
+        a = _scripted_actions(sc, step["t"], [GRASPS["box"]], top[:1], sc.hand_start_q[3:7])  # world 1: zeros
+        step["t"] += 1
+        return torch.from_numpy(a)
+
+    r = run_batch(env, [(slice(0, 2), scripted)], 200)
+    assert r["success"].tolist() == [True, False] and not r["broken"].any() and r["guard_flags"].tolist() == [0, 0]
+    assert r["contact_steps"][0] > 100 and r["max_lift"][0] > 0.25 and r["max_lift"][1] < 0.01
 
 
 def test_constraint_rows_cover_a_full_contact_buffer(scene):

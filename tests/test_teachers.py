@@ -201,6 +201,7 @@ def test_eval_writes_success_rates(trained, tmp_path):
     # why the guard cut episodes short: each cut episode counts under at least one reason
     assert set(e["guard_reasons"]) == {"non_finite", "too_fast", "left_workspace"}
     assert sum(e["guard_reasons"].values()) >= e["guard_resets"]
+    assert 0.0 <= e["contact_fraction"] <= 1.0 and 0.0 <= e["lifted_fraction"] <= 1.0 and e["mean_max_lift_m"] >= 0.0
 
 
 def test_eval_runs_teachers_together_as_it_runs_them_alone(tmp_path):

@@ -91,6 +91,7 @@ def teachers(run: Path, card: str, date: str, bench: dict | None, steps: dict, s
             "object": d.name, "category": cats.get(d.name), "finished": True,
             "success_rate": e.get("success_rate"), "eval_episodes": e.get("episodes"),
             "eval_guard_resets": e.get("guard_resets"), "eval_guard_reasons": e.get("guard_reasons"),
+            **{f"eval_{k}": e.get(k) for k in ("contact_fraction", "lifted_fraction", "mean_max_lift_m") if k in e},
             "iterations": done.get("iterations"), "stopped_by": done.get("stopped_by"),
             "env_steps": done.get("env_steps"),
             "env_steps_per_s": round(done["env_steps"] / sec, 1) if sec and done.get("env_steps") else None,

@@ -23,6 +23,7 @@ from ugt.teachers.train import file_sha256, load_policy, teacher_device, write_j
 
 # The guard's flag bits: an episode cut short counts under every reason it showed.
 GUARD_REASONS = {FLAG_NONFINITE: "non_finite", FLAG_SPEED: "too_fast", FLAG_FAR: "left_workspace"}
+LIFTED_M = 0.02  # an episode "lifted" its object when it rose this far above its start at some step
 
 
 def evaluate_teachers(library: Path | None, teachers_dir: Path, out: Path, *, objects: Sequence[str] | None = None,
@@ -75,17 +76,22 @@ def evaluate_teachers(library: Path | None, teachers_dir: Path, out: Path, *, ob
         policies = [(slice(a, a + n), g[1]) for a, n, g in zip(starts, sizes, group)]
         successes, broken, done = [0] * len(group), [0] * len(group), [0] * len(group)
         reasons = [dict.fromkeys(GUARD_REASONS.values(), 0) for _ in group]
+        touch, lifted, lift_sum = [0.0] * len(group), [0] * len(group), [0.0] * len(group)
         while any(d < g[4] for d, g in zip(done, group)):
             idx = []
             for k, (o, n) in enumerate(zip(objs, sizes)):  # episode i starts from pose i mod P
                 idx += [(done[k] + w) % len(o.poses) for w in range(n)]
             e.reset_to(idx)
             r = run_batch(e, policies, env_cfg.episode_length)
-            ok, bad, why = (r[k].cpu().numpy() for k in ("success", "broken", "guard_flags"))
+            ok, bad, why, steps_touched, lift = (r[k].cpu().numpy() for k in (
+                "success", "broken", "guard_flags", "contact_steps", "max_lift"))
             for k, (a, n, g) in enumerate(zip(starts, sizes, group)):
                 m = max(0, min(n, g[4] - done[k]))  # a block that has its E episodes runs on, unused
                 successes[k] += int(ok[a:a + m].sum())
                 broken[k] += int(bad[a:a + m].sum())
+                touch[k] += float(steps_touched[a:a + m].sum()) / env_cfg.episode_length
+                lifted[k] += int((lift[a:a + m] > LIFTED_M).sum())
+                lift_sum[k] += float(lift[a:a + m].sum())
                 for bit, name in GUARD_REASONS.items():
                     reasons[k][name] += int(((why[a:a + m] & bit) != 0).sum())
                 done[k] += m
@@ -93,6 +99,9 @@ def evaluate_teachers(library: Path | None, teachers_dir: Path, out: Path, *, ob
         for k, (oid, _, ck, h, E, _) in enumerate(group):
             results["objects"][oid] = {"success_rate": successes[k] / E, "episodes": E, "successes": successes[k],
                                        "guard_resets": broken[k], "guard_reasons": reasons[k],
+                                       # how far a failing teacher got: in contact, lifting at all
+                                       "contact_fraction": round(touch[k] / E, 4),
+                                       "lifted_fraction": lifted[k] / E, "mean_max_lift_m": round(lift_sum[k] / E, 4),
                                        "poses": len(objs[k].poses), "checkpoint": ck.name,
                                        "teacher_hash": h, "iterations": int(ck.stem.split("_")[1]) + 1}
             done_n += 1

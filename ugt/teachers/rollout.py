@@ -62,6 +62,8 @@ def run_batch(env, policies, steps: int, record: bool = False) -> dict:
     ``policies``: [(slice of worlds, actor)] covering all worlds. Returns on the device:
     ``success`` [W] bool (sticky flag, guard-reset worlds False), ``broken`` [W] bool, ``guard_flags`` [W]
     int32 (the guard's reasons, OR-ed over the episode: 1 non-finite, 2 too fast, 4 left the workspace),
+    ``contact_steps`` [W] (steps with the contact flag f_c on) and ``max_lift`` [W] (the object's highest
+    rise above its start [m]): what a failing policy did get to,
     ``hit`` [T, W] bool (state after action t within the success threshold) and, with ``record``,
     ``arrays`` {group: [T, W, ...]} as described in the module doc.
     """
@@ -74,6 +76,10 @@ def run_batch(env, policies, steps: int, record: bool = False) -> dict:
     thr = float(env.cfg.reward.success_threshold)
     broken = torch.zeros(W, dtype=torch.bool, device=dev)
     why = torch.zeros(W, dtype=torch.int32, device=dev)
+    contact = torch.zeros(W, device=dev)
+    z0 = env.object_pose_t()[:, 2].clone()
+    lift = torch.zeros(W, device=dev)
+    f_c = env.term_names.index("f_c")
     hit = torch.zeros(T, W, dtype=torch.bool, device=dev)
     arrays = {}
     if record:
@@ -102,12 +108,15 @@ def run_batch(env, policies, steps: int, record: bool = False) -> dict:
             _, _, dones, ex = env.step(actions)
             broken |= dones.bool()
             why |= ex["guard_flags"]
+            contact += env.terms_t[:, f_c]
             if record:
                 arrays["action"][t] = env.actions_t
             pos = env.object_pose_t()[:, :3]
             hit[t] = torch.linalg.norm(pos - goal, dim=1) < thr
+            lift = torch.maximum(lift, pos[:, 2] - z0)
     success = env.success_t.bool() & ~broken
-    return {"success": success, "broken": broken, "guard_flags": why, "hit": hit & ~broken[None], "arrays": arrays}
+    return {"success": success, "broken": broken, "guard_flags": why, "contact_steps": contact, "max_lift": lift,
+            "hit": hit & ~broken[None], "arrays": arrays}
 
 
 def trim_length(hit_w: np.ndarray, window: int) -> int:
