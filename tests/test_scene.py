@@ -146,12 +146,18 @@ def test_episode_batch_reports_what_a_scripted_grasp_did():
 
 
 def test_constraint_rows_cover_a_full_contact_buffer(scene):
-    # njmax must hold nconmax elliptic contacts (condim rows each) plus every joint, equality and tendon row:
-    # the H100 lease of session 4 overflowed 400 rows once trained teachers pressed on object and table.
+    # njmax must hold nconmax contacts of the largest condim plus every joint, equality and tendon row: the
+    # H100 lease of session 4 overflowed 400 rows once trained teachers pressed on object and table.
+    from ugt.sim.scene import constraint_rows_needed
+
     m, cfg = scene.solver.mjw_model, scene.cfg
-    assert cfg.cone == "elliptic"
-    rows = cfg.nconmax * int(m.geom_condim.numpy().max()) + m.njnt + m.neq + m.ntendon
-    assert cfg.njmax >= rows, f"njmax {cfg.njmax} < {rows} rows a full contact buffer can need"
+    rows = cfg.nconmax * int(m.geom_condim.numpy().max()) + m.njnt + m.neq + m.ntendon  # elliptic: condim rows
+    assert cfg.cone == "elliptic" and constraint_rows_needed(m, cfg) == rows <= cfg.njmax
+    # a pyramidal cone needs 2 (condim - 1) rows a contact: the default njmax is too small, and a build says so
+    pyramidal = cfg.model_copy(update={"cone": "pyramidal"})
+    assert constraint_rows_needed(m, pyramidal) > cfg.njmax
+    with pytest.warns(UserWarning, match=r"scene.njmax 480 < \d+ constraint rows .*cone=pyramidal; raise scene.njmax"):
+        build_scene([ObjectAsset.box(0.06, id="box")], [0], pyramidal, device="cpu")
 
 
 def test_random_actions_stay_finite_or_get_reset(scene):

@@ -100,13 +100,14 @@ if [ -f "$run/eval/eval.json" ]; then
   [ -f "$W/done/distill_k0" ] && step eval_k0 60 "ugt eval --library $run/library --policy student:$run/student_k0 \
      --s-encoder $run/encoder_s --out $run/eval_k0 --preset $preset --no-progress --device $DEVICE --objects $objs" || true
 fi
-# 3. the environment at 16,384 worlds: one object, then without multi-CCD, with a pyramidal cone, 64 objects
+# 3. the environment at 16,384 worlds: one object, then with a pyramidal cone (2 (condim - 1) rows a contact:
+#    njmax 720), 64 objects (multiccd off was no faster in session 4)
 #    (same run, same card; fewer solver iterations did not help in the H100 lease)
 lib64=$W/lib64
 [ -d "$lib64" ] || cp -r "$repo/.devdata/slim/lib64" "$lib64"
 step poses64 60 "ugt poses --library $lib64 --preset smoke --device $DEVICE --worlds 4096" || true
 step bench_env 200 "$PY $src/tools/bench_env.py --library $lib64 --cases \
-   ${BENCH_CASES:-16384x1,16384x1/multiccd=false,16384x1/cone=pyramidal,16384x64} --steps ${BENCH_STEPS:-1000} \
+   ${BENCH_CASES:-16384x1,16384x1/cone=pyramidal/njmax=720,16384x64} --steps ${BENCH_STEPS:-1000} \
    --device $DEVICE --out $W/results/bench_env.json" || true
 # 4. the PPO update of 16 teachers (paper network, 1,024 worlds each): 16 rsl-rl updates vs one batched update
 step bench_ppo 60 "$PY $src/tools/bench_ppo_update.py --k 16 --worlds 1024 --device $DEVICE \

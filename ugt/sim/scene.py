@@ -117,6 +117,14 @@ class SceneConfig(StrictModel):
     hand_start_quat_xyzw: tuple[float, float, float, float] | None = None
 
 
+def constraint_rows_needed(mjw_model, cfg: SceneConfig) -> int:
+    """Constraint rows per world that a full contact buffer can need: nconmax contacts of the largest condim
+    (elliptic cone: condim rows; pyramidal: 2 (condim - 1)) plus every joint, equality and tendon row."""
+    condim = int(mjw_model.geom_condim.numpy().max())
+    per_contact = condim if cfg.cone == "elliptic" else 2 * (condim - 1)
+    return cfg.nconmax * per_contact + int(mjw_model.njnt) + int(mjw_model.neq) + int(mjw_model.ntendon)
+
+
 # --------------------------------------------------------------------------------------------- objects
 
 
@@ -375,6 +383,12 @@ class Scene:
             nconmax=cfg.nconmax,
             enable_multiccd=cfg.multiccd,
         )
+        need = constraint_rows_needed(self.solver.mjw_model, cfg)
+        if cfg.njmax < need:  # rows dropped once contacts fill up: the physics goes wrong before any NaN shows
+            import warnings
+
+            warnings.warn(f"scene.njmax {cfg.njmax} < {need} constraint rows that nconmax {cfg.nconmax} contacts can "
+                          f"need with cone={cfg.cone}; raise scene.njmax to {need}", stacklevel=2)
         K = self.solver.ObservableKind
         kinds = {K.OVERFLOW} | ({K.QFRC_ACTUATOR, K.BODY_PARENT_F} if cfg.record_forces else set())
         # overflow: per-world bitmask of capacity overflows (contacts dropped, constraint rows exceeded)
