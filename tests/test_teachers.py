@@ -325,3 +325,21 @@ def test_episode_sums_match_rsl_rl_loggers(tmp_path):
         assert len(got[k].ep_extras) == len(ref[k].ep_extras) + 1  # + the window's success rate
         assert got[k].ep_extras[-1]["/success"] == pytest.approx([2, 0, 1][k] / len(ref[k].rewbuffer))
     assert not got[1].rewbuffer and not got[1].ep_extras
+
+
+def test_rollout_does_not_retry_failed_poses(trained, tmp_path):
+    # A goal out of reach: every episode fails, the poses are remembered beside the manifest, and a re-run
+    # (a resumed pipeline) runs none of them again; deleting the file retries them.
+    from ugt.teachers.rollout import FAILED_POSES, rollout_teachers
+
+    out, _ = trained
+    store = tmp_path / "store"
+    cfg = _rollout_cfg(env=_env_cfg().model_copy(update={"goal": (0.0, 0.0, 1.5)}))
+    first = rollout_teachers(None, out, store, cfg, env_objects={"box": _box()}, progress=False, log=lambda m: None)
+    assert first["box"]["trajectories"] == 0 and first["box"]["episodes_run"] == 6 == first["box"]["failed_poses"]
+    assert json.loads((store / FAILED_POSES).read_text()) == {"box": list(range(6))}
+    again = rollout_teachers(None, out, store, cfg, env_objects={"box": _box()}, progress=False, log=lambda m: None)
+    assert again["box"]["episodes_run"] == 0 and not again["box"]["complete"]
+    (store / FAILED_POSES).unlink()
+    retry = rollout_teachers(None, out, store, cfg, env_objects={"box": _box()}, progress=False, log=lambda m: None)
+    assert retry["box"]["episodes_run"] == 6
