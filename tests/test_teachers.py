@@ -309,15 +309,17 @@ def test_episode_sums_match_rsl_rl_loggers(tmp_path):
     ref, got = loggers("ref"), loggers("got")
     sums = EpisodeSums(K, N, "cpu")
     g = torch.Generator().manual_seed(0)
+    ended = torch.zeros(K)  # what the env's pop_episode_stats counts, per teacher
     for _ in range(T):
         rew = torch.randn(K * N, generator=g)
         dones = (torch.rand(K * N, generator=g) < 0.15).long()
+        ended += dones.view(K, N).sum(1)
         extras = {k: {"log": {"/x": torch.tensor(float(k))}} for k in active}
         for k in active:
             sl = slice(k * N, (k + 1) * N)
             ref[k].process_env_step(rew[sl], dones[sl], extras[k])
         sums.step(got, active, rew, dones, extras)
-    sums.flush(got, active, torch.tensor([2, 0, 1]))
+    sums.flush(got, active, ended, torch.tensor([2, 0, 1]))
     for k in active:
         assert 3 < len(ref[k].rewbuffer) < 100 and len(got[k].rewbuffer) == len(ref[k].rewbuffer)
         np.testing.assert_allclose(np.mean(got[k].rewbuffer), np.mean(ref[k].rewbuffer), rtol=1e-5)

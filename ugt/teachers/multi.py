@@ -34,9 +34,10 @@ class EpisodeSums:
 
     Per teacher and step, rsl-rl's logger accumulates episode returns and lengths and copies the ended ones
     to the host (two synchronisations each): 2K per env step. Here the sums of all W worlds live in one
-    buffer, each teacher's ended episodes add up on the device, and ``flush`` (once per iteration) hands
-    each logger its window's mean return and length, once per episode that ended in it (rsl-rl's 100-episode
-    means then weigh windows by their episodes), and the window's success rate from the env.
+    buffer, each teacher's ended returns and lengths add up on the device, and ``flush`` (once per iteration)
+    hands each logger its window's mean return and length, once per episode that ended in it (rsl-rl's
+    100-episode means then weigh windows by their episodes), and the window's success rate. The episode
+    counts are the env's own (``pop_episode_stats``).
     """
 
     def __init__(self, num_teachers: int, worlds_per_teacher: int, device):
@@ -45,7 +46,7 @@ class EpisodeSums:
         self.K, self.N = int(num_teachers), int(worlds_per_teacher)
         self.ret = torch.zeros(self.K * self.N, device=device)
         self.len = torch.zeros(self.K * self.N, device=device)
-        self.ended = torch.zeros(3, self.K, device=device)  # rows: return sum, length sum, episodes
+        self.ended = torch.zeros(2, self.K, device=device)  # rows: return sum, length sum of ended episodes
 
     def step(self, loggers, active, rewards, dones, extras_per_teacher) -> None:
         for k in active:  # the extras each logger averages at its next log (no synchronisation)
@@ -56,15 +57,16 @@ class EpisodeSums:
         d = (dones > 0).to(self.ret.dtype)
         self.ended[0] += (self.ret * d).view(self.K, self.N).sum(1)
         self.ended[1] += (self.len * d).view(self.K, self.N).sum(1)
-        self.ended[2] += d.view(self.K, self.N).sum(1)
         self.ret *= 1.0 - d
         self.len *= 1.0 - d
 
-    def flush(self, loggers, active, won) -> None:
-        """``won`` [K]: each teacher's successful episodes of the window (the env's ``pop_episode_stats``)."""
+    def flush(self, loggers, active, ended, won) -> None:
+        """``ended``, ``won`` [K]: each teacher's ended and successful episodes of the window (the env's
+        ``pop_episode_stats`` summed per teacher)."""
         import torch
 
-        rows = torch.cat([self.ended, won.reshape(1, self.K).to(self.ended.dtype)]).tolist()  # one host read
+        counts = torch.stack([c.reshape(self.K).to(self.ended.dtype) for c in (ended, won)])
+        rows = torch.cat([self.ended, counts]).tolist()  # one host read
         self.ended.zero_()
         for k in active:
             r, n, count, wins = (row[k] for row in rows)
@@ -284,7 +286,7 @@ def train_teachers_together(library: Path | None, object_ids: Sequence[str], cfg
             for k in active:
                 algs[k].compute_returns(obs[slices[k]])
             # this iteration's episode means and success rates: one host read
-            episodes.flush(loggers, active, env.pop_episode_stats()[1].view(K, N).sum(1))
+            episodes.flush(loggers, active, *(c.view(K, N).sum(1) for c in env.pop_episode_stats()))
             env_timer.read()  # the host waited just now anyway; keeps the event list short
         t_update = time.perf_counter()
         collect = (t_update - t0) / len(active)
