@@ -331,7 +331,7 @@ def test_episode_sums_match_rsl_rl_loggers(tmp_path):
 
 def test_rollout_does_not_retry_failed_poses(trained, tmp_path):
     # A goal out of reach: every episode fails, the poses are remembered beside the manifest, and a re-run
-    # (a resumed pipeline) runs none of them again; deleting the file retries them.
+    # (a resumed pipeline) with the same teacher runs none of them again; deleting the file retries them.
     from ugt.teachers.rollout import FAILED_POSES, rollout_teachers
 
     out, _ = trained
@@ -339,9 +339,16 @@ def test_rollout_does_not_retry_failed_poses(trained, tmp_path):
     cfg = _rollout_cfg(env=_env_cfg().model_copy(update={"goal": (0.0, 0.0, 1.5)}))
     first = rollout_teachers(None, out, store, cfg, env_objects={"box": _box()}, progress=False, log=lambda m: None)
     assert first["box"]["trajectories"] == 0 and first["box"]["episodes_run"] == 6 == first["box"]["failed_poses"]
-    assert json.loads((store / FAILED_POSES).read_text()) == {"box": list(range(6))}
+    from ugt.teachers.train import file_sha256
+
+    h = file_sha256(out / "box" / "model_1.pt")
+    assert json.loads((store / FAILED_POSES).read_text()) == {"box": {"teacher": h, "poses": list(range(6))}}
     again = rollout_teachers(None, out, store, cfg, env_objects={"box": _box()}, progress=False, log=lambda m: None)
     assert again["box"]["episodes_run"] == 0 and not again["box"]["complete"]
+    # failures of another checkpoint (a teacher trained on since) do not hold this one back
+    (store / FAILED_POSES).write_text(json.dumps({"box": {"teacher": "0" * 64, "poses": list(range(6))}}))
+    other = rollout_teachers(None, out, store, cfg, env_objects={"box": _box()}, progress=False, log=lambda m: None)
+    assert other["box"]["episodes_run"] == 6
     (store / FAILED_POSES).unlink()
     retry = rollout_teachers(None, out, store, cfg, env_objects={"box": _box()}, progress=False, log=lambda m: None)
     assert retry["box"]["episodes_run"] == 6

@@ -15,7 +15,8 @@ trimmed to steps 0..min(last success step, first success step + trim_after_succe
 step" t means the state after action t is within the threshold (the reference's rule).
 
 Resume: the store's (object, pose) pairs are skipped and an object stops at M. Poses whose episode failed
-are listed in ``<store>/rollout_failed.json`` (written after each batch) and are not tried again: GPU
+are listed in ``<store>/rollout_failed.json`` (written after each batch, per teacher checkpoint: a
+retrained teacher starts afresh) and are not tried again by the same teacher: GPU
 physics is not bit-deterministic, so a retried failure sometimes succeeds, which made the data depend on
 how often a run was interrupted (the session-4 H100 lease: capsule 18 -> 33 trajectories on a resume).
 Delete the file to retry them.
@@ -37,7 +38,7 @@ from ugt.sim.env import pose_env
 from ugt.teachers.config import RolloutConfig
 from ugt.teachers.train import NUM_ACTIONS, file_sha256, load_policy, teacher_device
 
-FAILED_POSES = "rollout_failed.json"  # {object id: pose indices whose episode failed}, beside the manifest
+FAILED_POSES = "rollout_failed.json"  # {object id: {"teacher": sha256, "poses": [failed pose indices]}}
 VISION_STORE_NAMES = ("partial_cloud", "partial_count", "vision_object_state", "vision_distance")
 _FAULT_KILL = "UGT_FAULT_KILL_ROLLOUT_AFTER"  # tests: SIGKILL self after this many stored episodes
 
@@ -162,7 +163,7 @@ def rollout_teachers(library: Path | None, teachers_dir: Path, store: Path, cfg:
     M = cfg.trajectories_per_object
     kill_after = int(os.environ.get(_FAULT_KILL, "0"))
     failed_file = Path(store) / FAILED_POSES
-    failed: dict[str, list[int]] = json.loads(failed_file.read_text()) if failed_file.is_file() else {}
+    failed: dict[str, dict] = json.loads(failed_file.read_text()) if failed_file.is_file() else {}
     added_total = 0
     writer = None
     summary: dict[str, dict] = {}
@@ -192,8 +193,10 @@ def rollout_teachers(library: Path | None, teachers_dir: Path, store: Path, cfg:
             W = min(cfg.worlds, max(1, len(obj.poses)))
             env = pose_env([obj], [0] * W, env_cfg)
             teacher_hash = file_sha256(ck)
-            tried = set(failed.get(oid, []))
-            pending = [i for i in range(len(obj.poses)) if i not in stored and i not in tried]
+            if failed.get(oid, {}).get("teacher") != teacher_hash:  # another checkpoint failed those poses
+                failed[oid] = {"teacher": teacher_hash, "poses": []}
+            lost = set(failed[oid]["poses"])
+            pending = [i for i in range(len(obj.poses)) if i not in stored and i not in lost]
             new = run = 0
             T = env_cfg.episode_length
             while have < M and pending:
@@ -207,9 +210,10 @@ def rollout_teachers(library: Path | None, teachers_dir: Path, store: Path, cfg:
                 ok = r["success"][:len(batch)].cpu().numpy() & hit[:, :len(batch)].any(0)
                 if progress:
                     log(f"rollout {oid}: {have + min(int(ok.sum()), M - have)}/{M} kept after {run} episodes")
-                lost = [int(i) for i, good in zip(batch, ok[:len(batch)]) if not good]
-                if lost:  # after the batch: a kill before this line re-runs the batch, never skips a success
-                    failed[oid] = sorted(tried.union(failed.get(oid, []), lost))
+                now_lost = {int(i) for i, good in zip(batch, ok[:len(batch)]) if not good}
+                if now_lost:  # after the batch: a kill before this line re-runs the batch, never skips a success
+                    lost |= now_lost
+                    failed[oid]["poses"] = sorted(lost)
                     atomic_write_text(failed_file, json.dumps(failed))
                 if not ok.any():
                     continue
@@ -227,10 +231,10 @@ def rollout_teachers(library: Path | None, teachers_dir: Path, store: Path, cfg:
             complete = have >= M
             summary[oid] = {"trajectories": have, "new": new, "episodes_run": run, "complete": complete,
                             "success_rate_run": round(new / run, 4) if run else None,
-                            "failed_poses": len(failed.get(oid, []))}
+                            "failed_poses": len(lost)}
             if not complete:
                 log(f"rollout: {oid}: only {have} of {M} successful trajectories from its {len(obj.poses)} rollout "
-                    f"poses ({new} of {run} episodes this run succeeded; {len(failed.get(oid, []))} poses failed "
+                    f"poses ({new} of {run} episodes this run succeeded; {len(lost)} poses failed "
                     f"and are not retried, see {failed_file.name}); train the teacher longer, generate more "
                     "rollout poses (`ugt poses`) or lower trajectories_per_object")
             del env
