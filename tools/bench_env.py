@@ -167,20 +167,17 @@ def _policy_case(env, policy: Path, worlds: int, build_s: float, mem0, scene_ove
                 contacts.append(env.scene.contact_count() / W)
     ended, won = env.pop_episode_stats()  # the last step timed every episode out
     success = float(won.sum()) / max(1, int(ended.sum()))
-    env.reset_to(start)
-    _sync(env.device)
-    t0 = time.perf_counter()
-    for t in range(T):
-        env.step(acts[t])
-    _sync(env.device)
-    env_s = time.perf_counter() - t0
-    env.reset_to(start)
-    _sync(env.device)
-    t0 = time.perf_counter()
-    for t in range(T):
-        env.scene.step(acts[t])
-    _sync(env.device)
-    phys_s = time.perf_counter() - t0
+
+    def replay(step) -> float:  # seconds for the recorded episode from the same reset
+        env.reset_to(start)
+        _sync(env.device)
+        t0 = time.perf_counter()
+        for t in range(T):
+            step(acts[t])
+        _sync(env.device)
+        return time.perf_counter() - t0
+
+    env_s, phys_s = replay(env.step), replay(env.scene.step)
     mem1 = _gpu_used_mb()
     env_rate, phys_rate = W * T / env_s, W * T / phys_s
     return {

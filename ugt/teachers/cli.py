@@ -50,7 +50,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         "rollout", help="teachers' mean actions from the rollout poses -> M successful trajectories per object",
         description="Writes every observation group, the action and the object pose per step into the trajectory "
                     "store; successful episodes only, trimmed to min(last success, first success + 60). "
-                    "Resumable: stored (object, pose) pairs and the failed poses of earlier runs (STORE/rollout_failed.json)"
+                    "Resumable: stored (object, pose) pairs and the poses the same teacher failed before (STORE/rollout_failed.json)"
                     " are skipped, an object stops at M.")
     r.add_argument("--library", type=Path, required=True, help="object library with poses")
     r.add_argument("--teachers", type=Path, required=True, help="the --out folder of `ugt teach`")
