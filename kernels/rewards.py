@@ -10,8 +10,9 @@
 The goal offset g_0 = 0.9 is the authors' code (their goal reward is ``0.9 - 2 * goal_dist`` once the hand holds
 the object); the paper's appendix writes R_g without it, and ``goal_offset: 0`` gives that literal form. Why
 it matters: without it, making contact *lowers* the reward. A scripted grasp of a 6 cm box measured on the
-CPU went from -0.24 per step (hovering, f_c = 0: R_d + R_o) to -0.48 on contact (R_g = -0.54 with the object
-still on the table, 0.27 m below the goal), and only beat hovering once the object was 0.15 m up. A PPO
+CPU went from -0.24 per step (hovering, f_c = 0: R_d + R_o) to -0.47 to -0.49 on contact (R_g = -0.54 with the
+object still on the table, 0.27 m below the goal), and only beat hovering once the object was about 0.13 m up
+(docs/results/logs/scripted_grasp_rewards_cpu.log, tools/scripted_grasp_rewards.py). A PPO
 teacher then learns to hover next to the object and never touch it, which is what the session-3 H100
 teachers did (0/100 each). With g_0 = 0.9 contact pays (+0.3 per step at 0.3 m) and every cm of lift pays more.
 Both thresholds are strict (``<``), as in the paper. ``x_obj`` is the object body's origin (the frame of its

@@ -25,7 +25,8 @@ Choices:
   ``extras["time_outs"]``), so PPO bootstraps through it: the paper resets on time-out only, and with
   per-step rewards that are negative (R_d, R_o) a guard reset that ended the return at 0 made leaving the
   workspace worth more than staying (about 0 against -0.5 / (1 - 0.96) = -12). In the H100 lease of
-  session 3 episodes ended after a mean 30-75 steps for the first tens of iterations. The value it
+  session 3 the median teacher's mean episode lasted 31-77 of 200 steps over the first 7 iterations
+  (docs/results/logs/lease_h100_episode_lengths_session3.log). The value it
   bootstraps from is V of the last finite observation, taken before the step. ``pop_episode_stats()``
   counts a guard-cut episode as ended and failed, as evaluation does.
 - Logged counts are 0-d device tensors and success rates are read once per logging window

@@ -40,7 +40,7 @@ Physics choices (measured on the CPU, MuJoCo Warp, W = 2-8; tools/bench_physics.
   ``1 0.005 0.0001``). ``multiccd`` on (boxes rest flat: 0.1 mm deep, not tilted on one point 2.4 mm
   deep) and shape gap 0 (Newton's default 0.1 m made ~53 inactive contacts per world). Measured contact
   counts: 2-5 per world at rest, <= 14 per world while grasping (the scripted box and cylinder grasps:
-  <= 81 constraint rows per world). nconmax 96 per world keeps a wide margin and njmax 480 rows covers a
+  <= 81 constraint rows per world, docs/results/logs/scripted_grasp_rewards_cpu.log). nconmax 96 per world keeps a wide margin and njmax 480 rows covers a
   full nconmax (see ``njmax``). On an H100 (docs/results/bench_env.json) nconmax 96 / njmax 400 stepped
   4,096 worlds 15% faster than 400 / 1200 (546K vs 476K physics steps/s) with no NaN; reference.md's nconmax >= 400 came from the
   0.1 m gap. Overflowing worlds are counted every step (``overflow``, env log ``/overflow_worlds``).
