@@ -14,7 +14,7 @@ CPU went from -0.24 per step (hovering, f_c = 0: R_d + R_o) to -0.47 to -0.49 on
 object still on the table, 0.27 m below the goal), and only beat hovering once the object was about 0.13 m up
 (docs/results/logs/scripted_grasp_rewards_cpu.log, tools/scripted_grasp_rewards.py). A PPO
 teacher then learns to hover next to the object and never touch it, which is what the session-3 H100
-teachers did (0/100 each). With g_0 = 0.9 contact pays (+0.3 per step at 0.3 m) and every cm of lift pays more.
+teachers did (0/100 each). With g_0 = 0.9 contact pays (R_g = +0.36 with the object on the table) and every cm of lift pays more.
 Both thresholds are strict (``<``), as in the paper. ``x_obj`` is the object body's origin (the frame of its
 canonical cloud), read from ``body_q``.
 
