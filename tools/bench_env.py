@@ -15,6 +15,11 @@ actions (untimed); the full env and the physics alone then replay them from the 
 over one episode (T steps, so the physics-only pass needs no reset).
 
     python tools/bench_env.py --library RUN/library --policy RUN/teachers/bowl_000 --cases 16384x1,16384x1/iterations=20 --out b.json
+
+``--profile N`` adds, per case, where the GPU time of a step goes: N more steps of the full env run without
+the CUDA graph under Warp's activity timer, and every kernel's time is summed by the module that defines it
+(MuJoCo Warp's collision, constraint, solver, smooth dynamics ...; Newton; our kernels). Torch ops are not
+Warp launches: they are the part of the step's wall time that no kernel accounts for.
 """
 
 from __future__ import annotations
@@ -23,6 +28,7 @@ import argparse
 import datetime as dt
 import json
 import platform
+import re
 import sys
 import time
 from pathlib import Path
@@ -72,8 +78,73 @@ def _gpu_used_mb() -> float | None:
     return (total - free) / 2**20
 
 
+_HEX_SUFFIX = re.compile(r"_[0-9a-f]{7,}$")
+
+
+def kernel_owners() -> dict[str, str]:
+    """Function name -> defining module, for every loaded module of MuJoCo Warp, Newton, Warp and ugt.
+
+    Warp names a kernel by its function's qualified name ("outer__locals__kernel" for a kernel made inside a
+    factory function), not by its module; the outer name, looked up here, says which module launched it.
+    """
+    import inspect
+
+    owners: dict[str, str] = {}
+    for name, mod in list(sys.modules.items()):
+        if mod is None or not name.split(".")[0] in ("mujoco_warp", "newton", "warp", "ugt"):
+            continue
+        for attr, obj in list(vars(mod).items()):
+            fn = getattr(obj, "func", obj)  # a wp.Kernel or wp.Function wraps the Python function
+            if inspect.isfunction(fn) and getattr(fn, "__module__", None) == name:
+                owners.setdefault(attr, name)
+    return owners
+
+
+def kernel_stage(name: str, owners: dict[str, str]) -> tuple[str, str]:
+    """(module, kernel) of one Warp timing record, e.g. ("mujoco_warp._src.solver", "_linesearch...kernel")."""
+    n = name.removeprefix("forward kernel ").removeprefix("backward kernel ")
+    n = _HEX_SUFFIX.sub("", n)
+    head = n.split("__locals__")[0]
+    return owners.get(head, owners.get(n, "other")), n
+
+
+def profile_steps(step, actions, n: int, device) -> dict:
+    """GPU time per step of ``step(actions(i))`` for n eager steps (no CUDA graph), by module and by kernel."""
+    import warp as wp
+
+    wp.synchronize_device(device)
+    t0 = time.perf_counter()
+    wp.timing_begin(cuda_filter=wp.TIMING_ALL)
+    for i in range(n):
+        step(actions(i))
+    records = wp.timing_end()
+    wall = (time.perf_counter() - t0) / n
+    owners = kernel_owners()
+    by_module: dict[str, float] = {}
+    by_kernel: dict[str, list] = {}
+    for r in records:
+        if r.filter == wp.TIMING_KERNEL:
+            mod, k = kernel_stage(r.name, owners)
+        else:  # memcpy / memset / graph activity
+            mod, k = "memcpy_memset_graph", r.name
+        by_module[mod] = by_module.get(mod, 0.0) + r.elapsed
+        e = by_kernel.setdefault(k, [mod, 0.0, 0])
+        e[1] += r.elapsed
+        e[2] += 1
+    total = sum(by_module.values())
+    top = sorted(by_kernel.items(), key=lambda kv: -kv[1][1])[:25]
+    return {
+        "steps": n, "gpu_ms_per_step": round(total / n, 4), "eager_wall_ms_per_step": round(1e3 * wall, 3),
+        "by_module_ms_per_step": {m: round(v / n, 4) for m, v in sorted(by_module.items(), key=lambda kv: -kv[1])},
+        "top_kernels": [{"kernel": k, "module": m, "ms_per_step": round(v / n, 4), "launches_per_step": round(c / n, 2)}
+                        for k, (m, v, c) in top],
+        "note": "Warp launches only (torch ops are not recorded); eager, so wall time includes launch overhead",
+    }
+
+
 def run_case(library: Path, worlds: int, k: int, steps: int, phys_steps: int, device: str, seed: int,
-             hand: str | None = None, scene_overrides: dict | None = None, policy: Path | None = None) -> dict:
+             hand: str | None = None, scene_overrides: dict | None = None, policy: Path | None = None,
+             profile: int = 0) -> dict:
     import torch
 
     from ugt.sim.env import EnvConfig, GraspEnv
@@ -97,7 +168,7 @@ def run_case(library: Path, worlds: int, k: int, steps: int, phys_steps: int, de
         return torch.rand(worlds, 24, generator=gen, device=dev) * 2.0 - 1.0
 
     if policy is not None:
-        out = _policy_case(env, Path(policy), worlds, build_s, mem0, scene_overrides)
+        out = _policy_case(env, Path(policy), worlds, build_s, mem0, scene_overrides, profile)
         out["object_ids"] = [objects[0].asset.id]
         del env
         return out
@@ -138,11 +209,24 @@ def run_case(library: Path, worlds: int, k: int, steps: int, phys_steps: int, de
         "guard_speed_resets": int(speed), "guard_workspace_resets": int(workspace),
         "obs_finite_at_end": obs_finite, "bad_actions": int(bad_actions),
     }
+    if profile:
+        out["profile"] = _eager(env, lambda: profile_steps(env.step, lambda i: actions(), profile, env.device))
     del env
     return out
 
 
-def _policy_case(env, policy: Path, worlds: int, build_s: float, mem0, scene_overrides) -> dict:
+def _eager(env, fn):
+    """Run fn with the scene's CUDA graph off (the profiler times each launch), then restore it."""
+    sc = env.scene
+    graph, use = sc._graph, sc.use_graph
+    sc._graph, sc.use_graph = None, False
+    try:
+        return fn()
+    finally:
+        sc._graph, sc.use_graph = graph, use
+
+
+def _policy_case(env, policy: Path, worlds: int, build_s: float, mem0, scene_overrides, profile: int = 0) -> dict:
     """Record one closed-loop teacher episode, then time its replay through the full env and the physics."""
     import torch
     from tensordict import TensorDict
@@ -179,6 +263,14 @@ def _policy_case(env, policy: Path, worlds: int, build_s: float, mem0, scene_ove
 
     env_s, phys_s = replay(env.step), replay(env.scene.step)
     mem1 = _gpu_used_mb()
+    prof = None
+    if profile:  # the middle of the recorded episode, where a grasping teacher is in contact
+        t0 = max(0, min(T - profile, T // 2 - profile // 2))
+        env.reset_to(start)
+        for t in range(t0):
+            env.step(acts[t])
+        prof = _eager(env, lambda: profile_steps(env.step, lambda i: acts[t0 + i], min(profile, T - t0), env.device))
+        prof["episode_steps"] = [t0, t0 + prof["steps"]]
     env_rate, phys_rate = W * T / env_s, W * T / phys_s
     return {
         "worlds": W, "objects": 1, "steps": T, "physics_steps": T, "build_s": round(build_s, 2),
@@ -191,6 +283,7 @@ def _policy_case(env, policy: Path, worlds: int, build_s: float, mem0, scene_ove
         "contacts_per_world_by_20_steps": [round(c, 2) for c in contacts],
         "overflow_world_steps": int(overflow), "nan_worlds": int(nan), "guard_resets_closed_loop": int(guard),
         "closed_loop_success_fraction_at_end": round(success, 4),
+        **({"profile": prof} if prof else {}),
     }
 
 
@@ -206,6 +299,8 @@ def main(argv=None) -> int:
     p.add_argument("--hand", default=None, help="hand.xml from `ugt assets hand` (default: convert here)")
     p.add_argument("--policy", type=Path, default=None,
                    help="a teacher folder (ugt teach): its mean actions on its own object instead of random ones")
+    p.add_argument("--profile", type=int, default=0, metavar="N",
+                   help="also time N eager steps per case kernel by kernel, summed by module (0: skip)")
     p.add_argument("--out", type=Path, required=True)
     args = p.parse_args(argv)
 
@@ -234,7 +329,7 @@ def main(argv=None) -> int:
         print(f"case {w} worlds x {k} objects ...", flush=True)
         try:
             r = run_case(args.library, w, k, args.steps, args.physics_steps, args.device, args.seed, args.hand, over,
-                         args.policy)
+                         args.policy, args.profile)
         except Exception as exc:  # record and go on: one broken case must not lose the others' numbers
             import traceback
 
@@ -261,6 +356,8 @@ def main(argv=None) -> int:
             continue
         print(f"{c['worlds']:>7} {c['objects']:>5} {c['env_steps_per_s']:>11,} {c['physics_only_steps_per_s']:>11,} "
               f"{c['kernel_overhead']:>9.3f} {str(c['gpu_mem_mb']):>8} {c['nan_worlds']:>5} {c['scene_overrides']}")
+        if "profile" in c:
+            print("         GPU ms/step by module:", c["profile"]["by_module_ms_per_step"])
     if "peer_mjx" in result:
         print("mjx peer:", result["peer_mjx"])
     return 0

@@ -84,15 +84,25 @@ fi
 #    then the vision branch: vision rollout, V-Encoder, vision student, vision eval)
 step pipeline 120 "ugt pipeline --preset $preset --out $run --device $DEVICE" || true
 # 2. the env in the states a trained teacher drives (contacts load the solver; random actions barely touch the
-#     object): the best teacher of the pipeline's teach eval, with the solver's iteration caps as variants
+#     object): the best teacher of the pipeline's teach eval, with a solver-iteration cap as the variant, and
+#     where each step's GPU time goes (--profile: kernel by kernel, summed by module)
 if [ -f "$run/teachers/eval.json" ]; then
   best=$($PY -c "import json; d = json.load(open('$run/teachers/eval.json'))['objects']; print(max(d, key=lambda k: d[k]['success_rate']))")
   step bench_env_policy 120 "$PY $src/tools/bench_env.py --library $run/library --policy $run/teachers/$best --cases \
-     ${BENCH_POLICY_CASES:-16384x1,16384x1/iterations=20/ls_iterations=10,16384x1/iterations=8/ls_iterations=4} \
+     ${BENCH_POLICY_CASES:-16384x1,16384x1/iterations=20/ls_iterations=10} --profile ${PROFILE_STEPS:-20} \
      --device $DEVICE --out $W/results/bench_env_policy.json" || true
 fi
-# 2b. the MLP-only baseline (K = 0) on the same trajectories, S-Encoder and eval poses (once the state eval is
-#    in: a vision branch still running or failed does not hold it back)
+# 3. the environment at 16,384 worlds under random actions: one object, then with a pyramidal cone (2 (condim - 1)
+#    rows a contact: njmax 720), 64 objects (multiccd off was no faster in session 4); each with its profile
+lib64=$W/lib64
+[ -d "$lib64" ] || cp -r "$repo/.devdata/slim/lib64" "$lib64"
+step poses64 60 "ugt poses --library $lib64 --preset smoke --device $DEVICE --worlds 4096" || true
+step bench_env 200 "$PY $src/tools/bench_env.py --library $lib64 --cases \
+   ${BENCH_CASES:-16384x1,16384x1/cone=pyramidal/njmax=720,16384x64} --steps ${BENCH_STEPS:-1000} \
+   --profile ${PROFILE_STEPS:-20} --device $DEVICE --out $W/results/bench_env.json" || true
+# 3b. the MLP-only baseline (K = 0) on the same trajectories, S-Encoder and eval poses (once the state eval is
+#    in: a vision branch still running or failed does not hold it back); after the env benchmarks, which this
+#    lease needs more (session 4 measured K = 0 beside K = 12)
 if [ -f "$run/eval/eval.json" ]; then
   objs=$($PY -c "from pathlib import Path; from ugt.config import load_section; from ugt.pipeline import PipelineConfig, evaluated_objects, select_objects; c = load_section('$preset', 'pipeline', PipelineConfig); print(' '.join(evaluated_objects(select_objects(Path('$run/library'), c), Path('$run/trajectories'))[0]))")
   step distill_k0 90 "ugt distill --store $run/trajectories --library $run/library --s-encoder $run/encoder_s \
@@ -100,15 +110,6 @@ if [ -f "$run/eval/eval.json" ]; then
   [ -f "$W/done/distill_k0" ] && step eval_k0 60 "ugt eval --library $run/library --policy student:$run/student_k0 \
      --s-encoder $run/encoder_s --out $run/eval_k0 --preset $preset --no-progress --device $DEVICE --objects $objs" || true
 fi
-# 3. the environment at 16,384 worlds: one object, then with a pyramidal cone (2 (condim - 1) rows a contact:
-#    njmax 720), 64 objects (multiccd off was no faster in session 4)
-#    (same run, same card; fewer solver iterations did not help in the H100 lease)
-lib64=$W/lib64
-[ -d "$lib64" ] || cp -r "$repo/.devdata/slim/lib64" "$lib64"
-step poses64 60 "ugt poses --library $lib64 --preset smoke --device $DEVICE --worlds 4096" || true
-step bench_env 200 "$PY $src/tools/bench_env.py --library $lib64 --cases \
-   ${BENCH_CASES:-16384x1,16384x1/cone=pyramidal/njmax=720,16384x64} --steps ${BENCH_STEPS:-1000} \
-   --device $DEVICE --out $W/results/bench_env.json" || true
 # 4. the PPO update of 16 teachers (paper network, 1,024 worlds each): 16 rsl-rl updates vs one batched update
 step bench_ppo 60 "$PY $src/tools/bench_ppo_update.py --k 16 --worlds 1024 --device $DEVICE \
    --out $W/results/bench_ppo_update.json" || true

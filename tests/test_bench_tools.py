@@ -1,0 +1,49 @@
+"""The benchmark tools' own logic that runs without a GPU: bench_env's kernel-by-module attribution."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import pytest
+
+pytest.importorskip("warp")
+mujoco_warp = pytest.importorskip("mujoco_warp")
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def bench_env():
+    sys.path.insert(0, str(ROOT / "tools"))
+    try:
+        import bench_env
+    finally:
+        sys.path.pop(0)
+    return bench_env
+
+
+def test_kernel_records_are_attributed_to_the_module_that_defines_them(bench_env):
+    # Warp's timing names a kernel "forward kernel <qualified name>_<module hash>"; the qualified name of a
+    # kernel built inside a factory function is "<factory>__locals__<kernel>", and only the factory is a
+    # module attribute.
+    from mujoco_warp._src import solver  # noqa: F401  (loaded by the env in a real run)
+
+    import ugt.kernels.distance as distance
+    import ugt.sim.physics as physics
+
+    owners = bench_env.kernel_owners()
+    ours = next(v for v in vars(distance).values()  # a wp.Kernel defined there (not imported from elsewhere)
+                if hasattr(v, "key") and hasattr(v, "adj") and v.func.__module__ == distance.__name__)
+    guard = physics.guard_worlds
+    cases = {
+        f"forward kernel {ours.key}_1a2b3c4d": ("ugt.kernels.distance", ours.key),
+        f"forward kernel {guard.key}_0123456789abcdef": ("ugt.sim.physics", guard.key),
+        "forward kernel _linesearch_iterative_kernel__locals__kernel_deadbee": (
+            "mujoco_warp._src.solver", "_linesearch_iterative_kernel__locals__kernel"),
+        "forward kernel not_a_known_function_abcdef12": ("other", "not_a_known_function"),
+    }
+    for name, expect in cases.items():
+        assert bench_env.kernel_stage(name, owners) == expect, name
+    # a kernel name that merely ends in a short hex-looking word keeps it (hashes are 7+ hex digits)
+    assert bench_env.kernel_stage("forward kernel apply_face", owners)[1] == "apply_face"
