@@ -27,7 +27,7 @@ def test_kernel_records_are_attributed_to_the_module_that_defines_them(bench_env
     # Warp's timing names a kernel "forward kernel <qualified name>_<module hash>"; the qualified name of a
     # kernel built inside a factory function is "<factory>__locals__<kernel>", and only the factory is a
     # module attribute.
-    from mujoco_warp._src import solver  # noqa: F401  (loaded by the env in a real run)
+    from mujoco_warp._src import solver  # loaded by the env in a real run
 
     import ugt.kernels.distance as distance
     import ugt.sim.physics as physics
@@ -43,6 +43,7 @@ def test_kernel_records_are_attributed_to_the_module_that_defines_them(bench_env
             "mujoco_warp._src.solver", "_linesearch_iterative_kernel__locals__kernel"),
         "forward kernel not_a_known_function_abcdef12": ("other", "not_a_known_function"),
     }
+    assert callable(solver._linesearch_iterative_kernel)  # the factory the third case names
     for name, expect in cases.items():
         assert bench_env.kernel_stage(name, owners) == expect, name
     # a kernel name that merely ends in a short hex-looking word keeps it (hashes are 7+ hex digits)

@@ -210,18 +210,18 @@ def run_case(library: Path, worlds: int, k: int, steps: int, phys_steps: int, de
         "obs_finite_at_end": obs_finite, "bad_actions": int(bad_actions),
     }
     if profile:
-        out["profile"] = _eager(env, lambda: profile_steps(env.step, lambda i: actions(), profile, env.device))
+        out["profile"] = _eager(env, profile_steps, env.step, lambda i: actions(), profile, env.device)
     del env
     return out
 
 
-def _eager(env, fn):
-    """Run fn with the scene's CUDA graph off (the profiler times each launch), then restore it."""
+def _eager(env, fn, *args):
+    """fn(*args) with the scene's CUDA graph off (the profiler times each launch), then the graph back."""
     sc = env.scene
     graph, use = sc._graph, sc.use_graph
     sc._graph, sc.use_graph = None, False
     try:
-        return fn()
+        return fn(*args)
     finally:
         sc._graph, sc.use_graph = graph, use
 
@@ -269,7 +269,7 @@ def _policy_case(env, policy: Path, worlds: int, build_s: float, mem0, scene_ove
         env.reset_to(start)
         for t in range(t0):
             env.step(acts[t])
-        prof = _eager(env, lambda: profile_steps(env.step, lambda i: acts[t0 + i], min(profile, T - t0), env.device))
+        prof = _eager(env, profile_steps, env.step, lambda i: acts[t0 + i], min(profile, T - t0), env.device)
         prof["episode_steps"] = [t0, t0 + prof["steps"]]
     env_rate, phys_rate = W * T / env_s, W * T / phys_s
     return {

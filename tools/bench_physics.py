@@ -69,7 +69,6 @@ def main(argv=None) -> dict:
     flagged_worlds = 0
 
     def one(step: int) -> None:
-        nonlocal nan_worlds, flagged_worlds
         wp.launch(draw, dim=(W, 24), inputs=[args.seed, step], outputs=[buf], device=dev)
         scene.step()
 

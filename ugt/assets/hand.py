@@ -299,11 +299,14 @@ def _gv(v):
 def _require_usd_schemas() -> None:
     # Newton's add_usd needs Newton's schema plugin, and the prims must be authored after it registers
     # (a stage opened before that does not see NewtonMimicAPI as applied).
-    try:
-        import newton_usd_schemas  # noqa: F401
-    except ImportError as e:
+    import importlib.util
+
+    if importlib.util.find_spec("newton_usd_schemas") is None:
         raise UgtError("newton-usd-schemas is not installed: `pip install newton-usd-schemas` "
-                       "(Newton's USD importer needs it)") from e
+                       "(Newton's USD importer needs it)")
+    import newton_usd_schemas
+
+    del newton_usd_schemas  # imported for its side effect: it registers Newton's schema plugin
 
 
 def _write_usd(mjcf: Path, path: Path) -> dict:
