@@ -352,3 +352,54 @@ def test_rollout_does_not_retry_failed_poses(trained, tmp_path):
     (store / FAILED_POSES).unlink()
     retry = rollout_teachers(None, out, store, cfg, env_objects={"box": _box()}, progress=False, log=lambda m: None)
     assert retry["box"]["episodes_run"] == 6
+
+
+class _HostReads:
+    """Counts what makes a GPU program wait for its device: torch reads to the host (item, tolist, cpu, numpy,
+    bool/int/float of a tensor) and Warp's ``array.numpy`` (on the CPU these cost nothing, but they are
+    the same calls)."""
+
+    def __init__(self, monkeypatch):
+        import warp as wp
+        from torch.overrides import TorchFunctionMode
+
+        T = torch.Tensor
+        reads = {T.item, T.tolist, T.cpu, T.numpy, T.__bool__, T.__int__, T.__float__, T.__index__}
+        self.n = 0
+        outer = self
+
+        class Mode(TorchFunctionMode):
+            def __torch_function__(self, func, types, args=(), kwargs=None):
+                if func in reads:
+                    outer.n += 1
+                return func(*args, **(kwargs or {}))
+
+        self.mode = Mode()
+        numpy = wp.array.numpy
+
+        def counted(arr):
+            outer.n += 1
+            return numpy(arr)
+
+        monkeypatch.setattr(wp.array, "numpy", counted)
+
+
+def test_env_steps_never_wait_for_the_host(tmp_path, monkeypatch):
+    # The lockstep loop's host reads are per iteration (the episode flush, the losses, the logs), never per
+    # env step: on a GPU each read stalls the launch queue (session 4 read 1 + 2K per step). Counted as
+    # calls, so the test runs on the CPU: twice the steps per iteration must cost no extra read.
+    from ugt.teachers.multi import train_teachers_together
+
+    objs = [_box(0.06, seed=0), _box(0.05, seed=1)]
+    # a first, uncounted run: some libraries read once on their first use (tensordict's softplus bias)
+    train_teachers_together(None, ["a", "b"], _cfg(iterations=1, together=2), tmp_path / "warm", env_objects=objs)
+    counts = {}
+    for steps in (4, 8):
+        reads = _HostReads(monkeypatch)
+        cfg = _cfg(iterations=2, together=2, num_steps_per_env=steps, checkpoint_every=1000)
+        with reads.mode:
+            res = train_teachers_together(None, ["a", "b"], cfg, tmp_path / str(steps), env_objects=objs)
+        assert all(r["iterations"] == 2 for r in res.values())
+        counts[steps] = reads.n
+        monkeypatch.undo()
+    assert counts[4] == counts[8] > 0, counts
