@@ -1,0 +1,59 @@
+"""Solver iterations along the scripted grasp of tests/test_scene.py (6 cm box, r 3 cm cylinder), on the CPU,
+under the default cap (100 iterations, 50 line-search) and tighter ones: how many MuJoCo Newton-solver
+iterations a contact-rich grasp needs, and whether the grasp survives a cap (``scene.iterations`` /
+``scene.ls_iterations``, ugt/sim/scene.py; ``bench_env --policy`` times the caps on the GPU).
+
+    python tools/solver_iterations.py --out docs/results/logs/solver_iterations_cpu.log
+"""
+
+from __future__ import annotations
+
+import argparse
+import platform
+import sys
+from pathlib import Path
+
+import numpy as np
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--caps", default="100/50,20/10,8/4,4/2", help="iterations/ls_iterations pairs")
+    ap.add_argument("--out", type=Path, required=True, help="the text log to write")
+    a = ap.parse_args()
+    import warp as wp
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
+    from test_scene import GOAL, GRASPS, _scripted_actions  # the scripted grasp the scene test checks
+
+    from ugt.io import atomic_write_text
+    from ugt.sim.scene import ObjectAsset, SceneConfig, build_scene
+
+    wp.config.quiet = True
+    lines = [f"# {platform.node()} {platform.processor() or platform.machine()} (CPU), warp {wp.__version__}; "
+             f"python tools/solver_iterations.py --caps {a.caps}; per world [box, cylinder]: solver iterations of "
+             "the last substep of each of 200 control steps, and the final distance to the goal (success < 0.05 m)"]
+    objs = [ObjectAsset.box(0.06, id="box"), ObjectAsset.cylinder(0.03, 0.08, id="cylinder")]
+    for cap in a.caps.split(","):
+        it, ls = (int(x) for x in cap.split("/"))
+        scene = build_scene(objs, [0, 1], SceneConfig(iterations=it, ls_iterations=ls), device="cpu")
+        scene.solver.mjw_model.opt.warn_overflow = 0  # the capped runs hit their caps on purpose
+        scene.reset_worlds()
+        params = [GRASPS["box"], GRASPS["cylinder"]]
+        top = scene.object_pose()[:, 2] + np.array([0.03, 0.04])
+        niter = []
+        for t in range(200):
+            scene.step(_scripted_actions(scene, t, params, top, scene.hand_start_q[3:7]))
+            niter.append(scene.solver.mjw_data.solver_niter.numpy().copy())
+        n = np.array(niter)
+        dist = np.linalg.norm(scene.object_pose()[:, :3] - GOAL, axis=1)
+        lines.append(f"cap {it}/{ls}: median {np.median(n, 0).tolist()} p99 {np.percentile(n, 99, 0).round(1).tolist()} "
+                     f"max {n.max(0).tolist()} steps at the cap {(n >= it).mean(0).round(3).tolist()}; "
+                     f"final distance {dist.round(3).tolist()}")
+        print(lines[-1], flush=True)
+    a.out.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(a.out, "\n".join(lines) + "\n")
+
+
+if __name__ == "__main__":
+    main()
