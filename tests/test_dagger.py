@@ -103,9 +103,15 @@ def test_multi_teacher_answers_each_world_with_its_own_teacher(teachers):
         got = multi(obs)
         own = [load_policy(teachers / o, "cpu")[0] for o in IDS]
         ref = [a(obs) for a in own]  # each teacher on every world
-    assert not torch.allclose(ref[0], ref[1]), "teachers are identical; the test would prove nothing"
+        idx = [torch.tensor([w for w, o in enumerate(world_objects) if o == k]) for k in range(len(IDS))]
+        ref_own = [a(obs[i]) for a, i in zip(own, idx)]  # each teacher on its own worlds: the same shapes
+    assert (ref[0] - ref[1]).abs().max() > 1e-3, "teachers are identical; the test would prove nothing"
+    for k, i in enumerate(idx):
+        assert torch.equal(got[i], ref_own[k]), f"worlds {i.tolist()} did not get teacher {k}'s actions"
     for w, k in enumerate(world_objects):
-        assert torch.equal(got[w], ref[k][w]), f"world {w} did not get teacher {k}'s action"
+        # against the teacher run on all 5 worlds: a matmul of another batch size may round differently
+        # (seen with a fresh venv's CPU torch), far below the teachers' difference
+        assert torch.allclose(got[w], ref[k][w], rtol=0, atol=1e-6), f"world {w} did not get teacher {k}'s action"
     with pytest.raises(UgtError):
         multi(obs[:3])
 
