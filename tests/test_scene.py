@@ -24,11 +24,23 @@ GRASPS = {
 }
 
 
+def scripted_scene(cfg: SceneConfig | None = None):
+    """The two worlds the scripted grasp is tuned for (tools/hold_capacity.py and tools/solver_iterations.py
+    build them too, with other scene settings)."""
+    objs = [ObjectAsset.box(0.06, id="box"), ObjectAsset.cylinder(0.03, 0.08, id="cylinder")]
+    return build_scene(objs, [0, 1], cfg or SceneConfig(), device="cpu")
+
+
+def scripted_start(scene):
+    """Reset both worlds; the scripted grasp's parameters per world and each object's top (z)."""
+    scene.reset_worlds()
+    return [GRASPS[o] for o in ("box", "cylinder")], scene.object_pose()[:, 2] + np.array([0.03, 0.04])
+
+
 @pytest.fixture(scope="module")
 def scene():
     wp.config.quiet = True
-    objs = [ObjectAsset.box(0.06, id="box"), ObjectAsset.cylinder(0.03, 0.08, id="cylinder")]
-    return build_scene(objs, [0, 1], SceneConfig(), device="cpu")
+    return scripted_scene()
 
 
 def _qmul(a, b):
@@ -103,9 +115,7 @@ def _scripted_actions(scene, t, params, top, q_start) -> np.ndarray:
 
 
 def test_scripted_grasp_lifts_box_and_cylinder(scene):
-    scene.reset_worlds()
-    params = [GRASPS[o] for o in ("box", "cylinder")]
-    top = scene.object_pose()[:, 2] + np.array([0.03, 0.04])
+    params, top = scripted_start(scene)
     near = []
     for t in range(200):
         scene.step(_scripted_actions(scene, t, params, top, scene.hand_start_q[3:7]))

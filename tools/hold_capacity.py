@@ -18,18 +18,13 @@ import numpy as np
 
 
 def hold_capacity(scene_kw: dict, pull_max: float = 30.0, ramp: int = 300) -> dict:
-    import warp as wp
-
     sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
-    from test_scene import GRASPS, _scripted_actions  # the scripted grasp the scene test checks
+    from test_scene import _scripted_actions, scripted_scene, scripted_start  # the scene test's scripted grasp
 
-    from ugt.sim.scene import ObjectAsset, SceneConfig, build_scene
+    from ugt.sim.scene import SceneConfig
 
-    objs = [ObjectAsset.box(0.06, id="box"), ObjectAsset.cylinder(0.03, 0.08, id="cylinder")]
-    scene = build_scene(objs, [0, 1], SceneConfig(**scene_kw), device="cpu")
-    scene.reset_worlds()
-    params = [GRASPS["box"], GRASPS["cylinder"]]
-    top = scene.object_pose()[:, 2] + np.array([0.03, 0.04])
+    scene = scripted_scene(SceneConfig(**scene_kw))
+    params, top = scripted_start(scene)
     q0 = scene.hand_start_q[3:7]
     for t in range(160):  # grasp, lift, and hold at the goal
         scene.step(_scripted_actions(scene, t, params, top, q0))
@@ -50,7 +45,6 @@ def hold_capacity(scene_kw: dict, pull_max: float = 30.0, ramp: int = 300) -> di
         for w in range(2):
             if drop[w] is None and z[w] < held[w] - 0.02:
                 drop[w] = pull
-    wp.synchronize()
     return {"held_z": [round(float(z), 3) for z in held], "mass_kg": [round(float(m), 3) for m in mass],
             "drop_pull_n": drop,
             "capacity_kg": [None if d is None else round(float(d / 9.81 + m), 3) for d, m in zip(drop, mass)]}

@@ -24,23 +24,20 @@ def main() -> None:
     import warp as wp
 
     sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
-    from test_scene import GOAL, GRASPS, _scripted_actions  # the scripted grasp the scene test checks
+    from test_scene import GOAL, _scripted_actions, scripted_scene, scripted_start  # the scene test's grasp
 
     from ugt.io import atomic_write_text
-    from ugt.sim.scene import ObjectAsset, SceneConfig, build_scene
+    from ugt.sim.scene import SceneConfig
 
     wp.config.quiet = True
     lines = [f"# {platform.node()} {platform.processor() or platform.machine()} (CPU), warp {wp.__version__}; "
              f"python tools/solver_iterations.py --caps {a.caps}; per world [box, cylinder]: solver iterations of "
              "the last substep of each of 200 control steps, and the final distance to the goal (success < 0.05 m)"]
-    objs = [ObjectAsset.box(0.06, id="box"), ObjectAsset.cylinder(0.03, 0.08, id="cylinder")]
     for cap in a.caps.split(","):
         it, ls = (int(x) for x in cap.split("/"))
-        scene = build_scene(objs, [0, 1], SceneConfig(iterations=it, ls_iterations=ls), device="cpu")
+        scene = scripted_scene(SceneConfig(iterations=it, ls_iterations=ls))
         scene.solver.mjw_model.opt.warn_overflow = 0  # the capped runs hit their caps on purpose
-        scene.reset_worlds()
-        params = [GRASPS["box"], GRASPS["cylinder"]]
-        top = scene.object_pose()[:, 2] + np.array([0.03, 0.04])
+        params, top = scripted_start(scene)
         niter = []
         for t in range(200):
             scene.step(_scripted_actions(scene, t, params, top, scene.hand_start_q[3:7]))

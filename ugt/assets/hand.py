@@ -299,13 +299,11 @@ def _gv(v):
 def _require_usd_schemas() -> None:
     # Newton's add_usd needs Newton's schema plugin, and the prims must be authored after it registers
     # (a stage opened before that does not see NewtonMimicAPI as applied).
-    import importlib.util
-
-    if importlib.util.find_spec("newton_usd_schemas") is None:
+    try:
+        import newton_usd_schemas
+    except ImportError as e:
         raise UgtError("newton-usd-schemas is not installed: `pip install newton-usd-schemas` "
-                       "(Newton's USD importer needs it)")
-    import newton_usd_schemas
-
+                       "(Newton's USD importer needs it)") from e
     del newton_usd_schemas  # imported for its side effect: it registers Newton's schema plugin
 
 
