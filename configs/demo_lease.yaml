@@ -1,6 +1,6 @@
 # demo_lease: the demo preset cut to fit one 30-minute GPU lease (the workplace's device budget), which is
 # how docs/results/{teachers,eval_demo}.json were made. The paper's task, network and PPO; far less of
-# everything else: 16 teachers (one per family) trained together for 11 minutes of wall clock, M = 100
+# everything else: 16 teachers (one per family) trained together for 9 minutes of wall clock, M = 100
 # trajectories each from 500 poses, a short student run, then the vision branch. Pose counts are cut too: settling 68K poses took
 # a whole 10-minute call in the first lease (before the drop scene was replicated). Use `--preset demo`
 # where you have a GPU for an hour.
@@ -27,7 +27,7 @@ teach:
   worlds: 1024  # per teacher: 16 x 1,024 = 16,384 worlds in one Newton model
   together: 16
   iterations: 10000  # the paper's; the time budget ends training first
-  max_minutes: 11  # two 10-minute calls: about 4 minutes after the first call's compile, the rest in the second
+  max_minutes: 9  # session 4 ran 11 (teachers.json); 9 from session 6, whose lease runs bench_env first and the vision branch last
   checkpoint_every: 20  # a call's time-out loses at most the iterations since the last checkpoint
   tf32: true  # TF32 matmuls in the teachers' networks (tools/bench_ppo_update.py times both)
   eval_episodes: 100

@@ -80,10 +80,21 @@ trap pack EXIT
 if [ ! -d "$run/library" ] && [ -f "$repo/.devdata/libdefault.tgz" ]; then
   mkdir -p "$run" && tar -xzf "$repo/.devdata/libdefault.tgz" -C "$run" && mv "$run/libdefault" "$run/library"
 fi
-# 1. the demo pipeline (hand, library, poses, 16 teachers, teacher eval, rollout, S-Encoder, student K=12, eval,
+# 1. the environment at 16,384 worlds under random actions, each case with its kernel profile: the default, then
+#    variants that each test one reason why the physics is slow: half-sized contact and row buffers (kernels that
+#    launch a thread per allocated row), a solver-iteration cap, a pyramidal cone (2 (condim - 1) rows a contact:
+#    njmax 720). First in the lease: issue 3 has waited two sessions for it, and it compiles MuJoCo Warp's kernels
+#    that the pipeline reuses. (64 objects and multiccd off were measured in session 4.)
+lib64=$W/lib64
+[ -d "$lib64" ] || cp -r "$repo/.devdata/slim/lib64" "$lib64"
+step poses64 60 "ugt poses --library $lib64 --preset smoke --device $DEVICE --worlds 4096" || true
+step bench_env 200 "$PY $src/tools/bench_env.py --library $lib64 --cases \
+   ${BENCH_CASES:-16384x1,16384x1/nconmax=48/njmax=240,16384x1/iterations=20/ls_iterations=10,16384x1/cone=pyramidal/njmax=720} --steps ${BENCH_STEPS:-1000} \
+   --profile ${PROFILE_STEPS:-20} --device $DEVICE --out $W/results/bench_env.json" || true
+# 2. the demo pipeline (hand, library, poses, 16 teachers, teacher eval, rollout, S-Encoder, student K=12, eval,
 #    then the vision branch: vision rollout, V-Encoder, vision student, vision eval)
 step pipeline 120 "ugt pipeline --preset $preset --out $run --device $DEVICE" || true
-# 2. the env in the states a trained teacher drives (contacts load the solver; random actions barely touch the
+# 3. the env in the states a trained teacher drives (contacts load the solver; random actions barely touch the
 #     object): the best teacher of the pipeline's teach eval, with a solver-iteration cap as the variant, and
 #     where each step's GPU time goes (--profile: kernel by kernel, summed by module)
 if [ -f "$run/teachers/eval.json" ]; then
@@ -92,14 +103,6 @@ if [ -f "$run/teachers/eval.json" ]; then
      ${BENCH_POLICY_CASES:-16384x1,16384x1/iterations=20/ls_iterations=10} --profile ${PROFILE_STEPS:-20} \
      --device $DEVICE --out $W/results/bench_env_policy.json" || true
 fi
-# 3. the environment at 16,384 worlds under random actions: one object, then with a pyramidal cone (2 (condim - 1)
-#    rows a contact: njmax 720), 64 objects (multiccd off was no faster in session 4); each with its profile
-lib64=$W/lib64
-[ -d "$lib64" ] || cp -r "$repo/.devdata/slim/lib64" "$lib64"
-step poses64 60 "ugt poses --library $lib64 --preset smoke --device $DEVICE --worlds 4096" || true
-step bench_env 200 "$PY $src/tools/bench_env.py --library $lib64 --cases \
-   ${BENCH_CASES:-16384x1,16384x1/cone=pyramidal/njmax=720,16384x64} --steps ${BENCH_STEPS:-1000} \
-   --profile ${PROFILE_STEPS:-20} --device $DEVICE --out $W/results/bench_env.json" || true
 # 3b. the MLP-only baseline (K = 0) on the same trajectories, S-Encoder and eval poses (once the state eval is
 #    in: a vision branch still running or failed does not hold it back); after the env benchmarks, which this
 #    lease needs more (session 4 measured K = 0 beside K = 12)
