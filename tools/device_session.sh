@@ -15,6 +15,9 @@ mkdir -p "$W/done" "$W/logs" "$W/results" "${OUT:=/tmp/ugt_out}"
 [ -f /tmp/stage/env.sh ] && source /tmp/stage/env.sh  # absent: a local dry run (DEVICE=cpu PRESET=smoke)
 PY=${PY:-python3}
 DEVICE=${DEVICE:-cuda:0}
+# Warp kernels compiled at home for sm_90 (tools/warp_aot.py), sent as .devdata/warpcache.tgz and unpacked into
+# /tmp/warpcache by the call before this one; modules it lacks compile here as usual and join it
+[ -d /tmp/warpcache ] && export WARP_CACHE_PATH=/tmp/warpcache
 export PYTHONUNBUFFERED=1 PYTHONPATH=/tmp/ugtsite:/tmp/site:${PYTHONPATH:-} PYTHONWARNINGS=ignore
 
 if ! cmp -s "$repo/.devsrc/ugt.tar" "$W/ugt.tar"; then  # (re)install the project when the snapshot changed
@@ -61,6 +64,11 @@ pack() {
        trajectories_vision/manifest.json encoder_v/train.json encoder_v/eval.json encoder_v/log.csv \
        student_vision/train.json student_vision/distill.json student_vision/log.csv eval_vision report.md \
        ; do [ -e "$f" ] && cp -r --parents "$f" "$W/results/run"; done)
+  fi
+  if [ -d /tmp/warpcache ]; then  # which modules the home-built cache lacked (compiled on this machine)
+    (cd /tmp/warpcache && find . -name "*.sm*.cubin" -o -name "*.sm*.ptx" | sort > /tmp/warpcache_now.txt
+     echo "shipped $(wc -l < shipped.txt 2>/dev/null || echo 0), now $(wc -l < /tmp/warpcache_now.txt)" > "$W/results/warpcache.txt"
+     comm -13 shipped.txt /tmp/warpcache_now.txt >> "$W/results/warpcache.txt" 2>/dev/null)
   fi
   tar -czf "$OUT/session.tar.gz" -C "$W" results logs
   # the two best teachers' actors (~8 MB each at paper size), for studying their behaviour at home
