@@ -90,14 +90,14 @@ if [ ! -d "$run/library" ] && [ -f "$repo/.devdata/libdefault.tgz" ]; then
 fi
 # 1. the environment at 16,384 worlds under random actions, each case with its kernel profile: the default, then
 #    variants that each test one reason why the physics is slow: half-sized contact and row buffers (kernels that
-#    launch a thread per allocated row), a solver-iteration cap, a pyramidal cone (2 (condim - 1) rows a contact:
-#    njmax 720). First in the lease: issue 3 has waited two sessions for it, and it compiles MuJoCo Warp's kernels
+#    launch a thread per allocated row) and a pyramidal cone (2 (condim - 1) rows a contact:
+#    njmax 720); the iteration cap was measured in session 3 (no faster). First in the lease: issue 3 has waited two sessions for it, and it compiles MuJoCo Warp's kernels
 #    that the pipeline reuses. (64 objects and multiccd off were measured in session 4.)
 lib64=$W/lib64
 [ -d "$lib64" ] || cp -r "$repo/.devdata/slim/lib64" "$lib64"
 step poses64 60 "ugt poses --library $lib64 --preset smoke --device $DEVICE --worlds 4096" || true
 step bench_env 200 "$PY $src/tools/bench_env.py --library $lib64 --cases \
-   ${BENCH_CASES:-16384x1,16384x1/nconmax=48/njmax=240,16384x1/iterations=20/ls_iterations=10,16384x1/cone=pyramidal/njmax=720} --steps ${BENCH_STEPS:-1000} \
+   ${BENCH_CASES:-16384x1,16384x1/nconmax=48/njmax=240,16384x1/cone=pyramidal/njmax=720} --steps ${BENCH_STEPS:-1000} \
    --profile ${PROFILE_STEPS:-20} --device $DEVICE --out $W/results/bench_env.json" || true
 # 2. the demo pipeline (hand, library, poses, 16 teachers, teacher eval, rollout, S-Encoder, student K=12, eval,
 #    then the vision branch: vision rollout, V-Encoder, vision student, vision eval)
