@@ -34,6 +34,10 @@ ugt() { $PY -m ugt.cli "$@"; }
 src=$W/src
 run=$W/run
 preset=${PRESET:-$src/configs/demo_lease.yaml}
+if [ -n "${TEACH_MINUTES:-}" ]; then  # a short lease: the same preset with less teaching time
+  sed "s/^  max_minutes: [0-9.]*/  max_minutes: $TEACH_MINUTES/" "$preset" > "$W/preset_teach${TEACH_MINUTES}.yaml"
+  preset=$W/preset_teach${TEACH_MINUTES}.yaml
+fi
 
 step() {  # step NAME MIN_SECONDS CMD...: run CMD unless done; give up when fewer than MIN_SECONDS are left
   local name=$1 need=$2; shift 2
@@ -70,6 +74,11 @@ pack() {
      echo "shipped $(wc -l < shipped.txt 2>/dev/null || echo 0), now $(wc -l < /tmp/warpcache_now.txt)" > "$W/results/warpcache.txt"
      comm -13 shipped.txt /tmp/warpcache_now.txt >> "$W/results/warpcache.txt" 2>/dev/null)
   fi
+  if [ -d "$W/smoke" ]; then  # the smoke run's records (stage results, reports), not its checkpoints or data
+    mkdir -p "$W/results/smoke"
+    (cd "$W/smoke" && find . -maxdepth 3 \( -name "eval.json" -o -name "report.md" -o -name "done.json" \
+       -o -name "train.json" -o -name "manifest.json" \) -print0 | xargs -0 -r cp --parents -t "$W/results/smoke")
+  fi
   tar -czf "$OUT/session.tar.gz" -C "$W" results logs
   # the two best teachers' actors (~8 MB each at paper size), for studying their behaviour at home
   if [ -f "$run/teachers/eval.json" ]; then
@@ -99,6 +108,12 @@ step poses64 60 "ugt poses --library $lib64 --preset smoke --device $DEVICE --wo
 step bench_env 200 "$PY $src/tools/bench_env.py --library $lib64 --cases \
    ${BENCH_CASES:-16384x1,16384x1/nconmax=48/njmax=240,16384x1/cone=pyramidal/njmax=720} --steps ${BENCH_STEPS:-1000} \
    --profile ${PROFILE_STEPS:-20} --device $DEVICE --out $W/results/bench_env.json" || true
+# 1b. every stage on the GPU at smoke size, the vision branch included (its numbers mean nothing): the GPU code
+#     paths of a lease too short for the demo pipeline's vision branch
+if [ ! -d "$W/smoke/library" ] && [ -f "$repo/.devdata/libdefault.tgz" ]; then
+  mkdir -p "$W/smoke" && tar -xzf "$repo/.devdata/libdefault.tgz" -C "$W/smoke" && mv "$W/smoke/libdefault" "$W/smoke/library"
+fi
+step smoke_gpu 120 "ugt pipeline --preset smoke --vision --out $W/smoke --device $DEVICE" || true
 # 2. the demo pipeline (hand, library, poses, 16 teachers, teacher eval, rollout, S-Encoder, student K=12, eval,
 #    then the vision branch: vision rollout, V-Encoder, vision student, vision eval)
 step pipeline 120 "ugt pipeline --preset $preset --out $run --device $DEVICE" || true
