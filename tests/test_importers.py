@@ -178,3 +178,63 @@ def test_touching_pieces_fuse_into_one_solid():
     m = check_mesh(trimesh.util.concatenate([a, b]), 1.0, ProcessParams())
     assert m.is_watertight and m.volume == pytest.approx(2 * 0.04**3, rel=1e-6)
     assert m.extents == pytest.approx([0.08, 0.04, 0.04])
+
+
+# ------------------------------------------------------------------------------------------- real meshes
+
+REAL = Path(__file__).parent / "data" / "real_meshes"
+
+
+def test_real_meshes_import(tmp_path):
+    """Real files (tests/data/real_meshes): robosuite's bottle, cereal box and milk carton are not watertight
+    (non-manifold edges, open edges) and are closed by MeshFix without losing more than 10% of any extent;
+    pybullet's random objects take their scale from the URDF next to them and their category from the folder
+    above their own."""
+    out = tmp_path / "lib"
+    result = import_library(REAL, out, workers=1)
+    assert not result.failed, result.summary()
+    lib = load_library(out)
+    assert sorted(lib.ids()) == ["random_urdfs-000", "random_urdfs-007", "robosuite-bottle", "robosuite-cereal",
+                                 "robosuite-milk"]
+    for oid in ("robosuite-bottle", "robosuite-cereal", "robosuite-milk"):
+        raw = trimesh.load(REAL / "robosuite" / f"{oid.split('-')[1]}.obj", force="mesh")
+        assert not raw.is_watertight  # what the repair is for
+        obj = lib[oid]
+        assert "MeshFix" in obj.meta["note"] and obj.category == "robosuite" and obj.meta["scale"] == 1.0
+        kept = np.asarray(obj.meta["extents"]) / raw.extents  # the object is only moved (its centre of mass)
+        assert 0.9 <= kept.min() and kept.max() <= 1.001, (oid, kept)
+        assert trimesh.load(out / obj.meta["paths"]["mesh"], force="mesh").is_watertight
+    for oid in ("random_urdfs-000", "random_urdfs-007"):
+        obj = lib[oid]
+        raw = trimesh.load(REAL / "random_urdfs" / oid[-3:] / f"{oid[-3:]}.obj", force="mesh")
+        assert obj.category == "random_urdfs" and obj.meta["scale"] == 0.015
+        assert obj.max_dim == pytest.approx(0.015 * raw.extents.max(), rel=0.02)
+    assert any("take their scale from the URDF" in n for n in result.notes)
+
+
+def test_urdf_scales_non_uniform_and_unreadable(tmp_path):
+    from ugt.assets.importers import urdf_mesh_scales
+
+    _export(trimesh.creation.box((5.0, 4.0, 3.0)), tmp_path / "a" / "a.obj")
+    _export(trimesh.creation.box((5.0, 4.0, 3.0)), tmp_path / "b" / "b.obj")
+    (tmp_path / "a" / "a.urdf").write_text('<robot name="a"><link name="l"><visual><geometry><mesh filename="a.obj" '
+                                           'scale="0.02 0.02 0.02"/></geometry></visual><collision><geometry>'
+                                           '<mesh filename="package://a.obj" scale="0.01 0.01 0.01"/></geometry>'
+                                           '</collision></link></robot>')
+    (tmp_path / "b" / "b.urdf").write_text('<robot name="b"><link name="l"><collision><geometry><mesh filename="b.obj" '
+                                           'scale="0.01 0.02 0.01"/></geometry></collision></link></robot>')
+    (tmp_path / "c.urdf").write_text("<robot")
+    scales, notes = urdf_mesh_scales(tmp_path)
+    assert scales == {(tmp_path / "a" / "a.obj").resolve(): 0.01}  # the collision mesh's scale wins
+    assert any("b.urdf" in n and "not one positive number" in n for n in notes)
+    assert any("c.urdf" in n and "unreadable URDF" in n for n in notes)
+
+
+def test_own_folder_category_at_the_top(tmp_path):
+    """Importing pybullet's random_urdfs folder itself: 000/000.obj is in its own folder, so its category is the
+    imported folder's name, not "000"."""
+    src = tmp_path / "random_urdfs"
+    _export(trimesh.creation.box((0.05, 0.04, 0.03)), src / "000" / "000.obj")
+    _export(trimesh.creation.box((0.05, 0.04, 0.03)), src / "shelf" / "a.obj")
+    _, jobs, _ = scan(src, "meshes")
+    assert {j.id: j.category for j in jobs} == {"000": "random_urdfs", "shelf-a": "shelf"}

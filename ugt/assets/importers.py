@@ -5,13 +5,18 @@ built by the same per-object processing as the procedural library (checks, centr
 pieces, surface cloud, USD). Categories are lower-case. Ids are file-system safe and unique.
 
 ``meshes`` -- any folder of OBJ / STL / PLY / GLB / glTF / OFF files, searched recursively.
-  - category: the name of the file's parent folder; for a file at the top level, the file name up to its
-    first ``-`` or ``_`` (``mug_02.obj`` -> ``mug``).
-  - id: the path below the folder without suffix, ``/`` -> ``-`` (``mugs/a.obj`` -> ``mugs-a``).
+  - category: the name of the file's parent folder, or of the folder above it when the parent is the object's
+    own folder (named as the file: ``random_urdfs/007/007.obj`` -> ``random_urdfs``, also when ``random_urdfs``
+    is the folder imported); for a file at the top level, the file name up to its first ``-`` or ``_``
+    (``mug_02.obj`` -> ``mug``).
+  - id: the path below the folder without suffix, ``/`` -> ``-`` (``mugs/a.obj`` -> ``mugs-a``; an object's own
+    folder counts once: ``random_urdfs/007/007.obj`` -> ``random_urdfs-007``).
   - units: metres. Unit rule, applied per mesh: a largest extent in [1 cm, 50 cm] is kept as metres; one in
     (50 cm, 2.5 m] is taken as unit-normalised (ShapeNet-style, fits a unit cube or sphere) and scaled so its
     largest extent is 10 cm; anything else (a 10 m or a 1 mm object) is kept and rejected by the size check,
-    whose message names the fix. An explicit ``scale`` in ``splits.json`` overrides the rule.
+    whose message names the fix. A URDF below the folder that loads the mesh with a uniform ``scale`` (its
+    collision mesh, else its visual one; pybullet_data's random objects: 0.015) gives that scale instead, and
+    an explicit ``scale`` in ``splits.json`` overrides both.
   - split: every file is ``train`` unless ``splits.json`` is present at the top of the folder::
 
         {"train": ["mugs/a.obj", "bottle_1.stl"],
@@ -183,10 +188,47 @@ def scan(root: Path, fmt: str = "auto") -> tuple[str, list[ObjectJob], list[str]
 # ------------------------------------------------------------------------------------------------ meshes
 
 
-def _category_of(rel: Path) -> str:
+def _category_of(rel: Path, root: Path) -> str:
+    if len(rel.parts) > 1 and rel.parent.name.lower() == rel.stem.lower():  # the object's own folder
+        return (rel.parent.parent.name if len(rel.parts) > 2 else root.resolve().name).lower()
     if len(rel.parts) > 1:
         return rel.parent.name.lower()
     return re.split(r"[-_]", rel.stem, maxsplit=1)[0].lower() or rel.stem.lower()
+
+
+def urdf_mesh_scales(root: Path) -> tuple[dict[Path, float], list[str]]:
+    """The uniform scale each URDF below ``root`` loads a mesh file with (collision geometry first, then
+    visual), by the mesh's resolved path; notes for URDFs that cannot be read or scale non-uniformly."""
+    import xml.etree.ElementTree as ET
+
+    scales: dict[Path, float] = {}
+    notes: list[str] = []
+    for urdf in sorted(root.rglob("*.urdf")):
+        try:
+            tree = ET.parse(urdf)
+        except (ET.ParseError, OSError) as exc:
+            notes.append(f"{urdf.relative_to(root)}: unreadable URDF ({exc}); its meshes use the unit rule")
+            continue
+        found: dict[Path, float] = {}
+        for tag in ("collision", "visual"):
+            for geom in tree.iter(tag):
+                for mesh in geom.iter("mesh"):
+                    name, scale = mesh.get("filename"), mesh.get("scale")
+                    if not name or not scale:
+                        continue
+                    path = (urdf.parent / re.sub(r"^(package|file)://", "", name)).resolve()
+                    try:
+                        values = [float(x) for x in scale.split()]
+                    except ValueError:
+                        values = []
+                    if len(values) not in (1, 3) or max(values) != min(values) or values[0] <= 0:
+                        notes.append(f"{urdf.relative_to(root)}: scale '{scale}' of {name} is not one positive "
+                                     "number; the mesh uses the unit rule")
+                        continue
+                    found.setdefault(path, values[0])
+        for path, value in found.items():
+            scales.setdefault(path, value)
+    return scales, notes
 
 
 def _mesh_source(path: Path, scale: float | None) -> dict:
@@ -205,7 +247,10 @@ def scan_meshes(root: Path) -> tuple[list[ObjectJob], list[str]]:
     taken: set[str] = set()
     for p in files:
         rel = p.relative_to(root)
-        base = _safe_id("-".join(rel.with_suffix("").parts))
+        parts = rel.with_suffix("").parts
+        if len(parts) >= 2 and parts[-1].lower() == parts[-2].lower():  # the object's own folder: 007/007.obj
+            parts = parts[:-1]
+        base = _safe_id("-".join(parts))
         oid = base if base not in taken else _safe_id(f"{base}_{p.suffix[1:].lower()}")
         n = 2
         while oid in taken:
@@ -242,13 +287,14 @@ def scan_meshes(root: Path) -> tuple[list[ObjectJob], list[str]]:
                     raise UgtError(f"{split_file}: scale of '{name}' must be a number, got {scale!r}")
                 if rel is None:
                     oid = _safe_id(name.replace("/", "-").rsplit(".", 1)[0])
-                    _add(jobs, seen, ObjectJob(id=oid, category=entry.get("category") or _category_of(Path(name)),
+                    category = entry.get("category") or _category_of(Path(name), root)
+                    _add(jobs, seen, ObjectJob(id=oid, category=category,
                                                split=split, source={"kind": "file", "format": "meshes",
                                                                     "path": str(root / name)},
                                                error=f"split entry without a mesh: no file {name} in {root}"))
                     continue
                 if rel in listed:
-                    jobs.append(ObjectJob(id=f"{ids[rel]}@{split}", category=_category_of(rel), split=split,
+                    jobs.append(ObjectJob(id=f"{ids[rel]}@{split}", category=_category_of(rel, root), split=split,
                                           source={"kind": "file", "format": "meshes", "path": str(root / rel)},
                                           error=f"listed again in splits.json (first in {listed[rel][0]}); "
                                           "an object belongs to one split"))
@@ -257,11 +303,18 @@ def scan_meshes(root: Path) -> tuple[list[ObjectJob], list[str]]:
         unlisted = [rel for rel in ids if rel not in listed]
         if unlisted:
             notes.append(f"{len(unlisted)} mesh files not named in splits.json were put in train")
+    urdf_scales, urdf_notes = urdf_mesh_scales(root)
+    notes += urdf_notes
+    from_urdf = 0
     for rel, oid in ids.items():
         split, scale, cat = listed.get(rel, ("train", None, None))
-        _add(jobs, seen, ObjectJob(id=oid, category=(cat or _category_of(rel)).lower(), split=split,
+        if scale is None and (root / rel).resolve() in urdf_scales:
+            scale, from_urdf = urdf_scales[(root / rel).resolve()], from_urdf + 1
+        _add(jobs, seen, ObjectJob(id=oid, category=(cat or _category_of(rel, root)).lower(), split=split,
                                    source=_mesh_source(root / rel, scale),
                                    scale=float(scale) if scale is not None else None))
+    if from_urdf:
+        notes.append(f"{from_urdf} meshes take their scale from the URDF that loads them")
     return jobs, notes
 
 

@@ -136,8 +136,38 @@ def _clean(mesh: trimesh.Trimesh) -> trimesh.Trimesh:
     return mesh
 
 
+def _nonmanifold_edges(mesh: trimesh.Trimesh) -> int:
+    _, count = np.unique(mesh.edges_sorted, axis=0, return_counts=True)
+    return int((count > 2).sum())
+
+
+# MeshFix may close a shell by dropping the parts it cannot mend; it is kept only where every extent keeps this.
+MESHFIX_MIN_EXTENT = 0.9
+
+
+def _meshfix(mesh: trimesh.Trimesh) -> trimesh.Trimesh:
+    """One shell closed by MeshFix (holes of any size, non-manifold edges, self-intersections), marked in its
+    metadata; MeshError if it lost more than 10% of any extent doing so."""
+    import pymeshfix  # only for meshes trimesh cannot close: real scans and CAD exports with gaps
+
+    fixer = pymeshfix.MeshFix(np.asarray(mesh.vertices, np.float64), np.asarray(mesh.faces, np.int32))
+    fixer.repair()
+    fixed = trimesh.Trimesh(vertices=np.asarray(fixer.points), faces=np.asarray(fixer.faces), process=False)
+    if len(fixed.faces) < 4:
+        raise MeshError("MeshFix could not close the mesh (nothing left); close it in a modeller")
+    kept = fixed.extents / np.maximum(mesh.extents, 1e-12)
+    if kept.min() < MESHFIX_MIN_EXTENT:
+        raise MeshError(f"MeshFix closed the mesh only by dropping parts (extents {np.round(fixed.extents, 4).tolist()} "
+                        f"of {np.round(mesh.extents, 4).tolist()} m); close the mesh in a modeller")
+    fixed = _clean(fixed)
+    trimesh.repair.fix_normals(fixed)
+    fixed.metadata["repair"] = f"closed by MeshFix (extents kept {kept.min():.1%} or more)"
+    return fixed
+
+
 def _repair(mesh: trimesh.Trimesh) -> trimesh.Trimesh:
-    """Merge, drop degenerate faces, orient, fill holes; MeshError naming the open edges if still open."""
+    """Merge, drop degenerate faces, orient, fill holes, then MeshFix for what trimesh cannot close; MeshError
+    naming the open and non-manifold edges if still not watertight."""
     mesh = _clean(mesh)
     if len(mesh.faces) == 0:
         raise MeshError("no non-degenerate triangles (zero volume)")
@@ -145,8 +175,16 @@ def _repair(mesh: trimesh.Trimesh) -> trimesh.Trimesh:
         trimesh.repair.fill_holes(mesh)
     trimesh.repair.fix_normals(mesh)
     if not mesh.is_watertight:
-        raise MeshError(f"not watertight after repair (merge vertices, fix normals, fill holes): "
-                        f"{_open_edges(mesh)} open edges remain; close the mesh in a modeller")
+        opened, shared = _open_edges(mesh), _nonmanifold_edges(mesh)
+        try:
+            fixed = _meshfix(mesh)
+        except MeshError as exc:
+            raise MeshError(f"not watertight after repair (merge vertices, fix normals, fill holes): {opened} open "
+                            f"edges and {shared} edges of more than two faces remain, and {exc}") from None
+        if fixed.is_watertight:
+            return fixed
+        raise MeshError(f"not watertight after repair (merge vertices, fix normals, fill holes, MeshFix): {opened} "
+                        f"open edges and {shared} edges of more than two faces; close the mesh in a modeller")
     return mesh
 
 
@@ -161,7 +199,12 @@ def _fuse(bodies: list[trimesh.Trimesh]) -> trimesh.Trimesh:
         fused = trimesh.boolean.union(repaired, engine="manifold")
     except Exception as exc:
         raise MeshError(f"{len(repaired)} separate shells could not be fused into one solid ({exc})") from None
-    return _repair(fused)
+    fused = _repair(fused)
+    notes = sorted({b.metadata["repair"] for b in repaired if "repair" in b.metadata})
+    if notes and "repair" not in fused.metadata:
+        fused.metadata["repair"] = f"{sum('repair' in b.metadata for b in repaired)} of {len(repaired)} shells " \
+            + "; ".join(notes)
+    return fused
 
 
 def _solidify(mesh: trimesh.Trimesh) -> trimesh.Trimesh:
@@ -214,7 +257,7 @@ def check_mesh(mesh: trimesh.Trimesh, scale: float, params: ProcessParams) -> tr
 
     mesh = _solidify(mesh)
     if mesh.volume < 0:
-        mesh.invert()
+        mesh.invert()  # keeps metadata (the repair note)
     volume = float(mesh.volume)
     if volume <= 1e-6 * largest**3:
         raise MeshError(f"zero volume ({volume:.3g} m^3): the mesh encloses no solid")
@@ -359,6 +402,7 @@ def process_object(
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
     mesh = check_mesh(mesh, scale, params)
+    repaired = mesh.metadata.get("repair", "")
     mp = mass_properties(mesh, params.density)
     translation = -mp["com"]
     mesh.apply_translation(translation)
@@ -437,7 +481,7 @@ def process_object(
             "cloud_points": int(len(cloud)),
             "cloud_source": cloud_source,
             "friction": params.friction,
-            "note": note,
+            "note": "; ".join(n for n in (repaired, note) if n),
             "paths": {
                 "dir": f"objects/{obj_id}",
                 "mesh": rel("mesh.obj"),
