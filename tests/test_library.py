@@ -178,7 +178,14 @@ def bad_folder(tmp_path_factory) -> Path:
     _obj(root / "open_tube.obj", trimesh.creation.cylinder(0.02, 0.06, sections=24))
     tube = trimesh.load(root / "open_tube.obj", force="mesh")
     caps = np.abs(tube.face_normals[:, 2]) > 0.9  # drop both caps: two 24-edge holes
-    _write_obj_text(root / "open_tube.obj", tube.vertices, tube.faces[~caps])
+    _write_obj_text(root / "open_tube.obj", tube.vertices, tube.faces[~caps])  # MeshFix closes it: it builds
+    # two cubes that share one edge only (an edge of four faces): MeshFix mends it by dropping one cube
+    cube = trimesh.creation.box((0.04, 0.04, 0.04))
+    other = cube.copy()
+    other.apply_translation([0.04, 0.0, 0.04])
+    pair = trimesh.util.concatenate([cube, other])
+    pair.merge_vertices()
+    _write_obj_text(root / "edge_joined_cubes.obj", pair.vertices, pair.faces)
     _obj(root / "huge_box.obj", trimesh.creation.box((10.0, 6.0, 4.0)))
     _obj(root / "tiny_box.obj", trimesh.creation.box((0.001, 0.0008, 0.0005)))
     (root / "splits.json").write_text(json.dumps({"train": ["good_box.obj"],
@@ -196,7 +203,7 @@ def test_bad_inputs_reported_rest_builds(bad_folder, tmp_path):
         "empty_file": "empty file",
         "garbage_file": "",
         "flat_plane": "zero volume",
-        "open_tube": "not watertight",
+        "edge_joined_cubes": "MeshFix closed the mesh only by dropping parts",
         "huge_box": "outside [0.01, 0.5] m",
         "tiny_box": "outside [0.01, 0.5] m",
         "missing-ghost": "split entry without a mesh",
@@ -204,16 +211,18 @@ def test_bad_inputs_reported_rest_builds(bad_folder, tmp_path):
     assert set(reasons) == set(expect), result.summary()
     for name, text in expect.items():
         assert text in reasons[name], (name, reasons[name])
-    assert sorted(result.built) == ["good_box", "good_sphere"]
+    assert sorted(result.built) == ["good_box", "good_sphere", "open_tube"]
     assert result.exit_code() == 0
     assert no_tmp_left(out)
-    assert sorted(p.name for p in (out / "objects").iterdir()) == ["good_box", "good_sphere"]
+    assert sorted(p.name for p in (out / "objects").iterdir()) == ["good_box", "good_sphere", "open_tube"]
+    tube = json.loads((out / "objects" / "open_tube" / "meta.json").read_text())
+    assert "MeshFix" in tube["note"] and tube["extents"][2] == pytest.approx(0.06, abs=1e-3)
     rec = json.loads((out / "library.json").read_text())
     assert {f["id"] for f in rec["failures"]} == set(expect)
     summary = result.summary()
     assert "failed huge_box" in summary and "split entry without a mesh" in summary
     info = library_info(out)
-    assert "failures: 9" in info and "train: 2" in info
+    assert "failures: 9" in info and "train: 3" in info
 
 
 def test_nothing_usable_exits_nonzero(tmp_path):
