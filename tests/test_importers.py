@@ -194,8 +194,8 @@ def test_real_meshes_import(tmp_path):
     result = import_library(REAL, out, workers=1)
     assert not result.failed, result.summary()
     lib = load_library(out)
-    assert sorted(lib.ids()) == ["random_urdfs-000", "random_urdfs-007", "robosuite-bottle", "robosuite-cereal",
-                                 "robosuite-milk"]
+    assert sorted(lib.ids()) == ["random_urdfs-000", "random_urdfs-007", "random_urdfs-025", "robosuite-bottle",
+                                 "robosuite-cereal", "robosuite-milk"]
     for oid in ("robosuite-bottle", "robosuite-cereal", "robosuite-milk"):
         raw = trimesh.load(REAL / "robosuite" / f"{oid.split('-')[1]}.obj", force="mesh")
         assert not raw.is_watertight  # what the repair is for
@@ -204,7 +204,7 @@ def test_real_meshes_import(tmp_path):
         kept = np.asarray(obj.meta["extents"]) / raw.extents  # the object is only moved (its centre of mass)
         assert 0.9 <= kept.min() and kept.max() <= 1.001, (oid, kept)
         assert trimesh.load(out / obj.meta["paths"]["mesh"], force="mesh").is_watertight
-    for oid in ("random_urdfs-000", "random_urdfs-007"):
+    for oid in ("random_urdfs-000", "random_urdfs-007", "random_urdfs-025"):
         obj = lib[oid]
         raw = trimesh.load(REAL / "random_urdfs" / oid[-3:] / f"{oid[-3:]}.obj", force="mesh")
         assert obj.category == "random_urdfs" and obj.meta["scale"] == 0.015
@@ -238,3 +238,20 @@ def test_own_folder_category_at_the_top(tmp_path):
     _export(trimesh.creation.box((0.05, 0.04, 0.03)), src / "shelf" / "a.obj")
     _, jobs, _ = scan(src, "meshes")
     assert {j.id: j.category for j in jobs} == {"000": "random_urdfs", "shelf-a": "shelf"}
+
+
+def test_overlapping_shells_fuse_without_reopening():
+    """pybullet's random object 025: seven overlapping closed shells. Their union is watertight as manifold
+    returns it; merging its near-duplicate vertices (the clean-up every other mesh gets) opens it, so the union is
+    kept as it is, and nothing is dropped."""
+    from ugt.assets import process as P
+
+    raw = P.load_mesh(REAL / "random_urdfs" / "025" / "025.obj")
+    raw.apply_scale(0.015)
+    shells = P._clean(raw).split(only_watertight=False)
+    assert len(shells) == 7 and all(s.is_watertight for s in shells)
+    union = trimesh.boolean.union([P._repair(s) for s in shells], engine="manifold")
+    assert union.is_watertight and not P._clean(union).is_watertight  # the cause
+    solid = P.check_mesh(P.load_mesh(REAL / "random_urdfs" / "025" / "025.obj"), 0.015, P.ProcessParams())
+    assert solid.is_watertight and "repair" not in solid.metadata
+    assert np.allclose(solid.extents, union.extents) and solid.volume == pytest.approx(union.volume)

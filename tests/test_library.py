@@ -179,7 +179,7 @@ def bad_folder(tmp_path_factory) -> Path:
     tube = trimesh.load(root / "open_tube.obj", force="mesh")
     caps = np.abs(tube.face_normals[:, 2]) > 0.9  # drop both caps: two 24-edge holes
     _write_obj_text(root / "open_tube.obj", tube.vertices, tube.faces[~caps])  # MeshFix closes it: it builds
-    # two cubes that share one edge only (an edge of four faces): MeshFix mends it by dropping one cube
+    # two cubes that share one edge only (an edge of four faces): split into the cubes and fused again, it builds
     cube = trimesh.creation.box((0.04, 0.04, 0.04))
     other = cube.copy()
     other.apply_translation([0.04, 0.0, 0.04])
@@ -203,7 +203,6 @@ def test_bad_inputs_reported_rest_builds(bad_folder, tmp_path):
         "empty_file": "empty file",
         "garbage_file": "",
         "flat_plane": "zero volume",
-        "edge_joined_cubes": "MeshFix closed the mesh only by dropping parts",
         "huge_box": "outside [0.01, 0.5] m",
         "tiny_box": "outside [0.01, 0.5] m",
         "missing-ghost": "split entry without a mesh",
@@ -211,10 +210,13 @@ def test_bad_inputs_reported_rest_builds(bad_folder, tmp_path):
     assert set(reasons) == set(expect), result.summary()
     for name, text in expect.items():
         assert text in reasons[name], (name, reasons[name])
-    assert sorted(result.built) == ["good_box", "good_sphere", "open_tube"]
+    assert sorted(result.built) == ["edge_joined_cubes", "good_box", "good_sphere", "open_tube"]
     assert result.exit_code() == 0
     assert no_tmp_left(out)
-    assert sorted(p.name for p in (out / "objects").iterdir()) == ["good_box", "good_sphere", "open_tube"]
+    assert sorted(p.name for p in (out / "objects").iterdir()) == ["edge_joined_cubes", "good_box", "good_sphere",
+                                                                   "open_tube"]
+    cubes = json.loads((out / "objects" / "edge_joined_cubes" / "meta.json").read_text())
+    assert cubes["volume"] == pytest.approx(2 * 0.04**3, rel=1e-6)  # both cubes, nothing dropped
     tube = json.loads((out / "objects" / "open_tube" / "meta.json").read_text())
     assert "MeshFix" in tube["note"] and tube["extents"][2] == pytest.approx(0.06, abs=1e-3)
     rec = json.loads((out / "library.json").read_text())
@@ -222,7 +224,7 @@ def test_bad_inputs_reported_rest_builds(bad_folder, tmp_path):
     summary = result.summary()
     assert "failed huge_box" in summary and "split entry without a mesh" in summary
     info = library_info(out)
-    assert "failures: 9" in info and "train: 3" in info
+    assert "failures: 8" in info and "train: 4" in info
 
 
 def test_nothing_usable_exits_nonzero(tmp_path):
@@ -292,3 +294,18 @@ def test_cli_build_and_info(tmp_path, capsys):
     # A folder without a library is a one-line error, exit 2.
     assert main(["assets", "info", str(tmp_path / "nowhere")]) == 2
     assert "no library.json" in capsys.readouterr().err
+
+
+def test_meshfix_refused_where_it_drops_parts():
+    """MeshFix mends two cubes joined by one edge by deleting one cube; the repair refuses that (half the
+    length lost) and says so."""
+    from ugt.assets.process import MeshError, _meshfix
+
+    cube = trimesh.creation.box((0.04, 0.04, 0.04))
+    other = cube.copy()
+    other.apply_translation([0.04, 0.0, 0.04])
+    pair = trimesh.util.concatenate([cube, other])
+    pair.merge_vertices()
+    assert not pair.is_watertight
+    with pytest.raises(MeshError, match="MeshFix closed the mesh only by dropping parts"):
+        _meshfix(pair)

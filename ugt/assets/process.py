@@ -199,7 +199,14 @@ def _fuse(bodies: list[trimesh.Trimesh]) -> trimesh.Trimesh:
         fused = trimesh.boolean.union(repaired, engine="manifold")
     except Exception as exc:
         raise MeshError(f"{len(repaired)} separate shells could not be fused into one solid ({exc})") from None
-    fused = _repair(fused)
+    if fused.is_watertight:
+        # manifold's union is watertight as it is; merging its near-duplicate vertices can open it (pybullet's
+        # self-intersecting random objects): then the union is kept as manifold returned it
+        cleaned = _clean(fused)
+        trimesh.repair.fix_normals(cleaned)
+        fused = cleaned if cleaned.is_watertight else fused
+    else:
+        fused = _repair(fused)
     notes = sorted({b.metadata["repair"] for b in repaired if "repair" in b.metadata})
     if notes and "repair" not in fused.metadata:
         fused.metadata["repair"] = f"{sum('repair' in b.metadata for b in repaired)} of {len(repaired)} shells " \
