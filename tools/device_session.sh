@@ -109,11 +109,14 @@ step bench_env 200 "$PY $src/tools/bench_env.py --library $lib64 --cases \
    ${BENCH_CASES:-16384x1,16384x1/nconmax=48/njmax=240,16384x1/cone=pyramidal/njmax=720} --steps ${BENCH_STEPS:-1000} \
    --profile ${PROFILE_STEPS:-20} --device $DEVICE --out $W/results/bench_env.json" || true
 # 1b. every stage on the GPU at smoke size, the vision branch included (its numbers mean nothing): the GPU code
-#     paths of a lease too short for the demo pipeline's vision branch
-if [ ! -d "$W/smoke/library" ] && [ -f "$repo/.devdata/libdefault.tgz" ]; then
-  mkdir -p "$W/smoke" && tar -xzf "$repo/.devdata/libdefault.tgz" -C "$W/smoke" && mv "$W/smoke/libdefault" "$W/smoke/library"
+#     paths of a lease too short for the demo pipeline's vision branch; only where ONLY names it (a full lease's
+#     pipeline runs the vision branch at demo size)
+if [[ " ${ONLY:-} " == *" smoke_gpu "* ]]; then
+  if [ ! -d "$W/smoke/library" ] && [ -f "$repo/.devdata/libdefault.tgz" ]; then
+    mkdir -p "$W/smoke" && tar -xzf "$repo/.devdata/libdefault.tgz" -C "$W/smoke" && mv "$W/smoke/libdefault" "$W/smoke/library"
+  fi
+  step smoke_gpu 120 "ugt pipeline --preset smoke --vision --out $W/smoke --device $DEVICE" || true
 fi
-step smoke_gpu 120 "ugt pipeline --preset smoke --vision --out $W/smoke --device $DEVICE" || true
 # 2. the demo pipeline (hand, library, poses, 16 teachers, teacher eval, rollout, S-Encoder, student K=12, eval,
 #    then the vision branch: vision rollout, V-Encoder, vision student, vision eval)
 step pipeline 120 "ugt pipeline --preset $preset --out $run --device $DEVICE" || true
