@@ -199,14 +199,16 @@ def _fuse(bodies: list[trimesh.Trimesh]) -> trimesh.Trimesh:
         fused = trimesh.boolean.union(repaired, engine="manifold")
     except Exception as exc:
         raise MeshError(f"{len(repaired)} separate shells could not be fused into one solid ({exc})") from None
-    if fused.is_watertight:
-        # manifold's union is watertight as it is; merging its near-duplicate vertices can open it (pybullet's
-        # self-intersecting random objects): then the union is kept as manifold returned it
-        cleaned = _clean(fused)
-        trimesh.repair.fix_normals(cleaned)
-        fused = cleaned if cleaned.is_watertight else fused
-    else:
+    cleaned = _clean(fused)  # what _repair does short of MeshFix
+    if not cleaned.is_watertight:
+        trimesh.repair.fill_holes(cleaned)
+    trimesh.repair.fix_normals(cleaned)
+    if cleaned.is_watertight:
+        fused = cleaned
+    elif not fused.is_watertight:
         fused = _repair(fused)
+    # else: manifold's union is watertight as it came, and merging its near-duplicate vertices opened it
+    # (pybullet's self-intersecting random objects): the union is kept as manifold returned it
     notes = sorted({b.metadata["repair"] for b in repaired if "repair" in b.metadata})
     if notes and "repair" not in fused.metadata:
         fused.metadata["repair"] = f"{sum('repair' in b.metadata for b in repaired)} of {len(repaired)} shells " \
