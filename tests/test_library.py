@@ -159,6 +159,16 @@ def _write_obj_text(path: Path, vertices, faces) -> Path:
     return path
 
 
+def _edge_joined_cubes() -> trimesh.Trimesh:
+    """Two 4 cm cubes sharing one edge, vertices merged: that edge has four faces."""
+    cube = trimesh.creation.box((0.04, 0.04, 0.04))
+    other = cube.copy()
+    other.apply_translation([0.04, 0.0, 0.04])
+    pair = trimesh.util.concatenate([cube, other])
+    pair.merge_vertices()
+    return pair
+
+
 @pytest.fixture(scope="module")
 def bad_folder(tmp_path_factory) -> Path:
     root = tmp_path_factory.mktemp("bad")
@@ -180,11 +190,7 @@ def bad_folder(tmp_path_factory) -> Path:
     caps = np.abs(tube.face_normals[:, 2]) > 0.9  # drop both caps: two 24-edge holes
     _write_obj_text(root / "open_tube.obj", tube.vertices, tube.faces[~caps])  # MeshFix closes it: it builds
     # two cubes that share one edge only (an edge of four faces): split into the cubes and fused again, it builds
-    cube = trimesh.creation.box((0.04, 0.04, 0.04))
-    other = cube.copy()
-    other.apply_translation([0.04, 0.0, 0.04])
-    pair = trimesh.util.concatenate([cube, other])
-    pair.merge_vertices()
+    pair = _edge_joined_cubes()
     _write_obj_text(root / "edge_joined_cubes.obj", pair.vertices, pair.faces)
     _obj(root / "huge_box.obj", trimesh.creation.box((10.0, 6.0, 4.0)))
     _obj(root / "tiny_box.obj", trimesh.creation.box((0.001, 0.0008, 0.0005)))
@@ -301,11 +307,7 @@ def test_meshfix_refused_where_it_drops_parts():
     length lost) and says so."""
     from ugt.assets.process import MeshError, _meshfix
 
-    cube = trimesh.creation.box((0.04, 0.04, 0.04))
-    other = cube.copy()
-    other.apply_translation([0.04, 0.0, 0.04])
-    pair = trimesh.util.concatenate([cube, other])
-    pair.merge_vertices()
+    pair = _edge_joined_cubes()
     assert not pair.is_watertight
     with pytest.raises(MeshError, match="MeshFix closed the mesh only by dropping parts"):
         _meshfix(pair)

@@ -10,10 +10,9 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 
 WORKLOAD = '''
-import json, sys
+import json
 import numpy as np
 import warp as wp
-from warp._src import context as ctx
 
 @wp.kernel(module="unique")
 def aot_probe_scale(x: wp.array(dtype=float), s: float):

@@ -209,8 +209,7 @@ def urdf_mesh_scales(root: Path) -> tuple[dict[Path, float], list[str]]:
         except (ET.ParseError, OSError) as exc:
             notes.append(f"{urdf.relative_to(root)}: unreadable URDF ({exc}); its meshes use the unit rule")
             continue
-        found: dict[Path, float] = {}
-        for tag in ("collision", "visual"):
+        for tag in ("collision", "visual"):  # the first scale given for a mesh wins: collision before visual
             for geom in tree.iter(tag):
                 for mesh in geom.iter("mesh"):
                     name, scale = mesh.get("filename"), mesh.get("scale")
@@ -225,9 +224,7 @@ def urdf_mesh_scales(root: Path) -> tuple[dict[Path, float], list[str]]:
                         notes.append(f"{urdf.relative_to(root)}: scale '{scale}' of {name} is not one positive "
                                      "number; the mesh uses the unit rule")
                         continue
-                    found.setdefault(path, values[0])
-        for path, value in found.items():
-            scales.setdefault(path, value)
+                    scales.setdefault(path, values[0])
     return scales, notes
 
 
@@ -308,8 +305,9 @@ def scan_meshes(root: Path) -> tuple[list[ObjectJob], list[str]]:
     from_urdf = 0
     for rel, oid in ids.items():
         split, scale, cat = listed.get(rel, ("train", None, None))
-        if scale is None and (root / rel).resolve() in urdf_scales:
-            scale, from_urdf = urdf_scales[(root / rel).resolve()], from_urdf + 1
+        path = (root / rel).resolve()  # as urdf_mesh_scales keys it
+        if scale is None and path in urdf_scales:
+            scale, from_urdf = urdf_scales[path], from_urdf + 1
         _add(jobs, seen, ObjectJob(id=oid, category=(cat or _category_of(rel, root)).lower(), split=split,
                                    source=_mesh_source(root / rel, scale),
                                    scale=float(scale) if scale is not None else None))

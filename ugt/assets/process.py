@@ -165,27 +165,37 @@ def _meshfix(mesh: trimesh.Trimesh) -> trimesh.Trimesh:
     return fixed
 
 
-def _repair(mesh: trimesh.Trimesh) -> trimesh.Trimesh:
-    """Merge, drop degenerate faces, orient, fill holes, then MeshFix for what trimesh cannot close; MeshError
-    naming the open and non-manifold edges if still not watertight."""
+def _close_with_trimesh(mesh: trimesh.Trimesh) -> trimesh.Trimesh:
+    """Merge, drop degenerate faces, fill holes, orient; the result may still be open."""
     mesh = _clean(mesh)
     if len(mesh.faces) == 0:
         raise MeshError("no non-degenerate triangles (zero volume)")
     if not mesh.is_watertight:
         trimesh.repair.fill_holes(mesh)
     trimesh.repair.fix_normals(mesh)
-    if not mesh.is_watertight:
-        opened, shared = _open_edges(mesh), _nonmanifold_edges(mesh)
-        try:
-            fixed = _meshfix(mesh)
-        except MeshError as exc:
-            raise MeshError(f"not watertight after repair (merge vertices, fix normals, fill holes): {opened} open "
-                            f"edges and {shared} edges of more than two faces remain, and {exc}") from None
-        if fixed.is_watertight:
-            return fixed
-        raise MeshError(f"not watertight after repair (merge vertices, fix normals, fill holes, MeshFix): {opened} "
-                        f"open edges and {shared} edges of more than two faces; close the mesh in a modeller")
     return mesh
+
+
+def _close_with_meshfix(mesh: trimesh.Trimesh) -> trimesh.Trimesh:
+    """``mesh`` as it is if watertight, else closed by MeshFix; MeshError naming the open and non-manifold edges."""
+    if mesh.is_watertight:
+        return mesh
+    opened, shared = _open_edges(mesh), _nonmanifold_edges(mesh)
+    try:
+        fixed = _meshfix(mesh)
+    except MeshError as exc:
+        raise MeshError(f"not watertight after repair (merge vertices, fix normals, fill holes): {opened} open "
+                        f"edges and {shared} edges of more than two faces remain, and {exc}") from None
+    if fixed.is_watertight:
+        return fixed
+    raise MeshError(f"not watertight after repair (merge vertices, fix normals, fill holes, MeshFix): {opened} "
+                    f"open edges and {shared} edges of more than two faces; close the mesh in a modeller")
+
+
+def _repair(mesh: trimesh.Trimesh) -> trimesh.Trimesh:
+    """Merge, drop degenerate faces, orient, fill holes, then MeshFix for what trimesh cannot close; MeshError
+    naming the open and non-manifold edges if still not watertight."""
+    return _close_with_meshfix(_close_with_trimesh(mesh))
 
 
 def _fuse(bodies: list[trimesh.Trimesh]) -> trimesh.Trimesh:
@@ -199,14 +209,9 @@ def _fuse(bodies: list[trimesh.Trimesh]) -> trimesh.Trimesh:
         fused = trimesh.boolean.union(repaired, engine="manifold")
     except Exception as exc:
         raise MeshError(f"{len(repaired)} separate shells could not be fused into one solid ({exc})") from None
-    cleaned = _clean(fused)  # what _repair does short of MeshFix
-    if not cleaned.is_watertight:
-        trimesh.repair.fill_holes(cleaned)
-    trimesh.repair.fix_normals(cleaned)
-    if cleaned.is_watertight:
-        fused = cleaned
-    elif not fused.is_watertight:
-        fused = _repair(fused)
+    closed = _close_with_trimesh(fused)
+    if closed.is_watertight or not fused.is_watertight:
+        fused = _close_with_meshfix(closed)
     # else: manifold's union is watertight as it came, and merging its near-duplicate vertices opened it
     # (pybullet's self-intersecting random objects): the union is kept as manifold returned it
     notes = sorted({b.metadata["repair"] for b in repaired if "repair" in b.metadata})
