@@ -170,6 +170,20 @@ def test_constraint_rows_cover_a_full_contact_buffer(scene):
         build_scene([ObjectAsset.box(0.06, id="box")], [0], pyramidal, device="cpu")
 
 
+def test_eager_steps_without_the_graph_and_restores_it(scene):
+    # bench_env --profile times each launch, so its steps run outside the CUDA graph, which comes back after
+    graph, use = scene._graph, scene.use_graph
+    scene.use_graph, scene._graph = True, "captured"
+    try:
+        with scene.eager():
+            assert scene.use_graph is False and scene._graph is None
+            scene.step()  # eager: a graph would be captured only where use_graph is on
+            assert scene._graph is None
+        assert scene.use_graph is True and scene._graph == "captured"
+    finally:
+        scene._graph, scene.use_graph = graph, use
+
+
 def test_random_actions_stay_finite_or_get_reset(scene):
     scene.reset_worlds()
     rng = np.random.default_rng(0)

@@ -217,13 +217,8 @@ def run_case(library: Path, worlds: int, k: int, steps: int, phys_steps: int, de
 
 def _eager(env, fn, *args):
     """fn(*args) with the scene's CUDA graph off (the profiler times each launch), then the graph back."""
-    sc = env.scene
-    graph, use = sc._graph, sc.use_graph
-    sc._graph, sc.use_graph = None, False
-    try:
+    with env.scene.eager():
         return fn(*args)
-    finally:
-        sc._graph, sc.use_graph = graph, use
 
 
 def _policy_case(env, policy: Path, worlds: int, build_s: float, mem0, scene_overrides, profile: int = 0) -> dict:

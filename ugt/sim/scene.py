@@ -52,6 +52,7 @@ MuJoCo's soft contacts (objects rest ~2 mm inside the table at the default solre
 
 from __future__ import annotations
 
+import contextlib
 import functools
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -559,6 +560,16 @@ class Scene:
         else:
             self._simulate()
         self.steps += 1
+
+    @contextlib.contextmanager
+    def eager(self):
+        """Step without the CUDA graph inside this block (a profiler then times each launch); the graph after."""
+        graph, use = self._graph, self.use_graph
+        self._graph, self.use_graph = None, False
+        try:
+            yield self
+        finally:
+            self._graph, self.use_graph = graph, use
 
     # ---- resets
 
