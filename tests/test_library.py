@@ -194,6 +194,9 @@ def bad_folder(tmp_path_factory) -> Path:
     _write_obj_text(root / "edge_joined_cubes.obj", pair.vertices, pair.faces)
     _obj(root / "huge_box.obj", trimesh.creation.box((10.0, 6.0, 4.0)))
     _obj(root / "tiny_box.obj", trimesh.creation.box((0.001, 0.0008, 0.0005)))
+    # a 1 mm sheet (mean thickness 2 V / A = 0.96 mm) is refused; a 5 mm plate (4.2 mm) builds
+    _obj(root / "thin_sheet.obj", trimesh.creation.box((0.05, 0.05, 0.001)))
+    _obj(root / "plate.obj", trimesh.creation.box((0.05, 0.05, 0.005)))
     (root / "splits.json").write_text(json.dumps({"train": ["good_box.obj"],
                                                   "test_seen_category": ["missing/ghost.obj"]}))
     return root
@@ -211,16 +214,17 @@ def test_bad_inputs_reported_rest_builds(bad_folder, tmp_path):
         "flat_plane": "zero volume",
         "huge_box": "outside [0.01, 0.5] m",
         "tiny_box": "outside [0.01, 0.5] m",
+        "thin_sheet": "mean wall thickness 0.96 mm (2 x volume / area) is below 2 mm",
         "missing-ghost": "split entry without a mesh",
     }
     assert set(reasons) == set(expect), result.summary()
     for name, text in expect.items():
         assert text in reasons[name], (name, reasons[name])
-    assert sorted(result.built) == ["edge_joined_cubes", "good_box", "good_sphere", "open_tube"]
+    assert sorted(result.built) == ["edge_joined_cubes", "good_box", "good_sphere", "open_tube", "plate"]
     assert result.exit_code() == 0
     assert no_tmp_left(out)
     assert sorted(p.name for p in (out / "objects").iterdir()) == ["edge_joined_cubes", "good_box", "good_sphere",
-                                                                   "open_tube"]
+                                                                   "open_tube", "plate"]
     cubes = json.loads((out / "objects" / "edge_joined_cubes" / "meta.json").read_text())
     assert cubes["volume"] == pytest.approx(2 * 0.04**3, rel=1e-6)  # both cubes, nothing dropped
     tube = json.loads((out / "objects" / "open_tube" / "meta.json").read_text())
@@ -230,7 +234,7 @@ def test_bad_inputs_reported_rest_builds(bad_folder, tmp_path):
     summary = result.summary()
     assert "failed huge_box" in summary and "split entry without a mesh" in summary
     info = library_info(out)
-    assert "failures: 8" in info and "train: 4" in info
+    assert "failures: 9" in info and "train: 5" in info
 
 
 def test_nothing_usable_exits_nonzero(tmp_path):

@@ -50,6 +50,10 @@ class ProcessParams:
     # Largest dimension accepted after scaling: outside this is a unit mistake, not a tabletop object.
     min_dim: float = 0.01
     max_dim: float = 0.5
+    # Mean wall thickness 2 x volume / area (a plate's thickness, a rod's radius) accepted: a held object sinks
+    # about 2 mm into the fingers (median deepest contact of the scripted box and cylinder holds), so a thinner
+    # sheet or shell is pierced. pybullet's random objects are either over 5 mm or under 2 mm (67 of 998).
+    min_thickness: float = 0.002
     friction: float = 1.0
     # Dense surface samples per cloud point before farthest-point sampling.
     oversample: int = 20
@@ -275,6 +279,11 @@ def check_mesh(mesh: trimesh.Trimesh, scale: float, params: ProcessParams) -> tr
     volume = float(mesh.volume)
     if volume <= 1e-6 * largest**3:
         raise MeshError(f"zero volume ({volume:.3g} m^3): the mesh encloses no solid")
+    thickness = 2.0 * volume / float(mesh.area)
+    if thickness < params.min_thickness:
+        raise MeshError(f"mean wall thickness {thickness * 1e3:.2f} mm (2 x volume / area) is below "
+                        f"{params.min_thickness * 1e3:g} mm: a sheet or thin shell, which fingers pierce; "
+                        "thicken or solidify the mesh")
     return mesh
 
 
