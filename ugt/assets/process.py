@@ -52,8 +52,8 @@ class ProcessParams:
     max_dim: float = 0.5
     # Mean wall thickness 2 x volume / area (a plate's thickness, a rod's radius) accepted: a held object sinks
     # about 2 mm into the fingers (median deepest hand-object contact of the scripted box and cylinder holds,
-    # 2.1 / 2.2 mm: tools/hold_penetration.py), so a thinner sheet or shell is pierced. pybullet's random
-    # objects are either over 5 mm or under 2 mm (67 of 998).
+    # 2.1 / 2.2 mm: tools/hold_penetration.py), so a thinner sheet or shell is pierced. Of pybullet's random
+    # objects 67 of 998 are under 2 mm; the thinnest of the rest is 3.0 mm.
     min_thickness: float = 0.002
     friction: float = 1.0
     # Dense surface samples per cloud point before farthest-point sampling.
