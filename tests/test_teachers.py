@@ -90,6 +90,8 @@ def test_kill_and_resume_gives_the_same_iteration_count(trained, tmp_path):
     second = train_teacher(None, "box", _cfg(), tmp_path, env_object=_box(), require_resume=True)
     assert second["resumed_from"] == 1 and second["iterations_this_run"] == 1
     assert second["iterations"] == ref["iterations"] == 2
+    per_it = _cfg().num_steps_per_env * _cfg().worlds  # env_steps counts every run, env_steps_this_run this one
+    assert second["env_steps"] == 2 * per_it and second["env_steps_this_run"] == per_it
     assert newest_checkpoint(tmp_path / "box").name == "model_1.pt"
     with pytest.raises(UgtError, match="no checkpoint to resume"):
         train_teacher(None, "other", _cfg(), tmp_path, env_object=_box(), require_resume=True)
@@ -161,6 +163,9 @@ def test_time_budget_finishes_teachers_below_their_iterations(tmp_path):
     res = train_teachers(None, ["a"], more, tmp_path, env_objects=objs, log=lambda *_: None)
     assert res["a"]["resumed_from"] == first["iterations"] and res["a"]["iterations"] > first["iterations"]
     assert res["a"]["train_seconds"] > first["train_seconds"]
+    per_it = cfg.num_steps_per_env * cfg.worlds  # env_steps spans train_seconds: every run, not only this one
+    assert res["a"]["env_steps"] == res["a"]["iterations"] * per_it
+    assert res["a"]["env_steps_this_run"] == (res["a"]["iterations"] - first["iterations"]) * per_it
     # one teacher (together 1) with a budget takes the same lockstep loop
     one = _cfg(iterations=1000, max_minutes=1e-4)
     r = train_teachers(None, ["c"], one, tmp_path, env_objects={"c": _box()}, log=lambda *_: None)

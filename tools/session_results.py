@@ -64,6 +64,15 @@ def _stage_seconds(logs: Path) -> dict:
     return stages
 
 
+def _teacher_rate(done: dict) -> float | None:
+    """A teacher's training env-steps/s: all its steps over all its training time (train_seconds sums the
+    resumed calls of the K-teacher loop), else this run's steps over this run's seconds."""
+    total, sec = done.get("env_steps"), done.get("train_seconds")
+    if not (total and sec):
+        total, sec = done.get("env_steps_this_run", total), done.get("seconds")
+    return round(total / sec, 1) if total and sec else None
+
+
 def teachers(run: Path, card: str, date: str, bench: dict | None, steps: dict, stages: dict,
              target: int | None) -> dict | None:
     tdir = run / "teachers"
@@ -94,7 +103,7 @@ def teachers(run: Path, card: str, date: str, bench: dict | None, steps: dict, s
             **{f"eval_{k}": e.get(k) for k in ("contact_fraction", "lifted_fraction", "mean_max_lift_m") if k in e},
             "iterations": done.get("iterations"), "stopped_by": done.get("stopped_by"),
             "env_steps": done.get("env_steps"),
-            "env_steps_per_s": round(done["env_steps"] / sec, 1) if sec and done.get("env_steps") else None,
+            "env_steps_per_s": _teacher_rate(done),
             "env_steps_per_s_all_teachers": done.get("env_steps_per_s_all"),
             "train_seconds": round(sec, 1), "gpu_minutes": round(sec / 60 / K, 3), "together": K,
             "trajectories": stored.get(d.name, {}).get("trajectories", 0),

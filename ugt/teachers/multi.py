@@ -333,7 +333,8 @@ def train_teachers_together(library: Path | None, object_ids: Sequence[str], cfg
         ck = newest_checkpoint(out / oid)
         s = {"object_id": oid, "iterations": completed[k], "target_iterations": cfg.iterations,
              "iterations_this_run": ran, "resumed_from": started[k], "seconds": round(seconds, 3),
-             "together": K, "env_steps": ran * cfg.num_steps_per_env * N,
+             "together": K, "env_steps": completed[k] * cfg.num_steps_per_env * N,  # all runs (train_seconds' span)
+             "env_steps_this_run": ran * cfg.num_steps_per_env * N,
              "env_steps_per_s_all": round(steps_run / seconds, 2) if seconds > 0 else None,
              "losses": losses[k][-1] if losses[k] else {},
              "losses_finite": all(math.isfinite(v) for d in losses[k] for v in d.values()),

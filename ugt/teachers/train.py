@@ -282,7 +282,8 @@ def train_teacher(library: Path | None, object_id: str, cfg: TeachConfig, out_di
     summary = {
         "object_id": object_id, "iterations": completed, "target_iterations": cfg.iterations,
         "iterations_this_run": todo, "resumed_from": completed - todo, "seconds": round(seconds, 3),
-        "env_steps": steps, "env_steps_per_s": round(steps / seconds, 2) if seconds > 0 else None,
+        "env_steps": completed * cfg.num_steps_per_env * cfg.worlds, "env_steps_this_run": steps,
+        "env_steps_per_s": round(steps / seconds, 2) if seconds > 0 else None,  # this run's
         "losses": last, "losses_finite": all(math.isfinite(v) for d in runner.losses for v in d.values()),
         "checkpoint": newest_checkpoint(folder).name if newest_checkpoint(folder) else None,
         "device": tdev, "worlds": cfg.worlds,
