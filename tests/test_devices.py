@@ -24,3 +24,23 @@ def test_device_rule_under_torchrun(monkeypatch):
     monkeypatch.setenv("LOCAL_RANK", "2")
     assert resolve_device("auto") == "cuda:2" and resolve_device("cuda") == "cuda:2"
     assert resolve_device("cuda:1") == "cuda:1"
+
+
+def test_matmul_precision_holds_inside_the_block_only():
+    import torch
+
+    from ugt.devices import matmul_precision
+    from ugt.encoders.chamfer import nearest_index
+
+    torch.set_float32_matmul_precision("high")
+    try:
+        with pytest.raises(RuntimeError), matmul_precision("highest"):
+            assert torch.get_float32_matmul_precision() == "highest"
+            raise RuntimeError("a stage failed")
+        assert torch.get_float32_matmul_precision() == "high"  # restored on the way out, failure or not
+        a, b = torch.rand(2, 5, 3), torch.rand(2, 7, 3)
+        ref = torch.cdist(a.double(), b.double()).argmin(-1)
+        assert torch.equal(nearest_index(a, b), ref)  # Chamfer's neighbours in IEEE fp32 whatever the caller set
+        assert torch.get_float32_matmul_precision() == "high"
+    finally:
+        torch.set_float32_matmul_precision("highest")

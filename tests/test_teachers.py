@@ -141,14 +141,44 @@ def test_many_teachers_at_once_keep_their_own_worlds(tmp_path):
     assert again["a"]["skipped"] and again["b"]["skipped"]
 
 
+def test_a_finished_teacher_acts_while_the_others_train_on(tmp_path):
+    # resumed with "a"'s clock already past its budget: only "b" and "c" train, through the batched act and
+    # update of that subset, while "a" (finished) drives its worlds with its mean action
+    from ugt.teachers.multi import train_teachers_together
+    from ugt.teachers.train import read_done
+
+    objs = [_box(0.06, seed=0), _box(0.05, seed=1), _box(0.055, seed=2)]
+    cfg = _cfg(iterations=1000, together=3, max_minutes=10.0)
+    train_teachers_together(None, ["a", "b", "c"], cfg, tmp_path, env_objects=objs, stop_after=1)
+    ck = tmp_path / "a" / "model_0.pt"
+    state = torch.load(ck, weights_only=False)
+    state["infos"]["train_seconds"] = 3600.0
+    torch.save(state, ck)
+    res = train_teachers_together(None, ["a", "b", "c"], cfg, tmp_path, env_objects=objs, stop_after=1,
+                                  return_algs=True)
+    algs = res.pop("_algs")
+    assert [res[o]["iterations"] for o in "abc"] == [1, 2, 2] and res["b"]["batched_update"]
+    assert read_done(tmp_path / "a")["stopped_by"] == "max_minutes" and read_done(tmp_path / "b") is None
+    assert all(res[o]["losses_finite"] for o in "bc")
+    # "b" and "c" kept apart through the subset's act and update: same init, different worlds, different policies
+    pb, pc = (algs[o].get_policy().state_dict() for o in "bc")
+    key = next(k for k in pb if k.startswith("mlp") and k.endswith("weight"))
+    assert not torch.equal(pb[key], pc[key])
+
+
 def test_time_budget_finishes_teachers_below_their_iterations(tmp_path):
     """teach.max_minutes: the loop stops once a teacher has spent its wall-clock budget (summed over
     resumes); done.json records it, a re-run skips it, and the policy loads as a finished teacher."""
     from ugt.teachers.train import done_enough, load_policy, read_done, train_teachers
 
     objs = {"a": _box(0.06, seed=0), "b": _box(0.05, seed=1)}
-    cfg = _cfg(iterations=1000, together=2, max_minutes=1e-4)  # 6 ms: one lockstep iteration, then stop
-    res = train_teachers(None, ["a", "b"], cfg, tmp_path, env_objects=objs, log=lambda *_: None)
+    cfg = _cfg(iterations=1000, together=2, max_minutes=1e-4, tf32=True)  # 6 ms: one lockstep iteration, then stop
+    torch.set_float32_matmul_precision("medium")
+    try:  # teach.tf32 holds inside the call only: a pipeline's later stages keep their own precision
+        res = train_teachers(None, ["a", "b"], cfg, tmp_path, env_objects=objs, log=lambda *_: None)
+        assert torch.get_float32_matmul_precision() == "medium"
+    finally:
+        torch.set_float32_matmul_precision("highest")
     for oid in ("a", "b"):
         d = read_done(tmp_path / oid)
         assert d["stopped_by"] == "max_minutes" and 1 <= d["iterations"] < 1000

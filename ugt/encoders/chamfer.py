@@ -17,6 +17,8 @@ from __future__ import annotations
 
 import torch
 
+from ugt.devices import matmul_precision
+
 DEFAULT_BUDGET = 1 << 25
 
 
@@ -40,7 +42,9 @@ def nearest_index(a: torch.Tensor, b: torch.Tensor, budget: int = DEFAULT_BUDGET
     per = max(1, min(B, budget // (rows * M)))
     b2 = (b * b).sum(-1)  # ||a||^2 is constant along a row, so argmin needs only ||b||^2 - 2 a.b
     out = torch.empty(B, N, dtype=torch.long, device=a.device)
-    with torch.autocast(device_type=a.device.type, enabled=False):
+    # and IEEE fp32 matmuls: TF32 (an earlier stage's choice, e.g. teach.tf32) errs by about 1e-3 of a.b, as
+    # much as the squared spacing of a 1,024-point cloud, and would pick wrong neighbours
+    with torch.autocast(device_type=a.device.type, enabled=False), matmul_precision("highest"):
         for i in range(0, B, per):
             bt = b[i:i + per].transpose(1, 2)
             for j in range(0, N, rows):

@@ -86,25 +86,25 @@ class StepTimer:
     def __init__(self, device):
         import torch
 
-        self.cuda = torch.device(device).type == "cuda"
+        self.device = torch.device(device)
+        self.cuda = self.device.type == "cuda"
         self.pairs, self.total = [], 0.0
 
-    def start(self):
+    def _event(self):
         import torch
 
+        e = torch.cuda.Event(enable_timing=True)
+        e.record(torch.cuda.current_stream(self.device))  # the env's GPU (torchrun: cuda:LOCAL_RANK), not cuda:0
+        return e
+
+    def start(self):
         if self.cuda:
-            e = torch.cuda.Event(enable_timing=True)
-            e.record()
-            return e
+            return self._event()
         return time.perf_counter()
 
     def stop(self, begin) -> None:
-        import torch
-
         if self.cuda:
-            e = torch.cuda.Event(enable_timing=True)
-            e.record()
-            self.pairs.append((begin, e))
+            self.pairs.append((begin, self._event()))
         else:
             self.total += time.perf_counter() - begin
 
@@ -256,13 +256,17 @@ def train_teachers_together(library: Path | None, object_ids: Sequence[str], cfg
             batched = _batched([algs[k] for k in active])  # (re)built when the active set changes
             use_batched = batched is not None
         t0 = time.perf_counter()
+        # The active teachers as a device index, made once per iteration: indexing a CUDA tensor with a Python
+        # list copies the list from pageable host memory each time, and that copy waits for the GPU.
+        act_idx = torch.as_tensor(active, device=env.torch_device)
         with torch.inference_mode():
             for _ in range(cfg.num_steps_per_env):
                 actions = torch.empty(W, NUM_ACTIONS, device=env.torch_device)
                 if use_batched:
                     x = obs["policy"].view(K, N, -1)
-                    acts = batched.act(x[active] if len(active) < K else x, [obs[slices[k]] for k in active])
-                    actions.view(K, N, -1)[active] = acts
+                    acts = batched.act(x if len(active) == K else x.index_select(0, act_idx),
+                                       [obs[slices[k]] for k in active])
+                    actions.view(K, N, -1).index_copy_(0, act_idx, acts)
                 for k in range(K):
                     sl = slices[k]
                     if k not in active:

@@ -24,7 +24,7 @@ from pathlib import Path
 from typing import Sequence
 
 from ugt import UgtError
-from ugt.devices import resolve_device
+from ugt.devices import matmul_precision, resolve_device
 from ugt.io import atomic_torch_save, atomic_write_json
 from ugt.teachers.config import TeachConfig
 
@@ -313,9 +313,14 @@ def train_teachers(library: Path | None, object_ids: Sequence[str], cfg: TeachCo
     With ``cfg.together = K > 1`` the shard is trained K objects at a time in one env (multi.py).
     Returns ``{object_id: summary}``.
     """
-    import torch
+    # TF32 for the teachers' networks (TeachConfig.tf32) in this call only: later stages of a pipeline keep theirs
+    with matmul_precision("high" if cfg.tf32 else "highest"):
+        return _train_shard(library, object_ids, cfg, out_dir, env_objects=env_objects, rank=rank,
+                            world_size=world_size, require_resume=require_resume, stop_after=stop_after, log=log)
 
-    torch.set_float32_matmul_precision("high" if cfg.tf32 else "highest")  # process-wide (see TeachConfig.tf32)
+
+def _train_shard(library, object_ids, cfg: TeachConfig, out_dir, *, env_objects, rank, world_size, require_resume,
+                 stop_after, log) -> dict:
     mine = shard(object_ids, rank, world_size)
     out = Path(out_dir)
     results: dict[str, dict] = {}
