@@ -69,13 +69,22 @@ def _sync(device):
     wp.synchronize_device(device)
 
 
-def _gpu_used_mb() -> float | None:
+def _gpu_used_mb(device) -> float | None:
+    """GPU memory in use by Warp and torch [MiB]. Not the device-wide figure: Warp's memory pool keeps what
+    the previous case freed, so (total - free) made every case after the first read near zero or negative."""
     import torch
+    import warp as wp
 
-    if not torch.cuda.is_available():
+    dev = wp.get_device(device)
+    if not dev.is_cuda:
         return None
-    free, total = torch.cuda.mem_get_info()
-    return (total - free) / 2**20
+    wp.synchronize_device(dev)
+    if wp.is_mempool_enabled(dev):
+        used = wp.get_mempool_used_mem_current(dev) + torch.cuda.memory_allocated(dev.ordinal)
+    else:  # Warp's cudaMalloc/cudaFree return memory at once: the device-wide figure is this process's
+        free, total = torch.cuda.mem_get_info(dev.ordinal)
+        used = total - free
+    return used / 2**20
 
 
 _HEX_SUFFIX = re.compile(r"_[0-9a-f]{7,}$")
@@ -115,9 +124,11 @@ def profile_steps(step, actions, n: int, device) -> dict:
     wp.synchronize_device(device)
     t0 = time.perf_counter()
     wp.timing_begin(cuda_filter=wp.TIMING_ALL)
-    for i in range(n):
-        step(actions(i))
-    records = wp.timing_end()
+    try:
+        for i in range(n):
+            step(actions(i))
+    finally:  # a failed step must not leave Warp recording every later launch
+        records = wp.timing_end()
     wall = (time.perf_counter() - t0) / n
     owners = kernel_owners()
     by_module: dict[str, float] = {}
@@ -155,7 +166,7 @@ def run_case(library: Path, worlds: int, k: int, steps: int, phys_steps: int, de
     gc.collect()  # free the previous case's model first, so the memory delta is this case's alone
     if torch.cuda.is_available():
         torch.cuda.empty_cache()
-    mem0 = _gpu_used_mb()
+    mem0 = _gpu_used_mb(device)
     t0 = time.perf_counter()
     objects = _pick_objects(library, k, "train", Path(policy).name if policy else None)
     world_objects = np.repeat(np.arange(k), int(np.ceil(worlds / k)))[:worlds]
@@ -195,7 +206,7 @@ def run_case(library: Path, worlds: int, k: int, steps: int, phys_steps: int, de
         env.scene.step(a)
     _sync(env.device)
     phys_s = time.perf_counter() - t
-    mem1 = _gpu_used_mb()
+    mem1 = _gpu_used_mb(env.device)
     env_rate = worlds * steps / env_s
     phys_rate = worlds * phys_steps / phys_s
     out = {
@@ -210,9 +221,20 @@ def run_case(library: Path, worlds: int, k: int, steps: int, phys_steps: int, de
         "obs_finite_at_end": obs_finite, "bad_actions": int(bad_actions),
     }
     if profile:
-        out["profile"] = _eager(env, profile_steps, env.step, lambda i: actions(), profile, env.device)
+        out.update(_profile_or_error(env, lambda i: actions(), profile))
     del env
     return out
+
+
+def _profile_or_error(env, actions, n: int) -> dict:
+    """{"profile": ...}, or {"profile_error": ...}: a failed profile keeps the case's measured rates."""
+    try:
+        return {"profile": _eager(env, profile_steps, env.step, actions, n, env.device)}
+    except Exception as exc:
+        import traceback
+
+        traceback.print_exc()
+        return {"profile_error": f"{type(exc).__name__}: {str(exc)[:400]}"}
 
 
 def _eager(env, fn, *args):
@@ -257,15 +279,16 @@ def _policy_case(env, policy: Path, worlds: int, build_s: float, mem0, scene_ove
         return time.perf_counter() - t0
 
     env_s, phys_s = replay(env.step), replay(env.scene.step)
-    mem1 = _gpu_used_mb()
-    prof = None
+    mem1 = _gpu_used_mb(env.device)
+    prof = {}
     if profile:  # the middle of the recorded episode, where a grasping teacher is in contact
         t0 = max(0, min(T - profile, T // 2 - profile // 2))
         env.reset_to(start)
         for t in range(t0):
             env.step(acts[t])
-        prof = _eager(env, profile_steps, env.step, lambda i: acts[t0 + i], min(profile, T - t0), env.device)
-        prof["episode_steps"] = [t0, t0 + prof["steps"]]
+        prof = _profile_or_error(env, lambda i: acts[t0 + i], min(profile, T - t0))
+        if "profile" in prof:
+            prof["profile"]["episode_steps"] = [t0, t0 + prof["profile"]["steps"]]
     env_rate, phys_rate = W * T / env_s, W * T / phys_s
     return {
         "worlds": W, "objects": 1, "steps": T, "physics_steps": T, "build_s": round(build_s, 2),
@@ -278,7 +301,7 @@ def _policy_case(env, policy: Path, worlds: int, build_s: float, mem0, scene_ove
         "contacts_per_world_by_20_steps": [round(c, 2) for c in contacts],
         "overflow_world_steps": int(overflow), "nan_worlds": int(nan), "guard_resets_closed_loop": int(guard),
         "closed_loop_success_fraction_at_end": round(success, 4),
-        **({"profile": prof} if prof else {}),
+        **prof,
     }
 
 

@@ -2,6 +2,7 @@
 # One GPU lease, as a queue of resumable steps (how docs/results/{teachers,eval_demo,bench_*}.json were made).
 #
 #   bash tools/device_session.sh [SECONDS]     # on the GPU machine, after ../shared/device/README.md's staging
+#   DEADLINE=$(( s + 570 )) bash tools/device_session.sh   # s=$(date +%s) at the call's start: staging counts too
 #
 # Each call works through the steps below until SECONDS (default 570) are nearly spent; a step that finished
 # in an earlier call on the same warm machine is skipped, one cut off by the deadline resumes (every ugt stage
@@ -9,7 +10,7 @@
 # the 64-object benchmark library as .devdata/slim/lib64. Logs and results are packed into $OUT/session.tar.gz.
 set -uo pipefail
 repo=$(pwd)
-deadline=$(( $(date +%s) + ${1:-570} ))
+deadline=${DEADLINE:-$(( $(date +%s) + ${1:-570} ))}
 W=${UGT_DEVICE_WORK:-/tmp/ugtw}
 mkdir -p "$W/done" "$W/logs" "$W/results" "${OUT:=/tmp/ugt_out}"
 [ -f /tmp/stage/env.sh ] && source /tmp/stage/env.sh  # absent: a local dry run (DEVICE=cpu PRESET=smoke)
@@ -23,8 +24,10 @@ export PYTHONUNBUFFERED=1 PYTHONPATH=/tmp/ugtsite:/tmp/site:${PYTHONPATH:-} PYTH
 if ! cmp -s "$repo/.devsrc/ugt.tar" "$W/ugt.tar"; then  # (re)install the project when the snapshot changed
   rm -rf "$W/src" /tmp/ugtsite && mkdir -p "$W/src"
   tar -xf "$repo/.devsrc/ugt.tar" -C "$W/src"
-  $PY -m pip install -q --no-deps --no-build-isolation --target /tmp/ugtsite "$W/src" 2>&1 | tail -2
-  cp "$repo/.devsrc/ugt.tar" "$W/ugt.tar"
+  if ! $PY -m pip install -q --no-deps --no-build-isolation --target /tmp/ugtsite "$W/src" >"$W/logs/install.log" 2>&1; then
+    tail -5 "$W/logs/install.log"; echo "device_session: installing the project failed (log above)"; exit 1
+  fi
+  cp "$repo/.devsrc/ugt.tar" "$W/ugt.tar"  # only once installed: a failed install is retried by the next call
   rm -f "$W"/done/*  # a new snapshot re-checks every step (the ugt stages themselves skip finished work)
 fi
 { nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader 2>/dev/null || echo "$DEVICE"; } \
@@ -47,8 +50,12 @@ step() {  # step NAME MIN_SECONDS CMD...: run CMD unless done; give up when fewe
   if [ "$left" -lt "$need" ]; then echo "defer $name: $left s left, needs $need"; return 1; fi
   echo "=== $name ($left s left) $(date +%T)"
   local t0=$(date +%s)
-  timeout --kill-after=10 $(( left - 5 )) bash -c "$*" >>"$W/logs/$name.log" 2>&1
+  # in the background so that a TERM to this script can end the step's process group (timeout leads it)
+  timeout --kill-after=10 $(( left - 5 )) bash -c "$*" >>"$W/logs/$name.log" 2>&1 &
+  step_pid=$!
+  wait "$step_pid"
   local rc=$?
+  step_pid=
   echo "$name rc=$rc $(( $(date +%s) - t0 )) s" | tee -a "$W/logs/steps.txt"
   grep -v "^Module\|^Warp\|it/s\]" "$W/logs/$name.log" | tail -n "${TAIL:-6}"
   [ "$rc" -eq 0 ] && touch "$W/done/$name"
@@ -90,7 +97,10 @@ pack() {
   fi
   ls -la "$OUT"
 }
+step_pid=
 trap pack EXIT
+# killed from outside (the call's limit): stop the running step too, or it runs on into the next call
+trap '[ -n "$step_pid" ] && kill -TERM -- -"$step_pid" 2>/dev/null; exit 143' TERM INT
 
 # A library built at home (.devdata/libdefault.tgz: `ugt assets build --preset default`, poses removed) saves
 # the lease the CPU-bound build; the pipeline's library stage then finds every object built and skips it.
@@ -143,7 +153,7 @@ fi
 step bench_ppo 60 "$PY $src/tools/bench_ppo_update.py --k 16 --worlds 1024 --device $DEVICE \
    --out $W/results/bench_ppo_update.json" || true
 # 5. teachers per GPU-hour: K = 16 together against one by one (2 timed, scaled to 16), the paper's network
-step bench_teachers 100 "$PY $src/tools/bench_teachers.py --k 16 --worlds 1024 --iterations 3 --steps 16 \
+step bench_teachers 130 "$PY $src/tools/bench_teachers.py --k 16 --worlds 1024 --iterations 3 --steps 16 \
    --episode-length 200 --hidden 1024 1024 512 512 --one-by-one 2 --device $DEVICE --out $W/results/bench_teachers.json" || true
 # 6. partial clouds per second: 4,096 worlds x 5 cameras
 step bench_camera 60 "$PY $src/tools/bench_camera.py --worlds 1024 4096 --resolution 128 256 --device $DEVICE \
