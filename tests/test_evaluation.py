@@ -58,7 +58,8 @@ def test_evaluate_heterogeneous_worlds(tmp_path):
     r = evaluate(policy, objs, {"train": ["box"], "test_seen_category": ["cyl"], "test_unseen_category": []},
                  cfg, env_cfg, progress=False)
     assert list(r["splits"]) == SPLITS
-    assert r["splits"]["train"] == {"success": 1.0, "objects": 1, "episodes": 2, "successes": 2, "broken": 0}
+    assert r["splits"]["train"] == {"success": 1.0, "success_before_guard": 1.0, "objects": 1, "episodes": 2,
+                                    "successes": 2, "broken": 0}
     assert r["splits"]["test_unseen_category"]["success"] is None
     assert r["splits"]["test_unseen_category"]["note"] == "no objects in this split"
     assert r["objects"]["cyl"]["distinct_poses"] == 2  # episode i on pose i

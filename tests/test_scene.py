@@ -155,6 +155,39 @@ def test_episode_batch_reports_what_a_scripted_grasp_did():
     assert r["contact_steps"][0] > 100 and r["max_lift"][0] > 0.25 and r["max_lift"][1] < 0.01
 
 
+def test_a_success_before_a_guard_reset_counts_only_before_guard():
+    # world 0 grasps, lifts to the goal, then the hand is shoved sideways out of a narrow workspace (|x| < 0.3 m)
+    # and the guard resets it: a failure for `success`, a success for `success_before_guard` (the paper's sticky
+    # flag). World 1 holds still: neither.
+    import torch
+    import trimesh
+
+    from ugt.sim.env import EnvConfig, EnvObject, GraspEnv
+    from ugt.teachers.rollout import run_batch
+
+    box = ObjectAsset.box(0.06, id="box")
+    cloud = trimesh.Trimesh(*box.pieces[0]).sample(1024, seed=0).astype(np.float32)
+    pose = np.array([[0, 0, 0.6 + box.half_height, 0, 0, 0, 1]], np.float32)
+    env = GraspEnv([EnvObject(box, cloud, pose)], [0, 0], EnvConfig(scene=SceneConfig(max_dist=0.3)))
+    env.max_episode_length = 1 << 30
+    sc = env.scene
+    env.reset_to([0, 0])
+    top = sc.object_pose()[:, 2] + 0.03
+    step = {"t": 0}
+
+    def scripted(td):
+        a = _scripted_actions(sc, step["t"], [GRASPS["box"]], top[:1], sc.hand_start_q[3:7])
+        if step["t"] >= 175:
+            a[0, 0] = 1.0  # shove: about 2 m/s sideways, out of |x| < 0.3 m within a few steps
+        step["t"] += 1
+        return torch.from_numpy(a)
+
+    r = run_batch(env, [(slice(0, 2), scripted)], 200)
+    assert r["broken"].tolist() == [True, False] and r["guard_flags"][0] != 0
+    assert r["success"].tolist() == [False, False]
+    assert r["success_before_guard"].tolist() == [True, False]
+
+
 def test_constraint_rows_cover_a_full_contact_buffer(scene):
     # njmax must hold nconmax contacts of the largest condim plus every joint, equality and tendon row: the
     # H100 lease of session 4 overflowed 400 rows once trained teachers pressed on object and table.

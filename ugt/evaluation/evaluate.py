@@ -9,7 +9,9 @@ not counted. The policy's deterministic action is applied every step.
 
 Success of an episode = the env's sticky success flag (object centre within success_threshold of the goal
 at any step) read after T steps, T from the env config (the paper's, T = 200). An episode the env's guard
-cut short (non-finite or exploding world, reset at once) counts as a failure, reported under ``broken``. A split's score is the mean over its objects of the per-object success rates
+cut short (non-finite or exploding world, reset at once) counts as a failure, reported under ``broken``;
+``success_before_guard`` also counts those that had succeeded before the reset (the paper's sticky flag, which
+no guard clears). A split's score is the mean over its objects of the per-object success rates
 (the paper's). A split without objects is reported with ``success: null`` and a note.
 
 Also recorded per world, at each step before acting: the mean over the 22 finger joints of the joint angle
@@ -99,6 +101,7 @@ def run_batch(policy, objects: Sequence, cfg: EvalConfig, env_cfg, progress=None
     curves = torch.zeros(W, T, device=dev)
     n = len(objects)
     episodes, successes, broken = np.zeros(n, np.int64), np.zeros(n, np.int64), np.zeros(n, np.int64)
+    successes_early = np.zeros(n, np.int64)
     poses: list[set] = [set() for _ in range(n)]
     kept: list[list[np.ndarray]] = [[] for _ in range(n)]
     t1 = time.perf_counter()
@@ -108,20 +111,25 @@ def run_batch(policy, objects: Sequence, cfg: EvalConfig, env_cfg, progress=None
         pose = episode % n_poses
         env.reset_to(pose)
         cut = torch.zeros(W, dtype=torch.bool, device=dev)
+        early = torch.zeros(W, dtype=torch.bool, device=dev)  # succeeded before the first guard reset
         for t in range(T):
             q = wp.to_torch(sc.state_0.joint_q)[coord]  # [W, 22]; state_0 re-read, the scene may swap it
             curves[:, t] = ((q - lo) / span).clamp_(0, 1).mean(1)
+            pre = env.success_t.bool()  # before the step: a guard reset clears the flag with its world
             _, _, dones, _ = env.step(policy.act(env))
+            early |= dones.bool() & ~cut & pre
             cut |= dones.bool()  # only the guard ends an episode here: restarted mid-round = failure
             steps += 1
             if progress is not None:
                 progress.update(1)
-        ok = (env.success_t.bool() & ~cut).cpu().numpy()
+        ok_t = env.success_t.bool() & ~cut
+        ok, ok_early = ok_t.cpu().numpy(), (ok_t | early).cpu().numpy()
         bad = cut.cpu().numpy()
         valid = episode < E  # the last round's surplus worlds are not counted
         wo = world_objects[valid]
         episodes += np.bincount(wo, minlength=n)
         successes += np.bincount(wo, weights=ok[valid], minlength=n).astype(np.int64)
+        successes_early += np.bincount(wo, weights=ok_early[valid], minlength=n).astype(np.int64)
         broken += np.bincount(wo, weights=bad[valid], minlength=n).astype(np.int64)
         for o, p in zip(wo, pose[valid]):
             poses[o].add(int(p))
@@ -134,7 +142,8 @@ def run_batch(policy, objects: Sequence, cfg: EvalConfig, env_cfg, progress=None
             for w, c in zip(take, curves[torch.as_tensor(take, device=dev)].cpu().numpy()):
                 kept[world_objects[w]].append(c)
     rollout_s = time.perf_counter() - t1
-    return {"episodes": episodes, "successes": successes, "broken": broken, "poses": poses, "curves": kept,
+    return {"episodes": episodes, "successes": successes, "successes_before_guard": successes_early,
+            "broken": broken, "poses": poses, "curves": kept,
             "build_s": build_s, "rollout_s": rollout_s, "steps": steps, "worlds": W, "worlds_per_object": wpo,
             "env_steps": steps * W, "episode_length": T, "device": dev}
 
@@ -177,6 +186,7 @@ def evaluate(policy, objects: Sequence, splits: dict[str, list[str]], cfg: EvalC
                 e = int(r["episodes"][j])
                 per_object[oid] = {
                     "split": split_of[oid], "category": o.category, "success": r["successes"][j] / e if e else None,
+                    "success_before_guard": r["successes_before_guard"][j] / e if e else None,
                     "episodes": e, "successes": int(r["successes"][j]), "broken": int(r["broken"][j]),
                     "eval_poses": int(len(o.poses)), "distinct_poses": len(r["poses"][j]),
                     "diversity_trajectories": len(r["curves"][j]),
@@ -189,7 +199,10 @@ def evaluate(policy, objects: Sequence, splits: dict[str, list[str]], cfg: EvalC
     for s in splits:
         rates = [per_object[i]["success"] for i in splits[s] if per_object[i]["success"] is not None]
         eps = sum(per_object[i]["episodes"] for i in splits[s])
-        entry = {"success": float(np.mean(rates)) if rates else None, "objects": len(splits[s]), "episodes": eps,
+        early = [per_object[i]["success_before_guard"] for i in splits[s] if per_object[i]["success"] is not None]
+        entry = {"success": float(np.mean(rates)) if rates else None,
+                 "success_before_guard": float(np.mean(early)) if early else None,  # the paper's sticky flag
+                 "objects": len(splits[s]), "episodes": eps,
                  "successes": sum(per_object[i]["successes"] for i in splits[s]),
                  "broken": sum(per_object[i]["broken"] for i in splits[s])}
         if not splits[s]:

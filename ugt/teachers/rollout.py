@@ -67,7 +67,9 @@ def run_batch(env, policies, steps: int, record: bool = False) -> dict:
     """Run one synchronous episode batch from the current reset state.
 
     ``policies``: [(slice of worlds, actor)] covering all worlds. Returns on the device:
-    ``success`` [W] bool (sticky flag, guard-reset worlds False), ``broken`` [W] bool, ``guard_flags`` [W]
+    ``success`` [W] bool (sticky flag, guard-reset worlds False), ``success_before_guard`` [W] bool (also the
+    worlds that succeeded before the guard reset them: the paper's sticky flag, which no guard clears),
+    ``broken`` [W] bool, ``guard_flags`` [W]
     int32 (the guard's reasons, OR-ed over the episode: 1 non-finite, 2 too fast, 4 left the workspace),
     ``contact_steps`` [W] (steps with the contact flag f_c on) and ``max_lift`` [W] (the object's highest
     rise above its start [m]): what a failing policy did get to,
@@ -82,6 +84,7 @@ def run_batch(env, policies, steps: int, record: bool = False) -> dict:
     goal = wp.to_torch(env.goal)
     thr = float(env.cfg.reward.success_threshold)
     broken = torch.zeros(W, dtype=torch.bool, device=dev)
+    early = torch.zeros(W, dtype=torch.bool, device=dev)
     why = torch.zeros(W, dtype=torch.int32, device=dev)
     contact = torch.zeros(W, device=dev)
     z0 = env.object_pose_t()[:, 2].clone()
@@ -112,8 +115,11 @@ def run_batch(env, policies, steps: int, record: bool = False) -> dict:
                 if env.sensor is not None:  # the clouds rendered from the state the action is taken in
                     for name in VISION_STORE_NAMES:
                         arrays[name][t] = env.obs_group(name)
+            pre = env.success_t.bool()  # before the step: a guard reset clears the flag with its world
             _, _, dones, ex = env.step(actions)
-            broken |= dones.bool()
+            cut = dones.bool()
+            early |= cut & ~broken & pre  # succeeded before the episode's first guard reset
+            broken |= cut
             why |= ex["guard_flags"]
             contact += env.terms_t[:, f_c]
             if record:
@@ -122,7 +128,8 @@ def run_batch(env, policies, steps: int, record: bool = False) -> dict:
             hit[t] = torch.linalg.norm(pos - goal, dim=1) < thr
             lift = torch.maximum(lift, pos[:, 2] - z0)
     success = env.success_t.bool() & ~broken
-    return {"success": success, "broken": broken, "guard_flags": why, "contact_steps": contact, "max_lift": lift,
+    return {"success": success, "success_before_guard": success | early, "broken": broken, "guard_flags": why,
+            "contact_steps": contact, "max_lift": lift,
             "hit": hit & ~broken[None], "arrays": arrays}
 
 
