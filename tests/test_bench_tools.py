@@ -1,4 +1,5 @@
-"""The benchmark tools' own logic that runs without a GPU: bench_env's kernel-by-module attribution."""
+"""The benchmark tools' own logic that runs without a GPU: bench_env's kernel-by-module attribution and memory
+reading, session_results' teacher rate."""
 
 from __future__ import annotations
 
@@ -48,3 +49,21 @@ def test_kernel_records_are_attributed_to_the_module_that_defines_them(bench_env
         assert bench_env.kernel_stage(name, owners) == expect, name
     # a kernel name that merely ends in a short hex-looking word keeps it (hashes are 7+ hex digits)
     assert bench_env.kernel_stage("forward kernel apply_face", owners)[1] == "apply_face"
+
+
+def test_gpu_memory_is_none_off_the_gpu(bench_env):
+    assert bench_env._gpu_used_mb("cpu") is None
+
+
+def test_teacher_rate_divides_like_by_like():
+    # a teacher resumed over two calls: all its env steps over all its training time (teachers.json of session 4
+    # had divided the last call's steps by both calls' time); the single-teacher loop has only this run's clock
+    sys.path.insert(0, str(ROOT / "tools"))
+    try:
+        from session_results import _teacher_rate
+    finally:
+        sys.path.pop(0)
+    both = {"env_steps": 5_177_344, "env_steps_this_run": 2_539_520, "train_seconds": 661.5, "seconds": 330.0}
+    assert _teacher_rate(both) == round(5_177_344 / 661.5, 1)
+    assert _teacher_rate({"env_steps": 300, "env_steps_this_run": 100, "seconds": 2.0}) == 50.0
+    assert _teacher_rate({"env_steps": 0, "seconds": 2.0}) is None and _teacher_rate({}) is None
