@@ -10,7 +10,6 @@ finger strength, soft contacts) from "the policy has not learnt to grasp it" (is
 from __future__ import annotations
 
 import argparse
-import platform
 import sys
 from pathlib import Path
 
@@ -56,20 +55,17 @@ def main() -> None:
     a = ap.parse_args()
     import warp as wp
 
-    from ugt.io import atomic_write_text
+    from cpu_log import CpuLog
 
     wp.config.quiet = True
-    lines = [f"# {platform.node()} {platform.processor() or platform.machine()} (CPU), warp {wp.__version__}; "
-             "python tools/hold_capacity.py; objects [box 6 cm, cylinder r 3 cm x 8 cm]; a null pull means the "
-             "object did not drop below 30 N (or, with held_z near 0.63, the scripted grasp never lifted it)"]
+    log = CpuLog("python tools/hold_capacity.py; objects [box 6 cm, cylinder r 3 cm x 8 cm]; a null pull means the "
+                 "object did not drop below 30 N (or, with held_z near 0.63, the scripted grasp never lifted it)")
     for label, kw in (("default scene (friction 1)", {}), ("friction 2", {"friction": 2.0}),
                       ("density 1500 (3x the mass: the grasp, tuned on the light objects, must acquire it)",
                        {"object_density": 1500.0})):
         r = hold_capacity(kw)
-        lines.append(f"{label}: {r}")
-        print(lines[-1], flush=True)
-    a.out.parent.mkdir(parents=True, exist_ok=True)
-    atomic_write_text(a.out, "\n".join(lines) + "\n")
+        log.add(f"{label}: {r}")
+    log.write(a.out)
 
 
 if __name__ == "__main__":

@@ -10,7 +10,6 @@ fingers sink into is pierced.
 from __future__ import annotations
 
 import argparse
-import platform
 import sys
 from pathlib import Path
 
@@ -28,7 +27,6 @@ def main() -> None:
     sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
     from test_scene import _scripted_actions, scripted_scene, scripted_start  # the scene test's grasp
 
-    from ugt.io import atomic_write_text
 
     wp.config.quiet = True
     scene = scripted_scene()
@@ -48,17 +46,16 @@ def main() -> None:
         deepest.append([-dist[hand_obj & (world == w)].min(initial=0.0) for w in range(W)])
         held.append(scene.object_pose()[:, 2] - z0 > a.lifted)
     deep, held = np.array(deepest) * 1e3, np.array(held)
-    lines = [f"# {platform.node()} {platform.processor() or platform.machine()} (CPU), warp {wp.__version__}; "
-             f"python tools/hold_penetration.py --lifted {a.lifted}; per world [box, cylinder]: the deepest "
-             "hand-object contact [mm] of each control step while the object is more than "
-             f"{a.lifted * 100:g} cm above its start"]
+    from cpu_log import CpuLog
+
+    log = CpuLog(f"python tools/hold_penetration.py --lifted {a.lifted}; per world [box, cylinder]: the deepest "
+                 "hand-object contact [mm] of each control step while the object is more than "
+                 f"{a.lifted * 100:g} cm above its start")
     for w, name in enumerate(("box", "cylinder")):
         x = deep[held[:, w], w]
-        lines.append(f"{name}: {int(held[:, w].sum())} held steps; deepest contact median {np.median(x):.2f} mm, "
-                     f"p90 {np.percentile(x, 90):.2f} mm, max {x.max():.2f} mm")
-        print(lines[-1], flush=True)
-    a.out.parent.mkdir(parents=True, exist_ok=True)
-    atomic_write_text(a.out, "\n".join(lines) + "\n")
+        log.add(f"{name}: {int(held[:, w].sum())} held steps; deepest contact median {np.median(x):.2f} mm, "
+                f"p90 {np.percentile(x, 90):.2f} mm, max {x.max():.2f} mm")
+    log.write(a.out)
 
 
 if __name__ == "__main__":

@@ -10,7 +10,6 @@ carries little more than a sign.
 from __future__ import annotations
 
 import argparse
-import platform
 import sys
 from pathlib import Path
 
@@ -30,7 +29,6 @@ def main() -> None:
     sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
     from test_scene import GRASPS, _scripted_actions  # the scene test's grasp
 
-    from ugt.io import atomic_write_text
     from ugt.kernels.observations import SUB_LAYOUT
     from ugt.sim.env import EnvObject, GraspEnv
     from ugt.sim.scene import ObjectAsset
@@ -53,19 +51,18 @@ def main() -> None:
         env.step(torch.from_numpy(act))
         obs.append(env.obs_t.clone().numpy())
     O, clip = np.array(obs), float(env.cfg.obs.clip)
-    lines = [f"# {platform.node()} {platform.processor() or platform.machine()} (CPU), warp {wp.__version__}; "
-             f"python tools/obs_saturation.py --worlds {W} --steps {a.steps}; 6 cm box; worlds 0-{G - 1} the "
-             f"scripted grasp, {G}-{W - 1} uniform random actions; per sub-group: fraction of values at +-{clip:g} "
-             "and median |value|, over all steps and dims"]
-    lines.append(f"{'group':18s} {'grasp at clip':>14s} {'grasp |x| p50':>14s} {'random at clip':>15s} "
-                 f"{'random |x| p50':>15s}")
+    from cpu_log import CpuLog
+
+    log = CpuLog(f"python tools/obs_saturation.py --worlds {W} --steps {a.steps}; 6 cm box; worlds 0-{G - 1} the "
+                 f"scripted grasp, {G}-{W - 1} uniform random actions; per sub-group: fraction of values at +-{clip:g} "
+                 "and median |value|, over all steps and dims")
+    log.add(f"{'group':18s} {'grasp at clip':>14s} {'grasp |x| p50':>14s} {'random at clip':>15s} "
+            f"{'random |x| p50':>15s}", echo=False)
     for name, (s, n) in SUB_LAYOUT.items():
         g, r = (np.abs(x.reshape(-1, n)) for x in (O[:, :G, s:s + n], O[:, G:, s:s + n]))
-        lines.append(f"{name:18s} {(g >= clip - 1e-4).mean():14.3f} {np.median(g):14.3f} "
-                     f"{(r >= clip - 1e-4).mean():15.3f} {np.median(r):15.3f}")
-        print(lines[-1], flush=True)
-    a.out.parent.mkdir(parents=True, exist_ok=True)
-    atomic_write_text(a.out, "\n".join(lines) + "\n")
+        log.add(f"{name:18s} {(g >= clip - 1e-4).mean():14.3f} {np.median(g):14.3f} "
+                f"{(r >= clip - 1e-4).mean():15.3f} {np.median(r):15.3f}")
+    log.write(a.out)
 
 
 if __name__ == "__main__":

@@ -8,7 +8,6 @@ world used (``scene.njmax``, ugt/sim/scene.py).
 from __future__ import annotations
 
 import argparse
-import platform
 import sys
 from pathlib import Path
 
@@ -33,9 +32,10 @@ def main() -> None:
     from ugt.sim.env import EnvConfig, EnvObject, GraspEnv
     from ugt.sim.scene import ObjectAsset
 
+    from cpu_log import CpuLog
+
     wp.config.quiet = True
-    lines = [f"# {platform.node()} {platform.processor() or platform.machine()} (CPU), warp {wp.__version__}; "
-             f"python tools/scripted_grasp_rewards.py --goal-offset {' '.join(map(str, a.goal_offset))}"]
+    log = CpuLog(f"python tools/scripted_grasp_rewards.py --goal-offset {' '.join(map(str, a.goal_offset))}")
     fmt = lambda x: "[" + ", ".join(f"{v:.3f}" for v in np.asarray(x).ravel()) + "]"  # noqa: E731
     objs = []
     for asset in (ObjectAsset.box(0.06, id="box"), ObjectAsset.cylinder(0.03, 0.08, id="cylinder")):
@@ -48,19 +48,15 @@ def main() -> None:
         top = sc.object_pose()[:, 2] + np.array([0.03, 0.04])
         params = [GRASPS["box"], GRASPS["cylinder"]]
         rows = 0
-        lines.append(f"\n## goal_offset {g0}: reward per world [box, cylinder] and its terms")
+        log.add(f"\n## goal_offset {g0}: reward per world [box, cylinder] and its terms", echo=False)
         for t in range(200):
             _, r, _, _ = env.step(torch.from_numpy(_scripted_actions(sc, t, params, top, sc.hand_start_q[3:7])))
             rows = max(rows, int(sc.solver.mjw_data.nefc.numpy().max()))
             if t % a.every == 0 or t == 199:
                 terms = " ".join(f"{n}={fmt(env.terms_t[:, i].numpy())}" for i, n in enumerate(env.term_names))
-                lines.append(f"t={t:3d} reward={fmt(r.numpy())} {terms}")
-                print(lines[-1], flush=True)
-        lines.append(f"most constraint rows in a world over the episode: {rows} (scene.njmax {sc.cfg.njmax})")
-    from ugt.io import atomic_write_text
-
-    a.out.parent.mkdir(parents=True, exist_ok=True)
-    atomic_write_text(a.out, "\n".join(lines) + "\n")
+                log.add(f"t={t:3d} reward={fmt(r.numpy())} {terms}")
+        log.add(f"most constraint rows in a world over the episode: {rows} (scene.njmax {sc.cfg.njmax})", echo=False)
+    log.write(a.out)
 
 
 if __name__ == "__main__":

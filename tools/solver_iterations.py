@@ -9,7 +9,6 @@ iterations a contact-rich grasp needs, and whether the grasp survives a cap (``s
 from __future__ import annotations
 
 import argparse
-import platform
 import sys
 from pathlib import Path
 
@@ -26,13 +25,13 @@ def main() -> None:
     sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
     from test_scene import GOAL, _scripted_actions, scripted_scene, scripted_start  # the scene test's grasp
 
-    from ugt.io import atomic_write_text
     from ugt.sim.scene import SceneConfig
 
+    from cpu_log import CpuLog
+
     wp.config.quiet = True
-    lines = [f"# {platform.node()} {platform.processor() or platform.machine()} (CPU), warp {wp.__version__}; "
-             f"python tools/solver_iterations.py --caps {a.caps}; per world [box, cylinder]: solver iterations of "
-             "the last substep of each of 200 control steps, and the final distance to the goal (success < 0.05 m)"]
+    log = CpuLog(f"python tools/solver_iterations.py --caps {a.caps}; per world [box, cylinder]: solver iterations of "
+                 "the last substep of each of 200 control steps, and the final distance to the goal (success < 0.05 m)")
     for cap in a.caps.split(","):
         it, ls = (int(x) for x in cap.split("/"))
         scene = scripted_scene(SceneConfig(iterations=it, ls_iterations=ls))
@@ -44,12 +43,10 @@ def main() -> None:
             niter.append(scene.solver.mjw_data.solver_niter.numpy().copy())
         n = np.array(niter)
         dist = np.linalg.norm(scene.object_pose()[:, :3] - GOAL, axis=1)
-        lines.append(f"cap {it}/{ls}: median {np.median(n, 0).tolist()} p99 {np.percentile(n, 99, 0).round(1).tolist()} "
-                     f"max {n.max(0).tolist()} steps at the cap {(n >= it).mean(0).round(3).tolist()}; "
-                     f"final distance {dist.round(3).tolist()}")
-        print(lines[-1], flush=True)
-    a.out.parent.mkdir(parents=True, exist_ok=True)
-    atomic_write_text(a.out, "\n".join(lines) + "\n")
+        log.add(f"cap {it}/{ls}: median {np.median(n, 0).tolist()} p99 {np.percentile(n, 99, 0).round(1).tolist()} "
+                f"max {n.max(0).tolist()} steps at the cap {(n >= it).mean(0).round(3).tolist()}; "
+                f"final distance {dist.round(3).tolist()}")
+    log.write(a.out)
 
 
 if __name__ == "__main__":
