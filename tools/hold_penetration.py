@@ -27,6 +27,7 @@ def main() -> None:
     sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
     from test_scene import _scripted_actions, scripted_scene, scripted_start  # the scene test's grasp
 
+    from cpu_log import CpuLog
 
     wp.config.quiet = True
     scene = scripted_scene()
@@ -46,8 +47,6 @@ def main() -> None:
         deepest.append([-dist[hand_obj & (world == w)].min(initial=0.0) for w in range(W)])
         held.append(scene.object_pose()[:, 2] - z0 > a.lifted)
     deep, held = np.array(deepest) * 1e3, np.array(held)
-    from cpu_log import CpuLog
-
     log = CpuLog(f"python tools/hold_penetration.py --lifted {a.lifted}; per world [box, cylinder]: the deepest "
                  "hand-object contact [mm] of each control step while the object is more than "
                  f"{a.lifted * 100:g} cm above its start")

@@ -29,6 +29,7 @@ def main() -> None:
     sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
     from test_scene import GRASPS, _scripted_actions  # the scene test's grasp
 
+    from cpu_log import CpuLog
     from ugt.kernels.observations import SUB_LAYOUT
     from ugt.sim.env import EnvObject, GraspEnv
     from ugt.sim.scene import ObjectAsset
@@ -51,8 +52,6 @@ def main() -> None:
         env.step(torch.from_numpy(act))
         obs.append(env.obs_t.clone().numpy())
     O, clip = np.array(obs), float(env.cfg.obs.clip)
-    from cpu_log import CpuLog
-
     log = CpuLog(f"python tools/obs_saturation.py --worlds {W} --steps {a.steps}; 6 cm box; worlds 0-{G - 1} the "
                  f"scripted grasp, {G}-{W - 1} uniform random actions; per sub-group: fraction of values at +-{clip:g} "
                  "and median |value|, over all steps and dims")

@@ -188,8 +188,13 @@ def scan(root: Path, fmt: str = "auto") -> tuple[str, list[ObjectJob], list[str]
 # ------------------------------------------------------------------------------------------------ meshes
 
 
+def _in_own_folder(rel: Path) -> bool:
+    """The file sits in a folder named as itself, the object's own folder (``007/007.obj``)."""
+    return len(rel.parts) > 1 and rel.parent.name.lower() == rel.stem.lower()
+
+
 def _category_of(rel: Path, root: Path) -> str:
-    if len(rel.parts) > 1 and rel.parent.name.lower() == rel.stem.lower():  # the object's own folder
+    if _in_own_folder(rel):
         return (rel.parent.parent.name if len(rel.parts) > 2 else root.resolve().name).lower()
     if len(rel.parts) > 1:
         return rel.parent.name.lower()
@@ -245,9 +250,7 @@ def scan_meshes(root: Path) -> tuple[list[ObjectJob], list[str]]:
     for p in files:
         rel = p.relative_to(root)
         parts = rel.with_suffix("").parts
-        if len(parts) >= 2 and parts[-1].lower() == parts[-2].lower():  # the object's own folder: 007/007.obj
-            parts = parts[:-1]
-        base = _safe_id("-".join(parts))
+        base = _safe_id("-".join(parts[:-1] if _in_own_folder(rel) else parts))  # 007/007.obj counts once
         oid = base if base not in taken else _safe_id(f"{base}_{p.suffix[1:].lower()}")
         n = 2
         while oid in taken:

@@ -313,14 +313,6 @@ def train_teachers(library: Path | None, object_ids: Sequence[str], cfg: TeachCo
     With ``cfg.together = K > 1`` the shard is trained K objects at a time in one env (multi.py).
     Returns ``{object_id: summary}``.
     """
-    # TF32 for the teachers' networks (TeachConfig.tf32) in this call only: later stages of a pipeline keep theirs
-    with matmul_precision("high" if cfg.tf32 else "highest"):
-        return _train_shard(library, object_ids, cfg, out_dir, env_objects=env_objects, rank=rank,
-                            world_size=world_size, require_resume=require_resume, stop_after=stop_after, log=log)
-
-
-def _train_shard(library, object_ids, cfg: TeachConfig, out_dir, *, env_objects, rank, world_size, require_resume,
-                 stop_after, log) -> dict:
     mine = shard(object_ids, rank, world_size)
     out = Path(out_dir)
     results: dict[str, dict] = {}
@@ -332,21 +324,24 @@ def _train_shard(library, object_ids, cfg: TeachConfig, out_dir, *, env_objects,
             todo.append(oid)
     log(f"teach: {len(mine)} objects on this rank ({len(results)} done, {len(todo)} to train), "
         f"{cfg.iterations} iterations x {cfg.num_steps_per_env} steps x {cfg.worlds} worlds each")
-    if cfg.together > 1 or cfg.max_minutes is not None:
-        from ugt.teachers.multi import train_teachers_together
+    # TF32 for the teachers' networks (TeachConfig.tf32) while they train: a pipeline's later stages keep theirs
+    with matmul_precision("high" if cfg.tf32 else "highest"):
+        if cfg.together > 1 or cfg.max_minutes is not None:
+            from ugt.teachers.multi import train_teachers_together
 
-        for i in range(0, len(todo), cfg.together):
-            group = todo[i:i + cfg.together]
-            objs = [env_objects[o] for o in group] if env_objects else None
-            results.update(train_teachers_together(library, group, cfg, out, env_objects=objs,
-                                                   stop_after=stop_after, require_resume=require_resume))
-            res = [results[o] for o in group]
-            log(f"teach: trained {i + len(group)}/{len(todo)} (this group: {sum(done_enough(r, cfg) for r in res)}/"
-                f"{len(group)} finished)")
-    else:
-        for i, oid in enumerate(todo):
-            results[oid] = train_teacher(library, oid, cfg, out, stop_after=stop_after, require_resume=require_resume,
-                                         env_object=env_objects[oid] if env_objects else None)
-            log(f"teach: {oid} at {results[oid]['iterations']}/{cfg.iterations} iterations "
-                f"({i + 1}/{len(todo)})")
+            for i in range(0, len(todo), cfg.together):
+                group = todo[i:i + cfg.together]
+                objs = [env_objects[o] for o in group] if env_objects else None
+                results.update(train_teachers_together(library, group, cfg, out, env_objects=objs,
+                                                       stop_after=stop_after, require_resume=require_resume))
+                res = [results[o] for o in group]
+                log(f"teach: trained {i + len(group)}/{len(todo)} (this group: "
+                    f"{sum(done_enough(r, cfg) for r in res)}/{len(group)} finished)")
+        else:
+            for i, oid in enumerate(todo):
+                results[oid] = train_teacher(library, oid, cfg, out, stop_after=stop_after,
+                                             require_resume=require_resume,
+                                             env_object=env_objects[oid] if env_objects else None)
+                log(f"teach: {oid} at {results[oid]['iterations']}/{cfg.iterations} iterations "
+                    f"({i + 1}/{len(todo)})")
     return results
