@@ -90,6 +90,7 @@ def run_batch(policy, objects: Sequence, cfg: EvalConfig, env_cfg, progress=None
     n_poses = np.array([len(o.poses) for o in objects])[world_objects]
     t0 = time.perf_counter()
     from ugt.sim.env import pose_env
+    from ugt.sim.episodes import GuardedEpisodes
 
     env = pose_env(objects, world_objects, env_cfg)
     policy.bind(env)
@@ -110,21 +111,16 @@ def run_batch(policy, objects: Sequence, cfg: EvalConfig, env_cfg, progress=None
         episode = r * wpo + slot  # per world: which of its object's episodes this round runs
         pose = episode % n_poses
         env.reset_to(pose)
-        cut = torch.zeros(W, dtype=torch.bool, device=dev)
-        early = torch.zeros(W, dtype=torch.bool, device=dev)  # succeeded before the first guard reset
+        batch = GuardedEpisodes(env)  # only the guard ends an episode here: restarted mid-round = failure
         for t in range(T):
             q = wp.to_torch(sc.state_0.joint_q)[coord]  # [W, 22]; state_0 re-read, the scene may swap it
             curves[:, t] = ((q - lo) / span).clamp_(0, 1).mean(1)
-            pre = env.success_t.bool()  # before the step: a guard reset clears the flag with its world
-            _, _, dones, _ = env.step(policy.act(env))
-            early |= dones.bool() & ~cut & pre
-            cut |= dones.bool()  # only the guard ends an episode here: restarted mid-round = failure
+            batch.step(policy.act(env))
             steps += 1
             if progress is not None:
                 progress.update(1)
-        ok_t = env.success_t.bool() & ~cut
-        ok, ok_early = ok_t.cpu().numpy(), (ok_t | early).cpu().numpy()
-        bad = cut.cpu().numpy()
+        ok, ok_early = batch.success().cpu().numpy(), batch.success_before_guard().cpu().numpy()
+        bad = batch.broken.cpu().numpy()
         valid = episode < E  # the last round's surplus worlds are not counted
         wo = world_objects[valid]
         episodes += np.bincount(wo, minlength=n)

@@ -35,6 +35,7 @@ import numpy as np
 from ugt import UgtError
 from ugt.io import atomic_write_text
 from ugt.sim.env import pose_env
+from ugt.sim.episodes import GuardedEpisodes
 from ugt.teachers.config import RolloutConfig
 from ugt.teachers.train import NUM_ACTIONS, file_sha256, load_policy, teacher_device
 
@@ -83,8 +84,7 @@ def run_batch(env, policies, steps: int, record: bool = False) -> dict:
     W, T, dev = env.num_envs, int(steps), env.torch_device
     goal = wp.to_torch(env.goal)
     thr = float(env.cfg.reward.success_threshold)
-    broken = torch.zeros(W, dtype=torch.bool, device=dev)
-    early = torch.zeros(W, dtype=torch.bool, device=dev)
+    batch = GuardedEpisodes(env)
     why = torch.zeros(W, dtype=torch.int32, device=dev)
     contact = torch.zeros(W, device=dev)
     z0 = env.object_pose_t()[:, 2].clone()
@@ -115,11 +115,7 @@ def run_batch(env, policies, steps: int, record: bool = False) -> dict:
                 if env.sensor is not None:  # the clouds rendered from the state the action is taken in
                     for name in VISION_STORE_NAMES:
                         arrays[name][t] = env.obs_group(name)
-            pre = env.success_t.bool()  # before the step: a guard reset clears the flag with its world
-            _, _, dones, ex = env.step(actions)
-            cut = dones.bool()
-            early |= cut & ~broken & pre  # succeeded before the episode's first guard reset
-            broken |= cut
+            _, _, _, ex = batch.step(actions)
             why |= ex["guard_flags"]
             contact += env.terms_t[:, f_c]
             if record:
@@ -127,9 +123,9 @@ def run_batch(env, policies, steps: int, record: bool = False) -> dict:
             pos = env.object_pose_t()[:, :3]
             hit[t] = torch.linalg.norm(pos - goal, dim=1) < thr
             lift = torch.maximum(lift, pos[:, 2] - z0)
-    success = env.success_t.bool() & ~broken
-    return {"success": success, "success_before_guard": success | early, "broken": broken, "guard_flags": why,
-            "contact_steps": contact, "max_lift": lift,
+    broken = batch.broken
+    return {"success": batch.success(), "success_before_guard": batch.success_before_guard(),
+            "broken": broken, "guard_flags": why, "contact_steps": contact, "max_lift": lift,
             "hit": hit & ~broken[None], "arrays": arrays}
 
 

@@ -1,0 +1,38 @@
+"""One synchronous episode per world, as the episode loops that measure success run it (teacher eval, rollout,
+``ugt eval``): every world starts together and runs exactly T steps, and only the env's guard ends an episode
+early, which then counts as a failure.
+
+``GuardedEpisodes`` keeps the two verdicts that loop needs. ``success``: the env's sticky success flag at the
+end, for worlds the guard never reset (the headline figure). ``success_before_guard``: also the worlds that had
+reached the goal before the guard's first reset, as the paper's sticky flag would count them (it has no guard).
+"""
+
+from __future__ import annotations
+
+
+class GuardedEpisodes:
+    """Call ``step(env, actions)`` in place of ``env.step`` for the T steps of one batch of episodes."""
+
+    def __init__(self, env):
+        import torch
+
+        self.env = env
+        self.broken = torch.zeros(env.num_envs, dtype=torch.bool, device=env.torch_device)  # guard reset it
+        self.early = torch.zeros_like(self.broken)  # succeeded before its episode's first guard reset
+
+    def step(self, actions):
+        """``env.step(actions)``, noting which worlds the guard cut and which had succeeded before it did."""
+        pre = self.env.success_t.bool()  # read before the step: a guard reset clears the flag with its world
+        out = self.env.step(actions)
+        cut = out[2].bool()
+        self.early |= cut & ~self.broken & pre
+        self.broken |= cut
+        return out
+
+    def success(self):
+        """[W] bool: the sticky flag after the last step, guard-reset worlds False."""
+        return self.env.success_t.bool() & ~self.broken
+
+    def success_before_guard(self):
+        """[W] bool: ``success`` or reached the goal before a guard reset."""
+        return self.success() | self.early
