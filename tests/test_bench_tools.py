@@ -67,3 +67,40 @@ def test_teacher_rate_divides_like_by_like():
     assert _teacher_rate(both) == round(5_177_344 / 661.5, 1)
     assert _teacher_rate({"env_steps": 300, "env_steps_this_run": 100, "seconds": 2.0}) == 50.0
     assert _teacher_rate({"env_steps": 0, "seconds": 2.0}) is None and _teacher_rate({}) is None
+
+
+def test_teacher_curves_keep_the_later_value_of_a_resumed_iteration_and_thin_long_runs(tmp_path, monkeypatch):
+    from torch.utils.tensorboard import SummaryWriter
+
+    sys.path.insert(0, str(ROOT / "tools"))
+    try:
+        import session_results
+    finally:
+        sys.path.pop(0)
+    monkeypatch.setattr(session_results, "CURVE_POINTS", 10)
+    first = SummaryWriter(str(tmp_path / "teachers" / "box_000"))  # a run cut at iteration 30 ...
+    for it in range(30):
+        first.add_scalar("/success", 0.0, it)
+    first.close()
+    again = SummaryWriter(str(tmp_path / "teachers" / "box_000"))  # ... resumed from its checkpoint at 25
+    for it in range(25, 45):
+        again.add_scalar("/success", it / 100, it)
+        again.add_scalar("Train/mean_reward", float(it), it)
+    again.close()
+    short = SummaryWriter(str(tmp_path / "teachers" / "mug_000"))
+    for it in range(3):
+        short.add_scalar("/success", 0.5, it)
+    short.close()
+    (tmp_path / "teachers" / "empty").mkdir()
+
+    c = session_results.teacher_curves(tmp_path / "teachers", "card", "2026-12-18")
+    assert set(c["teachers"]) == {"box_000", "mug_000"}  # a folder without curves is left out
+    box = c["teachers"]["box_000"]["/success"]
+    assert box["iteration"] == list(range(0, 45, 5)) + [44]  # 45 iterations thinned to every 5th, plus the last
+    assert box["value"][box["iteration"].index(25)] == 0.25  # the resumed run's value, not the first run's 0
+    assert box["value"][-1] == 0.44
+    assert c["teachers"]["mug_000"]["/success"] == {"iteration": [0, 1, 2], "value": [0.5, 0.5, 0.5]}
+    assert "Train/mean_reward" not in c["teachers"]["mug_000"]
+    session_results.plot_teacher_curves(c, tmp_path / "curves.png")
+    assert (tmp_path / "curves.png").stat().st_size > 1000
+    assert session_results.teacher_curves(tmp_path / "none", "card", "d") is None

@@ -87,6 +87,12 @@ pack() {
        -o -name "train.json" -o -name "manifest.json" \) -print0 | xargs -0 -r cp --parents -t "$W/results/smoke")
   fi
   tar -czf "$OUT/session.tar.gz" -C "$W" results logs
+  # the teachers' TensorBoard curves (success and every reward term per iteration: is a failing teacher still
+  # learning?), apart from session.tar.gz so that a long run's curves cannot push it over the 16 MB a file
+  if [ -d "$run/teachers" ]; then
+    (cd "$run" && find teachers -maxdepth 2 -name "events.out.tfevents*" -print0 \
+       | tar -czf "$OUT/teacher_curves.tar.gz" --null -T -)
+  fi
   # the two best teachers' actors (~8 MB each at paper size), for studying their behaviour at home
   if [ -f "$run/teachers/eval.json" ]; then
     for oid in $($PY -c "import json; d = json.load(open('$run/teachers/eval.json'))['objects']; print(' '.join(sorted(d, key=lambda k: -d[k]['success_rate'])[:2]))"); do

@@ -14,6 +14,8 @@ Writes, from what the run itself recorded (nothing is typed in by hand):
   bench_env_policy.json   as the tools
                      wrote them
   encoders.json      its ``gpu_training`` entry: the pipeline's S-Encoder training run (samples/s, card)
+  teacher_curves.json, teacher_curves.png   from teacher_curves.tar.gz beside SESSION.tar.gz: each teacher's
+                     TensorBoard scalars (success, return, every reward term) per iteration, and a plot
 Missing pieces (a step that did not finish) are reported and left out, never filled in.
 """
 
@@ -71,6 +73,65 @@ def _teacher_rate(done: dict) -> float | None:
     if not (total and sec):
         total, sec = done.get("env_steps_this_run", total), done.get("seconds")
     return round(total / sec, 1) if total and sec else None
+
+
+CURVE_TAGS = ("/success", "Train/mean_reward", "Train/mean_episode_length", "Policy/mean_std", "/reward/R_d",
+              "/reward/f_c", "/reward/R_o", "/reward/R_l", "/reward/R_g", "/reward/R_s", "/guard/workspace")
+CURVE_POINTS = 200  # per teacher and tag: every k-th iteration (and the last), which a 10,000-iteration run needs
+
+
+def teacher_curves(teachers_dir: Path, card: str, date: str) -> dict | None:
+    """Per teacher, the TensorBoard scalars in CURVE_TAGS against the iteration, at most CURVE_POINTS each."""
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    out = {}
+    for folder in sorted(p for p in teachers_dir.iterdir() if p.is_dir()) if teachers_dir.is_dir() else []:
+        acc = EventAccumulator(str(folder), size_guidance={"scalars": 0})  # 0: keep every event
+        acc.Reload()
+        have = set(acc.Tags().get("scalars", []))
+        curves = {}
+        for tag in CURVE_TAGS:
+            if tag not in have:
+                continue
+            last = {}
+            for e in acc.Scalars(tag):  # a resumed run logs its iterations again: the later value wins
+                last[int(e.step)] = float(e.value)
+            steps = sorted(last)
+            keep = steps[::max(1, -(-len(steps) // CURVE_POINTS))]
+            if keep and keep[-1] != steps[-1]:
+                keep.append(steps[-1])
+            curves[tag] = {"iteration": keep, "value": [round(last[i], 5) for i in keep]}
+        if curves:
+            out[folder.name] = curves
+    if not out:
+        return None
+    return {"what": "each teacher's training curves (its TensorBoard scalars, every k-th iteration)", "card": card,
+            "date": date, "tags": list(CURVE_TAGS), "teachers": out}
+
+
+def plot_teacher_curves(curves: dict, path: Path) -> None:
+    """Success and return against the iteration, one line per teacher."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4.5))
+    for oid, c in curves["teachers"].items():
+        for ax, tag in zip(axes, ("/success", "Train/mean_reward")):
+            if tag in c:
+                ax.plot(c[tag]["iteration"], c[tag]["value"], label=oid, lw=1)
+    for ax, title in zip(axes, ("training success (episodes ended in the iteration)", "mean return")):
+        ax.set_xlabel("PPO iteration")
+        ax.set_title(title)
+        ax.grid(alpha=0.3)
+    axes[1].legend(fontsize=6, ncol=2)
+    fig.suptitle(f"teachers: {curves['card']}, {curves['date']}", fontsize=9)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    print(f"wrote {path}")
 
 
 def teachers(run: Path, card: str, date: str, bench: dict | None, steps: dict, stages: dict,
@@ -249,6 +310,16 @@ def main(argv=None) -> None:
             runs = [r for r in runs if (r.get("card"), r.get("date")) != (new.get("card"), new.get("date"))]
             _write(a.out / "bench_env.json", {"benchmark": new.get("benchmark"), "runs": runs + [new],
                                               "note": "one entry per GPU run; compare cases only within a run"})
+        tgz = a.session.with_name("teacher_curves.tar.gz")
+        if tgz.is_file():
+            with tarfile.open(tgz) as tf:
+                tf.extractall(root / "curves", filter="data")
+            curves = teacher_curves(root / "curves" / "teachers", card, date)
+            if curves:
+                _write(a.out / "teacher_curves.json", curves)
+                plot_teacher_curves(curves, a.out / "teacher_curves.png")
+        else:
+            print(f"teacher curves: no {tgz.name} beside {a.session.name}")
         for f in sorted(logs.glob("*.log")):
             print(f"log: {f.name} ({f.stat().st_size} bytes)")
 
