@@ -1,11 +1,19 @@
-"""Atomic writes: a failed write leaves the previous file and no temporary file."""
+"""Atomic writes: a failed write leaves the previous file and no temporary file, and says so in one line."""
 
 import errno
 import json
+import os
+import resource
+import signal
+import subprocess
+import sys
+from pathlib import Path
 
 import pytest
 
-from ugt.io import atomic_write, atomic_write_json
+from ugt.io import atomic_write, atomic_write_json, os_error_line
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def test_atomic_write_keeps_old_file_on_failure(tmp_path):
@@ -16,9 +24,75 @@ def test_atomic_write_keeps_old_file_on_failure(tmp_path):
         f.write("{\"a\": ")
         raise OSError(errno.ENOSPC, "No space left on device")
 
-    with pytest.raises(OSError, match="No space"):
+    with pytest.raises(OSError, match="No space left on device") as exc:
         atomic_write(path, full_disk, mode="w")
+    assert exc.value.errno == errno.ENOSPC and exc.value.filename == str(path)  # the target, not the temporary
+    assert os_error_line(exc.value) == (f"{path}: No space left on device; free disk space (or raise the limit), "
+                                        "then re-run the same command: it resumes")
     assert json.loads(path.read_text()) == {"a": 1}
     assert [p.name for p in tmp_path.iterdir()] == ["result.json"]
     atomic_write_json(path, {"a": 2}, durable=True)
     assert json.loads(path.read_text()) == {"a": 2}
+
+
+def _file_size_limit(limit_bytes: int):
+    """preexec_fn: the kernel refuses writes past ``limit_bytes`` per file (EFBIG), as a full disk refuses them
+    (ENOSPC); SIGXFSZ ignored so that the write fails instead of killing the process."""
+    def apply():
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+        resource.setrlimit(resource.RLIMIT_FSIZE, (limit_bytes, limit_bytes))
+    return apply
+
+
+def test_a_write_the_os_refuses_keeps_the_old_checkpoint_and_names_the_file(tmp_path):
+    # Real short writes (no fault injection): torch's zip writer and numpy's file writer would report them as
+    # "unexpected pos" / "N requested and M written", naming no file; ugt.io serialises in memory first.
+    (tmp_path / "model.pt").write_bytes(b"old checkpoint")
+    (tmp_path / "cloud.npy").write_bytes(b"old cloud")
+    code = """
+import sys, numpy as np, torch
+from ugt.io import atomic_save_npy, atomic_torch_save
+d = sys.argv[1]
+for save, name, obj in ((atomic_torch_save, "model.pt", {"w": torch.zeros(100_000)}),
+                        (atomic_save_npy, "cloud.npy", np.zeros((1024, 3), np.float32))):
+    try:
+        save(f"{d}/{name}", obj)
+        print("wrote", name)
+    except OSError as exc:
+        print(exc.errno, exc.filename)
+"""
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    out = subprocess.run([sys.executable, "-c", code, str(tmp_path)], capture_output=True, text=True, env=env,
+                         preexec_fn=_file_size_limit(4096), timeout=120)
+    assert out.returncode == 0, out.stderr
+    lines = out.stdout.strip().splitlines()
+    assert lines == [f"{errno.EFBIG} {tmp_path / n}" for n in ("model.pt", "cloud.npy")]
+    assert (tmp_path / "model.pt").read_bytes() == b"old checkpoint"  # the previous file is untouched
+    assert (tmp_path / "cloud.npy").read_bytes() == b"old cloud"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["cloud.npy", "model.pt"]  # no temporary file left
+
+
+def test_a_library_object_that_cannot_be_written_fails_with_the_reason_and_leaves_no_folder(tmp_path):
+    cli = [sys.executable, "-m", "ugt.cli", "assets", "build", "--preset", "default", "--limit", "1",
+           "--out", str(tmp_path / "lib")]
+    out = subprocess.run(cli, capture_output=True, text=True, env=dict(os.environ, PYTHONPATH=str(ROOT)),
+                         preexec_fn=_file_size_limit(4096), timeout=300)
+    text = out.stdout + out.stderr
+    assert f"failed box_000: writing {tmp_path / 'lib' / 'objects' / 'box_000'}: File too large; free disk" in text, text
+    assert list((tmp_path / "lib" / "objects").iterdir()) == []  # neither the object nor its temporary folder
+
+
+def test_the_cli_reports_a_refused_checkpoint_write_in_one_line(tmp_path):
+    lib = tmp_path / "lib"
+    build = [sys.executable, "-m", "ugt.cli", "assets", "build", "--preset", "default", "--limit", "2", "--out", str(lib)]
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    assert subprocess.run(build, capture_output=True, env=env, timeout=300).returncode == 0
+    out_dir = tmp_path / "enc"
+    cli = [sys.executable, "-m", "ugt.cli", "encoder", "train", "--kind", "s", "--library", str(lib), "--preset", "smoke",
+           "--out", str(out_dir)]
+    out = subprocess.run(cli, capture_output=True, text=True, env=env, preexec_fn=_file_size_limit(8192), timeout=600)
+    assert out.returncode == 2, out.stderr
+    assert out.stderr.strip().splitlines()[-1] == (f"ugt: error: {out_dir / 'checkpoint.pt'}: File too large; free disk "
+                                                   "space (or raise the limit), then re-run the same command: it resumes")
+    assert "Traceback" not in out.stderr
+    assert sorted(p.name for p in out_dir.iterdir()) == ["log.csv"]  # no checkpoint, no temporary file

@@ -1,7 +1,8 @@
 """The ``ugt`` command line: one sub-command per pipeline stage.
 
 Each stage module exposes ``register(subparsers)`` adding its sub-command with ``--help``; the
-handler it sets as ``func`` returns an exit code. A UgtError prints one line and exits 2.
+handler it sets as ``func`` returns an exit code. A UgtError, or an OSError on a file (a full disk), prints one
+line and exits 2.
 """
 
 from __future__ import annotations
@@ -59,6 +60,13 @@ def main(argv: list[str] | None = None) -> int:
         return int(args.func(args) or 0)
     except UgtError as exc:
         print(f"ugt: error: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:  # a full disk, a read-only folder, a file gone: one line naming the file
+        if exc.filename is None:
+            raise  # not about a file: a bug, keep its traceback
+        from ugt.io import os_error_line
+
+        print(f"ugt: error: {os_error_line(exc)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("ugt: interrupted; re-run the same command to resume", file=sys.stderr)

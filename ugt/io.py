@@ -2,16 +2,40 @@
 
 A file is written to a temporary name beside its target and moved into place with one ``os.replace``, so a
 reader (or a resumed run) sees the old file or the new one, never a torn one; a failed write (a full disk)
-removes the temporary file and re-raises. ``durable`` also fsyncs the file and its folder, for stores
-whose manifest must survive a power cut, not only a killed process.
+removes the temporary file and raises an OSError that names the target file (the CLI prints it as one line
+with the fix, ``os_error_line``).
+``durable`` also fsyncs the file and its folder, for stores whose manifest must survive a power cut, not only a
+killed process. torch and numpy payloads are serialised in memory first: a short write then fails as the
+OSError of one ``write`` (torch's zip writer otherwise reports a full disk as "unexpected pos" and numpy's as
+"N requested and M written", neither naming the file).
 """
 
 from __future__ import annotations
 
+import errno
+import io
 import json
 import os
 from pathlib import Path
 from typing import Any, Callable
+
+_NO_SPACE = (errno.ENOSPC, errno.EDQUOT, errno.EFBIG)  # a full disk, a quota, a file-size limit
+_NOT_WRITABLE = (errno.EACCES, errno.EPERM, errno.EROFS)
+
+
+def os_error_line(exc: OSError, path: str | Path | None = None) -> str:
+    """One line for an OSError on a file: the file, what the OS said and what to do (the CLI prints it)."""
+    why = exc.strerror or str(exc)
+    path = path or exc.filename
+    if exc.errno in _NO_SPACE:
+        fix = "free disk space (or raise the limit), then re-run the same command: it resumes"
+    elif exc.errno in _NOT_WRITABLE:
+        fix = "make it writable or choose another output folder"
+    elif exc.errno == errno.ENOENT:
+        fix = "check the path"
+    else:
+        fix = "check the path and the disk"
+    return f"{path}: {why}; {fix}"
 
 
 def fsync_path(path: Path) -> None:
@@ -34,6 +58,9 @@ def atomic_write(path: str | Path, write: Callable[[Any], None], mode: str = "wb
                 f.flush()
                 os.fsync(f.fileno())
         os.replace(tmp, path)
+    except OSError as exc:
+        tmp.unlink(missing_ok=True)
+        raise OSError(exc.errno, exc.strerror or str(exc), str(path)) from exc  # named: f.write's error is not
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
@@ -52,10 +79,14 @@ def atomic_write_json(path: str | Path, data: Any, durable: bool = False, **dump
 def atomic_save_npy(path: str | Path, array) -> None:
     import numpy as np
 
-    atomic_write(path, lambda f: np.save(f, array))
+    buf = io.BytesIO()
+    np.save(buf, array)
+    atomic_write(path, lambda f: f.write(buf.getbuffer()))
 
 
 def atomic_torch_save(path: str | Path, obj: Any) -> None:
     import torch
 
-    atomic_write(path, lambda f: torch.save(obj, f))
+    buf = io.BytesIO()
+    torch.save(obj, buf)
+    atomic_write(path, lambda f: f.write(buf.getbuffer()))

@@ -18,6 +18,7 @@ solid at uniform density, axes as the source's, metres):
 from __future__ import annotations
 
 import hashlib
+import io
 import json
 import os
 import shutil
@@ -29,6 +30,9 @@ from typing import Any
 
 import numpy as np
 import trimesh
+
+from ugt import UgtError
+from ugt.io import os_error_line
 
 META_VERSION = 1
 MESH_SUFFIXES = (".obj", ".stl", ".ply", ".glb", ".gltf", ".off")
@@ -476,7 +480,9 @@ def process_object(
             name = f"piece_{i:03d}.obj"
             p.export(tmp / "pieces" / name)
             piece_names.append(name)
-        np.save(tmp / "cloud.npy", cloud)
+        buf = io.BytesIO()  # in memory first: a short write is then an OSError with its errno (see ugt.io)
+        np.save(buf, cloud)
+        (tmp / "cloud.npy").write_bytes(buf.getbuffer())
         diag, quat = principal_axes(mp["inertia"])
         write_object_usd(tmp / "object.usda", name=obj_id, mesh=mesh, pieces=pieces, mass=mp["mass"],
                          diag_inertia=diag, principal_quat=quat, friction=params.friction,
@@ -521,6 +527,9 @@ def process_object(
         if final.exists():
             shutil.rmtree(final)  # a stale or broken copy; os.replace cannot replace a non-empty folder
         os.replace(tmp, final)
+    except OSError as exc:  # a full disk, a read-only folder: one line naming the object's folder and the fix
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise UgtError(f"writing {os_error_line(exc, final)}") from exc
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise

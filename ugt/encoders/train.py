@@ -46,7 +46,7 @@ import torch
 from pydantic import Field, field_validator
 
 from ugt import UgtError, __version__
-from ugt.io import atomic_write
+from ugt.io import atomic_save_npy, atomic_torch_save, atomic_write
 from ugt.config import StrictModel
 from ugt.encoders.chamfer import chamfer_distance
 from ugt.encoders.model import PointCloudAutoencoder, make_model, prepare
@@ -240,7 +240,7 @@ def encode_clouds(model: PointCloudAutoencoder, ckpt: dict[str, Any], points: np
 
 
 def _save_checkpoint(path: Path, state: dict[str, Any]) -> None:
-    atomic_write(path, lambda f: torch.save(state, f))
+    atomic_torch_save(path, state)
 
 
 # --------------------------------------------------------------------------------------------------- log
@@ -644,7 +644,7 @@ def encode_library(checkpoint: str | Path, library: str | Path, out: str | Path,
     if out.suffix == ".npz":
         atomic_write(out, lambda fh: np.savez(fh, features=f, object_id=np.array(ids), split=np.array(splits)))
     else:
-        atomic_write(out, lambda fh: np.save(fh, f))
+        atomic_save_npy(out, f)
         side = out.with_name(out.name + ".json")
         atomic_write(side, lambda fh: fh.write(json.dumps(meta, indent=1)), mode="w")
     return {"path": str(out), "shape": list(f.shape), **{k: meta[k] for k in ("kind", "iteration")}}

@@ -12,6 +12,7 @@ from pathlib import Path
 
 from ugt import UgtError
 from ugt.evaluation.evaluate import SPLIT_NAMES, write_json
+from ugt.io import atomic_write_text
 
 SPLIT_TITLES = {"train": "seen objects (train)", "test_seen_category": "unseen objects, seen category",
                 "test_unseen_category": "unseen category"}
@@ -130,7 +131,7 @@ def write_report(result: dict, out, setting: str = "state") -> dict:
     rep["plot"] = str(png) if png else None
     if png is None:
         rep["warnings"].append("matplotlib is not installed: no PNG plots (pip install matplotlib)")
-    (out / "report.md").write_text(markdown(rep, result))
+    atomic_write_text(out / "report.md", markdown(rep, result))
     write_json(out / "report.json", rep)
     return rep
 
@@ -187,7 +188,7 @@ def write_combined_report(evals: dict[str, str | Path], out) -> dict:
         reps[st] = report_dict(result, st)
         sources[st] = str(f.parent / "report.md")
     out.mkdir(parents=True, exist_ok=True)
-    (out / "report.md").write_text(combined_markdown(reps, sources))
+    atomic_write_text(out / "report.md", combined_markdown(reps, sources))
     rep = {"settings": reps, "sources": sources}
     write_json(out / "report.json", rep)
     return rep
