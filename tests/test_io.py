@@ -96,3 +96,22 @@ def test_the_cli_reports_a_refused_checkpoint_write_in_one_line(tmp_path):
                                                    "space (or raise the limit), then re-run the same command: it resumes")
     assert "Traceback" not in out.stderr
     assert sorted(p.name for p in out_dir.iterdir()) == ["log.csv"]  # no checkpoint, no temporary file
+
+
+def test_a_student_log_row_the_os_refuses_names_the_log(tmp_path):
+    # the student's log.csv is a stream, not an atomic file: its refused row must still name the file
+    code = """
+import sys
+from ugt.student import StudentConfig, build_model, synthetic_batches, train_student
+cfg = StudentConfig(d_model=32, heads=2, blocks=1, ffn=64, head_dims=[32], batch_size=8, steps=400, log_every=1,
+                    checkpoint_every=100000, warmup=1, device="cpu")
+try:
+    train_student(build_model(cfg), synthetic_batches(cfg.groups, cfg.batch_size), cfg, sys.argv[1], progress=False)
+except OSError as exc:
+    print(exc.errno, exc.filename)
+"""
+    out = subprocess.run([sys.executable, "-c", code, str(tmp_path)], capture_output=True, text=True,
+                         env=dict(os.environ, PYTHONPATH=str(ROOT)), preexec_fn=_file_size_limit(4096), timeout=300)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip().splitlines()[-1] == f"{errno.EFBIG} {tmp_path / 'log.csv'}"
+    assert not (tmp_path / "checkpoint.pt").exists()  # the run stopped at the refused row

@@ -291,9 +291,12 @@ def train_student(
                 rate = seen * world / (now - t_win)
                 last_loss = loss_v
                 if main:
-                    writer.writerow([step, f"{loss_v:.6g}", f"{l2_v:.6g}", f"{scheduler.get_last_lr()[0]:.6g}",
-                                     f"{gn_v:.4g}", f"{rate:.1f}", f"{now - t0:.2f}"])
-                    log_file.flush()
+                    try:
+                        writer.writerow([step, f"{loss_v:.6g}", f"{l2_v:.6g}", f"{scheduler.get_last_lr()[0]:.6g}",
+                                         f"{gn_v:.4g}", f"{rate:.1f}", f"{now - t0:.2f}"])
+                        log_file.flush()
+                    except OSError as exc:  # a full disk: named, so the CLI says which file in one line
+                        raise OSError(exc.errno, exc.strerror or str(exc), str(out / LOG)) from exc
                     bar.set_postfix(loss=f"{loss_v:.4g}", l2=f"{l2_v:.4g}", sps=f"{rate:,.0f}")
                 loss_sum.zero_()
                 l2_sum.zero_()
@@ -309,7 +312,10 @@ def train_student(
     finally:
         bar.close()
         if log_file:
-            log_file.close()
+            try:
+                log_file.close()
+            except OSError:  # its unflushed rows hit the same full disk; the error above says so
+                pass
 
     summary = {"step": step, "steps": cfg.steps, "resumed_from": start_step, "loss": last_loss,
                "parameters": n_params, "world_size": world, "device": str(device),
