@@ -11,7 +11,7 @@ from __future__ import annotations
 
 
 class GuardedEpisodes:
-    """Call ``step(env, actions)`` in place of ``env.step`` for the T steps of one batch of episodes."""
+    """Made after the batch's reset; call ``step(actions)`` in place of ``env.step`` for its T steps."""
 
     def __init__(self, env):
         import torch
