@@ -182,3 +182,26 @@ def test_add_hand_errors(out, tmp_path):
         add_hand(b, "urdf", out / "hand.xml")
     with pytest.raises(UgtError):
         add_hand(b, "usd", tmp_path / "missing.usda")
+
+
+def test_only_tendons_that_cannot_act_are_dropped(out):
+    import mujoco
+
+    from ugt.assets.hand import TENDON_SLACK_RAD, _inert_tendons
+
+    # the OpenAI hand's 36 stroke-limit tendons never reach their limits inside the joint ranges: none is left
+    assert mujoco.MjModel.from_xml_path(str(out / "hand.xml")).ntendon == 0
+    spare = TENDON_SLACK_RAD
+    xml = f"""<mujoco><compiler angle="radian"/><worldbody><body>
+      <joint name="a" axis="1 0 0" range="0 1"/><joint name="b" axis="0 1 0" range="-1 1"/>
+      <geom size="0.1"/></body></worldbody><tendon>
+      <fixed name="slack" limited="true" range="-0.5 1.5"><joint joint="a" coef="1"/></fixed>
+      <fixed name="binds" limited="true" range="-0.5 0.8"><joint joint="a" coef="1"/></fixed>
+      <fixed name="too_close" limited="true" range="-0.5 {1 + spare / 2}"><joint joint="a" coef="1"/></fixed>
+      <fixed name="springy" limited="true" range="-0.5 1.5" stiffness="1"><joint joint="a" coef="1"/></fixed>
+      <fixed name="two_joints" limited="true" range="-2.5 2.5"><joint joint="a" coef="1"/><joint joint="b" coef="-1"/></fixed>
+      <fixed name="two_binds" limited="true" range="-1.05 2.5"><joint joint="a" coef="1"/><joint joint="b" coef="-1"/></fixed>
+      <fixed name="unlimited"><joint joint="a" coef="1"/></fixed>
+    </tendon></mujoco>"""
+    # two_binds: a - b reaches -1 at a = 0, b = 1: inside its -1.05 bound, but not by the spare (2 joints x 0.05)
+    assert _inert_tendons(mujoco.MjSpec.from_string(xml)) == ["slack", "two_joints", "unlimited"]

@@ -9,6 +9,11 @@ Choices:
   18 position actuators (MJCF ``kp = 1``), primitive colliders only (boxes and capsules; the forearm's
   mesh collider leaves with the forearm, and the 1 mm placeholder boxes on thbase/thhub are dropped).
   Visual meshes are optional: ``visual_meshes=True`` copies the 9 STL files it uses into ``meshes/``.
+* **The 36 stroke-limit tendons are dropped** (two per joint, ``T_FFJ3r`` ...): they have no stiffness,
+  damping or friction, and their limits lie beyond what the joints can reach inside their own ranges (by at
+  least 0.05 rad of joint angle; :func:`_inert_tendons` checks each), so they never act. Kept, each cost the
+  solver a tendon per world and step, and Newton's ``replicate`` their attributes per world. Newton's USD importer
+  reads no tendons either, so both files now carry the same joints and limits.
 * **Names** drop the ``robot0:`` prefix (``FFJ3``, ``ffdistal``); the MJCF classes become ``hand``,
   ``visual`` and ``collision`` so that Newton's ``add_mjcf`` defaults sort visuals from colliders.
 * **The J0 = J1 coupling.** The source MJCF spells it as fixed tendons (``0.00705*J0 - 0.00805*J1`` kept
@@ -129,6 +134,36 @@ def _source_dir() -> Path:
     return d
 
 
+TENDON_SLACK_RAD = 0.05  # a tendon limit this far (joint angle) beyond every joint limit it spans never engages
+
+
+def _inert_tendons(spec) -> list[str]:
+    """The fixed tendons that cannot act: no stiffness, damping, friction or armature, and a limit that the joints
+    cannot reach inside their own ranges (with ``TENDON_SLACK_RAD`` to spare). The OpenAI hand has 36, two per
+    joint (its real tendons' stroke limits): each costs SolverMuJoCo a tendon row per world and step and Newton's
+    ``replicate`` 28 custom attributes per world (the hand's 2,043 attribute entries drop to 1,011), for no force."""
+    import mujoco
+
+    m = spec.compile()
+    inert = []
+    for t in range(m.ntendon):
+        joints = range(m.tendon_adr[t], m.tendon_adr[t] + m.tendon_num[t])
+        if any(m.wrap_type[w] != mujoco.mjtWrap.mjWRAP_JOINT for w in joints):
+            continue
+        if m.tendon_stiffness[t] or m.tendon_damping[t] or m.tendon_frictionloss[t] or m.tendon_armature[t]:
+            continue
+        if not all(m.jnt_limited[m.wrap_objid[w]] for w in joints):
+            continue
+        coef = np.array([m.wrap_prm[w] for w in joints])
+        lo, hi = np.array([m.jnt_range[m.wrap_objid[w]] for w in joints]).T
+        reach = (np.minimum(coef * lo, coef * hi).sum(), np.maximum(coef * lo, coef * hi).sum())
+        spare = TENDON_SLACK_RAD * np.abs(coef).sum()
+        r = m.tendon_range[t]
+        if not m.tendon_limited[t] or (r[0] < reach[0] - spare and reach[1] + spare < r[1]):
+            inert.append(mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_TENDON, t))
+    return inert
+
+
 def _hand_xml(visual_meshes: bool) -> str:
     """The palm-rooted MJCF as one XML string (meshdir ``meshes``)."""
     import mujoco
@@ -159,6 +194,8 @@ def _hand_xml(visual_meshes: bool) -> str:
         eq = spec.add_equality(type=mujoco.mjtEq.mjEQ_JOINT, name=f"{_PREFIX}E_{follower}",
                                name1=_PREFIX + follower, name2=_PREFIX + leader)
         eq.data[:5] = [offset, coef, 0.0, 0.0, 0.0]
+    for name in _inert_tendons(spec):
+        spec.delete(spec.tendon(name))
     for s in list(spec.sensors):
         spec.delete(s)
     for s in list(spec.sites):
