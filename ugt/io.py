@@ -23,19 +23,25 @@ _NO_SPACE = (errno.ENOSPC, errno.EDQUOT, errno.EFBIG)  # a full disk, a quota, a
 _NOT_WRITABLE = (errno.EACCES, errno.EPERM, errno.EROFS)
 
 
+def os_error_fix(exc: OSError) -> str:
+    """What to do about a failed file operation, from its errno."""
+    if exc.errno in _NO_SPACE:
+        return "free disk space (or raise the limit), then re-run the same command: it resumes"
+    if exc.errno in _NOT_WRITABLE:
+        return "make it writable or choose another output folder"
+    if exc.errno == errno.ENOENT:
+        return "check the path"
+    return "check the path and the disk"
+
+
 def os_error_line(exc: OSError, path: str | Path | None = None) -> str:
     """One line for an OSError on a file: the file, what the OS said and what to do (the CLI prints it)."""
-    why = exc.strerror or str(exc)
-    path = path or exc.filename
-    if exc.errno in _NO_SPACE:
-        fix = "free disk space (or raise the limit), then re-run the same command: it resumes"
-    elif exc.errno in _NOT_WRITABLE:
-        fix = "make it writable or choose another output folder"
-    elif exc.errno == errno.ENOENT:
-        fix = "check the path"
-    else:
-        fix = "check the path and the disk"
-    return f"{path}: {why}; {fix}"
+    return f"{path or exc.filename}: {exc.strerror or str(exc)}; {os_error_fix(exc)}"
+
+
+def named_os_error(exc: OSError, path: str | Path) -> OSError:
+    """``exc`` as an OSError naming ``path`` (same errno, so the same subclass): a failed ``write`` names no file."""
+    return OSError(exc.errno, exc.strerror or str(exc), str(path))
 
 
 def fsync_path(path: Path) -> None:
@@ -60,7 +66,7 @@ def atomic_write(path: str | Path, write: Callable[[Any], None], mode: str = "wb
         os.replace(tmp, path)
     except OSError as exc:
         tmp.unlink(missing_ok=True)
-        raise OSError(exc.errno, exc.strerror or str(exc), str(path)) from exc  # named: f.write's error is not
+        raise named_os_error(exc, path) from exc
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise

@@ -18,7 +18,6 @@ solid at uniform density, axes as the source's, metres):
 from __future__ import annotations
 
 import hashlib
-import io
 import json
 import os
 import shutil
@@ -32,7 +31,7 @@ import numpy as np
 import trimesh
 
 from ugt import UgtError
-from ugt.io import os_error_line
+from ugt.io import atomic_save_npy, os_error_line
 
 META_VERSION = 1
 MESH_SUFFIXES = (".obj", ".stl", ".ply", ".glb", ".gltf", ".off")
@@ -480,9 +479,7 @@ def process_object(
             name = f"piece_{i:03d}.obj"
             p.export(tmp / "pieces" / name)
             piece_names.append(name)
-        buf = io.BytesIO()  # in memory first: a short write is then an OSError with its errno (see ugt.io)
-        np.save(buf, cloud)
-        (tmp / "cloud.npy").write_bytes(buf.getbuffer())
+        atomic_save_npy(tmp / "cloud.npy", cloud)  # serialised in memory: a short write keeps its errno
         diag, quat = principal_axes(mp["inertia"])
         write_object_usd(tmp / "object.usda", name=obj_id, mesh=mesh, pieces=pieces, mass=mp["mass"],
                          diag_inertia=diag, principal_quat=quat, friction=params.friction,

@@ -20,7 +20,6 @@ record; otherwise it deletes it. Readers ignore such folders until a writer has 
 
 from __future__ import annotations
 
-import errno
 import fcntl
 import hashlib
 import json
@@ -34,7 +33,7 @@ from typing import Iterator
 import numpy as np
 
 from ugt import UgtError
-from ugt.io import atomic_write_text, fsync_path
+from ugt.io import atomic_write_text, fsync_path, os_error_fix
 
 FORMAT = "ugt.trajectories/1"
 MANIFEST = "manifest.json"
@@ -384,9 +383,8 @@ class TrajectoryWriter:
             shutil.rmtree(tmp, ignore_errors=True)
             shutil.rmtree(final, ignore_errors=True)
             why = os.strerror(exc.errno) if exc.errno else str(exc)
-            hint = "free disk space" if exc.errno in (errno.ENOSPC, errno.EDQUOT) else "check the path"
             raise UgtError(f"writing chunk {tmp} failed: {why}; its {len(rec['episodes'])} episodes were dropped; "
-                           f"{hint} and re-run (rollout resumes)") from None
+                           f"{os_error_fix(exc)}") from None
         self._next += 1
 
     def close(self) -> None:

@@ -35,7 +35,7 @@ from pydantic import Field, model_validator
 from tqdm import tqdm
 
 from ugt import UgtError
-from ugt.io import atomic_torch_save, atomic_write_json
+from ugt.io import atomic_torch_save, atomic_write_json, named_os_error
 from ugt.config import StrictModel
 from ugt.student.model import ACTION_DIM, STATE_GROUPS, UniGraspTransformer
 
@@ -296,7 +296,7 @@ def train_student(
                                          f"{gn_v:.4g}", f"{rate:.1f}", f"{now - t0:.2f}"])
                         log_file.flush()
                     except OSError as exc:  # a full disk: named, so the CLI says which file in one line
-                        raise OSError(exc.errno, exc.strerror or str(exc), str(out / LOG)) from exc
+                        raise named_os_error(exc, out / LOG) from exc
                     bar.set_postfix(loss=f"{loss_v:.4g}", l2=f"{l2_v:.4g}", sps=f"{rate:,.0f}")
                 loss_sum.zero_()
                 l2_sum.zero_()
