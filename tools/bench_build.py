@@ -7,6 +7,8 @@ built the current way (one template world per object, ``ModelBuilder.replicate``
 (every world's shapes added one by one) in the same run, each with its SolverMuJoCo set-up. Grasp env: ``GraspEnv`` with one box in W
 worlds, with the cumulative seconds of its three big parts from cProfile (Newton's ``replicate``, which
 merges SolverMuJoCo's custom attributes copy by copy; ``finalize``; the ``SolverMuJoCo`` set-up).
+``--compare-hand LABEL=hand.xml`` builds the same env again with another hand MJCF in the same run (e.g. one
+written by an earlier commit), so that a change to the hand is timed as a ratio on one machine.
 All of it is host work: the numbers are the same order on a GPU machine's CPU.
 """
 
@@ -54,13 +56,44 @@ def per_world_drop_builder(objects, world_object):
                                        njmax=64 + 16 * pieces, nconmax=32 + 8 * pieces)
 
 
+def env_build(GraspEnv, EnvConfig, objects, worlds: int, hand: str | None) -> dict:
+    """Seconds to build the grasp env over ``worlds`` copies, with cProfile's cumulative time of its big parts."""
+    from ugt.sim.scene import SceneConfig
+
+    prof = cProfile.Profile()
+    t0 = time.perf_counter()
+    prof.enable()
+    env = GraspEnv(objects, [0] * worlds, EnvConfig(device="cpu", scene=SceneConfig(hand_path=hand)))
+    prof.disable()
+    env_s = time.perf_counter() - t0
+    tendons = int(env.scene.solver.mjw_model.ntendon) if hasattr(env.scene.solver, "mjw_model") else None
+    del env
+    parts = {"replicate": "replicate", "finalize": "finalize", "solver_mujoco_init": "__init__"}
+    found = {}
+    for (file, _, func), (_, _, _, cum, _) in pstats.Stats(prof).stats.items():
+        for key, name in parts.items():
+            want = "solver_mujoco.py" if key == "solver_mujoco_init" else "builder.py"
+            if func == name and file.endswith(want):
+                found[key] = round(max(found.get(key, 0.0), cum), 2)
+    return {"build_s": round(env_s, 2), "tendons_per_world": tendons, "cprofile_cumulative_s": found}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--library", type=Path, required=True, help="a built library (default preset)")
     ap.add_argument("--drop-worlds", type=int, default=800)
     ap.add_argument("--env-worlds", type=int, default=4096)
+    ap.add_argument("--compare-hand", action="append", default=[], metavar="LABEL=HAND_XML",
+                    help="also build the grasp env with this hand MJCF (repeatable)")
+    ap.add_argument("--repeats", type=int, default=1, help="env builds per hand (the fastest is kept)")
     ap.add_argument("--out", type=Path, default=None)
     a = ap.parse_args()
+    hands = {}
+    for item in a.compare_hand:
+        label, sep, path = item.partition("=")
+        if not sep or not Path(path).is_file():
+            ap.error(f"--compare-hand {item!r}: give LABEL=PATH to an existing hand.xml (`ugt assets hand --out DIR`)")
+        hands[label] = path
 
     from ugt.sim.env import EnvConfig, GraspEnv, objects_from_library
     from ugt.sim.poses import PosesConfig, _DropScene, load_pose_objects
@@ -77,20 +110,15 @@ def main() -> None:
 
     box = objects_from_library(a.library, ["box_000"], "train")
     GraspEnv(box, [0] * 2, EnvConfig(device="cpu"))  # warm-up
-    prof = cProfile.Profile()
-    t0 = time.perf_counter()
-    prof.enable()
-    GraspEnv(box, [0] * a.env_worlds, EnvConfig(device="cpu"))
-    prof.disable()
-    env_s = time.perf_counter() - t0
-    stats = pstats.Stats(prof).stats
-    parts = {"replicate": "replicate", "finalize": "finalize", "solver_mujoco_init": "__init__"}
-    found = {}
-    for (file, _, func), (_, _, _, cum, _) in stats.items():
-        for key, name in parts.items():
-            want = "solver_mujoco.py" if key == "solver_mujoco_init" else "builder.py"
-            if func == name and file.endswith(want):
-                found[key] = round(max(found.get(key, 0.0), cum), 2)
+    builds = {None: [], **{label: [] for label in hands}}
+    for _ in range(a.repeats):  # interleaved, so that a drift of the machine's speed hits every hand alike
+        for label in builds:
+            builds[label].append(env_build(GraspEnv, EnvConfig, box, a.env_worlds, hands.get(label)))
+    best = {label: min(runs, key=lambda r: r["build_s"]) for label, runs in builds.items()}
+    grasp_env = {"worlds": a.env_worlds, "objects": 1, "repeats": a.repeats, **best[None]}
+    for label in hands:
+        grasp_env[f"hand_{label}"] = {"hand": hands[label], **best[label],
+                                      "build_ratio": round(best[label]["build_s"] / best[None]["build_s"], 3)}
     res = {
         "benchmark": "host time to build the drop scene (ugt poses) and the grasp env",
         "card": f"cpu: {cpu_model()}, {os.cpu_count()} cores", "date": datetime.now(timezone.utc).isoformat(
@@ -98,7 +126,7 @@ def main() -> None:
         "drop_scene": {"objects": DROP_IDS, "worlds": len(wo), "replicate_s": round(replicate_s, 2),
                        "per_world_s": round(per_world_s, 2), "speedup": round(per_world_s / replicate_s, 2),
                        "note": "both: builder, finalize and the SolverMuJoCo set-up"},
-        "grasp_env": {"worlds": a.env_worlds, "objects": 1, "build_s": round(env_s, 2), "cprofile_cumulative_s": found},
+        "grasp_env": grasp_env,
     }
     print(json.dumps(res, indent=1))
     if a.out:
