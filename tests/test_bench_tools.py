@@ -104,3 +104,38 @@ def test_teacher_curves_keep_the_later_value_of_a_resumed_iteration_and_thin_lon
     session_results.plot_teacher_curves(c, tmp_path / "curves.png")
     assert (tmp_path / "curves.png").stat().st_size > 1000
     assert session_results.teacher_curves(tmp_path / "none", "card", "d") is None
+
+
+def test_a_smoke_run_on_the_gpu_becomes_smoke_gpu_json(tmp_path):
+    # the files device_session.sh packs for its smoke_gpu step (a lease too short for the demo pipeline)
+    import json
+    import tarfile
+
+    root = tmp_path / "session"
+    (root / "logs").mkdir(parents=True)
+    (root / "results" / "smoke" / "eval_vision").mkdir(parents=True)
+    (root / "results" / "smoke" / "eval").mkdir(parents=True)
+    (root / "results" / "card.txt").write_text("NVIDIA H100 80GB HBM3, 81559 MiB, 570.00\n")
+    (root / "logs" / "steps.txt").write_text("smoke_gpu rc=0 141 s\n")
+    (root / "logs" / "smoke_gpu.log").write_text(
+        "=== hand\nstage seconds: hand 1.5, library 0.2, eval 3.0, rollout vision 5.0, eval vision 6.5\nreport: x\n")
+    split = {"success": 0.5, "objects": 1, "episodes": 2}
+    for folder in ("eval", "eval_vision"):
+        (root / "results" / "smoke" / folder / "eval.json").write_text(
+            json.dumps({"device": {"type": "cuda", "name": "NVIDIA H100"}, "splits": {"train": split}}))
+    tgz = tmp_path / "session.tar.gz"
+    with tarfile.open(tgz, "w:gz") as tf:
+        tf.add(root / "results", "results")
+        tf.add(root / "logs", "logs")
+    sys.path.insert(0, str(ROOT / "tools"))
+    try:
+        import session_results
+    finally:
+        sys.path.pop(0)
+    out = tmp_path / "docs"
+    session_results.main([str(tgz), "--out", str(out)])
+    sm = json.loads((out / "smoke_gpu.json").read_text())
+    assert sm["card"].startswith("NVIDIA H100") and sm["step"] == [{"rc": 0, "seconds": 141}]
+    assert sm["stage_seconds"] == {"hand": 1.5, "library": 0.2, "eval": 3.0, "rollout vision": 5.0, "eval vision": 6.5}
+    assert sm["vision_branch_ran"] and sm["evals"]["eval_vision"]["device"]["type"] == "cuda"
+    assert not (out / "teachers.json").exists()  # nothing else was in this session

@@ -14,6 +14,7 @@ Writes, from what the run itself recorded (nothing is typed in by hand):
   bench_env_policy.json   as the tools
                      wrote them
   encoders.json      its ``gpu_training`` entry: the pipeline's S-Encoder training run (samples/s, card)
+  smoke_gpu.json     the smoke pipeline (vision branch included) on the GPU: stages and their seconds
   teacher_curves.json, teacher_curves.png   from teacher_curves.tar.gz beside SESSION.tar.gz: each teacher's
                      TensorBoard scalars (success, return, every reward term) per iteration, and a plot
 Missing pieces (a step that did not finish) are reported and left out, never filled in.
@@ -54,9 +55,9 @@ def _steps(logs: Path) -> dict:
     return out
 
 
-def _stage_seconds(logs: Path) -> dict:
+def _stage_seconds(logs: Path, log: str = "pipeline.log") -> dict:
     """The pipeline's own per-stage timings (its last 'stage seconds:' line per call)."""
-    f = logs / "pipeline.log"
+    f = logs / log
     stages: dict[str, float] = {}
     for line in (f.read_text().splitlines() if f.is_file() else []):
         if line.startswith("stage seconds: "):
@@ -64,6 +65,29 @@ def _stage_seconds(logs: Path) -> dict:
                 name, sec = part.rsplit(" ", 1)
                 stages[name] = stages.get(name, 0.0) + float(sec)  # resumed calls add up
     return stages
+
+
+def smoke_gpu(res: Path, logs: Path, card: str, date: str, steps: dict) -> dict | None:
+    """The smoke pipeline run on the GPU (device_session's ``smoke_gpu`` step): which stages ran there, the
+    vision branch included, with each stage's seconds and each eval's device. Its success rates are
+    recorded as they came, and mean nothing (smoke sizes); the file says so."""
+    smoke = res / "smoke"
+    if not smoke.is_dir():
+        return None
+    evals = {}
+    for folder in ("eval", "eval_vision"):
+        e = _load(smoke / folder / "eval.json")
+        if e:
+            evals[folder] = {"device": e.get("device"), "splits": e.get("splits")}
+    return {
+        "what": "ugt pipeline --preset smoke --vision on the GPU: every stage's GPU code path, the vision branch "
+                "(cameras, V-Encoder, vision student and eval) included",
+        "card": card, "date": date, "step": steps.get("smoke_gpu"),
+        "stage_seconds": _stage_seconds(logs, "smoke_gpu.log"),
+        "vision_branch_ran": "eval_vision" in evals,
+        "evals": evals,
+        "note": "smoke sizes (a handful of objects, 3 PPO iterations): the success rates mean nothing",
+    }
 
 
 def _teacher_rate(done: dict) -> float | None:
@@ -295,6 +319,9 @@ def main(argv=None) -> None:
                             shutil.copy2(f, dst / f.name)
         else:
             print("eval_demo: not in this session")
+        sm = smoke_gpu(res, logs, card, date, steps)
+        if sm:
+            _write(a.out / "smoke_gpu.json", sm)
         for name in ("bench_teachers.json", "bench_camera.json", "bench_ppo_update.json", "bench_reader_gpuhost.json",
                      "bench_env_policy.json"):
             if (res / name).is_file():
