@@ -46,7 +46,7 @@ import torch
 from pydantic import Field, field_validator
 
 from ugt import UgtError, __version__
-from ugt.io import atomic_save_npy, atomic_torch_save, atomic_write
+from ugt.io import atomic_save_npy, atomic_torch_save, atomic_write, atomic_write_json
 from ugt.config import StrictModel
 from ugt.encoders.chamfer import chamfer_distance
 from ugt.encoders.model import PointCloudAutoencoder, make_model, prepare
@@ -469,7 +469,7 @@ def train(kind: str, out: str | Path, cfg: EncoderConfig, library: str | Path | 
                "source": data.source, "distill_weight": w_d if kind == "v" else None,
                "s_checkpoint": str(s_checkpoint) if s_checkpoint else None,
                "chamfer": CD_DEFINITION, "config": cfg.model_dump(), "finished": _now(), "ugt_version": __version__}
-    atomic_write(out / SUMMARY, lambda f: f.write(json.dumps(summary, indent=1)), mode="w")
+    atomic_write_json(out / SUMMARY, summary)
     return summary
 
 
@@ -517,7 +517,7 @@ def evaluate(checkpoint: str | Path, library: str | Path, out: str | Path | None
                                "per_object": {ids[i]: float(per_obj[i]) for i in sel}}
     path = Path(out) if out else checkpoint_file(checkpoint).parent / "eval.json"
     path.parent.mkdir(parents=True, exist_ok=True)
-    atomic_write(path, lambda f: f.write(json.dumps(result, indent=1)), mode="w")
+    atomic_write_json(path, result)
     result["path"] = str(path)
     return result
 
@@ -613,7 +613,7 @@ def evaluate_pairs(checkpoint: str | Path, pairs: str | Path, s_checkpoint: str 
         "metrics": metrics, "evaluated": _now()}
     path = Path(out) if out else checkpoint_file(checkpoint).parent / "eval_pairs.json"
     path.parent.mkdir(parents=True, exist_ok=True)
-    atomic_write(path, lambda f: f.write(json.dumps(result, indent=1)), mode="w")
+    atomic_write_json(path, result)
     result["path"] = str(path)
     return result
 
@@ -646,5 +646,5 @@ def encode_library(checkpoint: str | Path, library: str | Path, out: str | Path,
     else:
         atomic_save_npy(out, f)
         side = out.with_name(out.name + ".json")
-        atomic_write(side, lambda fh: fh.write(json.dumps(meta, indent=1)), mode="w")
+        atomic_write_json(side, meta)
     return {"path": str(out), "shape": list(f.shape), **{k: meta[k] for k in ("kind", "iteration")}}
