@@ -56,8 +56,9 @@ def per_world_drop_builder(objects, world_object):
                                        njmax=64 + 16 * pieces, nconmax=32 + 8 * pieces)
 
 
-def env_build(GraspEnv, EnvConfig, objects, worlds: int, hand: str | None) -> dict:
+def env_build(objects, worlds: int, hand: str | None) -> dict:
     """Seconds to build the grasp env over ``worlds`` copies, with cProfile's cumulative time of its big parts."""
+    from ugt.sim.env import EnvConfig, GraspEnv
     from ugt.sim.scene import SceneConfig
 
     prof = cProfile.Profile()
@@ -66,7 +67,7 @@ def env_build(GraspEnv, EnvConfig, objects, worlds: int, hand: str | None) -> di
     env = GraspEnv(objects, [0] * worlds, EnvConfig(device="cpu", scene=SceneConfig(hand_path=hand)))
     prof.disable()
     env_s = time.perf_counter() - t0
-    tendons = int(env.scene.solver.mjw_model.ntendon) if hasattr(env.scene.solver, "mjw_model") else None
+    tendons = int(env.scene.solver.mjw_model.ntendon)
     del env
     parts = {"replicate": "replicate", "finalize": "finalize", "solver_mujoco_init": "__init__"}
     found = {}
@@ -113,7 +114,7 @@ def main() -> None:
     builds = {None: [], **{label: [] for label in hands}}
     for _ in range(a.repeats):  # interleaved, so that a drift of the machine's speed hits every hand alike
         for label in builds:
-            builds[label].append(env_build(GraspEnv, EnvConfig, box, a.env_worlds, hands.get(label)))
+            builds[label].append(env_build(box, a.env_worlds, hands.get(label)))
     best = {label: min(runs, key=lambda r: r["build_s"]) for label, runs in builds.items()}
     grasp_env = {"worlds": a.env_worlds, "objects": 1, "repeats": a.repeats, **best[None]}
     for label in hands:
