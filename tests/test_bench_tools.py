@@ -6,6 +6,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 pytest.importorskip("warp")
@@ -139,3 +140,31 @@ def test_a_smoke_run_on_the_gpu_becomes_smoke_gpu_json(tmp_path):
     assert sm["stage_seconds"] == {"hand": 1.5, "library": 0.2, "eval": 3.0, "rollout vision": 5.0, "eval vision": 6.5}
     assert sm["vision_branch_ran"] and sm["evals"]["eval_vision"]["device"]["type"] == "cuda"
     assert not (out / "teachers.json").exists()  # nothing else was in this session
+
+
+def test_bench_build_times_the_env_with_each_hand_and_finds_its_three_parts(tmp_path):
+    # The profile's parts are found by Newton's function and file names: a rename there would leave them out
+    # silently, and the ratio would then rest on the total alone.
+    sys.path.insert(0, str(ROOT / "tools"))
+    try:
+        import bench_build
+    finally:
+        sys.path.pop(0)
+    import trimesh
+
+    from ugt.assets.hand import write_hand_mjcf
+    from ugt.sim.env import EnvObject
+    from ugt.sim.scene import ObjectAsset, resting_pose
+
+    box = ObjectAsset.box(0.06)
+    mesh = trimesh.util.concatenate([trimesh.Trimesh(v, f) for v, f in box.pieces])
+    cloud = trimesh.sample.sample_surface(mesh, 256, seed=0)[0].astype(np.float32)
+    objs = [EnvObject(box, cloud, resting_pose(box)[None])]
+    hand = write_hand_mjcf(tmp_path / "hand")
+    res = bench_build.compare_env_builds(objs, 2, {"same": str(hand)}, repeats=2)
+    assert res["worlds"] == 2 and res["repeats"] == 2 and res["tendons_per_world"] == 0
+    assert set(res["cprofile_cumulative_s"]) == {"replicate", "finalize", "solver_mujoco_init"}
+    assert 0 < res["cprofile_cumulative_s"]["replicate"] <= res["build_s"]
+    other = res["hand_same"]
+    assert other["hand"] == str(hand) and other["tendons_per_world"] == 0
+    assert other["build_ratio"] == round(other["build_s"] / res["build_s"], 3)

@@ -79,6 +79,21 @@ def env_build(objects, worlds: int, hand: str | None) -> dict:
     return {"build_s": round(env_s, 2), "tendons_per_world": tendons, "cprofile_cumulative_s": found}
 
 
+def compare_env_builds(objects, worlds: int, hands: dict[str, str], repeats: int) -> dict:
+    """The env built with the current hand and with each of ``hands`` (label -> hand.xml), ``repeats`` rounds
+    interleaved so that a drift of the machine's speed hits every hand alike; the fastest build of each is kept."""
+    builds = {None: [], **{label: [] for label in hands}}
+    for _ in range(repeats):
+        for label in builds:
+            builds[label].append(env_build(objects, worlds, hands.get(label)))
+    best = {label: min(runs, key=lambda r: r["build_s"]) for label, runs in builds.items()}
+    out = {"worlds": worlds, "objects": len(objects), "repeats": repeats, **best[None]}
+    for label in hands:
+        out[f"hand_{label}"] = {"hand": hands[label], **best[label],
+                                "build_ratio": round(best[label]["build_s"] / best[None]["build_s"], 3)}
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--library", type=Path, required=True, help="a built library (default preset)")
@@ -111,15 +126,7 @@ def main() -> None:
 
     box = objects_from_library(a.library, ["box_000"], "train")
     GraspEnv(box, [0] * 2, EnvConfig(device="cpu"))  # warm-up
-    builds = {None: [], **{label: [] for label in hands}}
-    for _ in range(a.repeats):  # interleaved, so that a drift of the machine's speed hits every hand alike
-        for label in builds:
-            builds[label].append(env_build(box, a.env_worlds, hands.get(label)))
-    best = {label: min(runs, key=lambda r: r["build_s"]) for label, runs in builds.items()}
-    grasp_env = {"worlds": a.env_worlds, "objects": 1, "repeats": a.repeats, **best[None]}
-    for label in hands:
-        grasp_env[f"hand_{label}"] = {"hand": hands[label], **best[label],
-                                      "build_ratio": round(best[label]["build_s"] / best[None]["build_s"], 3)}
+    grasp_env = compare_env_builds(box, a.env_worlds, hands, a.repeats)
     res = {
         "benchmark": "host time to build the drop scene (ugt poses) and the grasp env",
         "card": f"cpu: {cpu_model()}, {os.cpu_count()} cores", "date": datetime.now(timezone.utc).isoformat(
