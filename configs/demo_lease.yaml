@@ -36,7 +36,7 @@ rollout:  # M = 100 from up to 500 poses: a teacher needs 20% success to fill it
   trajectories_per_object: 100
   worlds: 500
 student:
-  batch_size: 2048  # 8,192 left the 4 loader workers without a full batch (22K steps in 4 chunks)
+  batch_size: 2048  # 8,192 left the 4 loader workers without a full batch (17,159 steps in session 4)
   steps: 1500
   checkpoint_every: 500
   log_every: 50

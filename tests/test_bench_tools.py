@@ -168,3 +168,34 @@ def test_bench_build_times_the_env_with_each_hand_and_finds_its_three_parts(tmp_
     other = res["hand_same"]
     assert other["hand"] == str(hand) and other["tendons_per_world"] == 0
     assert other["build_ratio"] == round(other["build_s"] / res["build_s"], 3)
+
+
+def test_teacher_records_carry_the_objects_eval_mass_and_size(tmp_path):
+    # teachers.json is built from the run's own files: done.json, config.json, the teach eval and library.json
+    import json
+
+    sys.path.insert(0, str(ROOT / "tools"))
+    try:
+        import session_results
+    finally:
+        sys.path.pop(0)
+    run = tmp_path / "run"
+    (run / "teachers" / "box_000").mkdir(parents=True)
+    (run / "teachers" / "mug_000").mkdir()
+    (run / "library").mkdir()
+    (run / "library" / "library.json").write_text(json.dumps({"objects": [
+        {"id": "box_000", "category": "box", "mass": 0.3231, "max_dim": 0.098044},
+        {"id": "mug_000", "category": "mug", "mass": 0.16}]}))
+    (run / "teachers" / "eval.json").write_text(json.dumps({"objects": {
+        "box_000": {"success_rate": 0.0, "episodes": 100, "contact_fraction": 0.4}}}))
+    (run / "teachers" / "box_000" / "done.json").write_text(json.dumps(
+        {"iterations": 10, "env_steps": 1000, "train_seconds": 20.0, "together": 2, "stopped_by": "iterations"}))
+    (run / "teachers" / "box_000" / "config.json").write_text(json.dumps({"teach": {"worlds": 4, "together": 2}}))
+    out = session_results.teachers(run, "card", "2026-12-18", None, {}, {}, 100)
+    box, mug = out["objects"]
+    assert box["object"] == "box_000" and box["category"] == "box" and box["finished"]
+    assert box["mass_g"] == 323.1 and box["max_dim_cm"] == 9.8
+    assert box["success_rate"] == 0.0 and box["eval_contact_fraction"] == 0.4
+    assert box["gpu_minutes"] == round(20.0 / 60 / 2, 3) and box["env_steps_per_s"] == 50.0
+    assert mug["finished"] is False and mug["mass_g"] == 160.0 and mug["max_dim_cm"] is None
+    assert out["teachers"] == 2 and out["teachers_finished"] == 1 and out["config"]["worlds"] == 4

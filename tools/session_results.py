@@ -3,7 +3,7 @@
     python tools/session_results.py SESSION.tar.gz [--out docs/results]
 
 Writes, from what the run itself recorded (nothing is typed in by hand):
-  teachers.json      one record per teacher: object, category, success_rate (ugt teach eval), training
+  teachers.json      one record per teacher: object, category, mass and size, success_rate (ugt teach eval), training
                      env_steps_per_s, gpu_minutes, iterations, trajectories kept (M target), and the run's
                      teachers_per_gpu_hour; bench_teachers' K-together vs one-by-one figures beside it
   eval_demo.json     the student (K = 12) and the MLP-only baseline (K = 0): success per split
@@ -165,7 +165,13 @@ def teachers(run: Path, card: str, date: str, bench: dict | None, steps: dict, s
         return None
     ev = (_load(tdir / "eval.json") or {}).get("objects", {})
     lib = _load(run / "library" / "library.json") or {}
-    cats = {o["id"]: o.get("category") for o in lib.get("objects", [])} if isinstance(lib.get("objects"), list) else {}
+    lib_objects = {o["id"]: o for o in lib.get("objects", [])} if isinstance(lib.get("objects"), list) else {}
+    cats = {k: o.get("category") for k, o in lib_objects.items()}
+
+    def physical(oid: str) -> dict:  # what the object weighs and measures: does a teacher's failure follow it?
+        o = lib_objects.get(oid, {})
+        return {"mass_g": round(o["mass"] * 1000, 1) if "mass" in o else None,
+                "max_dim_cm": round(o["max_dim"] * 100, 1) if "max_dim" in o else None}
     man = _load(run / "trajectories" / "manifest.json") or {}
     stored = man.get("objects", {})
     records = []
@@ -175,14 +181,14 @@ def teachers(run: Path, card: str, date: str, bench: dict | None, steps: dict, s
         cfg = cfg or c
         e = ev.get(d.name, {})
         if done is None:  # trained but not finished (no done.json): listed, with its eval if it had one
-            records.append({"object": d.name, "category": cats.get(d.name), "finished": False,
+            records.append({"object": d.name, "category": cats.get(d.name), **physical(d.name), "finished": False,
                             "success_rate": e.get("success_rate"), "eval_episodes": e.get("episodes"),
                             "trajectories": stored.get(d.name, {}).get("trajectories", 0)})
             continue
         K = int(done.get("together", 1))
         sec = float(done.get("train_seconds") or done.get("seconds") or 0.0)
         records.append({
-            "object": d.name, "category": cats.get(d.name), "finished": True,
+            "object": d.name, "category": cats.get(d.name), **physical(d.name), "finished": True,
             "success_rate": e.get("success_rate"), "eval_episodes": e.get("episodes"),
             "eval_guard_resets": e.get("guard_resets"), "eval_guard_reasons": e.get("guard_reasons"),
             **{f"eval_{k}": e.get(k) for k in ("success_rate_before_guard", "contact_fraction", "lifted_fraction",
