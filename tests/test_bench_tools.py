@@ -199,3 +199,15 @@ def test_teacher_records_carry_the_objects_eval_mass_and_size(tmp_path):
     assert box["gpu_minutes"] == round(20.0 / 60 / 2, 3) and box["env_steps_per_s"] == 50.0
     assert mug["finished"] is False and mug["mass_g"] == 160.0 and mug["max_dim_cm"] is None
     assert out["teachers"] == 2 and out["teachers_finished"] == 1 and out["config"]["worlds"] == 4
+
+
+def test_bench_main_reads_the_pipelines_last_stage_seconds_line():
+    sys.path.insert(0, str(ROOT / "tools"))
+    try:
+        from bench_main import stage_seconds
+    finally:
+        sys.path.pop(0)
+    out = ("stage seconds: hand 9.0\n=== eval\nstage seconds: hand 1.5, teach eval 1.8, encoder v 58.0, "
+           "eval vision 12.4\nreport: runs/smoke/report.md\n")
+    assert stage_seconds(out) == {"hand": 1.5, "teach eval": 1.8, "encoder v": 58.0, "eval vision": 12.4}
+    assert stage_seconds("no stages here") == {}

@@ -1,5 +1,5 @@
-"""The whole pipeline end to end on the CPU (the smoke preset on the tiny library, with the vision branch of
-``--vision``), and its resume."""
+"""The whole pipeline end to end on the CPU (the smoke preset on the tiny library, its vision branch included),
+and its resume, with and without the vision branch."""
 
 import json
 
@@ -14,14 +14,14 @@ def test_smoke_pipeline_runs_every_stage_and_resumes(tmp_path, capsys):
 
     cfg = yaml.safe_load(preset_path("smoke").read_text())
     cfg["pipeline"]["library"] = "tiny"
-    assert cfg["pipeline"]["vision"] is False  # smoke: the vision branch only with --vision
+    assert cfg["pipeline"]["vision"] is True  # smoke runs the vision branch (README's main command)
     cfg["rollout"]["cameras"] = {"resolution": 32}  # CPU rendering is slow
     cfg["encoder"].update(iterations=10, checkpoint_every=5)  # both encoders: the loop, not the quality
     cfg["teach"]["together"] = 2  # the two teachers in one env with the batched PPO (the GPU presets' path)
     preset = tmp_path / "smoke.yaml"  # named smoke: the report flags its numbers as meaningless
     preset.write_text(yaml.safe_dump(cfg))
     out = tmp_path / "run"
-    assert main(["pipeline", "--preset", str(preset), "--out", str(out), "--vision"]) == 0
+    assert main(["pipeline", "--preset", str(preset), "--out", str(out)]) == 0  # the preset's vision: true
     result = json.loads((out / "eval" / "eval.json").read_text())
     assert set(result["splits"]) == {"train", "test_seen_category", "test_unseen_category"}
     assert result["splits"]["train"]["objects"] == 2
@@ -52,6 +52,9 @@ def test_smoke_pipeline_runs_every_stage_and_resumes(tmp_path, capsys):
     assert main(["pipeline", "--preset", str(preset), "--out", str(out), "--vision"]) == 0
     assert [c.read_bytes() for c in ckpts] == before
     assert "=== encoder pairs" not in capsys.readouterr().out  # built once
+    assert main(["pipeline", "--preset", str(preset), "--out", str(out), "--no-vision"]) == 0
+    printed = capsys.readouterr().out  # the state stages only, and their report
+    assert "vision" not in printed.split("stage seconds:")[1] and f"report: {out / 'eval' / 'report.md'}" in printed
     teacher_dirs = sorted(p.name for p in (out / "teachers").iterdir() if p.is_dir())
     assert len(teacher_dirs) == 2 and all((out / "teachers" / d / "done.json").is_file() for d in teacher_dirs)
     assert all(json.loads((out / "teachers" / d / "done.json").read_text())["batched_update"] for d in teacher_dirs)

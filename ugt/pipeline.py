@@ -175,8 +175,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--preset", default="smoke", help="smoke (CPU, minutes) | demo (one GPU) | paper | a YAML file")
     p.add_argument("--out", type=Path, default=None, help="run folder (default: runs/<preset>)")
     p.add_argument("--device", default=None, help="override every stage's device (cpu | cuda[:N] | auto)")
-    p.add_argument("--vision", action="store_true", default=None,
-                   help="override pipeline.vision: true (also the vision branch; off in smoke)")
+    p.add_argument("--vision", action=argparse.BooleanOptionalAction, default=None,
+                   help="override pipeline.vision: --vision runs the vision branch after the state stages, "
+                        "--no-vision skips it (default: the preset's; on in smoke, demo and paper)")
     p.set_defaults(func=_pipeline)
 
 

@@ -6,10 +6,10 @@ pipeline:
   train_objects: 2
   test_seen_objects: 1
   test_unseen_objects: 1
-  # The vision branch (vision rollout, V-Encoder, vision student, its eval) is off here: with it the smoke
-  # pipeline took 10.5 min on the 2-core CPU (loaded; its stages ~2 min), beyond the 12 min budget with
-  # set-up. `ugt pipeline --preset smoke --vision` runs it, with the 64-px cameras of rollout.cameras.
-  vision: false
+  # The vision branch (vision rollout, V-Encoder, vision student, its eval) runs too, with the 64-px cameras
+  # of rollout.cameras: about 95 s of the smoke run on the 2-core CPU (docs/results/smoke_pipeline_cpu.json).
+  # `ugt pipeline --preset smoke --no-vision` skips it.
+  vision: true
 env: &smoke_env
   episode_length: 32
   goal: [0.0, 0.0, 0.65]
