@@ -50,6 +50,7 @@ def main(argv=None) -> int:
         subprocess.run(["git", "clone", "-q", str(ROOT), str(clone)], check=True)
         print(f"bench_main: fresh clone of {commit} in {clone}; running bash tools/main.sh", flush=True)
         env = {k: v for k, v in os.environ.items() if k not in ("UGT_VENV", "UGT_RUN_DIR", "VIRTUAL_ENV")}
+        load_before = os.getloadavg()[0]
         t0 = time.perf_counter()
         proc = subprocess.Popen(["bash", "tools/main.sh"], cwd=clone, env=env, stdout=subprocess.PIPE,
                                 stderr=subprocess.STDOUT, text=True)
@@ -69,7 +70,9 @@ def main(argv=None) -> int:
         "benchmark": "bash tools/main.sh from a fresh clone (set-up + ugt pipeline --preset smoke on the default "
                      "library, its vision branch included)",
         "command": "python tools/bench_main.py --out " + str(a.out),
-        "machine": {"cpu_model": cpu_model(), "cores": os.cpu_count(), "gpu": None},
+        "machine": {"cpu_model": cpu_model(), "cores": os.cpu_count(), "gpu": None,
+                    # other jobs on the same cores slow every stage: the 1-minute load when it started and ended
+                    "load_average_1min": [round(load_before, 2), round(os.getloadavg()[0], 2)]},
         "date": datetime.now(timezone.utc).isoformat(timespec="seconds"),
         "commit": commit,
         "total_wall_s": round(wall, 1),
@@ -80,7 +83,7 @@ def main(argv=None) -> int:
         "setup_note": "total wall minus the pipeline's stage seconds: the venv set-up (packages from this "
                       "machine's index and pip cache) plus process start-up and imports",
         "exit_code": rc,
-        "report": report[-1] if report else None,
+        "report": os.path.relpath(report[-1], clone) if report else None,
     }
     print(json.dumps(res, indent=1))
     sys.path.insert(0, str(ROOT))

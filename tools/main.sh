@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # The main job on the embedded default: set up (tools/setup.sh), then `ugt pipeline --preset smoke` on the
-# default object library: hand, library, poses, teachers, rollout, S-Encoder, student, evaluation. Outputs go
+# default object library: hand, library, poses, teachers, rollout, S-Encoder, student, evaluation, then the
+# vision branch (vision rollout, V-Encoder, vision student, its evaluation). Outputs go
 # to runs/smoke (re-running resumes); it ends by printing where the report is. Extra args go to the pipeline
 # (e.g. --preset demo on a GPU machine).
 set -euo pipefail
