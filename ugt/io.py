@@ -96,3 +96,84 @@ def atomic_torch_save(path: str | Path, obj: Any) -> None:
     buf = io.BytesIO()
     torch.save(obj, buf)
     atomic_write(path, lambda f: f.write(buf.getbuffer()))
+
+
+# ---- reading what the stages wrote: a damaged or foreign file is bad input (one line), not a traceback
+
+def _unreadable(path: Path, what: str, fix: str, exc: BaseException):
+    from ugt import UgtError
+
+    detail = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
+    detail = detail if len(detail) <= 100 else detail[:97] + "..."
+    return UgtError(f"{path}: not a readable {what} ({type(exc).__name__}{': ' + detail if detail else ''}); {fix}")
+
+
+def read_json(path: str | Path, what: str, fix: str, kind: type | None = dict) -> Any:
+    """The content of a JSON file that a stage wrote (``what``: e.g. "teacher config"), or a UgtError naming the
+    file and ``fix`` where it is missing, not UTF-8, not JSON, or not of ``kind`` (None: any JSON value)."""
+    from ugt import UgtError
+
+    path = Path(path)
+    try:
+        data = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise UgtError(f"{path}: missing {what}; {fix}") from None
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise _unreadable(path, what, fix, exc) from None
+    if kind is not None and not isinstance(data, kind):
+        want = {dict: "a JSON object", list: "a JSON list"}.get(kind, kind.__name__)
+        raise UgtError(f"{path}: a {what} must be {want}, not {type(data).__name__}; {fix}")
+    return data
+
+
+def require_keys(data: dict, keys, path: str | Path, what: str, fix: str) -> dict:
+    """``data`` (read from ``path``) if it has every key in ``keys``, else a UgtError naming the first missing."""
+    from ugt import UgtError
+
+    for k in keys:
+        if k not in data:
+            raise UgtError(f"{path}: this {what} has no {k!r}; {fix}")
+    return data
+
+
+def load_torch(path: str | Path, what: str, fix: str, **kwargs: Any) -> Any:
+    """``torch.load(path, **kwargs)`` for a checkpoint a stage wrote, or a UgtError naming the file and ``fix``
+    where it is missing, truncated or not a torch file."""
+    import pickle
+    import zipfile
+
+    import torch
+
+    from ugt import UgtError
+
+    path = Path(path)
+    if not path.is_file():
+        raise UgtError(f"{path}: missing {what}; {fix}")
+    try:
+        return torch.load(path, **kwargs)
+    except (RuntimeError, pickle.UnpicklingError, EOFError, zipfile.BadZipFile, ValueError, KeyError,
+            AttributeError, UnicodeDecodeError, IndexError) as exc:
+        raise _unreadable(path, what, fix, exc) from None
+
+
+def load_npy(path: str | Path, what: str, fix: str, **kwargs: Any):
+    """``np.load(path, **kwargs)`` for an array file a stage wrote, or a UgtError naming the file and ``fix``
+    where it is missing, truncated or not a numpy file. A ``.npz`` is returned loaded (a dict of arrays)."""
+    import pickle
+    import zipfile
+
+    import numpy as np
+
+    from ugt import UgtError
+
+    path = Path(path)
+    if not path.is_file():
+        raise UgtError(f"{path}: missing {what}; {fix}")
+    try:
+        out = np.load(path, **kwargs)
+        if isinstance(out, np.lib.npyio.NpzFile):
+            with out:
+                return {k: out[k] for k in out.files}
+        return out
+    except (ValueError, pickle.UnpicklingError, EOFError, zipfile.BadZipFile, OSError, KeyError) as exc:
+        raise _unreadable(path, what, fix, exc) from None
