@@ -115,3 +115,35 @@ except OSError as exc:
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip().splitlines()[-1] == f"{errno.EFBIG} {tmp_path / 'log.csv'}"
     assert not (tmp_path / "checkpoint.pt").exists()  # the run stopped at the refused row
+
+
+def test_damaged_files_become_one_line_naming_them(tmp_path):
+    import numpy as np
+    import torch
+
+    from ugt import UgtError
+    from ugt.io import load_npy, load_torch, os_error_fix, read_json, require_keys
+
+    junk = tmp_path / "junk"
+    junk.write_bytes(os.urandom(2000))
+    for read in (lambda p: read_json(p, "teacher config", "re-train it"),
+                 lambda p: load_torch(p, "teacher config", "re-train it", weights_only=False),
+                 lambda p: load_npy(p, "teacher config", "re-train it")):
+        with pytest.raises(UgtError, match=rf"^{junk}: not a readable teacher config \(\w+.*\); re-train it$"):
+            read(junk)
+        with pytest.raises(UgtError, match=rf"^{tmp_path / 'gone'}: missing teacher config; re-train it$"):
+            read(tmp_path / "gone")
+    (tmp_path / "list.json").write_text("[1]")
+    with pytest.raises(UgtError, match="must be a JSON object, not list; fix"):
+        read_json(tmp_path / "list.json", "manifest", "fix")
+    assert read_json(tmp_path / "list.json", "manifest", "fix", kind=None) == [1]
+    with pytest.raises(UgtError, match=r"m.json: this manifest has no 'chunks'; fix"):
+        require_keys({"objects": {}}, ("objects", "chunks"), "m.json", "manifest", "fix")
+    torch.save({"a": 1}, tmp_path / "ok.pt")
+    np.save(tmp_path / "ok.npy", np.arange(3))
+    np.savez(tmp_path / "ok.npz", x=np.ones(2))
+    assert load_torch(tmp_path / "ok.pt", "x", "y") == {"a": 1}
+    assert load_npy(tmp_path / "ok.npy", "x", "y").tolist() == [0, 1, 2]
+    assert load_npy(tmp_path / "ok.npz", "x", "y")["x"].tolist() == [1.0, 1.0]
+    assert "pass a folder path" in os_error_fix(OSError(errno.EEXIST, "File exists"))
+    assert "not a folder" in os_error_fix(OSError(errno.ENOTDIR, "Not a directory"))

@@ -247,7 +247,9 @@ def test_nothing_usable_exits_nonzero(tmp_path):
 
     from ugt.cli import main
 
-    assert main(["assets", "import", str(src), "--out", str(tmp_path / "lib2"), "--workers", "1"]) == 1
+    assert main(["assets", "import", str(src), "--out", str(tmp_path / "lib2"), "--workers", "1"]) == 2
+    record = json.loads((tmp_path / "lib2" / "library.json").read_text())  # the failures, kept for the re-run
+    assert record["complete"] is False and record["objects"] == [] and len(record["failures"]) == 2
 
 
 def test_worker_exception_becomes_failure(tmp_path, monkeypatch):
@@ -315,3 +317,48 @@ def test_meshfix_refused_where_it_drops_parts():
     assert not pair.is_watertight
     with pytest.raises(MeshError, match="MeshFix closed the mesh only by dropping parts"):
         _meshfix(pair)
+
+
+def test_a_damaged_library_index_or_object_file_is_one_line_naming_it(tmp_path, lib_dir, capsys):
+    from ugt.cli import main
+
+    lib = tmp_path / "lib"
+    shutil.copytree(lib_dir, lib)
+    good = (lib / "library.json").read_text()
+    record = json.loads(good)
+    for bad, why in (("[1, 2]", "must be a JSON object"), ("\udcff", "not a readable library index"),
+                     (json.dumps({"format": 1, "objects": [{"id": "x"}]}), "object entry 'x'.* has no 'category'"),
+                     (json.dumps({**record, "objects": [{**record["objects"][0], "paths": {"dir": "d"}}]}),
+                      "paths of 'box_000'.* has no 'mesh'")):
+        (lib / "library.json").write_bytes(bad.encode("utf-8", "surrogateescape"))
+        assert main(["assets", "info", str(lib)]) == 2
+        err = capsys.readouterr().err
+        assert str(lib / "library.json") in err and "ugt assets build --out" in err and "Traceback" not in err
+        with pytest.raises(UgtError, match=why):
+            load_library(lib)
+    (lib / "library.json").write_text(good)
+    obj = load_library(lib)["box_000"]
+    obj.cloud_path.write_bytes(b"not numpy")
+    with pytest.raises(UgtError, match=r"cloud\.npy: not a readable point cloud of box_000.*delete .*box_000"):
+        obj.cloud()
+    np.save(obj.cloud_path, np.zeros((4, 2), np.float32))
+    with pytest.raises(UgtError, match=r"has shape \(4, 2\), not \[N, 3\]"):
+        obj.cloud()
+
+
+def test_a_mesh_file_that_is_not_utf8_imports(tmp_path):
+    # an OBJ with a latin-1 comment: trimesh decodes it through charset-normalizer (a dependency for this)
+    src = tmp_path / "src"
+    src.mkdir()
+    text = trimesh.exchange.obj.export_obj(trimesh.creation.box((0.06, 0.05, 0.04)))
+    (src / "cafe.obj").write_bytes(b"# caf\xe9 box\n" + text.encode())
+    result = import_library(src, tmp_path / "lib", workers=1)
+    assert result.usable == 1 and not result.failed, result.summary()
+
+
+def test_zero_workers_is_refused(tmp_path):
+    src = tmp_path / "src"
+    src.mkdir()
+    _obj(src / "box.obj", trimesh.creation.box((0.06, 0.05, 0.04)))
+    with pytest.raises(UgtError, match="--workers 0: give at least 1"):
+        import_library(src, tmp_path / "lib", workers=0)

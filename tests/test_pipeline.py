@@ -85,3 +85,25 @@ def test_rollout_skips_teachers_that_never_succeeded(tmp_path, capsys):
     assert rollout_objects(ev, 0.5) == ["--objects", "a"]
     with pytest.raises(UgtError, match="above pipeline.rollout_min_teacher_success=0.9 .best 0.81."):
         rollout_objects(ev, 0.9)
+
+
+def test_bad_config_or_device_stops_the_pipeline_before_any_stage_writes(tmp_path, capsys):
+    from ugt.cli import main
+
+    cfg = yaml.safe_load(preset_path("smoke").read_text())
+    out = tmp_path / "run"
+    for change, flags, why in ((lambda c: c["teach"].update(wrlds=4), [], "[teach]: unknown key 'wrlds'"),
+                               (lambda c: c["pipeline"].update(library="nosuchlib"), [],
+                                "unknown library preset 'nosuchlib'"),
+                               (lambda c: None, ["--device", "nonsense"], "unknown device 'nonsense'")):
+        bad = yaml.safe_load(yaml.safe_dump(cfg))
+        change(bad)
+        preset = tmp_path / "bad.yaml"
+        preset.write_text(yaml.safe_dump(bad))
+        assert main(["pipeline", "--preset", str(preset), "--out", str(out), *flags]) == 2
+        err = capsys.readouterr().err
+        assert why in err and err.count("ugt: error:") == 1, err
+        assert not out.exists()  # nothing built, not even the hand
+    (tmp_path / "afile").write_text("")
+    assert main(["pipeline", "--preset", "smoke", "--out", str(tmp_path / "afile")]) == 2
+    assert "is a file: pass a folder" in capsys.readouterr().err

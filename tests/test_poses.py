@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 import trimesh
 
+from ugt import UgtError
 from ugt.sim.poses import PoseObject, PosesConfig, TABLE_TOP_Z, random_quaternions, rotate, settle
 
 
@@ -78,6 +79,36 @@ def test_cli_poses_resume_and_errors(tmp_path, capsys):
     assert "unknown key 'trian'" in capsys.readouterr().err
     assert main(["poses", "--library", str(tmp_path / "nope"), "--preset", "smoke"]) == 2
     assert "no library.json" in capsys.readouterr().err
+    # A command-line value is blamed on the command line, not on the preset file.
+    cfg.write_text("poses:\n  train: 3\n  rollout: 1\n  eval: 1\n  worlds: 8\n  settle_seconds: 0.8\n  device: cpu\n")
+    assert main(["poses", "--library", str(lib), "--preset", str(cfg), "--device", "nonsense"]) == 2
+    err = capsys.readouterr().err
+    assert "command line's device='nonsense'" in err and "device must be auto, cpu or cuda" in err
+    assert main(["poses", "--library", str(lib), "--preset", str(cfg), "--worlds", "0"]) == 2
+    assert "command line's worlds=0: bad value for 'worlds'" in capsys.readouterr().err
+    # Damaged files a stage wrote are one-line errors naming the file and what to do, never a traceback.
+    npy = lib / "objects" / oid / "poses.npy"
+    good_npy = npy.read_bytes()
+    npy.write_bytes(b"\x93NUMPY garbage")
+    with pytest.raises(UgtError, match=r"poses\.npy: not a readable poses of .*ugt poses --library"):
+        load_poses(lib, oid, "train")
+    npy.write_bytes(good_npy)
+    manifest_text = (lib / "poses.json").read_text()
+    for bad, why in ((b"\xff\xfe garbage", "not a readable poses manifest"), (b"[]", "must be a JSON object")):
+        (lib / "poses.json").write_bytes(bad)
+        with pytest.raises(UgtError, match=why):
+            load_poses(lib, oid, "train")
+        assert main(["poses", "--library", str(lib), "--preset", str(cfg)]) == 2
+        assert why in capsys.readouterr().err
+    (lib / "poses.json").write_text(manifest_text)
+    piece = sorted((lib / "objects" / oid / "pieces").iterdir())[0]
+    piece.write_bytes(b"\x00garbage\xff" * 50)
+    assert main(["poses", "--library", str(lib), "--preset", str(cfg), "--objects", oid]) == 2
+    err = capsys.readouterr().err
+    assert f"the collision piece of {oid} is missing or unreadable" in err and "Traceback" not in err
+    piece.unlink()
+    assert main(["poses", "--library", str(lib), "--preset", str(cfg), "--objects", oid]) == 2
+    assert "missing or unreadable" in capsys.readouterr().err
 
 
 def test_drop_scene_worlds_hold_their_own_object_and_table():

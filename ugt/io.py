@@ -31,6 +31,10 @@ def os_error_fix(exc: OSError) -> str:
         return "make it writable or choose another output folder"
     if exc.errno == errno.ENOENT:
         return "check the path"
+    if exc.errno == errno.EEXIST:  # mkdir over a file: the usual cause is --out naming a file
+        return "a file is there where a folder is expected: pass a folder path (or move the file away)"
+    if exc.errno == errno.ENOTDIR:
+        return "a part of the path is a file, not a folder: pass a folder path"
     return "check the path and the disk"
 
 

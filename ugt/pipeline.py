@@ -24,7 +24,7 @@ from pathlib import Path
 from pydantic import Field
 
 from ugt import UgtError
-from ugt.config import StrictModel, load_section
+from ugt.config import StrictModel, load_section, validate_config
 
 
 class PipelineConfig(StrictModel):
@@ -56,10 +56,20 @@ def select_objects(library: Path, cfg: PipelineConfig) -> dict[str, list[str]]:
 def run_pipeline(preset: str, out: Path, device: str | None = None, vision: bool | None = None) -> Path:
     """Run every stage for ``preset`` into ``out``; return the path of the evaluation report (with the
     vision branch: the combined state + vision report ``out/report.md``)."""
+    from ugt.assets.config import library_preset_path
     from ugt.cli import main
+    from ugt.devices import resolve_device
 
     cfg = load_section(preset, "pipeline", PipelineConfig, None if vision is None else {"vision": vision})
+    # Everything the stages will read is checked before the first one writes: a typo in the teach section
+    # or a wrong --device must not surface after the library has been built.
+    validate_config(preset)
+    library_preset_path(cfg.library)
+    if device:
+        resolve_device(device)
     out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise UgtError(f"--out {out} is a file: pass a folder for the run (it is created if missing)")
     out.mkdir(parents=True, exist_ok=True)
     lib, teachers, store = out / "library", out / "teachers", out / "trajectories"
     encoder, student, evaluation = out / "encoder_s", out / "student", out / "eval"

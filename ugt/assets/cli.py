@@ -59,8 +59,7 @@ def _build(args) -> int:
     timeout = DEFAULT_OBJECT_TIMEOUT_S if args.object_timeout is None else args.object_timeout
     result = build_library(cfg, args.out, preset=args.preset if not args.config else str(args.config),
                            workers=args.workers, limit=args.limit, timeout_s=timeout)
-    print(result.summary())
-    return result.exit_code()
+    return _report(result)
 
 
 def _import(args) -> int:
@@ -69,8 +68,21 @@ def _import(args) -> int:
     timeout = DEFAULT_OBJECT_TIMEOUT_S if args.object_timeout is None else args.object_timeout
     result = import_library(args.path, args.out, fmt=args.format, workers=args.workers, limit=args.limit,
                             timeout_s=timeout)
-    print(result.summary())
-    return result.exit_code()
+    return _report(result)
+
+
+def _report(result) -> int:
+    """The build's summary; a library without one usable object is an error (its reasons are listed)."""
+    import sys
+
+    from ugt import UgtError
+
+    if result.exit_code() == 0:
+        print(result.summary())
+        return 0
+    print(result.summary(), file=sys.stderr)
+    raise UgtError(f"no usable object in {result.library_dir} ({len(result.failed)} failed, reasons above); "
+                   "fix or replace those meshes, then re-run the same command: it resumes")
 
 
 def _info(args) -> int:

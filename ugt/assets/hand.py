@@ -272,7 +272,12 @@ def _writable_dir(out_dir) -> Path:
 def _copy_meshes(out: Path) -> None:
     (out / "meshes").mkdir(exist_ok=True)
     for f in _MESH_FILES:
-        shutil.copyfile(_source_dir() / "stls" / "hand" / f, out / "meshes" / f)
+        try:
+            shutil.copyfile(_source_dir() / "stls" / "hand" / f, out / "meshes" / f)
+        except OSError as exc:  # copyfile's error can name the source: the one to fix is the destination
+            from ugt.io import named_os_error
+
+            raise named_os_error(exc, out / "meshes" / f) from exc
 
 
 def write_hand_mjcf(out_dir, *, visual_meshes: bool = True) -> Path:

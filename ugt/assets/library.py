@@ -37,12 +37,14 @@ from typing import Any, Iterator
 import numpy as np
 
 from ugt import UgtError
-from ugt.io import atomic_write_json
+from ugt.io import atomic_write_json, read_json, require_keys
 from ugt.assets.process import SPLITS, MeshError, ObjectJob, ProcessParams, job_key, object_complete
 
 LIBRARY_FORMAT = 1
 DEFAULT_OBJECT_TIMEOUT_S = 900  # one object's build; the slowest default-library object takes ~20 s on one core
 LIBRARY_JSON = "library.json"
+# what every object entry of library.json carries (LibraryObject and library_summary read them)
+OBJECT_KEYS = ("id", "category", "split", "mass", "inertia", "max_dim", "convex", "n_pieces", "paths")
 _SAVE_EVERY_S = 5.0
 
 
@@ -222,6 +224,8 @@ def _run(jobs: list[ObjectJob], out: Path, params: ProcessParams, workers: int, 
         previous = json.loads((out / LIBRARY_JSON).read_text())
     except (OSError, ValueError):
         pass
+    if not isinstance(previous, dict):  # a foreign or damaged index: rebuilt from what is on disk
+        previous = {}
     prev_fail = {f["id"]: f for f in previous.get("failures", []) if isinstance(f, dict) and "id" in f}
 
     keys = {j.id: job_key(j.source, j.scale, params) for j in jobs}
@@ -252,7 +256,7 @@ def _run(jobs: list[ObjectJob], out: Path, params: ProcessParams, workers: int, 
         record = dict(header)
         record.update(format=LIBRARY_FORMAT, created=previous.get("created") or header["updated"],
                       updated=datetime.now(timezone.utc).isoformat(timespec="seconds"),
-                      complete=final and len(listed) + len(fails) == len(jobs),
+                      complete=final and bool(listed) and len(listed) + len(fails) == len(jobs),
                       counts=_counts(listed), n_jobs=len(jobs), objects=listed, failures=fails)
         atomic_write_json(out / LIBRARY_JSON, record)
 
@@ -366,7 +370,7 @@ def build_library(cfg, out: Path, preset: str = "default", workers: int | None =
                   limit: int | None = None, timeout_s: int = DEFAULT_OBJECT_TIMEOUT_S) -> BuildResult:
     """Build (or resume) the procedural library of ``cfg`` (a LibraryConfig) into ``out``."""
     jobs = procedural_jobs(cfg)
-    n_workers = workers or cfg.workers or os.cpu_count() or 1
+    n_workers = workers if workers is not None else (cfg.workers or os.cpu_count() or 1)
     header = {"kind": "procedural", "preset": preset, "seed": int(cfg.seed), "config": cfg.model_dump(),
               "updated": datetime.now(timezone.utc).isoformat(timespec="seconds")}
     return _run(jobs, Path(out), _params_from_config(cfg), n_workers, limit, header, [], timeout_s)
@@ -387,7 +391,8 @@ def import_library(path: Path, out: Path, fmt: str = "auto", workers: int | None
     header = {"kind": "import", "source_format": fmt, "source_path": str(Path(path).resolve()), "seed": params.seed,
               "config": params.key(), "preset": None,
               "updated": datetime.now(timezone.utc).isoformat(timespec="seconds")}
-    return _run(jobs, Path(out), params, workers or os.cpu_count() or 1, limit, header, notes, timeout_s)
+    n_workers = workers if workers is not None else (os.cpu_count() or 1)
+    return _run(jobs, Path(out), params, n_workers, limit, header, notes, timeout_s)
 
 
 # ------------------------------------------------------------------------------------------------ reader
@@ -448,19 +453,40 @@ class LibraryObject:
     def piece_paths(self) -> list[Path]:
         return [self.root / p for p in self.meta["paths"]["pieces"]]
 
+    def _rebuild_fix(self) -> str:
+        return (f"delete {self.dir} and re-run the command that built the library (`ugt assets build` or "
+                f"`ugt assets import`, same --out {self.root}): it rebuilds what is missing")
+
     def cloud(self) -> np.ndarray:
         """float32 [N, 3] surface points in the object frame."""
-        return np.load(self.cloud_path)
+        from ugt.io import load_npy
+
+        cloud = load_npy(self.cloud_path, f"point cloud of {self.id}", self._rebuild_fix())
+        if cloud.ndim != 2 or cloud.shape[1] != 3 or len(cloud) == 0:
+            raise UgtError(f"{self.cloud_path}: the point cloud of {self.id} has shape {cloud.shape}, not [N, 3]; "
+                           + self._rebuild_fix())
+        return cloud
+
+    def _load_mesh(self, path: Path, what: str):
+        import trimesh
+
+        try:  # trimesh raises many kinds of error on a damaged file
+            mesh = trimesh.load(str(path), force="mesh", process=False)
+        except Exception as exc:  # noqa: BLE001
+            raise UgtError(f"{path}: the {what} of {self.id} is missing or unreadable ({type(exc).__name__}); "
+                           + self._rebuild_fix()) from None
+        if len(getattr(mesh, "faces", ())) == 0:
+            raise UgtError(f"{path}: the {what} of {self.id} is missing or unreadable (no faces in it); "
+                           + self._rebuild_fix())
+        return mesh
 
     def mesh(self):
-        import trimesh
-
-        return trimesh.load(str(self.mesh_path), force="mesh", process=False)
+        return self._load_mesh(self.mesh_path, "mesh")
 
     def pieces(self) -> list:
-        import trimesh
-
-        return [trimesh.load(str(p), force="mesh", process=False) for p in self.piece_paths]
+        if not self.piece_paths:
+            raise UgtError(f"{self.dir}: {self.id} lists no collision pieces; " + self._rebuild_fix())
+        return [self._load_mesh(p, "collision piece") for p in self.piece_paths]
 
 
 class Library:
@@ -513,12 +539,18 @@ def load_library(path: Path | str) -> Library:
     if not f.is_file():
         raise UgtError(f"no {LIBRARY_JSON} in {root}: build one with `ugt assets build --out {root}` "
                        f"or `ugt assets import DATA --out {root}`")
-    try:
-        record = json.loads(f.read_text())
-    except ValueError as exc:
-        raise UgtError(f"{f} is not valid JSON ({exc}); rebuild with `ugt assets build --out {root}`") from None
+    fix = f"rebuild it with `ugt assets build --out {root}` (or `ugt assets import DATA --out {root}`)"
+    record = read_json(f, "library index", fix)
     if record.get("format") != LIBRARY_FORMAT or not isinstance(record.get("objects"), list):
         raise UgtError(f"{f}: unsupported library format {record.get('format')!r}; rebuild it with this ugt")
+    for i, meta in enumerate(record["objects"]):
+        if not isinstance(meta, dict):
+            raise UgtError(f"{f}: object entry {i} is not a JSON object; {fix}")
+        require_keys(meta, OBJECT_KEYS, f, f"library index's object entry {meta.get('id', i)!r}", fix)
+        if not isinstance(meta["paths"], dict):
+            raise UgtError(f"{f}: object {meta['id']!r} has no paths record; {fix}")
+        require_keys(meta["paths"], ("dir", "mesh", "usd", "cloud", "pieces"), f,
+                     f"library index's paths of {meta['id']!r}", fix)
     return Library(root, record)
 
 

@@ -10,7 +10,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("poses", help="drop each object onto the table with random rotations and store settled poses")
     p.add_argument("--library", type=Path, required=True, help="library folder (holding library.json)")
     p.add_argument("--preset", default="paper", help="smoke | demo | paper, or a YAML file (default: paper = 12,500 poses: 10,000 train, 1,500 rollout, 1,000 eval)")
-    p.add_argument("--objects", nargs="*", default=None, help="object ids (default: all)")
+    p.add_argument("--objects", nargs="+", default=None, help="object ids (default: all)")
     p.add_argument("--device", default=None, help="cpu | cuda[:N] | auto (default: the preset's)")
     p.add_argument("--worlds", type=int, default=None, help="worlds per batch (default: the preset's)")
     p.set_defaults(func=_poses)

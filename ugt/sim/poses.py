@@ -24,7 +24,6 @@ Both are written atomically; a re-run skips objects that are complete (resumable
 
 from __future__ import annotations
 
-import json
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -35,7 +34,7 @@ from pydantic import Field, model_validator
 from ugt import UgtError
 from ugt.config import StrictModel
 from ugt.devices import resolve_device
-from ugt.io import atomic_save_npy, atomic_write_json
+from ugt.io import atomic_save_npy, atomic_write_json, load_npy, read_json, require_keys
 
 TABLE_TOP_Z = 0.6
 TABLE_HALF = (0.5, 0.5, 0.3)  # a 1 x 1 x 0.6 m box whose top is at z = 0.6
@@ -228,13 +227,15 @@ def generate_poses(library_dir: Path, cfg: PosesConfig, ids: list[str] | None = 
         raise UgtError(f"{library_dir}: no library.json here; build one with `ugt assets build --out {library_dir}`")
     device = resolve_device(cfg.device)
     manifest_path = library_dir / "poses.json"
-    manifest = json.loads(manifest_path.read_text()) if manifest_path.is_file() else {}
+    manifest = _read_manifest(library_dir) if manifest_path.is_file() else {}
     if manifest and manifest.get("count") != cfg.count:
         raise UgtError(f"{manifest_path}: poses were made with count {manifest.get('count')}, not {cfg.count}; "
                        "delete poses.json and objects/*/poses.npy to regenerate, or use the same counts")
     manifest.update({"version": 1, "count": cfg.count, "splits": cfg.split_ranges(),
                      "config": cfg.model_dump(), "format": "float32 [count, 7] = x, y, z, qx, qy, qz, qw (world)"})
     manifest.setdefault("objects", {})
+    if not isinstance(manifest["objects"], dict):
+        raise UgtError(f"{manifest_path}: its 'objects' is not a JSON object; {_regenerate(library_dir)}")
     manifest["failed"] = {}
     objects = load_pose_objects(library_dir, ids)
     todo = [o for o in objects if not _complete(library_dir, o.id, cfg.count)]
@@ -279,10 +280,26 @@ def load_poses(library_dir: Path, oid: str, use: str) -> np.ndarray:
     manifest_path = Path(library_dir) / "poses.json"
     if not manifest_path.is_file():
         raise UgtError(f"{library_dir}: no poses.json; run `ugt poses --library {library_dir}` first")
-    manifest = json.loads(manifest_path.read_text())
+    manifest = _read_manifest(library_dir)
+    require_keys(manifest, ("objects", "splits"), manifest_path, "poses manifest", _regenerate(library_dir))
     if oid not in manifest["objects"]:
         raise UgtError(f"{library_dir}: object '{oid}' has no settled poses; run `ugt poses --library {library_dir}`")
     if use not in manifest["splits"]:
         raise UgtError(f"unknown pose use '{use}': choose one of {', '.join(manifest['splits'])}")
     a, b = manifest["splits"][use]
-    return np.load(Path(library_dir) / manifest["objects"][oid]["path"])[a:b]
+    path = Path(library_dir) / manifest["objects"][oid]["path"]
+    poses = load_npy(path, f"poses of {oid}", f"delete it and run `ugt poses --library {library_dir}` (it settles "
+                     "the missing objects again)")
+    if poses.ndim != 2 or poses.shape[1] != 7 or len(poses) < b:
+        raise UgtError(f"{path}: the poses of {oid} have shape {poses.shape}, not [{manifest.get('count', b)}, 7]; "
+                       f"delete it and run `ugt poses --library {library_dir}`")
+    return poses[a:b]
+
+
+def _regenerate(library_dir: Path) -> str:
+    return f"delete it and objects/*/poses.npy, then run `ugt poses --library {library_dir}` to settle them again"
+
+
+def _read_manifest(library_dir: Path) -> dict:
+    """poses.json, or a one-line UgtError where it is damaged or not this project's."""
+    return read_json(Path(library_dir) / "poses.json", "poses manifest", _regenerate(library_dir))
