@@ -202,3 +202,17 @@ def test_encoder_report_end_to_end_tiny(library, tmp_path):
     assert "CPU scale" in rep["scale"] and "| V-Encoder (distill 0.1) |" in rep["table"]
     for k in ("library", "poses", "s_encoder", "pairs_train_fit", "v_encoder_distill", "eval", "total"):
         assert k in rep["seconds"]
+
+
+@pytest.mark.parametrize("flag, value, key", [("--resolution", "-5", "resolution"), ("--points", "0", "num_points")])
+def test_bad_camera_flags_are_one_line_naming_the_flag(library, tmp_path, capsys, flag, value, key):
+    from ugt.cli import main
+
+    out = tmp_path / "ep1.npz"
+    capsys.readouterr()
+    assert main(["encoder", "pairs", "--library", str(library), "--split", "train", "--objects", "box_000",
+                 "--poses-per-object", "1", "--device", "cpu", "--out", str(out), flag, value]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("ugt: error:") and "\n" not in err, err
+    assert f"{flag} {value}" in err and f"'{key}'" in err and "ValidationError" not in err
+    assert not out.exists() and list(tmp_path.iterdir()) == []

@@ -329,3 +329,47 @@ def test_bad_inputs_are_one_line_errors(library, s_run, tmp_path, capsys):
         train("v", s_run[0], EncoderConfig(**dict(TINY, distill_weight=0.0)), pairs=_pairs(library, tmp_path / "p.npz", 1))
     with pytest.raises(UgtError, match="trained with"):
         train("s", s_run[0], EncoderConfig(**dict(TINY, points=64)), library=library, progress=False)
+
+
+def _one_line_error(argv, capsys) -> str:
+    from ugt.cli import main
+
+    capsys.readouterr()
+    assert main(argv) == 2, argv
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("ugt: error:") and "\n" not in err, (argv, err)
+    return err
+
+
+def test_bad_train_input_leaves_no_out_folder(library, s_run, tmp_path, capsys):
+    cfg = _yaml(tmp_path, iterations=2)
+    garbage = tmp_path / "garbage.npz"
+    garbage.write_bytes(np.random.default_rng(0).bytes(4096))
+    bad_ckpt = tmp_path / "garbage.pt"
+    bad_ckpt.write_bytes(np.random.default_rng(1).bytes(512))
+    pairs = _pairs(library, tmp_path / "pairs.npz", per_object=1)
+    base = ["encoder", "train", "--config", str(cfg)]
+    cases = [
+        (["--kind", "s", "--library", str(tmp_path / "nope")], "no library.json"),
+        (["--kind", "s", "--library", str(library), "--resume"], "--resume: no checkpoint"),
+        (["--kind", "v", "--pairs", str(garbage), "--s-checkpoint", str(s_run[0])], str(garbage)),
+        (["--kind", "v", "--pairs", str(garbage), "--no-distill"], "not a readable pairs .npz"),
+        (["--kind", "v", "--pairs", str(pairs), "--s-checkpoint", str(bad_ckpt)], str(bad_ckpt)),
+    ]
+    for i, (args, expect) in enumerate(cases):
+        out = tmp_path / f"run{i}"
+        err = _one_line_error(base + args + ["--out", str(out)], capsys)
+        assert expect in err, (args, err)
+        assert not out.exists(), (args, "left", out)
+    f = tmp_path / "afile"
+    f.write_text("x")
+    assert "is a file" in _one_line_error(base + ["--kind", "s", "--library", str(library), "--out", str(f)], capsys)
+
+
+def test_eval_rejects_non_positive_rotations(library, s_run, tmp_path, capsys):
+    for r in ("0", "-3"):
+        out = tmp_path / f"eval{r}.json"
+        err = _one_line_error(["encoder", "eval", "--checkpoint", str(s_run[0]), "--library", str(library),
+                               "--rotations", r, "--out", str(out)], capsys)
+        assert f"--rotations {r}" in err and "positive" in err
+        assert not out.exists()

@@ -269,3 +269,102 @@ def test_trajectories_cli_info_and_verify(tmp_path, capsys):
     assert "verified" in capsys.readouterr().out
     assert main(["trajectories", "info", str(tmp_path / "none")]) == 2
     assert "manifest.json" in capsys.readouterr().err
+
+
+# ------------------------------------------------------------------------- bad input: one line, nothing written
+
+NOT_A_STORE = "not a complete trajectory store"
+
+
+def _cli_err(argv, capsys) -> str:
+    from ugt.cli import main
+
+    capsys.readouterr()
+    assert main(argv) == 2, argv
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("ugt: error:") and "\n" not in err, err
+    return err
+
+
+@pytest.mark.parametrize("damage", ["list", "no_chunks", "chunk_not_object", "chunk_no_sha"])
+def test_a_manifest_that_is_not_a_stores_is_one_line(tmp_path, capsys, damage):
+    root = tmp_path / "store"
+    write_store(root, per_object=1)
+    m = json.loads((root / "manifest.json").read_text())
+    if damage == "list":
+        m = []
+    elif damage == "no_chunks":
+        del m["chunks"]
+    elif damage == "chunk_not_object":
+        m["chunks"][0] = "000000"
+    else:
+        del m["chunks"][0]["sha256"]
+    (root / "manifest.json").write_text(json.dumps(m))
+    with pytest.raises(UgtError, match=NOT_A_STORE) as e:
+        open_store(root)
+    assert str(root / "manifest.json") in str(e.value)
+    for action in ("info", "verify"):
+        err = _cli_err(["trajectories", action, str(root)], capsys)
+        assert NOT_A_STORE in err and "manifest.json" in err and "ugt rollout" in err
+    # a writer refuses it too, before creating anything beside it
+    other = tmp_path / "other"
+    other.mkdir()
+    (other / "manifest.json").write_text(json.dumps(m))
+    with pytest.raises(UgtError, match=NOT_A_STORE):
+        TrajectoryWriter(other, CONFIG, GROUPS)
+    assert sorted(p.name for p in other.iterdir()) == ["manifest.json"]
+
+
+def test_writer_refuses_a_folder_that_is_not_a_store(tmp_path):
+    lib = tmp_path / "lib"  # e.g. `ugt rollout --store LIBRARY`
+    (lib / "objects" / "box_000").mkdir(parents=True)
+    (lib / "library.json").write_text("{}")
+    with pytest.raises(UgtError, match=r"lib is not a trajectory store \(no manifest.json\) and is not empty") as e:
+        TrajectoryWriter(lib, CONFIG, GROUPS)
+    assert "library.json" in str(e.value) and "\n" not in str(e.value)
+    assert sorted(p.name for p in lib.iterdir()) == ["library.json", "objects"]  # no manifest, chunks/, .lock
+    f = tmp_path / "afile"
+    f.write_text("x")
+    with pytest.raises(UgtError, match="is a file, not a folder"):
+        TrajectoryWriter(f, CONFIG, GROUPS)
+    # an empty folder, and what a writer killed before its first manifest write leaves, are fine
+    (tmp_path / "empty").mkdir()
+    TrajectoryWriter(tmp_path / "empty", CONFIG, GROUPS).close()
+    killed = tmp_path / "killed"
+    (killed / "chunks").mkdir(parents=True)
+    (killed / ".lock").touch()
+    TrajectoryWriter(killed, CONFIG, GROUPS).close()
+    assert open_store(killed).steps == 0
+
+
+def test_unreadable_chunk_names_the_verify_command(tmp_path):
+    write_store(tmp_path)
+    data = [p for p in sorted((tmp_path / "chunks" / "000001").rglob("*"))
+            if p.is_file() and "proprioception" in str(p) and p.name != "zarr.json"]
+    data[0].write_bytes(data[0].read_bytes()[:7])  # truncated: blosc cannot decode it
+    with pytest.raises(UgtError) as e:
+        open_store(tmp_path).read_chunk("000001")
+    msg = str(e.value)
+    assert f"run `ugt trajectories verify {tmp_path}`" in msg and "store.verify()" not in msg
+    assert "000001" in msg and "cannot be read" in msg and "re-run rollout" in msg
+
+
+def test_state_store_opened_for_vision_says_so_in_one_short_line(tmp_path):
+    state = {"action": ((3,), "float32")}
+    vision = dict(state, partial_cloud=((4, 3), "float16"), partial_count=((), "int16"))
+    with TrajectoryWriter(tmp_path / "s", CONFIG, state) as w:
+        w.add_episode("mug", 0, {"action": np.zeros((2, 3), np.float32)}, "h")
+    before = sorted(p.name for p in (tmp_path / "s").rglob("*"))
+    with pytest.raises(UgtError) as e:
+        TrajectoryWriter(tmp_path / "s", CONFIG, vision)
+    msg = str(e.value)
+    assert "holds state trajectories" in msg and "writes vision ones" in msg and "drop --vision" in msg
+    assert "--store" in msg and "\n" not in msg and len(msg) < 250 and "{" not in msg
+    assert sorted(p.name for p in (tmp_path / "s").rglob("*")) == before
+    with TrajectoryWriter(tmp_path / "v", CONFIG, vision) as w:
+        pass
+    with pytest.raises(UgtError, match=r"holds vision trajectories .*add --vision"):
+        TrajectoryWriter(tmp_path / "v", CONFIG, state)
+    # another mismatch: short too, naming the group
+    with pytest.raises(UgtError, match=r"group 'action' is \[3\] float32 in the store, \[4\] float32"):
+        TrajectoryWriter(tmp_path / "s", CONFIG, {"action": ((4,), "float32")})

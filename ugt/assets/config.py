@@ -56,5 +56,6 @@ def load_library_config(preset: str | None = None, config: str | None = None) ->
     """Load a library definition from a preset name or a YAML path, validated."""
     from ugt.config import read_yaml, validate
 
-    path, data = read_yaml(config if config else library_preset_path(preset or "default"))
+    # a --config is a library definition file: the pipeline presets (smoke, demo, paper) are no hint here
+    path, data = read_yaml(config if config else library_preset_path(preset or "default"), presets=False)
     return validate(LibraryConfig, data, str(path))

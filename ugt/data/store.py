@@ -33,7 +33,7 @@ from typing import Iterator
 import numpy as np
 
 from ugt import UgtError
-from ugt.io import atomic_write_text, fsync_path, os_error_fix
+from ugt.io import atomic_write_text, fsync_path, os_error_fix, read_json, require_keys
 
 FORMAT = "ugt.trajectories/1"
 MANIFEST = "manifest.json"
@@ -166,16 +166,41 @@ def _manifest_text(header: dict, chunk_texts: list[str]) -> str:
     return head[:-2] + ',\n "chunks": [\n' + ",\n".join(chunk_texts) + "\n ]\n}\n"
 
 
+# What to do about a manifest.json that is there but not a store's (a foreign or truncated file).
+NOT_A_STORE_FIX = ("this folder is not a complete trajectory store: point --store at one written by `ugt rollout`, "
+                   "or delete it and re-run the rollout")
+_MANIFEST_KEYS = ("config", "groups", "objects", "trajectories", "steps", "chunks")
+_CHUNK_KEYS = ("name", "steps", "objects", "teachers", "episodes", "sha256")
+
+
 def _load_manifest(root: Path) -> dict:
     path = root / MANIFEST
     if not path.is_file():
         raise UgtError(f"no trajectory store at {root} ({MANIFEST} missing); pass the folder rollout wrote")
-    try:
-        m = json.loads(path.read_text())
-    except (OSError, ValueError) as exc:
-        raise UgtError(f"{path} cannot be read ({exc}); restore it or rebuild the store") from None
+    what = "trajectory store manifest"
+    m = read_json(path, what, NOT_A_STORE_FIX)
     if m.get("format") != FORMAT:
         raise UgtError(f"{path} has format {m.get('format')!r}, expected {FORMAT!r}; use a store written by this ugt")
+    require_keys(m, _MANIFEST_KEYS, path, what, NOT_A_STORE_FIX)
+
+    def bad(detail: str) -> UgtError:
+        return UgtError(f"{path}: {detail}; {NOT_A_STORE_FIX}")
+
+    try:
+        _groups_from_json(m["groups"])
+    except (TypeError, KeyError, ValueError, AttributeError):
+        raise bad("'groups' is not a map of name -> {shape, dtype}") from None
+    if not isinstance(m["objects"], dict) or not all(
+            isinstance(v, dict) and {"trajectories", "steps", "teachers"} <= set(v) for v in m["objects"].values()):
+        raise bad("'objects' is not a map of object id -> {trajectories, steps, teachers}")
+    if not all(isinstance(m[k], int) for k in ("steps", "trajectories")):
+        raise bad("'steps' and 'trajectories' must be integers")
+    if not isinstance(m["chunks"], list):
+        raise bad(f"'chunks' must be a list, not {type(m['chunks']).__name__}")
+    for i, c in enumerate(m["chunks"]):
+        if not isinstance(c, dict):
+            raise bad(f"chunk record {i} is a {type(c).__name__}, not a JSON object")
+        require_keys(c, _CHUNK_KEYS, path, f"{what}'s chunk record {i}", NOT_A_STORE_FIX)
     return m
 
 
@@ -201,6 +226,7 @@ class TrajectoryWriter:
             self.config = json.loads(json.dumps(config))
         except (TypeError, ValueError) as exc:
             raise UgtError(f"config is not JSON-serialisable ({exc}); pass plain dicts/lists/numbers/strings") from None
+        self._check_folder()
         try:
             (self.root / CHUNKS).mkdir(parents=True, exist_ok=True)
         except OSError as exc:
@@ -223,16 +249,65 @@ class TrajectoryWriter:
         self._pending: list[tuple[str, int, int, int, str]] = []  # object, pose, start, length, teacher
 
     # -- setup
+    def _check_folder(self) -> None:
+        """Refuse a path that is a file, or a non-empty folder that is not a store (e.g. a library), before
+        anything is written into it. Allowed without a manifest: what a writer killed before its first
+        manifest write leaves (``chunks/``, ``.lock``, a manifest temporary file)."""
+        root = self.root
+        if root.exists() and not root.is_dir():
+            raise UgtError(f"store path {root} is a file, not a folder; pass a new or empty folder, or an existing store")
+        if not root.is_dir():
+            return
+        if (root / MANIFEST).exists():  # checked again under the lock; here so a mismatch writes nothing
+            self._check_manifest(_load_manifest(root))
+            return
+        try:
+            names = sorted(p.name for p in root.iterdir())
+        except OSError as exc:
+            raise UgtError(f"cannot list the store folder {root}: {exc.strerror}; choose a readable path") from None
+        foreign = [n for n in names if n not in (CHUNKS, ".lock") and not n.startswith(f".{MANIFEST}.")]
+        if foreign:
+            shown = ", ".join(foreign[:3]) + (", ..." if len(foreign) > 3 else "")
+            raise UgtError(f"{root} is not a trajectory store (no {MANIFEST}) and is not empty (holds {shown}); "
+                           "pass a new or empty folder for the store, or an existing store")
+
+    def _groups_mismatch(self, path: Path, stored: dict) -> str:
+        """One short line on why the store's groups differ from the writer's."""
+        vision = "partial_cloud"  # the camera group a vision rollout adds (ugt.teachers.rollout)
+        if (vision in stored) != (vision in self.groups):
+            if vision in stored:
+                have, want, fix = "vision", "state", "add --vision (rollout.vision: true)"
+            else:
+                have, want, fix = "state", "vision", "drop --vision (rollout.vision: false)"
+            return (f"{self.root} holds {have} trajectories but this run writes {want} ones (other observation "
+                    f"groups); pass another --store for them, or {fix} to extend this store")
+        missing = sorted(set(stored) - set(self.groups))
+        extra = sorted(set(self.groups) - set(stored))
+        if missing or extra:
+            diff = "; ".join(x for x in (f"only the store has {missing}" if missing else "",
+                                         f"only this run has {extra}" if extra else "") if x)
+        else:
+            n = next(k for k in stored if stored[k] != self.groups[k])
+            (s1, d1), (s2, d2) = stored[n], self.groups[n]
+            diff = f"group {n!r} is {list(s1)} {d1} in the store, {list(s2)} {d2} in this run"
+        return (f"{path}: the store's observation groups differ from this run's ({diff}); write to another "
+                "folder or use the same settings")
+
+    def _check_manifest(self, m: dict) -> None:
+        """Raise UgtError unless the store of manifest ``m`` can take this writer's episodes."""
+        path = self.root / MANIFEST
+        stored = _groups_from_json(m["groups"])
+        if stored != self.groups:
+            raise UgtError(self._groups_mismatch(path, stored))
+        if m["config"] != self.config:
+            raise UgtError(f"{path} was written with a different config; write to a new folder or resume "
+                           "with the same config")
+
     def _open_manifest(self) -> None:
         path = self.root / MANIFEST
         if path.exists():
             m = _load_manifest(self.root)
-            if _groups_from_json(m["groups"]) != self.groups:
-                raise UgtError(f"{path} holds groups {m['groups']} but the writer was given "
-                               f"{_groups_json(self.groups)}; write to a new folder or use the same groups")
-            if m["config"] != self.config:
-                raise UgtError(f"{path} was written with a different config; write to a new folder or resume "
-                               "with the same config")
+            self._check_manifest(m)
             self._chunks = m["chunks"]
         else:
             self._chunks = []
@@ -485,8 +560,9 @@ class TrajectoryStore:
         except UgtError:
             raise
         except Exception as exc:
-            raise UgtError(f"chunk {self.chunk_path(name)} cannot be read ({type(exc).__name__}: {exc}); "
-                           "run store.verify() and re-run rollout for a damaged chunk") from None
+            detail = (str(exc).strip().splitlines() or [""])[0][:120]
+            raise UgtError(f"chunk {self.chunk_path(name)} cannot be read ({type(exc).__name__}: {detail}); "
+                           f"run `ugt trajectories verify {self.root}` and re-run rollout for a damaged chunk") from None
         for n, a in out.items():
             if a.shape[0] != rec["steps"]:
                 raise UgtError(f"chunk {self.chunk_path(name)}: {n!r} has {a.shape[0]} rows, manifest says "

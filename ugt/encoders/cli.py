@@ -138,11 +138,15 @@ def _pairs(args) -> int:
         raise UgtError("--max-pairs goes with --store; with --split the count is objects x --poses-per-object")
     if args.poses_per_object is None:
         raise UgtError("--split needs --poses-per-object N (the first N stored poses of each object)")
+    from ugt.config import validate
     from ugt.devices import resolve_device
     from ugt.sim.cameras import CameraConfig
 
-    cams = CameraConfig(**{k: v for k, v in (("resolution", args.resolution), ("num_points", args.points))
-                           if v is not None})
+    given = {k: v for k, v in (("resolution", args.resolution), ("num_points", args.points)) if v is not None}
+    for key, flag in (("resolution", "--resolution"), ("num_points", "--points")):
+        if key in given:  # one flag at a time, so the message names the flag that is wrong
+            validate(CameraConfig, {key: given[key]}, f"encoder pairs {flag} {given[key]}")
+    cams = validate(CameraConfig, given, "encoder pairs camera options")
     device = resolve_device(args.device or "auto")
     pairs = pairs_from_env(args.library, args.split, args.poses_per_object, objects=args.objects,
                            pose_use=args.pose_use, random_steps=args.random_steps or 0,

@@ -46,7 +46,7 @@ import torch
 from pydantic import Field, field_validator
 
 from ugt import UgtError, __version__
-from ugt.io import atomic_save_npy, atomic_torch_save, atomic_write, atomic_write_json
+from ugt.io import atomic_save_npy, atomic_torch_save, atomic_write, atomic_write_json, load_npy
 from ugt.config import StrictModel
 from ugt.encoders.chamfer import chamfer_distance
 from ugt.encoders.model import PointCloudAutoencoder, make_model, prepare
@@ -163,17 +163,20 @@ def load_pairs(path: str | Path) -> dict[str, np.ndarray]:
     else:
         raise UgtError(f"pairs file not found: {path}; pass a .npz with partial, complete, object_id")
     parts: dict[str, list[np.ndarray]] = {"partial": [], "complete": [], "object_id": []}
+    fix = "write it again with `ugt encoder pairs` (a .npz of partial, complete, object_id)"
     for f in files:
         try:
-            with np.load(f, allow_pickle=False) as d:
-                missing = [k for k in parts if k not in d.files]
-                if missing:
-                    raise UgtError(f"{f}: missing array '{missing[0]}' (a pairs file holds partial, complete, object_id)")
-                arrs = {k: d[k] for k in parts}
+            d = load_npy(f, "pairs .npz", fix, allow_pickle=False)
         except UgtError:
             raise
-        except Exception as exc:
-            raise UgtError(f"{f}: not a readable .npz ({type(exc).__name__}: {exc}); rewrite the pairs file") from None
+        except Exception as exc:  # a damaged member (zlib, CRC) that load_npy does not map: still one line
+            raise UgtError(f"{f}: not a readable pairs .npz ({type(exc).__name__}); {fix}") from None
+        if not isinstance(d, dict):
+            raise UgtError(f"{f}: a single array, not a pairs .npz; {fix}")
+        missing = [k for k in parts if k not in d]
+        if missing:
+            raise UgtError(f"{f}: missing array '{missing[0]}' (a pairs file holds partial, complete, object_id)")
+        arrs = {k: d[k] for k in parts}
         n = len(arrs["object_id"])
         for k in ("partial", "complete"):
             a = arrs[k]
@@ -357,10 +360,9 @@ def train(kind: str, out: str | Path, cfg: EncoderConfig, library: str | Path | 
     if kind == "v" and cfg.distill_weight > 0 and s_checkpoint is None:
         raise UgtError("--kind v with distillation needs --s-checkpoint PATH (a trained S-Encoder); or pass --no-distill")
     out = Path(out)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise UgtError(f"cannot create output folder {out} ({exc.strerror}); pass a writable --out") from None
+    if out.exists() and not out.is_dir():
+        raise UgtError(f"--out {out} is a file, not a run folder; pass a folder (new, or a run to resume)")
+    # Every input is checked (and the data loaded) before --out is created, so bad input leaves nothing there.
     ckpt_path = out / CHECKPOINT
     ckpt = load_checkpoint(ckpt_path) if ckpt_path.is_file() else None
     if ckpt is None and resume:
@@ -392,6 +394,10 @@ def train(kind: str, out: str | Path, cfg: EncoderConfig, library: str | Path | 
         s_norm = s_ckpt["config"].get("normalize", "centre") if s_model is not None else "centre"
         data = Batches.from_pairs(pairs, device, s_model, cfg.normalize, s_norm)
     del s_model  # its features are precomputed
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UgtError(f"cannot create output folder {out} ({exc.strerror}); pass a writable --out") from None
 
     model = make_model(kind, cfg.feature_dim, cfg.points).to(device)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
@@ -484,11 +490,14 @@ def evaluate(checkpoint: str | Path, library: str | Path, out: str | Path | None
     (default: ``eval.json`` beside the checkpoint)."""
     from ugt.assets.process import SPLITS
 
+    if rotations is not None and int(rotations) < 1:
+        raise UgtError(f"--rotations {rotations}: give a positive number of random rotations per object "
+                       "(or leave it out for the config's eval_rotations)")
     dev = resolve_device(device)
     model, ckpt = load_encoder(checkpoint, dev)
-    r = rotations or int(ckpt["config"].get("eval_rotations", 8))
+    r = int(ckpt["config"].get("eval_rotations", 8)) if rotations is None else int(rotations)
     if r < 1:
-        raise UgtError(f"--rotations {r}: give at least 1")
+        raise UgtError(f"{checkpoint_file(checkpoint)}: eval_rotations {r} in its config; pass --rotations N (N >= 1)")
     norm = ckpt["config"].get("normalize", "centre")
     ids, splits, clouds = library_clouds(library, None, ckpt["model_args"]["points"], seed, norm)
     gen = torch.Generator().manual_seed(seed)
