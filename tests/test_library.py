@@ -326,16 +326,16 @@ def test_a_damaged_library_index_or_object_file_is_one_line_naming_it(tmp_path, 
     shutil.copytree(lib_dir, lib)
     good = (lib / "library.json").read_text()
     record = json.loads(good)
+    no_mass = {k: v for k, v in record["objects"][0].items() if k != "mass"}
     for bad, why in (("[1, 2]", "must be a JSON object"), ("\udcff", "not a readable library index"),
                      (json.dumps({"format": 1, "objects": [{"id": "x"}]}), "object entry 'x'.* has no 'category'"),
-                     (json.dumps({**record, "objects": [{**record["objects"][0], "paths": {"dir": "d"}}]}),
-                      "paths of 'box_000'.* has no 'mesh'")):
+                     (json.dumps({**record, "objects": [no_mass]}), "object 'box_000''s entry has no 'mass'")):
         (lib / "library.json").write_bytes(bad.encode("utf-8", "surrogateescape"))
         assert main(["assets", "info", str(lib)]) == 2
         err = capsys.readouterr().err
         assert str(lib / "library.json") in err and "ugt assets build --out" in err and "Traceback" not in err
         with pytest.raises(UgtError, match=why):
-            load_library(lib)
+            list(o.mass for o in load_library(lib))  # an entry's fields are checked where they are read
     (lib / "library.json").write_text(good)
     obj = load_library(lib)["box_000"]
     obj.cloud_path.write_bytes(b"not numpy")

@@ -439,3 +439,229 @@ def test_env_steps_never_wait_for_the_host(tmp_path, monkeypatch):
         counts[steps] = reads.n
         monkeypatch.undo()
     assert counts[4] == counts[8] > 0, counts
+
+
+# ---- bad input: one line naming the file or flag, nothing left at the output path
+
+def _copy_teachers(trained, dst):
+    import shutil
+
+    out, _ = trained
+    shutil.copytree(out, dst)
+    return dst
+
+
+def _damage(folder, what):
+    """Damage one file of the teacher folder ``folder`` as ``what`` says; return the damaged file."""
+    if what == "config_garbage":
+        p = folder / "config.json"
+        p.write_bytes(b"\x09\xc7\x52\x72 not json")
+    elif what == "config_invalid":
+        p = folder / "config.json"
+        p.write_text('{"worlds": -1}')
+    elif what == "config_list":
+        p = folder / "config.json"
+        p.write_text("[1, 2]")
+    elif what == "ckpt_garbage":
+        p = folder / "model_1.pt"
+        p.write_bytes(np.random.default_rng(0).bytes(3000))
+    elif what == "ckpt_truncated":
+        p = folder / "model_1.pt"
+        p.write_bytes(p.read_bytes()[: p.stat().st_size // 2])
+    elif what == "ckpt_not_a_dict":
+        p = folder / "model_1.pt"
+        torch.save([1, 2, 3], p)
+    elif what == "ckpt_misfit":  # weights of another network than config.json describes
+        p = folder / "model_1.pt"
+        cfg = json.loads((folder / "config.json").read_text())
+        cfg["model"]["hidden_dims"] = [8]
+        (folder / "config.json").write_text(json.dumps(cfg))
+    else:
+        raise AssertionError(what)
+    return p
+
+
+DAMAGES = ["config_garbage", "config_invalid", "config_list", "ckpt_garbage", "ckpt_truncated", "ckpt_not_a_dict",
+           "ckpt_misfit"]
+
+
+@pytest.mark.parametrize("what", DAMAGES)
+def test_a_damaged_teacher_is_a_one_line_error_in_eval_and_rollout(trained, tmp_path, what):
+    from ugt.teachers.evaluate import evaluate_teachers
+    from ugt.teachers.rollout import rollout_teachers
+
+    teachers = _copy_teachers(trained, tmp_path / "t")
+    bad = _damage(teachers / "box", what)
+    res = tmp_path / "res" / "r.json"
+    with pytest.raises(UgtError, match="box") as e:
+        evaluate_teachers(None, teachers, res, env_objects={"box": _box()}, log=lambda *_: None)
+    msg = str(e.value)
+    assert str(bad) in msg and "\n" not in msg and "ugt teach" in msg
+    assert not res.exists() and not res.parent.exists()
+    store = tmp_path / "store"
+    with pytest.raises(UgtError) as e:
+        rollout_teachers(None, teachers, store, _rollout_cfg(), env_objects={"box": _box()}, progress=False)
+    assert str(bad) in str(e.value) and not store.exists()
+
+
+@pytest.mark.parametrize("what", ["ckpt_garbage", "ckpt_truncated", "ckpt_not_a_dict"])
+def test_resuming_from_a_damaged_checkpoint_is_a_one_line_error(trained, tmp_path, what):
+    from ugt.teachers.multi import train_teachers_together
+    from ugt.teachers.train import train_teacher
+
+    teachers = _copy_teachers(trained, tmp_path / "t")
+    (teachers / "box" / "done.json").unlink()
+    bad = _damage(teachers / "box", what)
+    before = {p.name: p.read_bytes() for p in (teachers / "box").iterdir() if p.is_file()}
+    for call in (lambda: train_teacher(None, "box", _cfg(iterations=3), teachers, env_object=_box()),
+                 lambda: train_teachers_together(None, ["box"], _cfg(iterations=3), teachers, env_objects=[_box()])):
+        with pytest.raises(UgtError) as e:
+            call()
+        assert str(bad) in str(e.value) and "delete it" in str(e.value)
+        assert {p.name: p.read_bytes() for p in (teachers / "box").iterdir() if p.is_file()} == before
+
+
+def test_resuming_a_checkpoint_of_another_network_is_a_one_line_error(trained, tmp_path):
+    from ugt.teachers.train import train_teacher
+
+    teachers = _copy_teachers(trained, tmp_path / "t")
+    for name in ("done.json", "config.json"):  # no config.json to compare with: the weights themselves misfit
+        (teachers / "box" / name).unlink()
+    with pytest.raises(UgtError, match="do not fit this run") as e:
+        train_teacher(None, "box", _cfg(iterations=3, model=ModelConfig(hidden_dims=[8])), teachers,
+                      env_object=_box())
+    assert str(teachers / "box" / "model_1.pt") in str(e.value)
+    assert not (teachers / "box" / "config.json").exists()
+
+
+def test_teach_eval_cli_damaged_teacher_and_bad_counts(trained, tmp_path, capsys):
+    from ugt.cli import main
+
+    out, _ = trained
+    teachers = _copy_teachers(trained, tmp_path / "t")
+    _damage(teachers / "box", "ckpt_garbage")
+    res = tmp_path / "r.json"
+    assert main(["teach", "eval", "--library", str(tmp_path / "lib"), "--teachers", str(teachers),
+                 "--out", str(res), "--device", "cpu"]) == 2
+    err = capsys.readouterr().err
+    assert "Traceback" not in err and err.strip().splitlines()[-1].startswith("ugt: error: ")
+    assert str(teachers / "box" / "model_1.pt") in err and not res.exists()
+    # non-positive counts are errors naming the flag, not the teacher's default (0) or a crash (-2)
+    for flag, v in (("--episodes", "-2"), ("--episodes", "0"), ("--worlds", "0"), ("--worlds", "-1")):
+        assert main(["teach", "eval", "--library", str(tmp_path / "lib"), "--teachers", str(out),
+                     "--out", str(res), "--device", "cpu", flag, v]) == 2
+        err = capsys.readouterr().err
+        assert f"{flag} {v}" in err and "Traceback" not in err and not res.exists()
+
+
+def test_eval_rejects_non_positive_episodes_and_worlds(trained, tmp_path):
+    from ugt.teachers.evaluate import evaluate_teachers
+
+    out, _ = trained
+    res = tmp_path / "r.json"
+    for kw, flag in ((dict(episodes=0), "--episodes"), (dict(episodes=-2), "--episodes"), (dict(worlds=0), "--worlds")):
+        with pytest.raises(UgtError, match=flag):
+            evaluate_teachers(None, out, res, env_objects={"box": _box()}, log=lambda *_: None, **kw)
+        assert not res.exists()
+
+
+@pytest.mark.parametrize("content", ["garbage", "[1, 2]", '{"box": [1]}', '{"box": {"teacher": "x", "poses": "0"}}'])
+def test_a_damaged_failed_poses_file_is_a_one_line_error(trained, tmp_path, content):
+    from ugt.teachers.rollout import FAILED_POSES, rollout_teachers
+
+    out, _ = trained
+    store = tmp_path / "store"
+    store.mkdir()
+    (store / FAILED_POSES).write_text(content)
+    with pytest.raises(UgtError, match="delete it to retry every pose") as e:
+        rollout_teachers(None, out, store, _rollout_cfg(), env_objects={"box": _box()}, progress=False)
+    assert str(store / FAILED_POSES) in str(e.value)
+    assert sorted(p.name for p in store.iterdir()) == [FAILED_POSES]  # no store opened beside it
+
+
+def test_rollout_with_a_missing_library_leaves_no_store(trained, tmp_path, capsys):
+    from ugt.cli import main
+    from ugt.teachers.rollout import rollout_teachers
+
+    out, _ = trained
+    store = tmp_path / "store"
+    with pytest.raises(UgtError, match="nope"):
+        rollout_teachers(tmp_path / "nope", out, store, _rollout_cfg(), progress=False)
+    assert not store.exists()
+    assert main(["rollout", "--library", str(tmp_path / "nope"), "--teachers", str(out), "--store", str(store),
+                 "--preset", "smoke", "--device", "cpu"]) == 2
+    assert "Traceback" not in capsys.readouterr().err and not store.exists()
+
+
+@pytest.fixture(scope="module")
+def poseless_library(tmp_path_factory):
+    """A one-object library (box_000) without poses.json, and a copy whose poses.json lacks the object."""
+    from ugt.cli import main
+
+    root = tmp_path_factory.mktemp("libs")
+    lib = root / "lib"
+    assert main(["assets", "build", "--preset", "tiny", "--out", str(lib), "--limit", "1", "--workers", "1"]) == 0
+    ids = [o["id"] for o in json.loads((lib / "library.json").read_text())["objects"]]
+    import shutil
+
+    shutil.copytree(lib, root / "lib2")
+    (root / "lib2" / "poses.json").write_text(json.dumps(
+        {"version": 1, "count": 3, "splits": {"train": [0, 1], "rollout": [1, 2], "eval": [2, 3]}, "objects": {}}))
+    return lib, root / "lib2", ids[0]
+
+
+def test_teach_bad_input_writes_no_teacher_folder(poseless_library, tmp_path, capsys):
+    from ugt.cli import main
+
+    lib, lib2, oid = poseless_library
+    (tmp_path / "empty").mkdir()
+    cases = [
+        (["--library", str(tmp_path / "nope"), "--objects", oid], "nope"),
+        (["--library", str(tmp_path / "empty"), "--objects", oid], "empty"),
+        (["--library", str(lib2), "--objects", "no_such"], "no_such"),
+        (["--library", str(lib2), "--objects", oid, "no_such"], "no_such"),  # the second id is checked first too
+        (["--library", str(lib), "--objects", oid], "poses"),  # no poses.json
+        (["--library", str(lib2), "--objects", oid], "poses"),  # the object has no poses
+        (["--library", str(lib2), "--objects", oid, "--device", "nonsense"], "nonsense"),
+    ]
+    for args, word in cases:
+        for extra in ([], ["--together", "2"], ["--max-minutes", "1"]):
+            out = tmp_path / "out"
+            argv = ["teach", *args, "--out", str(out), "--preset", "smoke", *extra]
+            if "--device" not in args:
+                argv += ["--device", "cpu"]
+            assert main(argv) == 2, argv
+            err = capsys.readouterr().err
+            assert "Traceback" not in err and word in err.strip().splitlines()[-1], (argv, err)
+            assert not out.exists(), (argv, sorted(str(p) for p in out.rglob("*")))
+
+
+def test_teach_api_checks_objects_and_device_before_writing(tmp_path):
+    from ugt.teachers.multi import train_teachers_together
+    from ugt.teachers.train import train_teacher, train_teachers
+
+    with pytest.raises(UgtError, match="no stored train poses"):
+        train_teacher(None, "box", _cfg(), tmp_path, env_object=_box(poses=0))
+    with pytest.raises(UgtError, match="no stored train poses"):
+        train_teachers_together(None, ["a", "b"], _cfg(together=2), tmp_path, env_objects=[_box(), _box(poses=0)])
+    with pytest.raises(UgtError, match="unknown device"):
+        train_teachers(None, ["box"], _cfg(device="nonsense"), tmp_path, env_objects={"box": _box()},
+                       log=lambda *_: None)
+    with pytest.raises(UgtError, match="--library"):
+        train_teacher(None, "box", _cfg(), tmp_path)
+    assert not list(tmp_path.iterdir())
+
+
+def test_model_activation_is_one_rsl_rl_knows():
+    import typing
+
+    from pydantic import ValidationError
+    from rsl_rl.utils import resolve_nn_activation
+
+    from ugt.teachers.config import Activation
+
+    with pytest.raises(ValidationError, match="activation"):
+        ModelConfig(activation="bogus")
+    for name in typing.get_args(Activation):  # every accepted name builds in rsl-rl
+        assert isinstance(resolve_nn_activation(name), torch.nn.Module)
+        ModelConfig(activation=name)

@@ -158,6 +158,10 @@ def load_torch(path: str | Path, what: str, fix: str, **kwargs: Any) -> Any:
     except (RuntimeError, pickle.UnpicklingError, EOFError, zipfile.BadZipFile, ValueError, KeyError,
             AttributeError, UnicodeDecodeError, IndexError) as exc:
         raise _unreadable(path, what, fix, exc) from None
+    except OSError as exc:
+        if exc.filename is not None:
+            raise  # the OS refused the file itself (permissions): the CLI prints it, naming the file
+        raise _unreadable(path, what, fix, exc) from None  # torch's zip reader on a truncated file: bare EINVAL
 
 
 def load_npy(path: str | Path, what: str, fix: str, **kwargs: Any):

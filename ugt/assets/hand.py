@@ -292,7 +292,9 @@ def write_hand_mjcf(out_dir, *, visual_meshes: bool = True) -> Path:
     if visual_meshes:
         _copy_meshes(out)
     path = out / "hand.xml"
-    path.write_text(xml)
+    from ugt.io import atomic_write_text
+
+    atomic_write_text(path, xml)  # a full disk: an OSError naming hand.xml, and no torn file
     return path
 
 

@@ -43,8 +43,8 @@ from ugt.assets.process import SPLITS, MeshError, ObjectJob, ProcessParams, job_
 LIBRARY_FORMAT = 1
 DEFAULT_OBJECT_TIMEOUT_S = 900  # one object's build; the slowest default-library object takes ~20 s on one core
 LIBRARY_JSON = "library.json"
-# what every object entry of library.json carries (LibraryObject and library_summary read them)
-OBJECT_KEYS = ("id", "category", "split", "mass", "inertia", "max_dim", "convex", "n_pieces", "paths")
+# what every object entry of library.json must carry to be listed (the rest is read, and checked, on use)
+OBJECT_KEYS = ("id", "category", "split", "paths")
 _SAVE_EVERY_S = 5.0
 
 
@@ -405,6 +405,16 @@ class LibraryObject:
     root: Path
     meta: dict[str, Any]
 
+    def _field(self, key: str, paths: bool = False):
+        """One field of this object's library.json entry (``paths``: of its paths record), or a UgtError naming
+        the library and the fix where the entry lacks it."""
+        record = self.meta["paths"] if paths else self.meta
+        if key not in record:
+            where = f"paths record has no {key!r}" if paths else f"entry has no {key!r}"
+            raise UgtError(f"{self.root / LIBRARY_JSON}: object {self.meta['id']!r}'s {where}; rebuild the library "
+                           f"with `ugt assets build --out {self.root}` (or `ugt assets import DATA --out {self.root}`)")
+        return record[key]
+
     @property
     def id(self) -> str:
         return self.meta["id"]
@@ -419,42 +429,43 @@ class LibraryObject:
 
     @property
     def mass(self) -> float:
-        return float(self.meta["mass"])
+        return float(self._field("mass"))
 
     @property
     def inertia(self) -> np.ndarray:
-        return np.asarray(self.meta["inertia"], dtype=np.float64)
+        return np.asarray(self._field("inertia"), dtype=np.float64)
 
     @property
     def max_dim(self) -> float:
-        return float(self.meta["max_dim"])
+        return float(self._field("max_dim"))
 
     @property
     def convex(self) -> bool:
-        return bool(self.meta["convex"])
+        return bool(self._field("convex"))
 
     @property
     def dir(self) -> Path:
-        return self.root / self.meta["paths"]["dir"]
+        return self.root / self._field("dir", paths=True)
 
     @property
     def mesh_path(self) -> Path:
-        return self.root / self.meta["paths"]["mesh"]
+        return self.root / self._field("mesh", paths=True)
 
     @property
     def usd_path(self) -> Path:
-        return self.root / self.meta["paths"]["usd"]
+        return self.root / self._field("usd", paths=True)
 
     @property
     def cloud_path(self) -> Path:
-        return self.root / self.meta["paths"]["cloud"]
+        return self.root / self._field("cloud", paths=True)
 
     @property
     def piece_paths(self) -> list[Path]:
-        return [self.root / p for p in self.meta["paths"]["pieces"]]
+        return [self.root / p for p in self._field("pieces", paths=True)]
 
     def _rebuild_fix(self) -> str:
-        return (f"delete {self.dir} and re-run the command that built the library (`ugt assets build` or "
+        folder = self.root / self.meta["paths"].get("dir", f"objects/{self.id}")
+        return (f"delete {folder} and re-run the command that built the library (`ugt assets build` or "
                 f"`ugt assets import`, same --out {self.root}): it rebuilds what is missing")
 
     def cloud(self) -> np.ndarray:
@@ -549,8 +560,6 @@ def load_library(path: Path | str) -> Library:
         require_keys(meta, OBJECT_KEYS, f, f"library index's object entry {meta.get('id', i)!r}", fix)
         if not isinstance(meta["paths"], dict):
             raise UgtError(f"{f}: object {meta['id']!r} has no paths record; {fix}")
-        require_keys(meta["paths"], ("dir", "mesh", "usd", "cloud", "pieces"), f,
-                     f"library index's paths of {meta['id']!r}", fix)
     return Library(root, record)
 
 
@@ -564,7 +573,7 @@ def library_summary(path: Path | str) -> dict[str, Any]:
     """Counts per split and category, size and mass ranges, convex vs decomposed, failures."""
     lib = load_library(path)
     objs = list(lib)
-    pieces = [int(o.meta["n_pieces"]) for o in objs]
+    pieces = [int(o._field("n_pieces")) for o in objs]
     return {
         "library": str(lib.root),
         "kind": lib.record.get("kind"),

@@ -11,11 +11,16 @@ from ugt.sim.cameras import CameraConfig
 from ugt.sim.env import EnvConfig
 
 
+# The activations rsl-rl's MLPs take (rsl_rl.utils.resolve_nn_activation, rsl-rl-lib 5.x).
+Activation = Literal["elu", "selu", "relu", "crelu", "lrelu", "tanh", "sigmoid", "softplus", "gelu", "swish", "mish",
+                     "identity"]
+
+
 class ModelConfig(StrictModel):
     """Actor and critic MLPs (same hidden sizes); the actor has a 24-d Gaussian head."""
 
     hidden_dims: list[int] = Field(default_factory=lambda: [1024, 1024, 512, 512], min_length=1)
-    activation: str = "elu"
+    activation: Activation = "elu"
     init_std: float = Field(0.8, gt=0)
     obs_normalization: bool = False
 

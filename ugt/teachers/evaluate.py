@@ -11,11 +11,11 @@ env, and an object whose entry names the same checkpoint hash is not evaluated a
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Sequence
 
 from ugt import UgtError
+from ugt.io import read_json
 from ugt.sim.env import pose_env
 from ugt.sim.physics import FLAG_FAR, FLAG_NONFINITE, FLAG_SPEED
 from ugt.teachers.rollout import run_batch
@@ -38,6 +38,9 @@ def evaluate_teachers(library: Path | None, teachers_dir: Path, out: Path, *, ob
     from ugt.sim.env import objects_from_library
 
     teachers_dir, out = Path(teachers_dir), Path(out)
+    for flag, v in (("--episodes", episodes), ("--worlds", worlds)):
+        if v is not None and int(v) < 1:
+            raise UgtError(f"{flag} {v}: give at least 1 (or leave it out for the teacher's config)")
     if objects is None:
         objects = sorted(p.name for p in teachers_dir.iterdir() if (p / "config.json").is_file()) \
             if teachers_dir.is_dir() else []
@@ -45,32 +48,42 @@ def evaluate_teachers(library: Path | None, teachers_dir: Path, out: Path, *, ob
         raise UgtError(f"no teachers under {teachers_dir}; pass the --out folder of `ugt teach`")
     results: dict = {"objects": {}}
     if out.is_file():
-        try:
-            results = json.loads(out.read_text())
-        except ValueError:
-            raise UgtError(f"{out} is not a results JSON file; pass another --out or delete it") from None
-    out.parent.mkdir(parents=True, exist_ok=True)
+        results = read_json(out, "teach eval results file", "pass another --out or delete it")
+        if not isinstance(results.get("objects"), dict):
+            raise UgtError(f"{out} is not a results file of `ugt teach eval` (no 'objects' mapping); "
+                           "pass another --out or delete it")
     dev = teacher_device(device or "auto")
     todo: dict[str, list] = {}  # env config (JSON) -> [(oid, actor, ckpt, hash, E, worlds)]
     cfgs: dict[str, object] = {}
     for oid in objects:
         actor, tcfg, ck = load_policy(teachers_dir / oid, dev)
         h = file_sha256(ck)
-        E = int(episodes or tcfg.eval_episodes)
+        E = int(episodes if episodes is not None else tcfg.eval_episodes)
         prev = results["objects"].get(oid)
-        if prev and prev.get("teacher_hash") == h and prev.get("episodes") == E:
+        if isinstance(prev, dict) and prev.get("teacher_hash") == h and prev.get("episodes") == E:
             continue
         env_cfg = (env or tcfg.env).model_copy(update={"device": dev, "seed": tcfg.seed})
         key = env_cfg.model_dump_json()
         cfgs[key] = env_cfg
-        todo.setdefault(key, []).append((oid, actor, ck, h, E, min(int(worlds or tcfg.eval_worlds), E)))
+        W = int(worlds if worlds is not None else tcfg.eval_worlds)
+        todo.setdefault(key, []).append((oid, actor, ck, h, E, min(W, E)))
+    # every object and its evaluation poses, loaded before the results file is written
+    if library is None and not env_objects and todo:
+        raise UgtError("no --library given: pass the object library with poses (`ugt poses`)")
+    group_objs = {key: [env_objects[g[0]] for g in group] if env_objects else
+                  objects_from_library(Path(library), [g[0] for g in group], "eval") for key, group in todo.items()}
+    for key, group in todo.items():
+        for g, o in zip(group, group_objs[key]):
+            if len(o.poses) == 0:
+                raise UgtError(f"object '{g[0]}' has no stored eval poses; run `ugt poses` on its library")
+    if todo:
+        out.parent.mkdir(parents=True, exist_ok=True)
     done_n = 0
     for key, group in todo.items():
         # One env for every teacher that shares this env config: world block k holds object k and is
         # driven by teacher k (heterogeneous worlds keep the GPU busy where one teacher's 100 would not).
         env_cfg = cfgs[key]
-        ids = [g[0] for g in group]
-        objs = [env_objects[i] for i in ids] if env_objects else objects_from_library(Path(library), ids, "eval")
+        objs = group_objs.pop(key)
         sizes = [g[5] for g in group]
         starts = [sum(sizes[:k]) for k in range(len(group))]
         e = pose_env(objs, [k for k, n in enumerate(sizes) for _ in range(n)], env_cfg)

@@ -25,8 +25,9 @@ import numpy as np
 from ugt import UgtError
 from ugt.teachers.batched import compact_state
 from ugt.teachers.config import TeachConfig
-from ugt.teachers.train import (DONE, NUM_ACTIONS, checkpoints, env_config, newest_checkpoint, prepare_folder,
-                                done_enough, read_done, runner_cfg, save_checkpoint, teacher_device, write_json)
+from ugt.teachers.train import (DONE, NUM_ACTIONS, checkpoint_progress, checkpoints, env_config, newest_checkpoint,
+                                prepare_folder, done_enough, read_done, resume_state, runner_cfg, save_checkpoint,
+                                teacher_device, weights_fit, write_json)
 
 
 class EpisodeSums:
@@ -182,13 +183,21 @@ def train_teachers_together(library: Path | None, object_ids: Sequence[str], cfg
             objs.append(given[i])
     if not ids:
         return results
+    # every input (device, objects, checkpoints) is checked before a teacher folder is created or written
+    device = teacher_device(cfg.device)
+    if given is None:
+        if library is None:
+            raise UgtError("no --library given: pass the object library with poses (`ugt poses`)")
+        objs = objects_from_library(Path(library), ids, "train")
+    for oid, o in zip(ids, objs):
+        if len(o.poses) == 0:
+            raise UgtError(f"object '{oid}' has no stored train poses; run `ugt poses` on its library")
+    # (checkpoint, state on the host: alg.load copies it to the device) or (None, None)
+    resume = {oid: resume_state(out / oid, cfg, "cpu") for oid in ids}
     for oid in ids:
         prepare_folder(out / oid, cfg)
-    if given is None:
-        objs = objects_from_library(Path(library), ids, "train")
 
     K, N = len(ids), cfg.worlds
-    device = teacher_device(cfg.device)
     env = GraspEnv(objs, np.repeat(np.arange(K), N), env_config(cfg, device))
     tdev = str(env.torch_device)
     W = env.num_envs
@@ -205,14 +214,13 @@ def train_teachers_together(library: Path | None, object_ids: Sequence[str], cfg
         torch.manual_seed(cfg.seed)  # every teacher starts from the same init, as one-by-one training does
         c = copy.deepcopy(base)
         alg = PPO.construct_algorithm(obs[slices[k]], SliceEnv(N, env.torch_device), c, tdev)
-        ck = newest_checkpoint(out / oid)
+        ck, state = resume.pop(oid)
         n, sec = 0, 0.0
         if ck is not None:
-            state = torch.load(ck, map_location=tdev, weights_only=False)
-            alg.load(state, None, True)
-            infos = state.get("infos") or {}
-            n = int(infos.get("completed", state["iter"] + 1))
-            sec = float(infos.get("train_seconds", 0.0))
+            with weights_fit(ck, "actor, critic or optimizer"):
+                alg.load(state, None, True)
+            n, sec = checkpoint_progress(state, ck)
+        del state
         lg = Logger(log_dir=str(out / oid), cfg=c, env_cfg=env.cfg.model_dump(), num_envs=N, is_distributed=False,
                     gpu_world_size=1, gpu_global_rank=0, device=tdev)
         lg.git_status_repos = []  # no git diff of site-packages per object

@@ -33,11 +33,11 @@ from typing import Sequence
 import numpy as np
 
 from ugt import UgtError
-from ugt.io import atomic_write_text
+from ugt.io import atomic_write_text, read_json
 from ugt.sim.env import pose_env
 from ugt.sim.episodes import GuardedEpisodes
 from ugt.teachers.config import RolloutConfig
-from ugt.teachers.train import NUM_ACTIONS, file_sha256, load_policy, teacher_device
+from ugt.teachers.train import NUM_ACTIONS, check_library_objects, file_sha256, load_policy, teacher_device
 
 FAILED_POSES = "rollout_failed.json"  # {object id: {"teacher": sha256, "poses": [failed pose indices]}}
 VISION_STORE_NAMES = ("partial_cloud", "partial_count", "vision_object_state", "vision_distance")
@@ -137,6 +137,21 @@ def trim_length(hit_w: np.ndarray, window: int) -> int:
     return int(min(idx[-1], idx[0] + window)) + 1
 
 
+def read_failed_poses(path: Path) -> dict:
+    """``rollout_failed.json`` ({object id: {"teacher": sha256, "poses": [pose indices]}}), {} where there is none;
+    a damaged one is a UgtError naming it."""
+    path = Path(path)
+    if not path.is_file():
+        return {}
+    fix = "delete it to retry every pose"
+    failed = read_json(path, "rollout failed-poses file", fix)
+    for oid, v in failed.items():
+        if not (isinstance(v, dict) and isinstance(v.get("teacher"), str) and isinstance(v.get("poses"), list)
+                and all(isinstance(i, int) and not isinstance(i, bool) for i in v["poses"])):
+            raise UgtError(f"{path}: the entry of '{oid}' is not {{\"teacher\": sha256, \"poses\": [indices]}}; {fix}")
+    return failed
+
+
 def _store_config(cfg: RolloutConfig, env_cfg) -> dict:
     # What makes two runs' trajectories comparable; M and W may change between resumes.
     e = env_cfg.model_dump(mode="json")
@@ -162,11 +177,18 @@ def rollout_teachers(library: Path | None, teachers_dir: Path, store: Path, cfg:
             if teachers_dir.is_dir() else []
     if not objects:
         raise UgtError(f"no finished teachers under {teachers_dir}; train them with `ugt teach --out {teachers_dir}`")
+    # every input (device, library, failed-poses file, the first teacher) is checked before the store is opened
     device = teacher_device(cfg.device)
+    if env_objects:
+        missing = [o for o in objects if o not in env_objects]
+        if missing:
+            raise UgtError(f"no env object given for {missing[0]}; pass one per object id")
+    else:
+        check_library_objects(library, objects, "rollout")
     M = cfg.trajectories_per_object
     kill_after = int(os.environ.get(_FAULT_KILL, "0"))
     failed_file = Path(store) / FAILED_POSES
-    failed: dict[str, dict] = json.loads(failed_file.read_text()) if failed_file.is_file() else {}
+    failed: dict[str, dict] = read_failed_poses(failed_file)
     added_total = 0
     writer = None
     summary: dict[str, dict] = {}

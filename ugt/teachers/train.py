@@ -14,6 +14,7 @@ teacher gets does not depend on where it was killed.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import math
@@ -25,7 +26,7 @@ from typing import Sequence
 
 from ugt import UgtError
 from ugt.devices import matmul_precision, resolve_device
-from ugt.io import atomic_torch_save, atomic_write_json
+from ugt.io import atomic_torch_save, atomic_write_json, load_torch, read_json, require_keys
 from ugt.teachers.config import TeachConfig
 
 CKPT = re.compile(r"^model_(\d+)\.pt$")
@@ -120,9 +121,10 @@ def read_done(folder: Path) -> dict | None:
     if not p.is_file():
         return None
     try:
-        return json.loads(p.read_text())
+        done = json.loads(p.read_text())
     except ValueError:
         return None  # a torn marker counts as unfinished; training resumes from the checkpoint
+    return done if isinstance(done, dict) else None
 
 
 def is_done(folder: Path, cfg: TeachConfig) -> bool:
@@ -133,21 +135,22 @@ def is_done(folder: Path, cfg: TeachConfig) -> bool:
 def done_enough(done: dict | None, cfg: TeachConfig) -> bool:
     if done is None:
         return False
-    if int(done.get("iterations", 0)) >= cfg.iterations:
-        return True
-    spent = done.get("train_seconds")
-    return cfg.max_minutes is not None and spent is not None and float(spent) >= 60.0 * cfg.max_minutes
+    try:
+        if int(done.get("iterations", 0)) >= cfg.iterations:
+            return True
+        spent = done.get("train_seconds")
+        return cfg.max_minutes is not None and spent is not None and float(spent) >= 60.0 * cfg.max_minutes
+    except (TypeError, ValueError):
+        return False  # a damaged marker counts as unfinished, as a torn one does
 
 
-def prepare_folder(folder: Path, cfg: TeachConfig) -> None:
-    """Create the teacher folder, drop tmp leftovers of a kill, and check/record the config."""
-    folder.mkdir(parents=True, exist_ok=True)
-    for p in folder.glob(".*.tmp"):
-        p.unlink(missing_ok=True)
+def check_folder(folder: Path, cfg: TeachConfig) -> None:
+    """A UgtError if ``folder`` holds checkpoints of a teacher trained with other identity fields (reads only)."""
+    folder = Path(folder)
     new = cfg.model_dump(mode="json")
     path = folder / CONFIG
     if path.is_file() and checkpoints(folder):
-        old = json.loads(path.read_text())
+        old = read_json(path, "teacher config", f"delete the folder {folder} and re-run to retrain it")
         for key in _IDENTITY:
             a, b = dict(old.get(key) or {}) if key == "env" else old.get(key), new[key]
             if key == "env":
@@ -156,20 +159,102 @@ def prepare_folder(folder: Path, cfg: TeachConfig) -> None:
             if a != b:
                 raise UgtError(f"{folder} holds a teacher trained with another '{key}' config; "
                                f"use another --out, or delete that folder to retrain")
-    write_json(path, new)
+
+
+def prepare_folder(folder: Path, cfg: TeachConfig) -> None:
+    """Create the teacher folder, drop tmp leftovers of a kill, and check/record the config."""
+    check_folder(folder, cfg)
+    folder.mkdir(parents=True, exist_ok=True)
+    for p in folder.glob(".*.tmp"):
+        p.unlink(missing_ok=True)
+    write_json(folder / CONFIG, cfg.model_dump(mode="json"))
+
+
+def _retrain_fix(folder: Path) -> str:
+    folder = Path(folder)
+    return (f"delete the folder {folder} and re-train it with "
+            f"`ugt teach --objects {folder.name} --out {folder.parent}`")
+
+
+def _checkpoint_fix(ck: Path) -> str:
+    ck = Path(ck)
+    return (f"delete it to fall back to an older checkpoint, or delete the folder {ck.parent} and re-train it with "
+            f"`ugt teach --objects {ck.parent.name} --out {ck.parent.parent}`")
 
 
 def load_teacher_config(folder: Path) -> TeachConfig:
+    from ugt.config import validate
+
     path = Path(folder) / CONFIG
     if not path.is_file():
         raise UgtError(f"{folder} is not a teacher folder ({CONFIG} missing); pass the --out of `ugt teach`")
-    return TeachConfig.model_validate(json.loads(path.read_text()))
+    fix = _retrain_fix(folder)
+    data = read_json(path, "teacher config", fix)
+    try:
+        return validate(TeachConfig, data, str(path))
+    except UgtError as exc:
+        raise UgtError(f"{exc}; {fix}") from None
+
+
+def load_checkpoint(ck: Path, device: str = "cpu", keys: Sequence[str] = ("actor_state_dict",)) -> dict:
+    """A teacher checkpoint's dict (``runner.save`` format), or a UgtError naming the file where it is missing,
+    truncated, not a torch file or lacks one of ``keys``."""
+    ck = Path(ck)
+    fix = _checkpoint_fix(ck)
+    state = load_torch(ck, "teacher checkpoint", fix, map_location=device, weights_only=False)
+    if not isinstance(state, dict):
+        raise UgtError(f"{ck}: a teacher checkpoint must hold a dict, not {type(state).__name__}; {fix}")
+    return require_keys(state, keys, ck, "teacher checkpoint", fix)
+
+
+@contextlib.contextmanager
+def weights_fit(ck: Path, what: str = "actor", network: str | None = None):
+    """Turn a failed ``load_state_dict`` (or rsl-rl's ``alg.load``) of checkpoint ``ck`` inside the block into a
+    UgtError naming it: its weights do not fit ``network`` (default: the one its folder's config.json describes)."""
+    try:
+        yield
+    except (RuntimeError, KeyError, TypeError, ValueError, AttributeError, IndexError) as exc:
+        detail = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        detail = detail if len(detail) <= 120 else detail[:117] + "..."
+        network = network or f"the network of {Path(ck).parent / CONFIG}"
+        raise UgtError(f"{ck}: its {what} weights do not fit {network} ({detail}); {_checkpoint_fix(ck)}") from None
+
+
+def load_into(module, state_dict, ck: Path, what: str = "actor", network: str | None = None) -> None:
+    """``module.load_state_dict(state_dict)``, or a UgtError naming ``ck`` (``weights_fit``)."""
+    with weights_fit(ck, what, network):
+        module.load_state_dict(state_dict)
+
+
+def checkpoint_progress(state: dict, ck: Path) -> tuple[int, float]:
+    """(iterations completed, training seconds so far) recorded in a loaded checkpoint."""
+    infos = state.get("infos")
+    infos = infos if isinstance(infos, dict) else {}
+    try:
+        return int(infos.get("completed", int(state["iter"]) + 1)), float(infos.get("train_seconds", 0.0))
+    except (KeyError, TypeError, ValueError):
+        raise UgtError(f"{ck}: this teacher checkpoint has no valid iteration count; {_checkpoint_fix(ck)}") from None
+
+
+_RESUME_KEYS = ("actor_state_dict", "critic_state_dict", "optimizer_state_dict", "iter")
+
+
+def resume_state(folder: Path, cfg: TeachConfig, device: str) -> tuple[Path | None, dict | None]:
+    """(newest checkpoint, its loaded dict) of a teacher to resume, checked before anything is written: the
+    folder's config.json has the same identity fields, the checkpoint loads, has what a resume needs and its
+    actor fits ``cfg``'s network. (None, None) without a checkpoint."""
+    check_folder(folder, cfg)
+    ck = newest_checkpoint(folder)
+    if ck is None:
+        return None, None
+    state = load_checkpoint(ck, device, _RESUME_KEYS)
+    load_into(make_actor(cfg, "cpu"), state["actor_state_dict"], ck, network="this run's teach.model network")
+    checkpoint_progress(state, ck)
+    return ck, state
 
 
 def load_policy(folder: Path, device: str, require_done: bool = False):
     """(actor in eval mode, its TeachConfig, checkpoint path). ``actor(obs)`` gives the mean action."""
-    import torch
-
     folder = Path(folder)
     cfg = load_teacher_config(folder)
     ck = newest_checkpoint(folder)
@@ -178,11 +263,28 @@ def load_policy(folder: Path, device: str, require_done: bool = False):
     if require_done and not is_done(folder, cfg):
         raise UgtError(f"teacher {folder} is unfinished ({ck.name} of {cfg.iterations} iterations); "
                        "finish it with `ugt teach` (it resumes) before rollout")
+    state = load_checkpoint(ck, device)
     actor = make_actor(cfg, device)
-    state = torch.load(ck, map_location=device, weights_only=False)
-    actor.load_state_dict(state["actor_state_dict"])
+    load_into(actor, state["actor_state_dict"], ck)
     actor.eval()
     return actor, cfg, ck
+
+
+def check_library_objects(library: Path | None, object_ids: Sequence[str], pose_use: str) -> None:
+    """A UgtError (one line) unless ``library`` is an object library holding every id with stored poses for
+    ``pose_use``: checked before a stage creates its output."""
+    from ugt.assets.library import load_library
+    from ugt.sim.poses import load_poses
+
+    if library is None:
+        raise UgtError("no --library given: pass the object library with poses (`ugt poses`)")
+    lib = load_library(Path(library))
+    for oid in object_ids:
+        lib[oid]  # an unknown id: one line naming the library (every id before any poses)
+    for oid in object_ids:
+        if len(load_poses(Path(library), oid, pose_use)) == 0:
+            raise UgtError(f"{library}: object '{oid}' has no stored {pose_use} poses; run `ugt poses --library "
+                           f"{library}`")
 
 
 # -------------------------------------------------------------------------------------------- runner
@@ -223,13 +325,14 @@ def _make_runner(venv, cfg: TeachConfig, folder: Path, device: str):
     return runner
 
 
-def _resume(runner, folder: Path, device: str) -> int:
-    """Load the newest checkpoint; return how many iterations it holds."""
-    ck = newest_checkpoint(folder)
+def _resume(runner, ck: Path | None, state: dict | None) -> int:
+    """Load a checkpoint (``resume_state``) into the runner (as ``runner.load`` would); return how many
+    iterations it holds."""
     if ck is None:
         return 0
-    infos = runner.load(str(ck), map_location=device) or {}
-    completed = int(infos.get("completed", runner.current_learning_iteration + 1))
+    with weights_fit(ck, "actor, critic or optimizer"):
+        runner.alg.load(state, None, True)
+    completed, _ = checkpoint_progress(state, ck)
     runner.current_learning_iteration = completed  # the next iteration's index
     return completed
 
@@ -258,15 +361,22 @@ def train_teacher(library: Path | None, object_id: str, cfg: TeachConfig, out_di
                                        stop_after=stop_after)[object_id]
     if require_resume and not checkpoints(folder):
         raise UgtError(f"--resume: {folder} has no checkpoint to resume from; drop --resume to start it")
-    prepare_folder(folder, cfg)
+    # every input (device, object, checkpoint) is checked before the folder is created or written
     device = teacher_device(cfg.device)
+    if env_object is None and library is None:
+        raise UgtError("no --library given: pass the object library with poses (`ugt poses`)")
     obj = env_object if env_object is not None else objects_from_library(Path(library), [object_id], "train")[0]
+    if len(obj.poses) == 0:
+        raise UgtError(f"object '{object_id}' has no stored train poses; run `ugt poses` on its library")
+    ck, state = resume_state(folder, cfg, device)
+    prepare_folder(folder, cfg)
     torch.manual_seed(cfg.seed)  # same init for every object: differences come from data, not luck
     env = GraspEnv([obj], [0] * cfg.worlds, env_config(cfg, device))
     venv = GraspVecEnv(env, success_every=cfg.num_steps_per_env)
     tdev = str(env.torch_device)
     runner = _make_runner(venv, cfg, folder, tdev)
-    completed = _resume(runner, folder, tdev)
+    completed = _resume(runner, ck, state)
+    del state
     todo = max(0, cfg.iterations - completed)
     if stop_after is not None:
         todo = min(todo, max(0, int(stop_after)))
@@ -315,6 +425,7 @@ def train_teachers(library: Path | None, object_ids: Sequence[str], cfg: TeachCo
     """
     mine = shard(object_ids, rank, world_size)
     out = Path(out_dir)
+    teacher_device(cfg.device)  # a bad --device or a missing GPU: one line before any folder is made
     results: dict[str, dict] = {}
     todo = []
     for oid in mine:
@@ -322,6 +433,8 @@ def train_teachers(library: Path | None, object_ids: Sequence[str], cfg: TeachCo
             results[oid] = {**read_done(out / oid), "skipped": True}
         else:
             todo.append(oid)
+    if todo and not env_objects:
+        check_library_objects(library, todo, "train")  # every id and its poses, before the first teacher trains
     log(f"teach: {len(mine)} objects on this rank ({len(results)} done, {len(todo)} to train), "
         f"{cfg.iterations} iterations x {cfg.num_steps_per_env} steps x {cfg.worlds} worlds each")
     # TF32 for the teachers' networks (TeachConfig.tf32) while they train: a pipeline's later stages keep theirs
