@@ -164,3 +164,174 @@ def test_dagger_student_gets_the_object_feature(teachers, tmp_path):
     with pytest.raises(UgtError, match="another S-Encoder"):
         train_dagger(None, teachers, IDS, dict(DAGGER, s_encoder=str(other)), tmp_path / "dagger_f",
                      env_objects=_objects())
+
+
+# ---- bad input: one line naming the input, nothing left at --out
+
+def _copy_teachers(teachers, dst):
+    import shutil
+
+    shutil.copytree(teachers, dst)
+    return dst
+
+
+def _newest(folder):
+    from ugt.teachers.train import newest_checkpoint
+
+    return newest_checkpoint(folder)
+
+
+def test_a_damaged_teacher_checkpoint_or_config_is_named_and_leaves_no_out(teachers, tmp_path):
+    from ugt.student.dagger import train_dagger
+
+    bad = _copy_teachers(teachers, tmp_path / "t_ck")
+    ck = _newest(bad / "cyl")
+    ck.write_bytes(b"\x09garbage" * 300)
+    with pytest.raises(UgtError, match=rf"{ck}: not a readable teacher checkpoint") as e:
+        train_dagger(None, bad, IDS, DAGGER, tmp_path / "d1", env_objects=_objects())
+    assert "\n" not in str(e.value) and not (tmp_path / "d1").exists()
+    bad = _copy_teachers(teachers, tmp_path / "t_cfg")
+    (bad / "box" / "config.json").write_bytes(b"\x00\xc7garbage" * 300)
+    with pytest.raises(UgtError, match=rf"{bad / 'box' / 'config.json'}: not a readable teacher config"):
+        train_dagger(None, bad, IDS, DAGGER, tmp_path / "d2", env_objects=_objects())
+    assert not (tmp_path / "d2").exists()
+    (bad / "box" / "config.json").write_text('{"worlds": "many"}')
+    with pytest.raises(UgtError, match=rf"{bad / 'box' / 'config.json'}: bad value for 'worlds'"):
+        train_dagger(None, bad, IDS, DAGGER, tmp_path / "d2", env_objects=_objects())
+    assert not (tmp_path / "d2").exists()
+    # a checkpoint of another architecture than its config.json
+    bad = _copy_teachers(teachers, tmp_path / "t_arch")
+    state = torch.load(_newest(bad / "box"), weights_only=False)
+    state["actor_state_dict"] = {k: v[..., :3] for k, v in state["actor_state_dict"].items()}
+    torch.save(state, _newest(bad / "box"))
+    with pytest.raises(UgtError, match=rf"{_newest(bad / 'box')}: the teacher checkpoint does not fit its config"):
+        train_dagger(None, bad, IDS, DAGGER, tmp_path / "d3", env_objects=_objects())
+    assert not (tmp_path / "d3").exists()
+    # the same teachers as an evaluation policy: named at bind, not a traceback
+    from ugt.student.dagger import MultiTeacher
+
+    with pytest.raises(UgtError, match="does not fit its config"):
+        MultiTeacher.from_folders([bad / o for o in IDS], [0, 1])
+
+
+def test_bad_inputs_are_checked_before_the_run_folder_is_made(teachers, tmp_path, capsys):
+    from test_distill import make_encoder
+
+    from ugt.cli import main
+    from ugt.student.dagger import train_dagger
+
+    out = tmp_path / "d"
+    with pytest.raises(UgtError, match="unknown device 'nonsense'"):
+        train_dagger(None, teachers, IDS, dict(DAGGER, device="nonsense"), out, env_objects=_objects())
+    assert not out.exists()
+    garbage = tmp_path / "enc.pt"
+    garbage.write_bytes(b"\x09garbage" * 300)
+    with pytest.raises(UgtError, match=str(garbage)):
+        train_dagger(None, teachers, IDS, dict(DAGGER, s_encoder=str(garbage)), out, env_objects=_objects())
+    assert not out.exists()
+    with pytest.raises(UgtError, match="no encoder checkpoint"):
+        train_dagger(None, teachers, IDS, dict(DAGGER, s_encoder=str(tmp_path / "none.pt")), out,
+                     env_objects=_objects())
+    assert not out.exists()
+    with pytest.raises(UgtError, match="unknown key 'worldz'"):
+        train_dagger(None, teachers, IDS, dict(DAGGER, worldz=2), out, env_objects=_objects())
+    assert not out.exists()
+
+    def err(*args):
+        assert main(["dagger", "--teachers", str(teachers), "--out", str(out), *args]) == 2
+        e = capsys.readouterr().err.strip()
+        assert e.count("\n") == 0 and "Traceback" not in e, e
+        assert not out.exists(), e
+        return e
+
+    lib = tmp_path / "nope"
+    assert str(lib) in err("--library", str(lib))
+    assert "no teacher for object 'sphere'" in err("--library", str(lib), "--objects", "box", "sphere")
+    assert "unknown device 'nonsense'" in err("--library", str(lib), "--device", "nonsense")
+    assert str(garbage) in err("--library", str(lib), "--s-encoder", str(garbage))
+    enc = make_encoder(tmp_path / "ok_enc.pt")
+    assert err("--library", str(lib), "--s-encoder", str(enc)).startswith("ugt: error: no library.json")
+
+
+def test_dagger_config_strings_are_rsl_rl_choices(teachers, tmp_path, capsys):
+    import importlib.util
+    import typing
+
+    from rsl_rl.utils import resolve_nn_activation
+
+    from ugt.cli import main
+    from ugt.config import validate
+    from ugt.student.dagger import Activation, DaggerConfig, LossType
+
+    for a in typing.get_args(Activation):
+        resolve_nn_activation(a)  # every accepted name is one rsl-rl resolves
+    assert set(typing.get_args(LossType)) == {"mse", "huber"}
+    for key in ("logger", "loss_type", "activation"):
+        with pytest.raises(UgtError, match=f"dg.yaml: bad value for '{key}'"):
+            validate(DaggerConfig, {key: "bogus"}, "dg.yaml")
+    out = tmp_path / "dg"
+    cfg = tmp_path / "dg.yaml"
+    base = ["dagger", "--library", str(tmp_path / "lib"), "--teachers", str(teachers), "--out", str(out),
+            "--config", str(cfg)]
+    for line in ("logger: none", "loss_type: bogus", "activation: bogus"):
+        cfg.write_text(f"worlds: 2\niterations: 1\nnum_steps_per_env: 4\nhidden_dims: [32]\ndevice: cpu\n{line}\n")
+        assert main(base) == 2
+        e = capsys.readouterr().err.strip()
+        assert e.count("\n") == 0 and f"{cfg}: bad value for '{line.split(':')[0]}'" in e, e
+        assert not out.exists()
+    if importlib.util.find_spec("wandb") is None:
+        from ugt.student.dagger import train_dagger
+
+        with pytest.raises(UgtError, match="logger: wandb needs the wandb package"):
+            train_dagger(None, teachers, IDS, dict(DAGGER, logger="wandb"), out, env_objects=_objects())
+        assert not out.exists()
+
+
+def test_dagger_config_is_a_yaml_file_of_dagger_keys(teachers, tmp_path, capsys):
+    from ugt.cli import main
+    from ugt.config import preset_path
+
+    out = tmp_path / "dg"
+
+    def err(config):
+        assert main(["dagger", "--library", str(tmp_path / "lib"), "--teachers", str(teachers), "--out", str(out),
+                     "--config", str(config)]) == 2
+        e = capsys.readouterr().err.strip()
+        assert e.count("\n") == 0 and not out.exists(), e
+        assert "YAML file of DaggerConfig keys" in e and "worlds" in e, e
+        return e
+
+    e = err(tmp_path / "nope.yaml")
+    assert f"--config {tmp_path / 'nope.yaml'}: no such file" in e and "smoke, demo, paper" not in e
+    e = err("smoke")
+    assert "no such file ('smoke' is a preset of the pipeline stages" in e and "unknown key 'pipeline'" not in e
+    e = err(preset_path("smoke"))
+    assert "is a pipeline config (sections" in e and "unknown key" not in e
+
+
+def test_a_damaged_dagger_checkpoint_is_named_in_eval_and_on_resume(teachers, tmp_path):
+    from ugt.evaluation.policies import make_policy
+    from ugt.student.dagger import train_dagger
+
+    run = tmp_path / "run"
+    train_dagger(None, teachers, IDS, dict(DAGGER, iterations=1), run, env_objects=_objects())
+    ck = _newest(run)
+    good = ck.read_bytes()
+    ck.write_bytes(b"\x09garbage" * 300)
+    with pytest.raises(UgtError, match=rf"{ck}: not a readable DAgger checkpoint .*pass the --out folder of "
+                                       r"`ugt dagger`") as e:
+        make_policy(f"dagger:{run}")
+    assert "\n" not in str(e.value)
+    before = sorted(p.name for p in run.iterdir())
+    with pytest.raises(UgtError, match=rf"{ck}: not a readable DAgger checkpoint .*pass another --out"):
+        train_dagger(None, teachers, IDS, dict(DAGGER, iterations=2), run, env_objects=_objects())
+    assert sorted(p.name for p in run.iterdir()) == before
+    torch.save({"student_state_dict": {"mlp.0.weight": torch.zeros(1)}}, ck)  # foreign weights
+    with pytest.raises(UgtError, match=rf"{ck}: the student weights do not fit"):
+        make_policy(f"dagger:{run}")
+    ck.write_bytes(good)
+    (run / "dagger.json").write_bytes(b"\x00\xc7garbage")
+    with pytest.raises(UgtError, match=rf"{run / 'dagger.json'}: not a readable DAgger run record"):
+        make_policy(f"dagger:{run}")
+    with pytest.raises(UgtError, match=rf"{run / 'dagger.json'}: not a readable DAgger run record"):
+        train_dagger(None, teachers, IDS, dict(DAGGER, iterations=2), run, env_objects=_objects())

@@ -162,3 +162,54 @@ def test_distill_cli_errors(tmp_path, capsys):
     bad.write_text("student:\n  blokcs: 1\n")
     base[-1] = str(bad)
     assert "unknown key 'blokcs'" in err(["--store", str(st), "--s-encoder", str(enc)])
+
+
+def _damage_chunk(store, name="000000"):
+    """Overwrite every array block of one chunk with bytes no codec decodes (the metadata stays)."""
+    blocks = [p for p in (store / "chunks" / name).rglob("*") if p.is_file() and p.name != "zarr.json"]
+    assert blocks
+    for p in blocks:
+        p.write_bytes(b"\x00garbage" * 40)
+
+
+def test_a_damaged_store_fails_before_the_run_folder_is_written(tmp_path):
+    import shutil
+
+    from ugt.student.distill import distill
+
+    enc = make_encoder(tmp_path / "enc.pt")
+    clouds = {"a": np.random.rand(64, 3).astype(np.float32), "b": np.random.rand(50, 3).astype(np.float32)}
+    st = make_store(tmp_path / "st", ["a", "b"])
+    _damage_chunk(st)
+    out = tmp_path / "run"
+    with pytest.raises(UgtError, match=str(st / "chunks" / "000000")) as e:
+        distill([st], clouds, enc, out, StudentConfig(**TINY, steps=2), progress=False)
+    assert "\n" not in str(e.value)
+    assert not out.exists()  # no distill.json, no log.csv
+    gone = make_store(tmp_path / "gone", ["a", "b"], chunk_steps=20)
+    shutil.rmtree(gone / "chunks" / "000001")
+    with pytest.raises(UgtError, match=rf"chunk {gone / 'chunks' / '000001'} is listed in .* but missing"):
+        distill([gone], clouds, enc, out, StudentConfig(**TINY, steps=2), progress=False)
+    assert not out.exists()
+
+
+def test_resume_on_a_damaged_checkpoint_names_it_and_the_out_flag(tmp_path):
+    from ugt.student.distill import distill
+
+    st = make_store(tmp_path / "st", ["a"])
+    enc = make_encoder(tmp_path / "enc.pt")
+    clouds = {"a": np.random.rand(64, 3).astype(np.float32)}
+    out = tmp_path / "run"
+    distill([st], clouds, enc, out, StudentConfig(**TINY, steps=1), progress=False)
+    ck = out / "checkpoint.pt"
+    ck.write_bytes(b"\x09garbage" * 300)
+    log = (out / "log.csv").read_text()
+    with pytest.raises(UgtError) as e:
+        distill([st], clouds, enc, out, StudentConfig(**TINY, steps=2), resume=True, progress=False)
+    msg = str(e.value)
+    assert msg.startswith(f"{ck}: not a readable student checkpoint") and "pass another --out" in msg
+    assert "out_dir" not in msg and "\n" not in msg
+    assert (out / "log.csv").read_text() == log  # the run's log is untouched
+    (out / "distill.json").write_bytes(b"\x00\xc7garbage")
+    with pytest.raises(UgtError, match=rf"{out / 'distill.json'}: not a readable distill record"):
+        distill([st], clouds, enc, out, StudentConfig(**TINY, steps=2), resume=True, progress=False)

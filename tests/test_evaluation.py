@@ -124,3 +124,180 @@ def test_distill_and_eval_cli_on_tiny_library(tmp_path, capsys):
     assert "not the encoder" in err(["--policy", f"student:{run}", "--s-encoder", str(other)])
     cfg.write_text("eval:\n  episodes: 2\n")
     assert "unknown key 'episodes'" in err(["--policy", f"student:{run}"])
+
+
+# ---- bad input: one line naming the input, nothing half-written at --out
+
+import os  # noqa: E402
+import subprocess  # noqa: E402
+import sys  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _file_size_limit(limit_bytes: int):
+    """preexec_fn: the kernel refuses writes past ``limit_bytes`` per file (EFBIG), as a full disk refuses them
+    (tests/test_io.py's way); SIGXFSZ ignored so that the write fails instead of killing the process."""
+    import resource
+    import signal
+
+    def apply():
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+        resource.setrlimit(resource.RLIMIT_FSIZE, (limit_bytes, limit_bytes))
+    return apply
+
+
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory):
+    """A 2-object library with poses, a store of its ids, an S-Encoder and a distilled student (the CLI test's)."""
+    from ugt.cli import main
+
+    root = tmp_path_factory.mktemp("tiny_run")
+    lib = root / "lib"
+    assert main(["assets", "build", "--preset", "tiny", "--out", str(lib), "--limit", "2", "--workers", "1"]) == 0
+    cfg = root / "cfg.yaml"
+    cfg.write_text("poses:\n  train: 1\n  rollout: 1\n  eval: 2\n  worlds: 8\n  settle_seconds: 0.5\n  device: cpu\n"
+                   "student:\n  blocks: 1\n  d_model: 16\n  heads: 2\n  ffn: 32\n  head_dims: [32]\n"
+                   "  batch_size: 8\n  steps: 2\n  device: cpu\n"
+                   "distill:\n  buffer_chunks: 1\n"
+                   "eval:\n  episodes_per_object: 2\n  worlds: 4\n  episode_length: 5\n  device: cpu\n")
+    assert main(["poses", "--library", str(lib), "--preset", str(cfg)]) == 0
+    ids = sorted(json.loads((lib / "poses.json").read_text())["objects"])
+    st = make_store(root / "st", ids)
+    enc = make_encoder(root / "enc.pt")
+    run = root / "run"
+    assert main(["distill", "--store", str(st), "--library", str(lib), "--s-encoder", str(enc), "--out", str(run),
+                 "--preset", str(cfg), "--no-progress"]) == 0
+    return {"lib": lib, "cfg": cfg, "ids": ids, "enc": enc, "run": run, "root": root}
+
+
+def _one_line(main, args, capsys) -> str:
+    assert main(args) == 2
+    e = capsys.readouterr().err.strip()
+    assert e.count("\n") == 0 and "Traceback" not in e, e
+    return e
+
+
+def test_eval_inputs_are_checked_before_out_is_made(tiny_run, tmp_path, capsys):
+    import shutil
+
+    from ugt.cli import main
+
+    lib = tmp_path / "lib"
+    shutil.copytree(tiny_run["lib"], lib)
+    poses = json.loads((lib / "poses.json").read_text())
+    oid = tiny_run["ids"][0]
+    del poses["objects"][oid]  # an object without settled poses
+    (lib / "poses.json").write_text(json.dumps(poses))
+    out = tmp_path / "ev"
+    base = ["eval", "--library", str(lib), "--out", str(out), "--preset", str(tiny_run["cfg"]), "--no-progress"]
+    e = _one_line(main, base + ["--policy", f"student:{tiny_run['run']}", "--objects", oid], capsys)
+    assert f"object '{oid}' has no settled poses" in e and "ugt poses" in e
+    assert not out.exists()
+    garbage = tmp_path / "garbage.pt"
+    garbage.write_bytes(b"\x09garbage" * 300)
+    e = _one_line(main, base + ["--policy", f"student:{garbage}"], capsys)
+    assert f"{garbage}: not a readable student checkpoint" in e and "--policy student:CKPT" in e
+    assert "out_dir" not in e and not out.exists()
+    # a damaged teacher is found when the env is bound, after the objects loaded: still no --out
+    teachers = tmp_path / "teachers"
+    other = tiny_run["ids"][1]
+    (teachers / other).mkdir(parents=True)
+    (teachers / other / "config.json").write_bytes(b"\x00\xc7garbage")
+    e = _one_line(main, base + ["--policy", f"teachers:{teachers}", "--splits", "train", "--objects", other], capsys)
+    assert f"{teachers / other / 'config.json'}: not a readable teacher config" in e
+    assert not out.exists()
+    (tmp_path / "afile").write_text("x")
+    e = _one_line(main, base[:4] + [str(tmp_path / "afile"), *base[5:], "--policy", f"student:{tiny_run['run']}"],
+                  capsys)
+    assert "is a file, not a folder" in e
+
+
+def test_a_damaged_store_fails_distill_in_one_line_and_leaves_no_out(tiny_run, tmp_path, capsys):
+    from test_distill import _damage_chunk
+
+    from ugt.cli import main
+
+    st = make_store(tmp_path / "st", tiny_run["ids"])
+    _damage_chunk(st)
+    out = tmp_path / "run"
+    e = _one_line(main, ["distill", "--store", str(st), "--library", str(tiny_run["lib"]), "--s-encoder",
+                         str(tiny_run["enc"]), "--out", str(out), "--preset", str(tiny_run["cfg"]), "--no-progress"],
+                  capsys)
+    assert str(st / "chunks" / "000000") in e
+    assert not out.exists()  # no distill.json, no log.csv
+
+
+def test_a_full_disk_during_eval_is_one_line_and_leaves_no_torn_file(tiny_run, tmp_path, capsys):
+    pytest.importorskip("matplotlib")
+    from ugt.cli import main
+
+    args = ["eval", "--library", str(tiny_run["lib"]), "--policy", f"student:{tiny_run['run']}", "--preset",
+            str(tiny_run["cfg"]), "--no-progress"]
+    ok = tmp_path / "ok"
+    assert main(args + ["--out", str(ok)]) == 0  # also warms the kernel and font caches the limit would refuse
+    capsys.readouterr()
+    limit = 16384
+    assert (ok / "diversity.png").stat().st_size > limit
+    out = tmp_path / "full"
+    r = subprocess.run([sys.executable, "-m", "ugt.cli", *args, "--out", str(out)], capture_output=True, text=True,
+                       env=dict(os.environ, PYTHONPATH=str(ROOT)), preexec_fn=_file_size_limit(limit), timeout=600)
+    assert r.returncode == 2, r.stderr
+    assert "Traceback" not in r.stderr, r.stderr
+    assert r.stderr.strip().splitlines()[-1] == (f"ugt: error: {out / 'diversity.png'}: File too large; free disk "
+                                                 "space (or raise the limit), then re-run the same command: it resumes")
+    names = sorted(p.name for p in out.iterdir())
+    assert "diversity.png" not in names and not [n for n in names if n.startswith(".")], names  # no torn PNG, no tmp
+    assert set(np.load(out / "curves.npz").files) == set(np.load(ok / "curves.npz").files)  # whole files only
+    json.loads((out / "diversity.json").read_text())
+
+
+def test_eval_writers_fail_whole_on_a_full_disk(tmp_path):
+    """curves.npz, diversity.png and report.png: a refused write raises an OSError naming the target and leaves
+    the previous file (or none), never an empty or torn one."""
+    (tmp_path / "curves.npz").write_bytes(b"old curves")
+    code = """
+import sys, numpy as np
+from pathlib import Path
+from ugt.evaluation.evaluate import save_curves
+from ugt.evaluation.diversity import diversity, plot_diversity
+from ugt.evaluation.report import plot_report, report_dict
+d = Path(sys.argv[1])
+rng = np.random.default_rng(0)
+curves = {f"o{i}": [rng.random(200).astype(np.float32) for _ in range(4)] for i in range(8)}  # ~26 KB, incompressible
+div = diversity(curves, None, 4)
+rep = report_dict({"splits": {s: {"success": 0.5} for s in ("train", "test_seen_category", "test_unseen_category")},
+                   "sizes": {"objects": 8, "episodes": 32}, "device": {"type": "cpu"}, "timing": {}})
+for name, write in (("curves.npz", lambda p: save_curves(p, curves)), ("diversity.png", lambda p: plot_diversity(div, p)),
+                    ("report.png", lambda p: plot_report(rep, p))):
+    try:
+        write(d / name)
+        print("wrote", name)
+    except OSError as exc:
+        print(exc.errno, exc.filename)
+"""
+    r = subprocess.run([sys.executable, "-c", code, str(tmp_path)], capture_output=True, text=True,
+                       env=dict(os.environ, PYTHONPATH=str(ROOT)), preexec_fn=_file_size_limit(4096), timeout=300)
+    assert r.returncode == 0, r.stderr
+    import errno
+
+    assert r.stdout.strip().splitlines() == [f"{errno.EFBIG} {tmp_path / n}"
+                                             for n in ("curves.npz", "diversity.png", "report.png")]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["curves.npz"]  # no torn PNG, no temporary file
+    assert (tmp_path / "curves.npz").read_bytes() == b"old curves"
+
+
+def test_combined_report_names_a_damaged_eval_json(tmp_path):
+    from ugt import UgtError
+    from ugt.evaluation.report import write_combined_report
+
+    bad = tmp_path / "state" / "eval.json"
+    bad.parent.mkdir()
+    bad.write_bytes(b"\x00\xc7garbage")
+    with pytest.raises(UgtError, match=rf"{bad}: not a readable eval result .*re-run `ugt eval`"):
+        write_combined_report({"state": bad}, tmp_path / "out")
+    bad.write_text('{"splits": {}}')
+    with pytest.raises(UgtError, match=rf"{bad}: this eval result has no 'sizes'"):
+        write_combined_report({"state": bad}, tmp_path / "out")
+    assert not (tmp_path / "out").exists()

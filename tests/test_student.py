@@ -167,3 +167,24 @@ def test_ddp_two_cpu_ranks_stay_in_sync(tmp_path):
         torch.testing.assert_close(a[k], b[k], atol=0, rtol=0)
     assert json.loads((tmp_path / "train.json").read_text())["world_size"] == 2
     assert load_checkpoint(tmp_path / "checkpoint.pt")["step"] == 3
+
+
+def test_a_damaged_checkpoint_names_the_file_and_the_out_flag(tmp_path):
+    cfg = StudentConfig(blocks=1, d_model=16, heads=2, ffn=32, head_dims=[16], batch_size=8, steps=2,
+                        log_every=1, device="cpu")
+    ck = tmp_path / "checkpoint.pt"
+    ck.write_bytes(b"\x09garbage" * 300)
+    with pytest.raises(UgtError) as e:
+        load_checkpoint(ck)
+    msg = str(e.value)
+    assert msg.startswith(f"{ck}: not a readable student checkpoint") and "--out" in msg and "out_dir" not in msg
+    assert "\n" not in msg
+    log = tmp_path / "log.csv"
+    with pytest.raises(UgtError, match=rf"{ck}: not a readable student checkpoint .*pass another --out"):
+        train_student(build_model(cfg), synthetic_batches(cfg.groups, cfg.batch_size), cfg, tmp_path, progress=False)
+    assert not log.exists()  # the run stopped before writing anything
+    torch.save({"model": {}}, ck)  # a foreign dict: named, not a KeyError
+    with pytest.raises(UgtError, match=rf"{ck}: this student checkpoint has no 'optimizer'.*--out"):
+        train_student(build_model(cfg), synthetic_batches(cfg.groups, cfg.batch_size), cfg, tmp_path, progress=False)
+    with pytest.raises(UgtError, match=rf"{tmp_path / 'none.pt'}: missing student checkpoint"):
+        load_checkpoint(tmp_path / "none.pt")

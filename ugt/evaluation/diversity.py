@@ -9,9 +9,12 @@ steps. A wider range = the policy uses more different hand shapes across objects
 
 from __future__ import annotations
 
+import io
 from pathlib import Path
 
 import numpy as np
+
+from ugt.io import atomic_write
 
 
 def diversity(curves: dict[str, list], splits: dict[str, str] | None = None, k: int = 10) -> dict:
@@ -77,8 +80,12 @@ def plot_diversity(div: dict, path: str | Path) -> Path | None:
     ax.set_title(f"Grasp diversity: {len(curves)} objects, <= {div.get('trajectories_per_object')} successes each",
                  fontsize=9)
     fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
+    buf = io.BytesIO()  # rendered in memory, then written atomically: a full disk leaves no torn PNG
+    try:
+        fig.savefig(buf, format="png")
+    finally:
+        plt.close(fig)
+    atomic_write(path, lambda f: f.write(buf.getbuffer()))
     return path
 
 

@@ -21,7 +21,9 @@ that [T] curve for ``ugt.evaluation.diversity``.
 
 from __future__ import annotations
 
+import io
 import math
+import os
 import platform
 import time
 from pathlib import Path
@@ -32,7 +34,7 @@ import torch
 from pydantic import Field
 
 from ugt import UgtError
-from ugt.io import atomic_write_json
+from ugt.io import atomic_write, atomic_write_json
 from ugt.config import StrictModel
 
 SPLIT_NAMES = ("train", "test_seen_category", "test_unseen_category")
@@ -255,6 +257,26 @@ def _json_default(x):
     raise TypeError(f"not JSON-serialisable: {type(x).__name__}")
 
 
+def save_curves(path: Path, curves: dict[str, list]) -> None:
+    """curves.npz (object id -> [n, T] successful curves), compressed in memory and written atomically: a full
+    disk fails naming the file and leaves no torn or empty npz."""
+    buf = io.BytesIO()
+    np.savez_compressed(buf, **{k: np.stack(v) for k, v in curves.items() if len(v)})
+    atomic_write(path, lambda f: f.write(buf.getbuffer()))
+
+
+def check_out_dir(out: Path) -> None:
+    """``--out`` can be made (or is a folder) and written into, checked without creating it: the folder is made
+    only when there are results to write, so a run that fails on its inputs leaves nothing behind."""
+    if out.exists() and not out.is_dir():
+        raise UgtError(f"--out {out} is a file, not a folder; pass another --out")
+    parent = out if out.exists() else next((a for a in out.absolute().parents if a.exists()), None)
+    if parent is None or not parent.is_dir():
+        raise UgtError(f"cannot create {out} ({parent} is not a folder); pass a writable --out")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise UgtError(f"cannot write into {parent} (permission denied); pass a writable --out")
+
+
 def run_eval(library, policy_spec: str, out, preset="smoke", splits: Sequence[str] = SPLIT_NAMES,
              s_encoder=None, cfg: EvalConfig | None = None, progress: bool = True,
              objects: Sequence[str] | None = None, v_encoder=None) -> dict:
@@ -273,6 +295,9 @@ def run_eval(library, policy_spec: str, out, preset="smoke", splits: Sequence[st
 
     cfg = cfg or load_section(preset, "eval", EvalConfig)
     env_cfg = env_config(preset, cfg)
+    preset_path, _ = read_yaml(preset)
+    out = Path(out)
+    check_out_dir(out)
     lib = load_library(library)
     chosen = select_splits(lib, list(splits), cfg.objects_per_split, objects)
     ids = list(dict.fromkeys(i for v in chosen.values() for i in v))
@@ -285,20 +310,18 @@ def run_eval(library, policy_spec: str, out, preset="smoke", splits: Sequence[st
     adapt = getattr(policy, "adapt_env_config", None)
     if adapt is not None:
         env_cfg = adapt(env_cfg)
-    out = Path(out)
-    try:
+    objects = objects_from_library(Path(library), ids, "eval")  # their poses: checked before any output
+    result = evaluate(policy, objects, chosen, cfg, env_cfg, progress)
+    try:  # only now, with results to write: a run that failed on its inputs leaves no empty --out
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise UgtError(f"cannot create {out} ({exc.strerror}); pass a writable --out") from None
-    objects = objects_from_library(Path(library), ids, "eval")
-    result = evaluate(policy, objects, chosen, cfg, env_cfg, progress)
     curves = result.pop("curves")
-    preset_path, _ = read_yaml(preset)
     result["config"]["preset"] = str(preset)
     result["config"]["preset_file"] = str(preset_path)
     result["library"] = str(Path(library).resolve())
     div = diversity(curves, {i: p["split"] for i, p in result["objects"].items()}, cfg.diversity_trajectories)
-    np.savez_compressed(out / CURVES, **{k: np.stack(v) for k, v in curves.items() if v})
+    save_curves(out / CURVES, curves)
     result["diversity"] = {k: v for k, v in div.items() if k not in ("curves", "range")}
     write_json(out / "diversity.json", div)
     plot = plot_diversity(div, out / "diversity.png")
@@ -309,4 +332,4 @@ def run_eval(library, policy_spec: str, out, preset="smoke", splits: Sequence[st
 
 
 __all__ = ["EvalConfig", "SPLIT_NAMES", "evaluate", "run_batch", "run_eval", "plan_batches", "select_splits",
-           "env_config"]
+           "env_config", "save_curves", "check_out_dir"]

@@ -62,15 +62,20 @@ class StudentPolicy:
 
     def __init__(self, checkpoint: str | Path, s_encoder: str | Path | None = None, device="cpu",
                  v_encoder: str | Path | None = None):
+        from ugt.config import validate
         from ugt.encoders import load_encoder
         from ugt.student.distill import SOURCES, encoder_file, file_sha256, read_distill_record
         from ugt.student.train import StudentConfig, build_model, load_checkpoint
 
         self.file = _student_file(checkpoint)
-        saved = load_checkpoint(self.file)
-        if not isinstance(saved, dict) or "model" not in saved or "config" not in saved:
-            raise UgtError(f"{self.file}: not a student checkpoint (no model/config); pass the one `ugt distill` wrote")
-        self.cfg = StudentConfig(**saved["config"])
+        fix = "pass --policy student:CKPT with the checkpoint.pt (or run folder) `ugt distill` wrote"
+        saved = load_checkpoint(self.file, fix=fix)
+        if "model" not in saved or not isinstance(saved.get("config"), dict):
+            raise UgtError(f"{self.file}: not a student checkpoint (no model/config); {fix}")
+        try:
+            self.cfg = validate(StudentConfig, saved["config"], f"{self.file} [config]")
+        except UgtError as exc:
+            raise UgtError(f"{exc}; {fix}") from None
         self.step = int(saved.get("step", 0))
         record = read_distill_record(self.file) or {}
         self.setting = record.get("setting", "state")
@@ -104,7 +109,11 @@ class StudentPolicy:
             raise UgtError(f"{flag} {path} is a {self.enc_ckpt.get('kind')!r}-encoder checkpoint; pass the "
                            f"{want} the student was distilled with")
         self.model = build_model(self.cfg)
-        self.model.load_state_dict(saved["model"])
+        try:
+            self.model.load_state_dict(saved["model"])
+        except (RuntimeError, KeyError, ValueError, TypeError, AttributeError) as exc:
+            first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+            raise UgtError(f"{self.file}: the student weights do not fit its config ({first[:120]}); {fix}") from None
         self.model.to(self.device).eval()  # eval: dropout off, so the action is deterministic
         self.groups = list(self.model.groups)
         self.sources = dict(record.get("sources") or SOURCES[self.setting])  # student group -> env group

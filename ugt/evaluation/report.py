@@ -7,12 +7,13 @@ number from a few objects and episodes is not comparable to the paper's.
 
 from __future__ import annotations
 
+import io
 import json
 from pathlib import Path
 
 from ugt import UgtError
 from ugt.evaluation.evaluate import SPLIT_NAMES, write_json
-from ugt.io import atomic_write_text
+from ugt.io import atomic_write, atomic_write_text, read_json, require_keys
 
 SPLIT_TITLES = {"train": "seen objects (train)", "test_seen_category": "unseen objects, seen category",
                 "test_unseen_category": "unseen category"}
@@ -118,8 +119,12 @@ def plot_report(rep: dict, path: Path) -> Path | None:
         title += " (smoke: meaningless)"
     ax.set_title(title, fontsize=9)
     fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
+    buf = io.BytesIO()  # rendered in memory, then written atomically: a full disk leaves no torn PNG
+    try:
+        fig.savefig(buf, format="png")
+    finally:
+        plt.close(fig)
+    atomic_write(path, lambda f: f.write(buf.getbuffer()))
     return path
 
 
@@ -181,8 +186,10 @@ def write_combined_report(evals: dict[str, str | Path], out) -> dict:
         f = Path(f)
         if not f.is_file():
             continue
-        result = json.loads(f.read_text())
-        got = result.get("policy", {}).get("setting", "state")
+        fix = f"re-run `ugt eval` for the {st} setting (it rewrites the file)"
+        result = read_json(f, "eval result (eval.json)", fix)
+        require_keys(result, ("splits", "sizes", "device", "timing"), f, "eval result", fix)
+        got = result.get("policy", {}).get("setting", "state") if isinstance(result.get("policy"), dict) else "state"
         if got != st:
             raise UgtError(f"{f} evaluates a {got}-setting policy, not {st}; pass it as the {got} result")
         reps[st] = report_dict(result, st)

@@ -23,11 +23,10 @@ Run folder ``OUT/``: model_<it>.pt (rsl-rl ``runner.save``: student/teacher/opti
 
 from __future__ import annotations
 
-import json
 import math
 import time
 from pathlib import Path
-from typing import Sequence
+from typing import Literal, Sequence
 
 import numpy as np
 import torch
@@ -37,9 +36,15 @@ from pydantic import Field
 from ugt import UgtError
 from ugt.config import StrictModel
 from ugt.devices import resolve_device
+from ugt.teachers.config import Activation
 
 RUN_INFO = "dagger.json"
 TEACHER_CLASS = "ugt.student.dagger:MultiTeacher"
+# rsl-rl's choices (Distillation's loss_fn_dict, Logger's plain-string writers; the activations are the
+# teachers' list): anything else fails inside rsl-rl, after the run folder was made.
+LossType = Literal["mse", "huber"]
+LoggerName = Literal["tensorboard", "wandb", "neptune"]
+TEACHER_FIX = "re-train that teacher with `ugt teach` (delete its folder first)"
 
 
 class DaggerConfig(StrictModel):
@@ -50,7 +55,7 @@ class DaggerConfig(StrictModel):
     num_steps_per_env: int = Field(24, ge=1)
     save_interval: int = Field(100, ge=1)
     hidden_dims: list[int] = Field(default_factory=lambda: [1024, 1024, 512, 512], min_length=1)
-    activation: str = "elu"
+    activation: Activation = "elu"
     init_std: float = Field(0.1, gt=0)  # exploration noise of the acting student
     obs_normalization: bool = False
     student_obs: list[str] = Field(default_factory=lambda: ["policy"], min_length=1)
@@ -60,9 +65,9 @@ class DaggerConfig(StrictModel):
     num_learning_epochs: int = Field(1, ge=1)
     gradient_length: int | None = Field(None, ge=1)  # steps per gradient step; None = all collected steps
     max_grad_norm: float | None = Field(1.0, gt=0)
-    loss_type: str = "mse"  # mse | huber (rsl-rl's choices)
+    loss_type: LossType = "mse"
     random_episode_start: bool = True  # de-synchronises resets, so every batch mixes episode phases
-    logger: str = "tensorboard"
+    logger: LoggerName = "tensorboard"  # wandb / neptune need their package (and neptune its env vars)
     device: str = "auto"
     seed: int = 0
 
@@ -82,7 +87,7 @@ class MultiTeacher(nn.Module):
 
     def __init__(self, obs, obs_groups: dict, obs_set: str, output_dim: int, folders: Sequence[str],
                  world_objects: Sequence[int]) -> None:
-        from ugt.teachers.train import NUM_ACTIONS, OBS_DIM, load_teacher_config, make_actor
+        from ugt.teachers.train import NUM_ACTIONS, OBS_DIM, make_actor
 
         super().__init__()
         if list(obs_groups[obs_set]) != ["policy"]:
@@ -98,7 +103,7 @@ class MultiTeacher(nn.Module):
             raise UgtError(f"world_objects must give each of the {obs.batch_size[0]} worlds an index into "
                            f"the {K} teachers")
         # Architecture from each teacher's own config.json, so teachers of different sizes mix.
-        self.actors = nn.ModuleList(make_actor(load_teacher_config(Path(f)), "cpu") for f in folders)
+        self.actors = nn.ModuleList(make_actor(teacher_config(Path(f)), "cpu") for f in folders)
         for p in self.parameters():
             p.requires_grad_(False)
         self.num_worlds = wo.numel()
@@ -117,7 +122,8 @@ class MultiTeacher(nn.Module):
         W = len(world_objects)
         obs = TensorDict({"policy": torch.zeros(W, OBS_DIM)}, batch_size=[W])
         m = cls(obs, {"teacher": ["policy"]}, "teacher", NUM_ACTIONS, [str(f) for f in folders], world_objects)
-        m.load_state_dict(teacher_state_dicts(folders)[0])
+        sd, paths = teacher_state_dicts(folders)
+        load_teachers(lambda: m.load_state_dict(sd), paths)
         return m.to(device).eval()
 
     def forward(self, obs, masks=None, hidden_state=None, stochastic_output: bool = False):
@@ -150,20 +156,60 @@ class MultiTeacher(nn.Module):
         pass  # frozen
 
 
+def teacher_config(folder: Path):
+    """The TeachConfig in a teacher folder's config.json, or a one-line UgtError naming the file."""
+    from ugt.teachers.train import load_teacher_config
+
+    return load_teacher_config(Path(folder))
+
+
 def teacher_state_dicts(folders: Sequence[Path]) -> tuple[dict, list[str]]:
     """(MultiTeacher state dict from each folder's newest checkpoint's actor, those checkpoint paths)."""
-    import torch
-    from ugt.teachers.train import newest_checkpoint
+    from ugt.teachers.train import load_checkpoint, newest_checkpoint
 
     sd, paths = {}, []
     for k, f in enumerate(folders):
         ck = newest_checkpoint(Path(f))
         if ck is None:
             raise UgtError(f"teacher {f} has no checkpoint (model_<it>.pt); train it with `ugt teach` first")
-        state = torch.load(ck, map_location="cpu", weights_only=False)
+        state = load_checkpoint(ck, "cpu")
+        if not isinstance(state["actor_state_dict"], dict):
+            raise UgtError(f"{ck}: its actor_state_dict is not a state dict; {TEACHER_FIX}")
         sd.update({f"actors.{k}.{n}": v for n, v in state["actor_state_dict"].items()})
         paths.append(str(ck))
     return sd, paths
+
+
+def load_teachers(load, paths: Sequence[str]) -> None:
+    """Run ``load()`` (a strict load of the MultiTeacher state dict); a checkpoint that does not fit its
+    teacher's config.json becomes a one-line UgtError naming the checkpoint."""
+    import re
+
+    try:
+        load()
+    except (RuntimeError, KeyError, ValueError, TypeError) as exc:
+        first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+        m = re.search(r"actors\.(\d+)\.", str(exc))
+        which = paths[int(m.group(1))] if m and int(m.group(1)) < len(paths) else ", ".join(map(str, paths))
+        raise UgtError(f"{which}: the teacher checkpoint does not fit its config.json ({first[:120]}); "
+                       f"{TEACHER_FIX}") from None
+
+
+def check_logger(cfg: DaggerConfig) -> None:
+    """The logger's package (and credentials) are there: rsl-rl would fail on them mid-start otherwise."""
+    import importlib.util
+    import os
+
+    if cfg.logger == "tensorboard":
+        return
+    if importlib.util.find_spec(cfg.logger) is None:
+        raise UgtError(f"logger: {cfg.logger} needs the {cfg.logger} package (pip install {cfg.logger}); "
+                       "install it or use logger: tensorboard")
+    need = {"neptune": ("NEPTUNE_API_TOKEN", "NEPTUNE_USERNAME")}.get(cfg.logger, ())
+    missing = [v for v in need if v not in os.environ]
+    if missing:
+        raise UgtError(f"logger: {cfg.logger} needs the environment variable(s) {', '.join(missing)}; set them "
+                       "or use logger: tensorboard")
 
 
 # -------------------------------------------------------------------------------------------- runner
@@ -198,15 +244,14 @@ def runner_cfg(cfg: DaggerConfig, folders: Sequence[Path], world_objects: Sequen
                     "world_objects": [int(i) for i in world_objects]},
         "multi_gpu": None,
         "logger": cfg.logger,
+        "wandb_project": "ugt-dagger", "neptune_project": "ugt-dagger",  # read by rsl-rl for those loggers
         "check_for_nan": True,
     }
 
 
 def _env_cfg(folders: Sequence[Path], cfg: DaggerConfig, device: str):
     """The teachers' env config (they must agree: the obs they were trained on must be the obs they get)."""
-    from ugt.teachers.train import load_teacher_config
-
-    envs = [load_teacher_config(Path(f)).env for f in folders]
+    envs = [teacher_config(Path(f)).env for f in folders]
     strip = lambda e: e.model_dump(mode="json", exclude={"device", "seed"})  # noqa: E731
     for f, e in zip(folders, envs):
         if strip(e) != strip(envs[0]):
@@ -217,7 +262,10 @@ def _env_cfg(folders: Sequence[Path], cfg: DaggerConfig, device: str):
 
 def build_runner(library: Path | None, teachers_dir: Path, object_ids: Sequence[str], cfg: DaggerConfig,
                  out_dir: Path | None, *, env_objects=None):
-    """(DistillationRunner with the teachers loaded, world->object index). ``env_objects``: tests."""
+    """(DistillationRunner with the teachers loaded, world->object index). ``env_objects``: tests.
+
+    Every input (teachers, library, device, S-Encoder, logger) is read and checked before anything is
+    built, and nothing is written: the run folder is made by the caller once this returned."""
     import torch
     from rsl_rl.runners import DistillationRunner
 
@@ -227,31 +275,44 @@ def build_runner(library: Path | None, teachers_dir: Path, object_ids: Sequence[
     if not object_ids:
         raise UgtError("DAgger needs at least one object id")
     folders = [Path(teachers_dir) / o for o in object_ids]
+    for o, f in zip(object_ids, folders):
+        if not (f / "config.json").is_file():
+            raise UgtError(f"no teacher for object {o!r} in {teachers_dir} ({f / 'config.json'} missing); "
+                           f"train it with `ugt teach`, or drop it from --objects")
+    if env_objects is None and library is None:
+        raise UgtError("DAgger needs --library (the objects' assets and poses)")
+    # The cheap checks first, the library's meshes and poses last.
+    device = resolve_device(cfg.device)
+    env_cfg = _env_cfg(folders, cfg, device)
+    sd, paths = teacher_state_dicts(folders)
+    if out_dir is not None:
+        check_logger(cfg)
+    encoder = None
+    if cfg.s_encoder is not None:
+        from ugt.student.distill import encoder_file
+        from ugt.student.features import load_encoder_of_kind
+
+        encoder = load_encoder_of_kind(encoder_file(cfg.s_encoder), device)
     if env_objects is not None:
         objs = list(env_objects)
         if len(objs) != len(object_ids):
             raise UgtError(f"{len(objs)} env objects given for {len(object_ids)} object ids; pass one per id")
     else:
-        if library is None:
-            raise UgtError("DAgger needs --library (the objects' assets and poses)")
         objs = objects_from_library(Path(library), list(object_ids), "train")
-    device = resolve_device(cfg.device)
     world_objects = np.repeat(np.arange(len(objs)), cfg.worlds)  # worlds grouped by object
-    env = GraspEnv(objs, world_objects, _env_cfg(folders, cfg, device))
+    env = GraspEnv(objs, world_objects, env_cfg)
     feature = None
-    if cfg.s_encoder is not None:
-        from ugt.student.distill import encoder_file
-        from ugt.student.features import env_featurizer, load_encoder_of_kind
+    if encoder is not None:
+        from ugt.student.features import env_featurizer
 
-        feature = env_featurizer(env, *load_encoder_of_kind(encoder_file(cfg.s_encoder), env.torch_device))
+        feature = env_featurizer(env, encoder[0].to(env.torch_device), encoder[1])
     venv = GraspVecEnv(env, object_feature=feature, success_every=cfg.num_steps_per_env)
     torch.manual_seed(cfg.seed)
     runner = DistillationRunner(venv, runner_cfg(cfg, folders, world_objects),
                                 log_dir=str(out_dir) if out_dir is not None else None, device=str(env.torch_device))
     runner.logger.git_status_repos = []  # dagger.json records the run
-    sd, paths = teacher_state_dicts(folders)
     # rsl-rl's own teacher-loading path: sets teacher_loaded, which DistillationRunner.learn checks.
-    runner.alg.load({"teacher_state_dict": sd}, {"teacher": True}, strict=True)
+    load_teachers(lambda: runner.alg.load({"teacher_state_dict": sd}, {"teacher": True}, strict=True), paths)
     runner.teacher_checkpoints = paths
     return runner, world_objects
 
@@ -262,20 +323,32 @@ def train_dagger(library: Path | None, teachers_dir: Path, object_ids: Sequence[
 
     ``cfg``: a DaggerConfig or a dict of its fields. Returns a summary (losses, checkpoint, timing).
     """
+    from ugt.config import validate
+    from ugt.io import load_torch, read_json, require_keys
     from ugt.teachers.train import newest_checkpoint
 
-    cfg = cfg if isinstance(cfg, DaggerConfig) else DaggerConfig.model_validate(dict(cfg or {}))
+    cfg = cfg if isinstance(cfg, DaggerConfig) else validate(DaggerConfig, dict(cfg or {}), "dagger config")
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    if out.exists() and not out.is_dir():
+        raise UgtError(f"--out {out} is a file, not a folder; pass another --out")
     info = {"config": cfg.model_dump(mode="json"), "object_ids": list(object_ids)}
     old = out / RUN_INFO
     ck = newest_checkpoint(out)
+    fix = f"use another --out, or delete {out} to start over"
     if ck is not None and old.is_file():
-        prev = json.loads(old.read_text())
-        if prev.get("object_ids") != info["object_ids"] or prev["config"].get("hidden_dims") != list(cfg.hidden_dims) \
-                or prev["config"].get("s_encoder") != cfg.s_encoder:
+        prev = read_json(old, "DAgger run record", fix)
+        prev_cfg = prev.get("config") if isinstance(prev.get("config"), dict) else {}
+        if prev.get("object_ids") != info["object_ids"] or prev_cfg.get("hidden_dims") != list(cfg.hidden_dims) \
+                or prev_cfg.get("s_encoder") != cfg.s_encoder:
             raise UgtError(f"{out} holds a DAgger run over other objects, another student size or another "
-                           "S-Encoder; use another --out, or delete it to start over")
+                           f"S-Encoder; {fix}")
+    saved = None
+    if ck is not None:  # read before anything is built: a damaged checkpoint is named, not a traceback
+        ck_fix = "delete it to resume from the run's previous checkpoint, or pass another --out"
+        saved = load_torch(ck, "DAgger checkpoint", ck_fix, map_location="cpu", weights_only=False)
+        if not isinstance(saved, dict):
+            raise UgtError(f"{ck}: not a DAgger checkpoint (a {type(saved).__name__}); {ck_fix}")
+        require_keys(saved, ["student_state_dict", "optimizer_state_dict", "iter"], ck, "DAgger checkpoint", ck_fix)
     runner, world_objects = build_runner(library, teachers_dir, object_ids, cfg, out, env_objects=env_objects)
     losses: list[dict] = []
     update = runner.alg.update
@@ -287,10 +360,14 @@ def train_dagger(library: Path | None, teachers_dir: Path, object_ids: Sequence[
 
     runner.alg.update = _update
     completed = 0
-    if ck is not None:
+    if saved is not None:
         # Student, optimizer and iteration from the run; the teachers stay as just loaded from their folders.
-        runner.load(str(ck), load_cfg={"student": True, "optimizer": True, "iteration": True},
-                    map_location=str(runner.device))
+        try:
+            runner.alg.load(saved, {"student": True, "optimizer": True, "iteration": True}, strict=True)
+            runner.current_learning_iteration = int(saved["iter"])
+        except (RuntimeError, KeyError, ValueError, TypeError) as exc:
+            first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+            raise UgtError(f"{ck}: the DAgger checkpoint does not fit this config ({first[:120]}); {fix}") from None
         completed = runner.current_learning_iteration + 1
         runner.current_learning_iteration = completed  # learn() starts at this index
     todo = max(0, cfg.iterations - completed)
@@ -300,6 +377,10 @@ def train_dagger(library: Path | None, teachers_dir: Path, object_ids: Sequence[
     info["worlds_per_object"] = cfg.worlds
     from ugt.io import atomic_write_json
 
+    try:  # every input was read and checked above: only now the run folder
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UgtError(f"cannot create {out} ({exc.strerror}); pass a writable --out") from None
     atomic_write_json(out / RUN_INFO, info, sort_keys=True)
     t0 = time.perf_counter()
     if todo:
@@ -329,17 +410,26 @@ class DaggerPolicy:
         from rsl_rl.models import MLPModel
         from tensordict import TensorDict
 
+        from ugt.config import validate
+        from ugt.io import load_torch, read_json, require_keys
         from ugt.kernels.observations import TEACHER_DIM, TEACHER_LAYOUT
         from ugt.teachers.train import NUM_ACTIONS, newest_checkpoint
 
         self.dir = Path(run_dir)
-        record = self.dir / "dagger.json"
+        record = self.dir / RUN_INFO
         ck = newest_checkpoint(self.dir)
         if not record.is_file() or ck is None:
             raise UgtError(f"--policy dagger:{run_dir}: no dagger.json and model_<it>.pt there; pass the --out "
                            "folder of `ugt dagger`")
-        self.record = json.loads(record.read_text())
-        cfg = DaggerConfig(**self.record["config"])
+        fix = "pass the --out folder of `ugt dagger` (re-run it into a fresh --out if this one is damaged)"
+        self.record = require_keys(read_json(record, "DAgger run record", fix), ["config"], record,
+                                   "DAgger run record", fix)
+        if not isinstance(self.record["config"], dict):
+            raise UgtError(f"{record}: its 'config' is not a mapping; {fix}")
+        try:
+            cfg = validate(DaggerConfig, self.record["config"], f"{record} [config]")
+        except UgtError as exc:
+            raise UgtError(f"{exc}; {fix}") from None
         self.groups = student_groups(cfg)
         self.s_encoder = cfg.s_encoder
         self._feature = self._encoder = None
@@ -353,8 +443,17 @@ class DaggerPolicy:
         obs = TensorDict({g: torch.zeros(1, sizes[g]) for g in self.groups}, batch_size=[1])
         kw = {k: v for k, v in runner_cfg(cfg, [], [])["student"].items() if k != "class_name"}
         self.model = MLPModel(obs, {"student": self.groups}, "student", NUM_ACTIONS, **kw)
-        saved = torch.load(ck, map_location="cpu", weights_only=False)
-        self.model.load_state_dict(saved["student_state_dict"])
+        ck_fix = f"delete it to use the run's previous checkpoint, or {fix}"
+        saved = load_torch(ck, "DAgger checkpoint", ck_fix, map_location="cpu", weights_only=False)
+        if not isinstance(saved, dict):
+            raise UgtError(f"{ck}: not a DAgger checkpoint (a {type(saved).__name__}); {ck_fix}")
+        require_keys(saved, ["student_state_dict"], ck, "DAgger checkpoint", ck_fix)
+        try:
+            self.model.load_state_dict(saved["student_state_dict"])
+        except (RuntimeError, KeyError, ValueError, TypeError) as exc:
+            first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+            raise UgtError(f"{ck}: the student weights do not fit the run's dagger.json ({first[:120]}); "
+                           f"{ck_fix}") from None
         self.model.eval()
         self.checkpoint, self.iteration = ck, int(saved.get("iter", 0))
         self.device = torch.device(device)
@@ -435,10 +534,29 @@ def register(sub) -> None:
     p.set_defaults(func=_cli)
 
 
-def _cli(args) -> int:
-    from ugt.config import read_yaml, validate
+def read_dagger_config(path) -> dict:
+    """The DaggerConfig keys in ``--config``: a YAML file of those keys. Not a preset name, nor a pipeline config
+    (the presets have no DAgger section), so neither is looked up or merged: each is refused in one line."""
+    from ugt.config import PRESETS, SECTIONS, read_yaml
 
-    body = dict(read_yaml(args.config)[1]) if args.config else {}
+    what = f"dagger's --config is a YAML file of DaggerConfig keys ({', '.join(DaggerConfig.model_fields)})"
+    p = Path(path)
+    if not p.is_file():
+        hint = (f" ('{path}' is a preset of the pipeline stages, which has no DAgger settings)"
+                if str(path) in PRESETS else "")
+        raise UgtError(f"--config {path}: no such file{hint}; {what}; or leave --config out for the defaults")
+    _, data = read_yaml(p.resolve() if str(path) in PRESETS else p)  # a file named like a preset is that file
+    sections = sorted(k for k in data if k in SECTIONS)
+    if sections:
+        raise UgtError(f"--config {path} is a pipeline config (sections {', '.join(sections)}), not a DAgger one; "
+                       f"{what}")
+    return dict(data)
+
+
+def _cli(args) -> int:
+    from ugt.config import validate
+
+    body = read_dagger_config(args.config) if args.config else {}
     body.update({k: v for k, v in (("iterations", args.iterations), ("worlds", args.worlds),
                                    ("s_encoder", str(Path(args.s_encoder).resolve()) if args.s_encoder else None),
                                    ("device", args.device)) if v is not None})

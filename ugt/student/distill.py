@@ -30,7 +30,7 @@ from typing import Literal
 from pydantic import Field
 
 from ugt import UgtError
-from ugt.io import atomic_write_json
+from ugt.io import atomic_write_json, read_json
 from ugt.config import StrictModel
 from ugt.student.model import STATE_GROUPS, VISION_GROUPS
 
@@ -99,8 +99,27 @@ def _open_stores(stores) -> list:
     for s in stores:
         if not (Path(s) / MANIFEST).is_file():
             raise UgtError(f"no trajectory store at {s} (no {MANIFEST}); pass the folder rollout wrote")
-        out.append(open_store(s))
+        store = open_store(s)
+        gone = [c["name"] for c in store.chunks if not store.chunk_path(c["name"]).is_dir()]
+        if gone:
+            raise UgtError(f"chunk {store.chunk_path(gone[0])} is listed in {Path(s) / MANIFEST} but missing"
+                           f"{f' ({len(gone)} chunks missing)' if len(gone) > 1 else ''}; run `ugt trajectories "
+                           f"verify {s}`, and re-run rollout into a fresh --store for a damaged store")
+        out.append(store)
     return out
+
+
+def _first_batch(ds, convert) -> None:
+    """Read and convert the stream's first batch (its first chunks decoded, the feature computed) before
+    anything is written: a damaged store or a feature that cannot be computed fails with no run folder."""
+    ds.set_epoch(0)
+    it = iter(ds)
+    try:
+        first = next(it, None)
+    finally:
+        it.close()
+    if first is not None:
+        convert(first)
 
 
 def _per_epoch(ds, rank: int, world: int, workers: int) -> int:
@@ -202,18 +221,6 @@ def distill(stores, library, s_encoder, out, student_cfg=None, distill_cfg: Dist
                        f"and student.batch_size is {scfg.batch_size}; lower student.batch_size (below a shard's "
                        f"steps) or distill.num_workers")
 
-    cameras = _store_cameras(opened) if vision else None
-    record = {"setting": dcfg.setting, "groups": groups, "sources": src, "cameras": cameras,
-              "encoder": {"kind": enc_kind, "path": str(Path(enc_path).resolve()),
-                          "sha256": file_sha256(enc_file)},
-              "stores": [str(s.root.resolve()) for s in opened], "library": None if isinstance(library, dict) else str(Path(library).resolve()),
-              "objects": ds.objects, "steps": ds.steps, "trajectories": sum(s.trajectories for s in opened),
-              "batches_per_epoch": per_epoch, "distill": dcfg.model_dump(mode="json")}
-    _check_record(out, record, resume)
-    if rank == 0:
-        out.mkdir(parents=True, exist_ok=True)
-        atomic_write_json(out / DISTILL_JSON, record)
-
     non_blocking = device.type == "cuda"
 
     def convert(b: dict) -> dict:
@@ -227,6 +234,19 @@ def distill(stores, library, s_encoder, out, student_cfg=None, distill_cfg: Dist
         else:
             batch["object_feature"] = featurize(b["object_index"], b["object_pose"])
         return batch
+
+    _first_batch(ds, convert)
+    cameras = _store_cameras(opened) if vision else None
+    record = {"setting": dcfg.setting, "groups": groups, "sources": src, "cameras": cameras,
+              "encoder": {"kind": enc_kind, "path": str(Path(enc_path).resolve()),
+                          "sha256": file_sha256(enc_file)},
+              "stores": [str(s.root.resolve()) for s in opened], "library": None if isinstance(library, dict) else str(Path(library).resolve()),
+              "objects": ds.objects, "steps": ds.steps, "trajectories": sum(s.trajectories for s in opened),
+              "batches_per_epoch": per_epoch, "distill": dcfg.model_dump(mode="json")}
+    _check_record(out, record, resume)
+    if rank == 0:
+        out.mkdir(parents=True, exist_ok=True)
+        atomic_write_json(out / DISTILL_JSON, record)
 
     model = build_model(scfg)
     summary = train_student(model, make_batches(ds, convert, dcfg.num_workers, non_blocking), scfg, out,
@@ -268,7 +288,7 @@ def _check_record(out: Path, record: dict, resume: bool) -> None:
     f = out / DISTILL_JSON
     if not resume or not f.is_file():
         return
-    old = json.loads(f.read_text())
+    old = read_distill_json(f, "delete the run folder to start over, or distil into another --out")
     for key, what in (("setting", "setting"), ("objects", "objects of the stores")):
         if old.get(key) != record[key]:
             raise UgtError(f"{f}: the run was started with other {what}; pass the same stores/--setting or another --out")
@@ -284,7 +304,16 @@ def read_distill_record(student_ckpt: str | Path) -> dict | None:
     """The distill.json beside a student checkpoint (None for a student trained by other means)."""
     p = Path(student_ckpt)
     f = (p if p.is_dir() else p.parent) / DISTILL_JSON
-    return json.loads(f.read_text()) if f.is_file() else None
+    fix = "restore the distill.json `ugt distill` wrote beside the checkpoint, or delete it (a state student)"
+    return read_distill_json(f, fix) if f.is_file() else None
+
+
+def read_distill_json(f: Path, fix: str) -> dict:
+    """A distill.json, as a dict whose "encoder" (when there) is a mapping; else a one-line UgtError."""
+    rec = read_json(f, "distill record", fix)
+    if "encoder" in rec and not isinstance(rec["encoder"], dict):
+        raise UgtError(f"{f}: its 'encoder' is not a mapping; {fix}")
+    return rec
 
 
 __all__ = ["DistillConfig", "distill", "make_batches", "read_distill_record", "student_groups", "SOURCES",

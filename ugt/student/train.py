@@ -35,7 +35,7 @@ from pydantic import Field, model_validator
 from tqdm import tqdm
 
 from ugt import UgtError
-from ugt.io import atomic_torch_save, atomic_write_json, named_os_error
+from ugt.io import atomic_torch_save, atomic_write_json, load_torch, named_os_error, require_keys
 from ugt.config import StrictModel
 from ugt.student.model import ACTION_DIM, STATE_GROUPS, UniGraspTransformer
 
@@ -156,12 +156,18 @@ def save_checkpoint(path: Path, model, optimizer, scheduler, step: int, cfg: Stu
                              "rng": _rng_state(), "parameters": model.count_parameters()})
 
 
-def load_checkpoint(path: Path, map_location="cpu") -> dict:
-    try:
-        return torch.load(path, map_location=map_location, weights_only=False)
-    except Exception as exc:  # a foreign or damaged file: say which and what to do
-        raise UgtError(f"{path}: not a readable student checkpoint ({exc.__class__.__name__}); "
-                       f"delete it or pass another out_dir") from None
+# What to do about a damaged checkpoint in the run folder (``ugt distill --out``) being resumed.
+RESUME_FIX = "delete it to start the run over, or pass another --out"
+CHECKPOINT_KEYS = ("model", "optimizer", "scheduler", "step", "config", "rng")
+
+
+def load_checkpoint(path: Path, map_location="cpu", fix: str = RESUME_FIX) -> dict:
+    """The dict ``save_checkpoint`` wrote; a missing, damaged or foreign file is a one-line UgtError naming it
+    and ``fix`` (the default: the resumed run's ``--out``)."""
+    saved = load_torch(path, "student checkpoint", fix, map_location=map_location, weights_only=False)
+    if not isinstance(saved, dict):
+        raise UgtError(f"{path}: not a student checkpoint (a {type(saved).__name__}); {fix}")
+    return saved
 
 
 def _check_resume(saved: dict, cfg: StudentConfig, path: Path) -> None:
@@ -169,7 +175,7 @@ def _check_resume(saved: dict, cfg: StudentConfig, path: Path) -> None:
     for key, value in saved.items():
         if key not in RESUMABLE_CHANGES and now.get(key) != value:
             raise UgtError(f"{path}: saved with {key}={value!r} but the config says {now.get(key)!r}; "
-                           f"restore it, or train into a fresh out_dir")
+                           f"restore it, or train into a fresh --out")
 
 
 def _param_groups(model: torch.nn.Module, weight_decay: float) -> list[dict]:
@@ -209,13 +215,20 @@ def train_student(
     scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, lambda s: lr_factor(s, cfg))
     step = 0
     if resume and ckpt_path.is_file():
-        saved = load_checkpoint(ckpt_path)
+        saved = require_keys(load_checkpoint(ckpt_path), CHECKPOINT_KEYS, ckpt_path, "student checkpoint", RESUME_FIX)
+        if not isinstance(saved["config"], dict):
+            raise UgtError(f"{ckpt_path}: its config is not a mapping; {RESUME_FIX}")
         _check_resume(saved["config"], cfg, ckpt_path)
-        model.load_state_dict(saved["model"])
-        optimizer.load_state_dict(saved["optimizer"])
-        scheduler.load_state_dict(saved["scheduler"])
-        step = int(saved["step"])
-        _set_rng_state(saved["rng"])
+        try:
+            model.load_state_dict(saved["model"])
+            optimizer.load_state_dict(saved["optimizer"])
+            scheduler.load_state_dict(saved["scheduler"])
+            step = int(saved["step"])
+            _set_rng_state(saved["rng"])
+        except (RuntimeError, KeyError, ValueError, TypeError, AttributeError) as exc:
+            first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+            raise UgtError(f"{ckpt_path}: the student checkpoint does not fit this model ({first[:120]}); "
+                           f"{RESUME_FIX}") from None
         if main:
             tqdm.write(f"student: resumed from {ckpt_path} at step {step}")
     if world > 1:
