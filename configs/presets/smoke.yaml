@@ -7,7 +7,7 @@ pipeline:
   test_seen_objects: 1
   test_unseen_objects: 1
   # The vision branch (vision rollout, V-Encoder, vision student, its eval) runs too, with the 64-px cameras
-  # of rollout.cameras: about 95 s of the smoke run on the 2-core CPU (docs/results/smoke_pipeline_cpu.json).
+  # of rollout.cameras: 32 s of the 5-minute smoke run on the 2-core CPU (docs/results/smoke_pipeline_cpu.json).
   # `ugt pipeline --preset smoke --no-vision` skips it.
   vision: true
 env: &smoke_env
