@@ -2,6 +2,10 @@
 `ugt distill` + `ugt eval` end to end on a tiny library, and one-line errors."""
 
 import json
+import os
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -78,12 +82,13 @@ def test_evaluate_heterogeneous_worlds(tmp_path):
     assert plot_diversity(d, tmp_path / "div.png").is_file() and (tmp_path / "report.png").is_file()
 
 
-def test_distill_and_eval_cli_on_tiny_library(tmp_path, capsys):
+def _build_tiny_run(root: Path) -> dict:
+    """A 2-object library with poses, a store of its ids, an S-Encoder and a student distilled by the CLI."""
     from ugt.cli import main
 
-    lib = tmp_path / "lib"
+    lib = root / "lib"
     assert main(["assets", "build", "--preset", "tiny", "--out", str(lib), "--limit", "2", "--workers", "1"]) == 0
-    cfg = tmp_path / "cfg.yaml"
+    cfg = root / "cfg.yaml"
     cfg.write_text("poses:\n  train: 1\n  rollout: 1\n  eval: 2\n  worlds: 8\n  settle_seconds: 0.5\n  device: cpu\n"
                    "student:\n  blocks: 1\n  d_model: 16\n  heads: 2\n  ffn: 32\n  head_dims: [32]\n"
                    "  batch_size: 8\n  steps: 2\n  device: cpu\n"
@@ -91,11 +96,19 @@ def test_distill_and_eval_cli_on_tiny_library(tmp_path, capsys):
                    "eval:\n  episodes_per_object: 2\n  worlds: 4\n  episode_length: 5\n  device: cpu\n")
     assert main(["poses", "--library", str(lib), "--preset", str(cfg)]) == 0
     ids = sorted(json.loads((lib / "poses.json").read_text())["objects"])
-    st = make_store(tmp_path / "st", ids)
-    enc = make_encoder(tmp_path / "enc.pt")
-    run = tmp_path / "run"
+    st = make_store(root / "st", ids)
+    enc = make_encoder(root / "enc.pt")
+    run = root / "run"
     assert main(["distill", "--store", str(st), "--library", str(lib), "--s-encoder", str(enc), "--out", str(run),
                  "--preset", str(cfg), "--no-progress"]) == 0
+    return {"lib": lib, "cfg": cfg, "ids": ids, "st": st, "enc": enc, "run": run, "root": root}
+
+
+def test_distill_and_eval_cli_on_tiny_library(tmp_path, capsys):
+    from ugt.cli import main
+
+    r = _build_tiny_run(tmp_path)
+    lib, cfg, ids, st, enc, run = (r[k] for k in ("lib", "cfg", "ids", "st", "enc", "run"))
     out = tmp_path / "eval"
     assert main(["eval", "--library", str(lib), "--policy", f"student:{run / 'checkpoint.pt'}", "--s-encoder",
                  str(enc), "--out", str(out), "--preset", str(cfg), "--no-progress"]) == 0
@@ -128,11 +141,6 @@ def test_distill_and_eval_cli_on_tiny_library(tmp_path, capsys):
 
 # ---- bad input: one line naming the input, nothing half-written at --out
 
-import os  # noqa: E402
-import subprocess  # noqa: E402
-import sys  # noqa: E402
-from pathlib import Path  # noqa: E402
-
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -151,25 +159,7 @@ def _file_size_limit(limit_bytes: int):
 @pytest.fixture(scope="module")
 def tiny_run(tmp_path_factory):
     """A 2-object library with poses, a store of its ids, an S-Encoder and a distilled student (the CLI test's)."""
-    from ugt.cli import main
-
-    root = tmp_path_factory.mktemp("tiny_run")
-    lib = root / "lib"
-    assert main(["assets", "build", "--preset", "tiny", "--out", str(lib), "--limit", "2", "--workers", "1"]) == 0
-    cfg = root / "cfg.yaml"
-    cfg.write_text("poses:\n  train: 1\n  rollout: 1\n  eval: 2\n  worlds: 8\n  settle_seconds: 0.5\n  device: cpu\n"
-                   "student:\n  blocks: 1\n  d_model: 16\n  heads: 2\n  ffn: 32\n  head_dims: [32]\n"
-                   "  batch_size: 8\n  steps: 2\n  device: cpu\n"
-                   "distill:\n  buffer_chunks: 1\n"
-                   "eval:\n  episodes_per_object: 2\n  worlds: 4\n  episode_length: 5\n  device: cpu\n")
-    assert main(["poses", "--library", str(lib), "--preset", str(cfg)]) == 0
-    ids = sorted(json.loads((lib / "poses.json").read_text())["objects"])
-    st = make_store(root / "st", ids)
-    enc = make_encoder(root / "enc.pt")
-    run = root / "run"
-    assert main(["distill", "--store", str(st), "--library", str(lib), "--s-encoder", str(enc), "--out", str(run),
-                 "--preset", str(cfg), "--no-progress"]) == 0
-    return {"lib": lib, "cfg": cfg, "ids": ids, "enc": enc, "run": run, "root": root}
+    return _build_tiny_run(tmp_path_factory.mktemp("tiny_run"))
 
 
 def _one_line(main, args, capsys) -> str:

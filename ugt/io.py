@@ -94,6 +94,19 @@ def atomic_save_npy(path: str | Path, array) -> None:
     atomic_write(path, lambda f: f.write(buf.getbuffer()))
 
 
+def atomic_save_figure(path: str | Path, fig) -> None:
+    """A matplotlib figure as a PNG, rendered in memory and then written atomically (a full disk leaves no torn
+    PNG); the figure is closed."""
+    import matplotlib.pyplot as plt
+
+    buf = io.BytesIO()
+    try:
+        fig.savefig(buf, format="png")
+    finally:
+        plt.close(fig)
+    atomic_write(path, lambda f: f.write(buf.getbuffer()))
+
+
 def atomic_torch_save(path: str | Path, obj: Any) -> None:
     import torch
 

@@ -9,12 +9,11 @@ steps. A wider range = the policy uses more different hand shapes across objects
 
 from __future__ import annotations
 
-import io
 from pathlib import Path
 
 import numpy as np
 
-from ugt.io import atomic_write
+from ugt.io import atomic_save_figure
 
 
 def diversity(curves: dict[str, list], splits: dict[str, str] | None = None, k: int = 10) -> dict:
@@ -80,12 +79,7 @@ def plot_diversity(div: dict, path: str | Path) -> Path | None:
     ax.set_title(f"Grasp diversity: {len(curves)} objects, <= {div.get('trajectories_per_object')} successes each",
                  fontsize=9)
     fig.tight_layout()
-    buf = io.BytesIO()  # rendered in memory, then written atomically: a full disk leaves no torn PNG
-    try:
-        fig.savefig(buf, format="png")
-    finally:
-        plt.close(fig)
-    atomic_write(path, lambda f: f.write(buf.getbuffer()))
+    atomic_save_figure(path, fig)
     return path
 
 

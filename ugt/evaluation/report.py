@@ -7,13 +7,12 @@ number from a few objects and episodes is not comparable to the paper's.
 
 from __future__ import annotations
 
-import io
 import json
 from pathlib import Path
 
 from ugt import UgtError
 from ugt.evaluation.evaluate import SPLIT_NAMES, write_json
-from ugt.io import atomic_write, atomic_write_text, read_json, require_keys
+from ugt.io import atomic_save_figure, atomic_write_text, read_json, require_keys
 
 SPLIT_TITLES = {"train": "seen objects (train)", "test_seen_category": "unseen objects, seen category",
                 "test_unseen_category": "unseen category"}
@@ -119,12 +118,7 @@ def plot_report(rep: dict, path: Path) -> Path | None:
         title += " (smoke: meaningless)"
     ax.set_title(title, fontsize=9)
     fig.tight_layout()
-    buf = io.BytesIO()  # rendered in memory, then written atomically: a full disk leaves no torn PNG
-    try:
-        fig.savefig(buf, format="png")
-    finally:
-        plt.close(fig)
-    atomic_write(path, lambda f: f.write(buf.getbuffer()))
+    atomic_save_figure(path, fig)
     return path
 
 
