@@ -52,19 +52,21 @@ def read_yaml(source: str | Path, presets: bool = True) -> tuple[Path, dict[str,
     return path, data
 
 
-def validate(model: type[M], data: dict[str, Any], where: str) -> M:
-    """Build ``model`` from ``data``; a validation failure becomes a one-line UgtError naming the key."""
+def validate(model: type[M], data: dict[str, Any], where: str, fix: str | None = None) -> M:
+    """Build ``model`` from ``data``; a validation failure becomes a one-line UgtError naming the key (and, for
+    data a stage wrote rather than a user's config, ``fix``: what to do about the file)."""
     try:
         return model.model_validate(data)
     except ValidationError as exc:
         err = exc.errors()[0]
+        then = f"; {fix}" if fix else ""
         if not err["loc"]:  # a check across keys (a model validator): its message names what is wrong
-            raise UgtError(f"{where}: {err['msg'].removeprefix('Value error, ')}") from None
+            raise UgtError(f"{where}: {err['msg'].removeprefix('Value error, ')}{then}") from None
         key = ".".join(str(p) for p in err["loc"])
         if err["type"] == "extra_forbidden":
             allowed = ", ".join(model.model_fields) if len(err["loc"]) == 1 else "see the config reference"
-            raise UgtError(f"{where}: unknown key '{key}' (allowed: {allowed})") from None
-        raise UgtError(f"{where}: bad value for '{key}': {err['msg']} (got {err.get('input')!r})") from None
+            raise UgtError(f"{where}: unknown key '{key}' (allowed: {allowed}){then}") from None
+        raise UgtError(f"{where}: bad value for '{key}': {err['msg']} (got {err.get('input')!r}){then}") from None
 
 
 def _check_sections(path: Path, data: dict[str, Any]) -> None:

@@ -12,12 +12,13 @@ OSError of one ``write`` (torch's zip writer otherwise reports a full disk as "u
 
 from __future__ import annotations
 
+import contextlib
 import errno
 import io
 import json
 import os
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Sequence
 
 _NO_SPACE = (errno.ENOSPC, errno.EDQUOT, errno.EFBIG)  # a full disk, a quota, a file-size limit
 _NOT_WRITABLE = (errno.EACCES, errno.EPERM, errno.EROFS)
@@ -94,6 +95,15 @@ def atomic_save_npy(path: str | Path, array) -> None:
     atomic_write(path, lambda f: f.write(buf.getbuffer()))
 
 
+def atomic_save_npz(path: str | Path, arrays: dict, compressed: bool = False) -> None:
+    """``np.savez`` (``compressed``: ``np.savez_compressed``) of ``arrays``, serialised in memory first."""
+    import numpy as np
+
+    buf = io.BytesIO()
+    (np.savez_compressed if compressed else np.savez)(buf, **arrays)
+    atomic_write(path, lambda f: f.write(buf.getbuffer()))
+
+
 def atomic_save_figure(path: str | Path, fig) -> None:
     """A matplotlib figure as a PNG, rendered in memory and then written atomically (a full disk leaves no torn
     PNG); the figure is closed."""
@@ -117,12 +127,32 @@ def atomic_torch_save(path: str | Path, obj: Any) -> None:
 
 # ---- reading what the stages wrote: a damaged or foreign file is bad input (one line), not a traceback
 
+def error_detail(exc: BaseException, limit: int = 120) -> str:
+    """The first line of ``exc``'s message, cut to ``limit`` characters ("" where it has none): the part of a
+    library's error that fits in a one-line message."""
+    lines = str(exc).strip().splitlines()
+    detail = lines[0] if lines else ""
+    return detail if len(detail) <= limit else detail[:limit - 3] + "..."
+
+
 def _unreadable(path: Path, what: str, fix: str, exc: BaseException):
     from ugt import UgtError
 
-    detail = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
-    detail = detail if len(detail) <= 100 else detail[:97] + "..."
+    detail = error_detail(exc, 100)
     return UgtError(f"{path}: not a readable {what} ({type(exc).__name__}{': ' + detail if detail else ''}); {fix}")
+
+
+@contextlib.contextmanager
+def saved_state_fits(path: str | Path, does_not_fit: str, fix: str):
+    """Loading saved state into a model or optimiser inside the block (``load_state_dict``, rsl-rl's
+    ``alg.load``): a failure because the state is another network's becomes one line,
+    ``"{path}: {does_not_fit} ({detail}); {fix}"``."""
+    from ugt import UgtError
+
+    try:
+        yield
+    except (RuntimeError, KeyError, ValueError, TypeError, AttributeError, IndexError) as exc:
+        raise UgtError(f"{path}: {does_not_fit} ({error_detail(exc) or type(exc).__name__}); {fix}") from None
 
 
 def read_json(path: str | Path, what: str, fix: str, kind: type | None = dict) -> Any:
@@ -153,9 +183,10 @@ def require_keys(data: dict, keys, path: str | Path, what: str, fix: str) -> dic
     return data
 
 
-def load_torch(path: str | Path, what: str, fix: str, **kwargs: Any) -> Any:
+def load_torch(path: str | Path, what: str, fix: str, keys: Sequence[str] | None = None, **kwargs: Any) -> Any:
     """``torch.load(path, **kwargs)`` for a checkpoint a stage wrote, or a UgtError naming the file and ``fix``
-    where it is missing, truncated or not a torch file."""
+    where it is missing, truncated or not a torch file; with ``keys`` (a sequence, even empty), also where it is
+    not a dict holding every one of them."""
     import pickle
     import zipfile
 
@@ -167,7 +198,7 @@ def load_torch(path: str | Path, what: str, fix: str, **kwargs: Any) -> Any:
     if not path.is_file():
         raise UgtError(f"{path}: missing {what}; {fix}")
     try:
-        return torch.load(path, **kwargs)
+        saved = torch.load(path, **kwargs)
     except (RuntimeError, pickle.UnpicklingError, EOFError, zipfile.BadZipFile, ValueError, KeyError,
             AttributeError, UnicodeDecodeError, IndexError) as exc:
         raise _unreadable(path, what, fix, exc) from None
@@ -175,6 +206,11 @@ def load_torch(path: str | Path, what: str, fix: str, **kwargs: Any) -> Any:
         if exc.filename is not None:
             raise  # the OS refused the file itself (permissions): the CLI prints it, naming the file
         raise _unreadable(path, what, fix, exc) from None  # torch's zip reader on a truncated file: bare EINVAL
+    if keys is None:
+        return saved
+    if not isinstance(saved, dict):
+        raise UgtError(f"{path}: a {what} must hold a dict, not {type(saved).__name__}; {fix}")
+    return require_keys(saved, keys, path, what, fix)
 
 
 def load_npy(path: str | Path, what: str, fix: str, **kwargs: Any):

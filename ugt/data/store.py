@@ -33,7 +33,7 @@ from typing import Iterator
 import numpy as np
 
 from ugt import UgtError
-from ugt.io import atomic_write_text, fsync_path, os_error_fix, read_json, require_keys
+from ugt.io import atomic_write_text, error_detail, fsync_path, os_error_fix, read_json, require_keys
 
 FORMAT = "ugt.trajectories/1"
 MANIFEST = "manifest.json"
@@ -560,8 +560,7 @@ class TrajectoryStore:
         except UgtError:
             raise
         except Exception as exc:
-            detail = (str(exc).strip().splitlines() or [""])[0][:120]
-            raise UgtError(f"chunk {self.chunk_path(name)} cannot be read ({type(exc).__name__}: {detail}); "
+            raise UgtError(f"chunk {self.chunk_path(name)} cannot be read ({type(exc).__name__}: {error_detail(exc)}); "
                            f"run `ugt trajectories verify {self.root}` and re-run rollout for a damaged chunk") from None
         for n, a in out.items():
             if a.shape[0] != rec["steps"]:

@@ -256,7 +256,7 @@ def pairs_from_env(library_dir, split: str, poses_per_object: int, *, objects: S
 
 def save_pairs(pairs: dict, path) -> Path:
     """Write ``pairs`` as the ``.npz`` that ``ugt encoder train --kind v --pairs FILE`` reads (atomically)."""
-    from ugt.io import atomic_write
+    from ugt.io import atomic_save_npz
 
     path = Path(path)
     if path.suffix != ".npz":
@@ -270,7 +270,7 @@ def save_pairs(pairs: dict, path) -> Path:
             arrs[k] = np.asarray(pairs[k], dt)
     if "meta" in pairs:
         arrs["meta"] = np.asarray(json.dumps(pairs["meta"]))
-    atomic_write(path, lambda f: np.savez(f, **arrs))
+    atomic_save_npz(path, arrs)
     return path
 
 

@@ -46,7 +46,7 @@ import torch
 from pydantic import Field, field_validator
 
 from ugt import UgtError, __version__
-from ugt.io import atomic_save_npy, atomic_torch_save, atomic_write, atomic_write_json, load_npy
+from ugt.io import atomic_save_npy, atomic_save_npz, atomic_torch_save, atomic_write, atomic_write_json, load_npy
 from ugt.config import StrictModel
 from ugt.encoders.chamfer import chamfer_distance
 from ugt.encoders.model import PointCloudAutoencoder, make_model, prepare
@@ -651,7 +651,7 @@ def encode_library(checkpoint: str | Path, library: str | Path, out: str | Path,
             "iteration": ckpt["iteration"], "library": str(Path(library).resolve()),
             "object_id": ids, "split": splits}
     if out.suffix == ".npz":
-        atomic_write(out, lambda fh: np.savez(fh, features=f, object_id=np.array(ids), split=np.array(splits)))
+        atomic_save_npz(out, {"features": f, "object_id": np.array(ids), "split": np.array(splits)})
     else:
         atomic_save_npy(out, f)
         side = out.with_name(out.name + ".json")

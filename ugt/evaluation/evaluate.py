@@ -21,7 +21,6 @@ that [T] curve for ``ugt.evaluation.diversity``.
 
 from __future__ import annotations
 
-import io
 import math
 import os
 import platform
@@ -34,7 +33,7 @@ import torch
 from pydantic import Field
 
 from ugt import UgtError
-from ugt.io import atomic_write, atomic_write_json
+from ugt.io import atomic_save_npz, atomic_write_json
 from ugt.config import StrictModel
 
 SPLIT_NAMES = ("train", "test_seen_category", "test_unseen_category")
@@ -260,9 +259,7 @@ def _json_default(x):
 def save_curves(path: Path, curves: dict[str, list]) -> None:
     """curves.npz (object id -> [n, T] successful curves), compressed in memory and written atomically: a full
     disk fails naming the file and leaves no torn or empty npz."""
-    buf = io.BytesIO()
-    np.savez_compressed(buf, **{k: np.stack(v) for k, v in curves.items() if len(v)})
-    atomic_write(path, lambda f: f.write(buf.getbuffer()))
+    atomic_save_npz(path, {k: np.stack(v) for k, v in curves.items() if len(v)}, compressed=True)
 
 
 def check_out_dir(out: Path) -> None:

@@ -20,6 +20,7 @@ from typing import Callable, Protocol, runtime_checkable
 import torch
 
 from ugt import UgtError
+from ugt.io import saved_state_fits
 
 
 @runtime_checkable
@@ -72,10 +73,7 @@ class StudentPolicy:
         saved = load_checkpoint(self.file, fix=fix)
         if "model" not in saved or not isinstance(saved.get("config"), dict):
             raise UgtError(f"{self.file}: not a student checkpoint (no model/config); {fix}")
-        try:
-            self.cfg = validate(StudentConfig, saved["config"], f"{self.file} [config]")
-        except UgtError as exc:
-            raise UgtError(f"{exc}; {fix}") from None
+        self.cfg = validate(StudentConfig, saved["config"], f"{self.file} [config]", fix)
         self.step = int(saved.get("step", 0))
         record = read_distill_record(self.file) or {}
         self.setting = record.get("setting", "state")
@@ -109,11 +107,8 @@ class StudentPolicy:
             raise UgtError(f"{flag} {path} is a {self.enc_ckpt.get('kind')!r}-encoder checkpoint; pass the "
                            f"{want} the student was distilled with")
         self.model = build_model(self.cfg)
-        try:
+        with saved_state_fits(self.file, "the student weights do not fit its config", fix):
             self.model.load_state_dict(saved["model"])
-        except (RuntimeError, KeyError, ValueError, TypeError, AttributeError) as exc:
-            first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
-            raise UgtError(f"{self.file}: the student weights do not fit its config ({first[:120]}); {fix}") from None
         self.model.to(self.device).eval()  # eval: dropout off, so the action is deterministic
         self.groups = list(self.model.groups)
         self.sources = dict(record.get("sources") or SOURCES[self.setting])  # student group -> env group

@@ -87,7 +87,7 @@ class MultiTeacher(nn.Module):
 
     def __init__(self, obs, obs_groups: dict, obs_set: str, output_dim: int, folders: Sequence[str],
                  world_objects: Sequence[int]) -> None:
-        from ugt.teachers.train import NUM_ACTIONS, OBS_DIM, make_actor
+        from ugt.teachers.train import NUM_ACTIONS, OBS_DIM, load_teacher_config, make_actor
 
         super().__init__()
         if list(obs_groups[obs_set]) != ["policy"]:
@@ -103,7 +103,7 @@ class MultiTeacher(nn.Module):
             raise UgtError(f"world_objects must give each of the {obs.batch_size[0]} worlds an index into "
                            f"the {K} teachers")
         # Architecture from each teacher's own config.json, so teachers of different sizes mix.
-        self.actors = nn.ModuleList(make_actor(teacher_config(Path(f)), "cpu") for f in folders)
+        self.actors = nn.ModuleList(make_actor(load_teacher_config(Path(f)), "cpu") for f in folders)
         for p in self.parameters():
             p.requires_grad_(False)
         self.num_worlds = wo.numel()
@@ -156,13 +156,6 @@ class MultiTeacher(nn.Module):
         pass  # frozen
 
 
-def teacher_config(folder: Path):
-    """The TeachConfig in a teacher folder's config.json, or a one-line UgtError naming the file."""
-    from ugt.teachers.train import load_teacher_config
-
-    return load_teacher_config(Path(folder))
-
-
 def teacher_state_dicts(folders: Sequence[Path]) -> tuple[dict, list[str]]:
     """(MultiTeacher state dict from each folder's newest checkpoint's actor, those checkpoint paths)."""
     from ugt.teachers.train import load_checkpoint, newest_checkpoint
@@ -185,14 +178,15 @@ def load_teachers(load, paths: Sequence[str]) -> None:
     teacher's config.json becomes a one-line UgtError naming the checkpoint."""
     import re
 
+    from ugt.io import error_detail
+
     try:
         load()
     except (RuntimeError, KeyError, ValueError, TypeError) as exc:
-        first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
         m = re.search(r"actors\.(\d+)\.", str(exc))
         which = paths[int(m.group(1))] if m and int(m.group(1)) < len(paths) else ", ".join(map(str, paths))
-        raise UgtError(f"{which}: the teacher checkpoint does not fit its config.json ({first[:120]}); "
-                       f"{TEACHER_FIX}") from None
+        raise UgtError(f"{which}: the teacher checkpoint does not fit its config.json "
+                       f"({error_detail(exc) or type(exc).__name__}); {TEACHER_FIX}") from None
 
 
 def check_logger(cfg: DaggerConfig) -> None:
@@ -251,7 +245,9 @@ def runner_cfg(cfg: DaggerConfig, folders: Sequence[Path], world_objects: Sequen
 
 def _env_cfg(folders: Sequence[Path], cfg: DaggerConfig, device: str):
     """The teachers' env config (they must agree: the obs they were trained on must be the obs they get)."""
-    envs = [teacher_config(Path(f)).env for f in folders]
+    from ugt.teachers.train import load_teacher_config
+
+    envs = [load_teacher_config(Path(f)).env for f in folders]
     strip = lambda e: e.model_dump(mode="json", exclude={"device", "seed"})  # noqa: E731
     for f, e in zip(folders, envs):
         if strip(e) != strip(envs[0]):
@@ -324,7 +320,7 @@ def train_dagger(library: Path | None, teachers_dir: Path, object_ids: Sequence[
     ``cfg``: a DaggerConfig or a dict of its fields. Returns a summary (losses, checkpoint, timing).
     """
     from ugt.config import validate
-    from ugt.io import load_torch, read_json, require_keys
+    from ugt.io import load_torch, read_json, saved_state_fits
     from ugt.teachers.train import newest_checkpoint
 
     cfg = cfg if isinstance(cfg, DaggerConfig) else validate(DaggerConfig, dict(cfg or {}), "dagger config")
@@ -345,10 +341,8 @@ def train_dagger(library: Path | None, teachers_dir: Path, object_ids: Sequence[
     saved = None
     if ck is not None:  # read before anything is built: a damaged checkpoint is named, not a traceback
         ck_fix = "delete it to resume from the run's previous checkpoint, or pass another --out"
-        saved = load_torch(ck, "DAgger checkpoint", ck_fix, map_location="cpu", weights_only=False)
-        if not isinstance(saved, dict):
-            raise UgtError(f"{ck}: not a DAgger checkpoint (a {type(saved).__name__}); {ck_fix}")
-        require_keys(saved, ["student_state_dict", "optimizer_state_dict", "iter"], ck, "DAgger checkpoint", ck_fix)
+        saved = load_torch(ck, "DAgger checkpoint", ck_fix, ["student_state_dict", "optimizer_state_dict", "iter"],
+                           map_location="cpu", weights_only=False)
     runner, world_objects = build_runner(library, teachers_dir, object_ids, cfg, out, env_objects=env_objects)
     losses: list[dict] = []
     update = runner.alg.update
@@ -362,12 +356,9 @@ def train_dagger(library: Path | None, teachers_dir: Path, object_ids: Sequence[
     completed = 0
     if saved is not None:
         # Student, optimizer and iteration from the run; the teachers stay as just loaded from their folders.
-        try:
+        with saved_state_fits(ck, "the DAgger checkpoint does not fit this config", fix):
             runner.alg.load(saved, {"student": True, "optimizer": True, "iteration": True}, strict=True)
             runner.current_learning_iteration = int(saved["iter"])
-        except (RuntimeError, KeyError, ValueError, TypeError) as exc:
-            first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
-            raise UgtError(f"{ck}: the DAgger checkpoint does not fit this config ({first[:120]}); {fix}") from None
         completed = runner.current_learning_iteration + 1
         runner.current_learning_iteration = completed  # learn() starts at this index
     todo = max(0, cfg.iterations - completed)
@@ -411,7 +402,7 @@ class DaggerPolicy:
         from tensordict import TensorDict
 
         from ugt.config import validate
-        from ugt.io import load_torch, read_json, require_keys
+        from ugt.io import load_torch, read_json, require_keys, saved_state_fits
         from ugt.kernels.observations import TEACHER_DIM, TEACHER_LAYOUT
         from ugt.teachers.train import NUM_ACTIONS, newest_checkpoint
 
@@ -426,10 +417,7 @@ class DaggerPolicy:
                                    "DAgger run record", fix)
         if not isinstance(self.record["config"], dict):
             raise UgtError(f"{record}: its 'config' is not a mapping; {fix}")
-        try:
-            cfg = validate(DaggerConfig, self.record["config"], f"{record} [config]")
-        except UgtError as exc:
-            raise UgtError(f"{exc}; {fix}") from None
+        cfg = validate(DaggerConfig, self.record["config"], f"{record} [config]", fix)
         self.groups = student_groups(cfg)
         self.s_encoder = cfg.s_encoder
         self._feature = self._encoder = None
@@ -444,16 +432,10 @@ class DaggerPolicy:
         kw = {k: v for k, v in runner_cfg(cfg, [], [])["student"].items() if k != "class_name"}
         self.model = MLPModel(obs, {"student": self.groups}, "student", NUM_ACTIONS, **kw)
         ck_fix = f"delete it to use the run's previous checkpoint, or {fix}"
-        saved = load_torch(ck, "DAgger checkpoint", ck_fix, map_location="cpu", weights_only=False)
-        if not isinstance(saved, dict):
-            raise UgtError(f"{ck}: not a DAgger checkpoint (a {type(saved).__name__}); {ck_fix}")
-        require_keys(saved, ["student_state_dict"], ck, "DAgger checkpoint", ck_fix)
-        try:
+        saved = load_torch(ck, "DAgger checkpoint", ck_fix, ["student_state_dict"], map_location="cpu",
+                           weights_only=False)
+        with saved_state_fits(ck, "the student weights do not fit the run's dagger.json", ck_fix):
             self.model.load_state_dict(saved["student_state_dict"])
-        except (RuntimeError, KeyError, ValueError, TypeError) as exc:
-            first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
-            raise UgtError(f"{ck}: the student weights do not fit the run's dagger.json ({first[:120]}); "
-                           f"{ck_fix}") from None
         self.model.eval()
         self.checkpoint, self.iteration = ck, int(saved.get("iter", 0))
         self.device = torch.device(device)

@@ -25,7 +25,7 @@ import os
 import random
 import time
 from pathlib import Path
-from typing import Callable, Iterable, Literal
+from typing import Callable, Iterable, Literal, Sequence
 
 import numpy as np
 import torch
@@ -35,7 +35,7 @@ from pydantic import Field, model_validator
 from tqdm import tqdm
 
 from ugt import UgtError
-from ugt.io import atomic_torch_save, atomic_write_json, load_torch, named_os_error, require_keys
+from ugt.io import atomic_torch_save, atomic_write_json, load_torch, named_os_error, saved_state_fits
 from ugt.config import StrictModel
 from ugt.student.model import ACTION_DIM, STATE_GROUPS, UniGraspTransformer
 
@@ -161,13 +161,10 @@ RESUME_FIX = "delete it to start the run over, or pass another --out"
 CHECKPOINT_KEYS = ("model", "optimizer", "scheduler", "step", "config", "rng")
 
 
-def load_checkpoint(path: Path, map_location="cpu", fix: str = RESUME_FIX) -> dict:
-    """The dict ``save_checkpoint`` wrote; a missing, damaged or foreign file is a one-line UgtError naming it
-    and ``fix`` (the default: the resumed run's ``--out``)."""
-    saved = load_torch(path, "student checkpoint", fix, map_location=map_location, weights_only=False)
-    if not isinstance(saved, dict):
-        raise UgtError(f"{path}: not a student checkpoint (a {type(saved).__name__}); {fix}")
-    return saved
+def load_checkpoint(path: Path, map_location="cpu", fix: str = RESUME_FIX, keys: Sequence[str] = ()) -> dict:
+    """The dict ``save_checkpoint`` wrote (holding ``keys``); a missing, damaged or foreign file is a one-line
+    UgtError naming it and ``fix`` (the default: the resumed run's ``--out``)."""
+    return load_torch(path, "student checkpoint", fix, keys, map_location=map_location, weights_only=False)
 
 
 def _check_resume(saved: dict, cfg: StudentConfig, path: Path) -> None:
@@ -215,20 +212,16 @@ def train_student(
     scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, lambda s: lr_factor(s, cfg))
     step = 0
     if resume and ckpt_path.is_file():
-        saved = require_keys(load_checkpoint(ckpt_path), CHECKPOINT_KEYS, ckpt_path, "student checkpoint", RESUME_FIX)
+        saved = load_checkpoint(ckpt_path, keys=CHECKPOINT_KEYS)
         if not isinstance(saved["config"], dict):
             raise UgtError(f"{ckpt_path}: its config is not a mapping; {RESUME_FIX}")
         _check_resume(saved["config"], cfg, ckpt_path)
-        try:
+        with saved_state_fits(ckpt_path, "the student checkpoint does not fit this model", RESUME_FIX):
             model.load_state_dict(saved["model"])
             optimizer.load_state_dict(saved["optimizer"])
             scheduler.load_state_dict(saved["scheduler"])
             step = int(saved["step"])
             _set_rng_state(saved["rng"])
-        except (RuntimeError, KeyError, ValueError, TypeError, AttributeError) as exc:
-            first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
-            raise UgtError(f"{ckpt_path}: the student checkpoint does not fit this model ({first[:120]}); "
-                           f"{RESUME_FIX}") from None
         if main:
             tqdm.write(f"student: resumed from {ckpt_path} at step {step}")
     if world > 1:

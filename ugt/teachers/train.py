@@ -14,7 +14,6 @@ teacher gets does not depend on where it was killed.
 
 from __future__ import annotations
 
-import contextlib
 import hashlib
 import json
 import math
@@ -26,7 +25,7 @@ from typing import Sequence
 
 from ugt import UgtError
 from ugt.devices import matmul_precision, resolve_device
-from ugt.io import atomic_torch_save, atomic_write_json, load_torch, read_json, require_keys
+from ugt.io import atomic_torch_save, atomic_write_json, load_torch, read_json, saved_state_fits
 from ugt.teachers.config import TeachConfig
 
 CKPT = re.compile(r"^model_(\d+)\.pt$")
@@ -190,34 +189,21 @@ def load_teacher_config(folder: Path) -> TeachConfig:
         raise UgtError(f"{folder} is not a teacher folder ({CONFIG} missing); pass the --out of `ugt teach`")
     fix = _retrain_fix(folder)
     data = read_json(path, "teacher config", fix)
-    try:
-        return validate(TeachConfig, data, str(path))
-    except UgtError as exc:
-        raise UgtError(f"{exc}; {fix}") from None
+    return validate(TeachConfig, data, str(path), fix)
 
 
 def load_checkpoint(ck: Path, device: str = "cpu", keys: Sequence[str] = ("actor_state_dict",)) -> dict:
     """A teacher checkpoint's dict (``runner.save`` format), or a UgtError naming the file where it is missing,
     truncated, not a torch file or lacks one of ``keys``."""
     ck = Path(ck)
-    fix = _checkpoint_fix(ck)
-    state = load_torch(ck, "teacher checkpoint", fix, map_location=device, weights_only=False)
-    if not isinstance(state, dict):
-        raise UgtError(f"{ck}: a teacher checkpoint must hold a dict, not {type(state).__name__}; {fix}")
-    return require_keys(state, keys, ck, "teacher checkpoint", fix)
+    return load_torch(ck, "teacher checkpoint", _checkpoint_fix(ck), keys, map_location=device, weights_only=False)
 
 
-@contextlib.contextmanager
 def weights_fit(ck: Path, what: str = "actor", network: str | None = None):
-    """Turn a failed ``load_state_dict`` (or rsl-rl's ``alg.load``) of checkpoint ``ck`` inside the block into a
+    """A failed ``load_state_dict`` (or rsl-rl's ``alg.load``) of checkpoint ``ck`` inside the block becomes a
     UgtError naming it: its weights do not fit ``network`` (default: the one its folder's config.json describes)."""
-    try:
-        yield
-    except (RuntimeError, KeyError, TypeError, ValueError, AttributeError, IndexError) as exc:
-        detail = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        detail = detail if len(detail) <= 120 else detail[:117] + "..."
-        network = network or f"the network of {Path(ck).parent / CONFIG}"
-        raise UgtError(f"{ck}: its {what} weights do not fit {network} ({detail}); {_checkpoint_fix(ck)}") from None
+    network = network or f"the network of {Path(ck).parent / CONFIG}"
+    return saved_state_fits(ck, f"its {what} weights do not fit {network}", _checkpoint_fix(ck))
 
 
 def load_into(module, state_dict, ck: Path, what: str = "actor", network: str | None = None) -> None:
