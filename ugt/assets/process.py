@@ -31,7 +31,7 @@ import numpy as np
 import trimesh
 
 from ugt import UgtError
-from ugt.io import atomic_save_npy, os_error_line
+from ugt.io import atomic_save_npy, error_detail, os_error_line
 
 META_VERSION = 1
 MESH_SUFFIXES = (".obj", ".stl", ".ply", ".glb", ".gltf", ".off")
@@ -119,7 +119,7 @@ def load_mesh(path: str | Path) -> trimesh.Trimesh:
     try:
         loaded = trimesh.load(str(path), force="mesh", process=False)
     except Exception as exc:  # trimesh raises many types on garbage input
-        detail = str(exc).splitlines()[0][:120] if str(exc) else "no detail"
+        detail = error_detail(exc) or "no detail"
         raise MeshError(f"unreadable mesh file: not a valid {path.suffix or 'mesh'} file "
                         f"({type(exc).__name__}: {detail}); re-export it") from None
     if not isinstance(loaded, trimesh.Trimesh) or len(loaded.vertices) == 0 or len(loaded.faces) == 0:
