@@ -124,13 +124,21 @@ def test_damaged_files_become_one_line_naming_them(tmp_path):
     from ugt import UgtError
     from ugt.io import load_npy, load_torch, os_error_fix, read_json, require_keys
 
+    import random
+
     junk = tmp_path / "junk"
-    junk.write_bytes(os.urandom(2000))
-    for read in (lambda p: read_json(p, "teacher config", "re-train it"),
-                 lambda p: load_torch(p, "teacher config", "re-train it", weights_only=False),
-                 lambda p: load_npy(p, "teacher config", "re-train it")):
-        with pytest.raises(UgtError, match=rf"^{junk}: not a readable teacher config \(\w+.*\); re-train it$"):
-            read(junk)
+    readers = (lambda p: read_json(p, "teacher config", "re-train it"),
+               lambda p: load_torch(p, "teacher config", "re-train it", weights_only=False),
+               lambda p: load_npy(p, "teacher config", "re-train it"))
+    # Seeded garbage, and a pickle whose length field overflows: unpickling damaged bytes raises almost any
+    # exception type (an os.urandom file once made torch.load raise OverflowError), each must be the one line.
+    overflow = b"\x80\x04\x8e" + (2 ** 63).to_bytes(8, "little")  # BINBYTES8 of 2**63 bytes
+    for junk_bytes in [random.Random(seed).randbytes(2000) for seed in range(32)] + [overflow]:
+        junk.write_bytes(junk_bytes)
+        for read in readers:
+            with pytest.raises(UgtError, match=rf"^{junk}: not a readable teacher config \(\w+.*\); re-train it$"):
+                read(junk)
+    for read in readers:
         with pytest.raises(UgtError, match=rf"^{tmp_path / 'gone'}: missing teacher config; re-train it$"):
             read(tmp_path / "gone")
     (tmp_path / "list.json").write_text("[1]")

@@ -187,9 +187,6 @@ def load_torch(path: str | Path, what: str, fix: str, keys: Sequence[str] | None
     """``torch.load(path, **kwargs)`` for a checkpoint a stage wrote, or a UgtError naming the file and ``fix``
     where it is missing, truncated or not a torch file; with ``keys`` (a sequence, even empty), also where it is
     not a dict holding every one of them."""
-    import pickle
-    import zipfile
-
     import torch
 
     from ugt import UgtError
@@ -199,13 +196,12 @@ def load_torch(path: str | Path, what: str, fix: str, keys: Sequence[str] | None
         raise UgtError(f"{path}: missing {what}; {fix}")
     try:
         saved = torch.load(path, **kwargs)
-    except (RuntimeError, pickle.UnpicklingError, EOFError, zipfile.BadZipFile, ValueError, KeyError,
-            AttributeError, UnicodeDecodeError, IndexError) as exc:
-        raise _unreadable(path, what, fix, exc) from None
     except OSError as exc:
         if exc.filename is not None:
             raise  # the OS refused the file itself (permissions): the CLI prints it, naming the file
         raise _unreadable(path, what, fix, exc) from None  # torch's zip reader on a truncated file: bare EINVAL
+    except Exception as exc:  # noqa: BLE001 - unpickling damaged bytes raises almost any type (even OverflowError)
+        raise _unreadable(path, what, fix, exc) from None
     if keys is None:
         return saved
     if not isinstance(saved, dict):
@@ -216,9 +212,6 @@ def load_torch(path: str | Path, what: str, fix: str, keys: Sequence[str] | None
 def load_npy(path: str | Path, what: str, fix: str, **kwargs: Any):
     """``np.load(path, **kwargs)`` for an array file a stage wrote, or a UgtError naming the file and ``fix``
     where it is missing, truncated or not a numpy file. A ``.npz`` is returned loaded (a dict of arrays)."""
-    import pickle
-    import zipfile
-
     import numpy as np
 
     from ugt import UgtError
@@ -232,5 +225,5 @@ def load_npy(path: str | Path, what: str, fix: str, **kwargs: Any):
             with out:
                 return {k: out[k] for k in out.files}
         return out
-    except (ValueError, pickle.UnpicklingError, EOFError, zipfile.BadZipFile, OSError, KeyError) as exc:
+    except Exception as exc:  # noqa: BLE001 - a damaged header, zip member (zlib, CRC) or pickle: any type
         raise _unreadable(path, what, fix, exc) from None

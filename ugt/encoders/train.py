@@ -165,12 +165,7 @@ def load_pairs(path: str | Path) -> dict[str, np.ndarray]:
     parts: dict[str, list[np.ndarray]] = {"partial": [], "complete": [], "object_id": []}
     fix = "write it again with `ugt encoder pairs` (a .npz of partial, complete, object_id)"
     for f in files:
-        try:
-            d = load_npy(f, "pairs .npz", fix, allow_pickle=False)
-        except UgtError:
-            raise
-        except Exception as exc:  # a damaged member (zlib, CRC) that load_npy does not map: still one line
-            raise UgtError(f"{f}: not a readable pairs .npz ({type(exc).__name__}); {fix}") from None
+        d = load_npy(f, "pairs .npz", fix, allow_pickle=False)
         if not isinstance(d, dict):
             raise UgtError(f"{f}: a single array, not a pairs .npz; {fix}")
         missing = [k for k in parts if k not in d]
