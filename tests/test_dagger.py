@@ -236,6 +236,10 @@ def test_bad_inputs_are_checked_before_the_run_folder_is_made(teachers, tmp_path
     with pytest.raises(UgtError, match="unknown key 'worldz'"):
         train_dagger(None, teachers, IDS, dict(DAGGER, worldz=2), out, env_objects=_objects())
     assert not out.exists()
+    a_file = tmp_path / "a_file"
+    a_file.write_text("x")
+    with pytest.raises(UgtError, match="is a file, not a folder; pass another --out"):
+        train_dagger(None, teachers, IDS, DAGGER, a_file, env_objects=_objects())
 
     def err(*args):
         assert main(["dagger", "--teachers", str(teachers), "--out", str(out), *args]) == 2

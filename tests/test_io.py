@@ -155,3 +155,17 @@ def test_damaged_files_become_one_line_naming_them(tmp_path):
     assert load_npy(tmp_path / "ok.npz", "x", "y")["x"].tolist() == [1.0, 1.0]
     assert "pass a folder path" in os_error_fix(OSError(errno.EEXIST, "File exists"))
     assert "not a folder" in os_error_fix(OSError(errno.ENOTDIR, "Not a directory"))
+
+
+def test_every_stage_refuses_an_out_that_is_a_file_in_the_same_words(tmp_path):
+    """``ugt.io.out_folder``: the one check the pipeline, encoder train, dagger and eval make before writing."""
+    from ugt import UgtError
+    from ugt.io import out_folder
+
+    f = tmp_path / "results.txt"
+    f.write_text("keep me")
+    with pytest.raises(UgtError, match=r"^--out .*results\.txt is a file, not a folder; pass a folder$"):
+        out_folder(f, "pass a folder")
+    assert f.read_text() == "keep me"
+    assert out_folder(tmp_path / "new") == tmp_path / "new" and not (tmp_path / "new").exists()
+    assert out_folder(str(tmp_path)) == tmp_path

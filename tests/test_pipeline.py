@@ -106,4 +106,4 @@ def test_bad_config_or_device_stops_the_pipeline_before_any_stage_writes(tmp_pat
         assert not out.exists()  # nothing built, not even the hand
     (tmp_path / "afile").write_text("")
     assert main(["pipeline", "--preset", "smoke", "--out", str(tmp_path / "afile")]) == 2
-    assert "is a file: pass a folder" in capsys.readouterr().err
+    assert "is a file, not a folder; pass a folder" in capsys.readouterr().err

@@ -125,6 +125,17 @@ def atomic_torch_save(path: str | Path, obj: Any) -> None:
     atomic_write(path, lambda f: f.write(buf.getbuffer()))
 
 
+def out_folder(out: str | Path, fix: str = "pass another --out") -> Path:
+    """``--out`` as a Path, or a UgtError where a file is already there (checked before anything is written, so
+    every stage words it the same way: the path, what is wrong, ``fix``)."""
+    from ugt import UgtError
+
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise UgtError(f"--out {out} is a file, not a folder; {fix}")
+    return out
+
+
 # ---- reading what the stages wrote: a damaged or foreign file is bad input (one line), not a traceback
 
 def error_detail(exc: BaseException, limit: int = 120) -> str:

@@ -25,6 +25,7 @@ from pydantic import Field
 
 from ugt import UgtError
 from ugt.config import StrictModel, load_section, validate_config
+from ugt.io import out_folder
 
 
 class PipelineConfig(StrictModel):
@@ -67,9 +68,7 @@ def run_pipeline(preset: str, out: Path, device: str | None = None, vision: bool
     library_preset_path(cfg.library)
     if device:
         resolve_device(device)
-    out = Path(out)
-    if out.exists() and not out.is_dir():
-        raise UgtError(f"--out {out} is a file: pass a folder for the run (it is created if missing)")
+    out = out_folder(out, "pass a folder for the run (it is created if missing)")
     out.mkdir(parents=True, exist_ok=True)
     lib, teachers, store = out / "library", out / "teachers", out / "trajectories"
     encoder, student, evaluation = out / "encoder_s", out / "student", out / "eval"

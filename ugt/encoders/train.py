@@ -46,7 +46,7 @@ import torch
 from pydantic import Field, field_validator
 
 from ugt import UgtError, __version__
-from ugt.io import atomic_save_npy, atomic_save_npz, atomic_torch_save, atomic_write, atomic_write_json, load_npy
+from ugt.io import atomic_save_npy, atomic_save_npz, atomic_torch_save, atomic_write, atomic_write_json, load_npy, out_folder
 from ugt.config import StrictModel
 from ugt.encoders.chamfer import chamfer_distance
 from ugt.encoders.model import PointCloudAutoencoder, make_model, prepare
@@ -354,9 +354,7 @@ def train(kind: str, out: str | Path, cfg: EncoderConfig, library: str | Path | 
         raise UgtError("--kind v needs --pairs FILE (a .npz of partial, complete, object_id; see `ugt encoder train --help`)")
     if kind == "v" and cfg.distill_weight > 0 and s_checkpoint is None:
         raise UgtError("--kind v with distillation needs --s-checkpoint PATH (a trained S-Encoder); or pass --no-distill")
-    out = Path(out)
-    if out.exists() and not out.is_dir():
-        raise UgtError(f"--out {out} is a file, not a run folder; pass a folder (new, or a run to resume)")
+    out = out_folder(out, "pass a folder (new, or a run to resume)")
     # Every input is checked (and the data loaded) before --out is created, so bad input leaves nothing there.
     ckpt_path = out / CHECKPOINT
     ckpt = load_checkpoint(ckpt_path) if ckpt_path.is_file() else None

@@ -33,7 +33,7 @@ import torch
 from pydantic import Field
 
 from ugt import UgtError
-from ugt.io import atomic_save_npz, atomic_write_json
+from ugt.io import atomic_save_npz, atomic_write_json, out_folder
 from ugt.config import StrictModel
 
 SPLIT_NAMES = ("train", "test_seen_category", "test_unseen_category")
@@ -265,8 +265,7 @@ def save_curves(path: Path, curves: dict[str, list]) -> None:
 def check_out_dir(out: Path) -> None:
     """``--out`` can be made (or is a folder) and written into, checked without creating it: the folder is made
     only when there are results to write, so a run that fails on its inputs leaves nothing behind."""
-    if out.exists() and not out.is_dir():
-        raise UgtError(f"--out {out} is a file, not a folder; pass another --out")
+    out_folder(out)
     parent = out if out.exists() else next((a for a in out.absolute().parents if a.exists()), None)
     if parent is None or not parent.is_dir():
         raise UgtError(f"cannot create {out} ({parent} is not a folder); pass a writable --out")

@@ -320,13 +320,11 @@ def train_dagger(library: Path | None, teachers_dir: Path, object_ids: Sequence[
     ``cfg``: a DaggerConfig or a dict of its fields. Returns a summary (losses, checkpoint, timing).
     """
     from ugt.config import validate
-    from ugt.io import load_torch, read_json, saved_state_fits
+    from ugt.io import load_torch, out_folder, read_json, saved_state_fits
     from ugt.teachers.train import newest_checkpoint
 
     cfg = cfg if isinstance(cfg, DaggerConfig) else validate(DaggerConfig, dict(cfg or {}), "dagger config")
-    out = Path(out_dir)
-    if out.exists() and not out.is_dir():
-        raise UgtError(f"--out {out} is a file, not a folder; pass another --out")
+    out = out_folder(out_dir)
     info = {"config": cfg.model_dump(mode="json"), "object_ids": list(object_ids)}
     old = out / RUN_INFO
     ck = newest_checkpoint(out)
