@@ -132,6 +132,14 @@ if [[ " ${ONLY:-} " == *" smoke_gpu "* ]]; then
     mkdir -p "$W/smoke" && tar -xzf "$repo/.devdata/libdefault.tgz" -C "$W/smoke" && mv "$W/smoke/libdefault" "$W/smoke/library"
   fi
   step smoke_gpu 120 "ugt pipeline --preset smoke --vision --out $W/smoke --device $DEVICE" || true
+  # the teachers' resume path on the GPU (checkpoints load onto the CPU first, then move): 2 iterations, then
+  # on to 4 with --resume; done.json must say resumed_from 2 (the CPU tests cover the same on the CPU)
+  [ -f "$W/done/smoke_gpu" ] && ONLY="${ONLY:+$ONLY teach_resume}" step teach_resume 60 "set -o pipefail; ugt teach --library $W/smoke/library --objects box_000 \
+     cylinder_000 --out $W/teach_resume --preset smoke --iterations 2 --device $DEVICE && ugt teach --library \
+     $W/smoke/library --objects box_000 cylinder_000 --out $W/teach_resume --preset smoke --iterations 4 --resume \
+     --device $DEVICE && $PY -c \"import json, sys; d = [json.load(open(f'$W/teach_resume/{o}/done.json')) for o in \
+     ('box_000', 'cylinder_000')]; print(json.dumps(d)); sys.exit(0 if all(r['resumed_from'] == 2 and r['iterations'] == 4 \
+     and r['device'].split(':')[0] == '${DEVICE%%:*}' and r['losses_finite'] for r in d) else 1)\" | tee $W/results/teach_resume_gpu.json" || true
 fi
 # 2. the demo pipeline (hand, library, poses, 16 teachers, teacher eval, rollout, S-Encoder, student K=12, eval,
 #    then the vision branch: vision rollout, V-Encoder, vision student, vision eval)
