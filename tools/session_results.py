@@ -14,7 +14,8 @@ Writes, from what the run itself recorded (nothing is typed in by hand):
   bench_env_policy.json   as the tools
                      wrote them
   encoders.json      its ``gpu_training`` entry: the pipeline's S-Encoder training run (samples/s, card)
-  smoke_gpu.json     the smoke pipeline (vision branch included) on the GPU: stages and their seconds
+  smoke_gpu.json     the smoke pipeline (vision branch included) on the GPU: stages and their seconds, and the
+                     teach_resume step's done.json records (the teachers' resume path on the GPU)
   teacher_curves.json, teacher_curves.png   from teacher_curves.tar.gz beside SESSION.tar.gz: each teacher's
                      TensorBoard scalars (success, return, every reward term) per iteration, and a plot
 Missing pieces (a step that did not finish) are reported and left out, never filled in.
@@ -86,6 +87,9 @@ def smoke_gpu(res: Path, logs: Path, card: str, date: str, steps: dict) -> dict 
         "stage_seconds": _stage_seconds(logs, "smoke_gpu.log"),
         "vision_branch_ran": "eval_vision" in evals,
         "evals": evals,
+        # device_session's teach_resume step: 2 teachers trained 2 iterations, then resumed on to 4 on the GPU
+        "teach_resume": ({"step": steps.get("teach_resume"), "done": _load(res / "teach_resume_gpu.json")}
+                         if (res / "teach_resume_gpu.json").is_file() else None),
         "note": "smoke sizes (a handful of objects, 3 PPO iterations): the success rates mean nothing",
     }
 
