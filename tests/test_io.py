@@ -169,3 +169,9 @@ def test_every_stage_refuses_an_out_that_is_a_file_in_the_same_words(tmp_path):
     assert f.read_text() == "keep me"
     assert out_folder(tmp_path / "new") == tmp_path / "new" and not (tmp_path / "new").exists()
     assert out_folder(str(tmp_path)) == tmp_path
+    # make_out_folder: the one mkdir of --out once the inputs are checked (eval, dagger, encoder train)
+    from ugt.io import make_out_folder
+
+    assert make_out_folder(tmp_path / "a" / "b").is_dir()
+    with pytest.raises(UgtError, match=r"^cannot create output folder .*results\.txt/run \(.+\); pass a writable --out$"):
+        make_out_folder(f / "run", "output folder ")

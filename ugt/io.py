@@ -136,6 +136,19 @@ def out_folder(out: str | Path, fix: str = "pass another --out") -> Path:
     return out
 
 
+def make_out_folder(out: str | Path, what: str = "") -> Path:
+    """Create ``--out`` (and its parents) once every input is checked, or a UgtError naming it and the reason
+    (``what``: e.g. "output folder ", put before the path)."""
+    from ugt import UgtError
+
+    out = Path(out)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UgtError(f"cannot create {what}{out} ({exc.strerror}); pass a writable --out") from None
+    return out
+
+
 # ---- reading what the stages wrote: a damaged or foreign file is bad input (one line), not a traceback
 
 def error_detail(exc: BaseException, limit: int = 120) -> str:

@@ -46,7 +46,7 @@ import torch
 from pydantic import Field, field_validator
 
 from ugt import UgtError, __version__
-from ugt.io import atomic_save_npy, atomic_save_npz, atomic_torch_save, atomic_write, atomic_write_json, load_npy, out_folder
+from ugt.io import atomic_save_npy, atomic_save_npz, atomic_torch_save, atomic_write, atomic_write_json, load_npy, make_out_folder, out_folder
 from ugt.config import StrictModel
 from ugt.encoders.chamfer import chamfer_distance
 from ugt.encoders.model import PointCloudAutoencoder, make_model, prepare
@@ -387,10 +387,7 @@ def train(kind: str, out: str | Path, cfg: EncoderConfig, library: str | Path | 
         s_norm = s_ckpt["config"].get("normalize", "centre") if s_model is not None else "centre"
         data = Batches.from_pairs(pairs, device, s_model, cfg.normalize, s_norm)
     del s_model  # its features are precomputed
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise UgtError(f"cannot create output folder {out} ({exc.strerror}); pass a writable --out") from None
+    make_out_folder(out, "output folder ")
 
     model = make_model(kind, cfg.feature_dim, cfg.points).to(device)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)

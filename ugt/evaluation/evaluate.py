@@ -33,7 +33,7 @@ import torch
 from pydantic import Field
 
 from ugt import UgtError
-from ugt.io import atomic_save_npz, atomic_write_json, out_folder
+from ugt.io import atomic_save_npz, atomic_write_json, make_out_folder, out_folder
 from ugt.config import StrictModel
 
 SPLIT_NAMES = ("train", "test_seen_category", "test_unseen_category")
@@ -308,10 +308,7 @@ def run_eval(library, policy_spec: str, out, preset="smoke", splits: Sequence[st
         env_cfg = adapt(env_cfg)
     objects = objects_from_library(Path(library), ids, "eval")  # their poses: checked before any output
     result = evaluate(policy, objects, chosen, cfg, env_cfg, progress)
-    try:  # only now, with results to write: a run that failed on its inputs leaves no empty --out
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise UgtError(f"cannot create {out} ({exc.strerror}); pass a writable --out") from None
+    make_out_folder(out)  # only now, with results to write: a run that failed on its inputs leaves no empty --out
     curves = result.pop("curves")
     result["config"]["preset"] = str(preset)
     result["config"]["preset_file"] = str(preset_path)

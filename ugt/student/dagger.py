@@ -320,7 +320,7 @@ def train_dagger(library: Path | None, teachers_dir: Path, object_ids: Sequence[
     ``cfg``: a DaggerConfig or a dict of its fields. Returns a summary (losses, checkpoint, timing).
     """
     from ugt.config import validate
-    from ugt.io import load_torch, out_folder, read_json, saved_state_fits
+    from ugt.io import load_torch, make_out_folder, out_folder, read_json, saved_state_fits
     from ugt.teachers.train import newest_checkpoint
 
     cfg = cfg if isinstance(cfg, DaggerConfig) else validate(DaggerConfig, dict(cfg or {}), "dagger config")
@@ -366,10 +366,7 @@ def train_dagger(library: Path | None, teachers_dir: Path, object_ids: Sequence[
     info["worlds_per_object"] = cfg.worlds
     from ugt.io import atomic_write_json
 
-    try:  # every input was read and checked above: only now the run folder
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise UgtError(f"cannot create {out} ({exc.strerror}); pass a writable --out") from None
+    make_out_folder(out)  # every input was read and checked above: only now the run folder
     atomic_write_json(out / RUN_INFO, info, sort_keys=True)
     t0 = time.perf_counter()
     if todo:
