@@ -104,6 +104,24 @@ def objects_from_library(library_dir: Path, ids: Sequence[str], pose_use: str) -
     return out
 
 
+NO_LIBRARY = "no --library given: pass the object library with poses (`ugt poses`)"
+
+
+def stage_objects(library: Path | None, ids: Sequence[str], pose_use: str,
+                  given: Sequence[EnvObject] | None = None) -> list[EnvObject]:
+    """The objects a stage runs on, ``given`` (tests: one per id) or loaded from ``library``; a UgtError (one
+    line) where no library is given or an object has no stored ``pose_use`` poses. Called before the stage
+    creates its output."""
+    if given is None:
+        if library is None:
+            raise UgtError(NO_LIBRARY)
+        given = objects_from_library(Path(library), ids, pose_use)
+    for oid, o in zip(ids, given):
+        if len(o.poses) == 0:
+            raise UgtError(f"object '{oid}' has no stored {pose_use} poses; run `ugt poses` on its library")
+    return list(given)
+
+
 VISION_GROUPS = ("vision_object_state", "vision_distance", "partial_cloud", "partial_count")
 
 

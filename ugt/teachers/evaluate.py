@@ -35,7 +35,7 @@ def evaluate_teachers(library: Path | None, teachers_dir: Path, out: Path, *, ob
     ``env_objects``: {id: EnvObject} whose ``poses`` are the evaluation poses (tests); ``env``: an
     EnvConfig to use instead of each teacher's own.
     """
-    from ugt.sim.env import objects_from_library
+    from ugt.sim.env import stage_objects
 
     teachers_dir, out = Path(teachers_dir), Path(out)
     for flag, v in (("--episodes", episodes), ("--worlds", worlds)):
@@ -68,14 +68,9 @@ def evaluate_teachers(library: Path | None, teachers_dir: Path, out: Path, *, ob
         W = int(worlds if worlds is not None else tcfg.eval_worlds)
         todo.setdefault(key, []).append((oid, actor, ck, h, E, min(W, E)))
     # every object and its evaluation poses, loaded before the results file is written
-    if library is None and not env_objects and todo:
-        raise UgtError("no --library given: pass the object library with poses (`ugt poses`)")
-    group_objs = {key: [env_objects[g[0]] for g in group] if env_objects else
-                  objects_from_library(Path(library), [g[0] for g in group], "eval") for key, group in todo.items()}
-    for key, group in todo.items():
-        for g, o in zip(group, group_objs[key]):
-            if len(o.poses) == 0:
-                raise UgtError(f"object '{g[0]}' has no stored eval poses; run `ugt poses` on its library")
+    group_objs = {key: stage_objects(library, [g[0] for g in group], "eval",
+                                     [env_objects[g[0]] for g in group] if env_objects else None)
+                  for key, group in todo.items()}
     if todo:
         out.parent.mkdir(parents=True, exist_ok=True)
     done_n = 0

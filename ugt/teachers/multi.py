@@ -163,7 +163,7 @@ def train_teachers_together(library: Path | None, object_ids: Sequence[str], cfg
     from rsl_rl.utils.logger import Logger
     from tensordict import TensorDict
 
-    from ugt.sim.env import GraspEnv, objects_from_library
+    from ugt.sim.env import GraspEnv, stage_objects
 
     out = Path(out_dir)
     results: dict[str, dict] = {}
@@ -185,13 +185,7 @@ def train_teachers_together(library: Path | None, object_ids: Sequence[str], cfg
         return results
     # every input (device, objects, checkpoints) is checked before a teacher folder is created or written
     device = teacher_device(cfg.device)
-    if given is None:
-        if library is None:
-            raise UgtError("no --library given: pass the object library with poses (`ugt poses`)")
-        objs = objects_from_library(Path(library), ids, "train")
-    for oid, o in zip(ids, objs):
-        if len(o.poses) == 0:
-            raise UgtError(f"object '{oid}' has no stored train poses; run `ugt poses` on its library")
+    objs = stage_objects(library, ids, "train", objs if given is not None else None)
     # (checkpoint, state on the host: alg.load copies it to the device) or (None, None)
     resume = {oid: resume_state(out / oid, cfg, "cpu") for oid in ids}
     for oid in ids:

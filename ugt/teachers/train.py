@@ -260,10 +260,11 @@ def check_library_objects(library: Path | None, object_ids: Sequence[str], pose_
     """A UgtError (one line) unless ``library`` is an object library holding every id with stored poses for
     ``pose_use``: checked before a stage creates its output."""
     from ugt.assets.library import load_library
+    from ugt.sim.env import NO_LIBRARY
     from ugt.sim.poses import load_poses
 
     if library is None:
-        raise UgtError("no --library given: pass the object library with poses (`ugt poses`)")
+        raise UgtError(NO_LIBRARY)
     lib = load_library(Path(library))
     for oid in object_ids:
         lib[oid]  # an unknown id: one line naming the library (every id before any poses)
@@ -332,7 +333,7 @@ def train_teacher(library: Path | None, object_id: str, cfg: TeachConfig, out_di
     """
     import torch
 
-    from ugt.sim.env import GraspEnv, objects_from_library
+    from ugt.sim.env import GraspEnv, stage_objects
     from ugt.sim.vecenv import GraspVecEnv
 
     folder = Path(out_dir) / object_id
@@ -349,11 +350,7 @@ def train_teacher(library: Path | None, object_id: str, cfg: TeachConfig, out_di
         raise UgtError(f"--resume: {folder} has no checkpoint to resume from; drop --resume to start it")
     # every input (device, object, checkpoint) is checked before the folder is created or written
     device = teacher_device(cfg.device)
-    if env_object is None and library is None:
-        raise UgtError("no --library given: pass the object library with poses (`ugt poses`)")
-    obj = env_object if env_object is not None else objects_from_library(Path(library), [object_id], "train")[0]
-    if len(obj.poses) == 0:
-        raise UgtError(f"object '{object_id}' has no stored train poses; run `ugt poses` on its library")
+    obj = stage_objects(library, [object_id], "train", None if env_object is None else [env_object])[0]
     ck, state = resume_state(folder, cfg, device)
     prepare_folder(folder, cfg)
     torch.manual_seed(cfg.seed)  # same init for every object: differences come from data, not luck
