@@ -176,9 +176,7 @@ def _retrain_fix(folder: Path) -> str:
 
 
 def _checkpoint_fix(ck: Path) -> str:
-    ck = Path(ck)
-    return (f"delete it to fall back to an older checkpoint, or delete the folder {ck.parent} and re-train it with "
-            f"`ugt teach --objects {ck.parent.name} --out {ck.parent.parent}`")
+    return f"delete it to fall back to an older checkpoint, or {_retrain_fix(Path(ck).parent)}"
 
 
 def load_teacher_config(folder: Path) -> TeachConfig:
