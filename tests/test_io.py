@@ -10,7 +10,9 @@ import sys
 from pathlib import Path
 
 import pytest
+import torch
 
+from ugt import UgtError
 from ugt.io import atomic_write, atomic_write_json, os_error_line
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -175,3 +177,22 @@ def test_every_stage_refuses_an_out_that_is_a_file_in_the_same_words(tmp_path):
     assert make_out_folder(tmp_path / "a" / "b").is_dir()
     with pytest.raises(UgtError, match=r"^cannot create output folder .*results\.txt/run \(.+\); pass a writable --out$"):
         make_out_folder(f / "run", "output folder ")
+
+
+class _DamagedAfterOneBatch(torch.utils.data.IterableDataset):
+    def __iter__(self):
+        yield torch.zeros(2)
+        raise UgtError("chunk /s/chunk_000001: array 'action' cannot be read; rebuild the store")
+
+
+def test_an_error_in_a_loader_worker_is_still_one_line(capsys):
+    """torch re-raises a worker's UgtError with the worker's traceback in its message; the CLI prints only the
+    original line (the student's reader meets a damaged chunk in a worker)."""
+    from ugt.cli import error_line
+
+    with pytest.raises(UgtError) as exc:
+        for _ in torch.utils.data.DataLoader(_DamagedAfterOneBatch(), batch_size=None, num_workers=1):
+            pass
+    assert "Original Traceback" in str(exc.value)  # what torch hands back
+    assert error_line(exc.value) == "chunk /s/chunk_000001: array 'action' cannot be read; rebuild the store"
+    assert error_line(UgtError("plain; fix it")) == "plain; fix it"

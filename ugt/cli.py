@@ -49,6 +49,18 @@ def _quiet_warp() -> None:
         pass
 
 
+def error_line(exc: UgtError) -> str:
+    """The one line of a UgtError. One raised in a DataLoader worker (the student's trajectory reader meeting a
+    damaged chunk) comes back as torch's "Caught UgtError in DataLoader worker process N. Original Traceback
+    ..." text, whose last line ends with the original message: that line, not the worker's traceback."""
+    text = str(exc)
+    if "\nOriginal Traceback" in text:
+        _, sep, message = text.rstrip().splitlines()[-1].partition("UgtError: ")
+        if sep:
+            return message
+    return text
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -59,7 +71,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return int(args.func(args) or 0)
     except UgtError as exc:
-        print(f"ugt: error: {exc}", file=sys.stderr)
+        print(f"ugt: error: {error_line(exc)}", file=sys.stderr)
         return 2
     except OSError as exc:  # a full disk, a read-only folder, a file gone: one line naming the file
         if exc.filename is None:
