@@ -185,7 +185,7 @@ class _DamagedAfterOneBatch(torch.utils.data.IterableDataset):
         raise UgtError("chunk /s/chunk_000001: array 'action' cannot be read; rebuild the store")
 
 
-def test_an_error_in_a_loader_worker_is_still_one_line(capsys):
+def test_an_error_in_a_loader_worker_is_still_one_line():
     """torch re-raises a worker's UgtError with the worker's traceback in its message; the CLI prints only the
     original line (the student's reader meets a damaged chunk in a worker)."""
     from ugt.cli import error_line
