@@ -214,3 +214,13 @@ def test_bench_main_reads_the_pipelines_last_stage_seconds_line():
            "eval vision 12.4\nreport: runs/smoke/report.md\n")
     assert stage_seconds(out) == {"hand": 1.5, "teach eval": 1.8, "encoder v": 58.0, "eval vision": 12.4}
     assert stage_seconds("no stages here") == {}
+
+
+@pytest.mark.parametrize("script", sorted(p.name for p in (ROOT / "tools").glob("*.sh")))
+def test_tool_scripts_parse(script):
+    """The lease scripts run only at home before a lease or on the GPU machine: a syntax error there would cost
+    a lease, so every one must at least parse."""
+    import subprocess
+
+    r = subprocess.run(["bash", "-n", str(ROOT / "tools" / script)], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr

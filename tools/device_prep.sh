@@ -1,0 +1,58 @@
+#!/usr/bin/env bash
+# Everything a GPU lease carries, rebuilt at home on a fresh checkout (all of it git-ignored), before the
+# first device call: a lease cannot wait for it (the machine goes back after 30 s idle).
+#
+#   bash tools/device_prep.sh          # after tools/setup.sh; ~20 minutes on 2 cores from nothing
+#
+# Each part is skipped where its output exists (delete it to rebuild); .devsrc is always re-archived, because
+# it must be HEAD. What it makes, and what docs/gpu.md's plans carry:
+#   .devwhl/c0..c5           the wheels the device lacks, in parts under the 64 MiB a call carries
+#   .devsrc/ugt.tar          the project at HEAD (`git archive`, so uncommitted edits stay home)
+#   .devdata/libdefault.tgz  the default library (device_session unpacks it instead of building it there)
+#   .devdata/slim/lib64      the 64-object benchmark library with its smoke poses
+#   .devdata/warpcache.tgz   sm_90 CUBINs of every Warp module the benchmark and the smoke pipeline load
+set -euo pipefail
+cd "$(dirname "$0")/.."
+PY=${PY:-.venv/bin/python}
+[ -x "$PY" ] || { echo "device_prep: no $PY; run bash tools/setup.sh first" >&2; exit 1; }
+ugt() { "$PY" -m ugt.cli "$@"; }
+mkdir -p .git/info .devdata
+grep -qx "/.devdata/" .git/info/exclude 2>/dev/null || echo "/.devdata/" >> .git/info/exclude
+part() { echo "[device_prep] $* ($(date +%T))"; }
+
+if [ ! -f .devwhl/c5/recv.sh ]; then
+  part "staging the device wheels"
+  rm -rf .devwhl  # stage.sh adds to wheels already there: two versions of one package make pip refuse all
+  bash ../shared/device/stage.sh pydantic==2.14.4 pydantic-core==2.50.5 annotated-types typing-inspection \
+    typing-extensions newton-usd-schemas zarr==3.1.6 numcodecs==0.16.6 donfig google-crc32c manifold3d==3.5.5 \
+    rtree coacd==1.0.14 fpsample gymnasium-robotics PyYAML packaging
+fi
+part "archiving HEAD into .devsrc/ugt.tar"
+mkdir -p .devsrc && git archive HEAD -o .devsrc/ugt.tar.tmp && mv .devsrc/ugt.tar.tmp .devsrc/ugt.tar
+
+if [ ! -f .devdata/libdefault.tgz ]; then
+  part "building the default library"
+  ugt assets build --preset default --out .devdata/libdefault
+  tar -czf .devdata/libdefault.tgz.tmp -C .devdata libdefault && mv .devdata/libdefault.tgz.tmp .devdata/libdefault.tgz
+fi
+if [ ! -f .devdata/slim/lib64/library.json ]; then
+  part "building the 64-object benchmark library"
+  ugt assets build --preset default --out .devdata/slim/lib64 --limit 64
+fi
+part "settling its smoke poses (resumes; finished objects are skipped)"
+ugt poses --library .devdata/slim/lib64 --preset smoke
+
+if [ ! -f .devdata/warpcache.tgz ]; then
+  part "compiling the sm_90 Warp cache: the benchmark's modules"
+  "$PY" tools/warp_aot.py --arch 90 --cache .devdata/warpcache --tool tools/bench_env.py -- \
+    --library .devdata/slim/lib64 --cases 4x1,4x1/nconmax=48/njmax=240,4x1/cone=pyramidal/njmax=720 \
+    --steps 3 --physics-steps 3 --profile 1 --device cpu --out "$(mktemp -d)/aot_bench.json"
+  part "compiling the sm_90 Warp cache: the smoke pipeline's modules"
+  aot=$(mktemp -d)
+  "$PY" tools/warp_aot.py --arch 90 --cache .devdata/warpcache -- pipeline --preset smoke --vision --out "$aot/run" --device cpu
+  rm -rf "$aot"
+  (cd .devdata/warpcache && find . -name "*.sm90.cubin" | sort > shipped.txt && \
+    find . -name "*.sm90.cubin" -o -name "*.meta" -o -name shipped.txt | tar -czf ../warpcache.tgz.tmp -T -)
+  mv .devdata/warpcache.tgz.tmp .devdata/warpcache.tgz
+fi
+part "ready: $(du -ch .devwhl/c5 .devsrc .devdata/slim .devdata/libdefault.tgz .devdata/warpcache.tgz | tail -1 | cut -f1) in the last call's carry"
