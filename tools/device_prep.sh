@@ -43,12 +43,12 @@ part "settling its smoke poses (resumes; finished objects are skipped)"
 ugt poses --library .devdata/slim/lib64 --preset smoke
 
 if [ ! -f .devdata/warpcache.tgz ]; then
+  aot=$(mktemp -d)  # the two workloads' own outputs, discarded
   part "compiling the sm_90 Warp cache: the benchmark's modules"
   "$PY" tools/warp_aot.py --arch 90 --cache .devdata/warpcache --tool tools/bench_env.py -- \
     --library .devdata/slim/lib64 --cases 4x1,4x1/nconmax=48/njmax=240,4x1/cone=pyramidal/njmax=720 \
-    --steps 3 --physics-steps 3 --profile 1 --device cpu --out "$(mktemp -d)/aot_bench.json"
+    --steps 3 --physics-steps 3 --profile 1 --device cpu --out "$aot/aot_bench.json"
   part "compiling the sm_90 Warp cache: the smoke pipeline's modules"
-  aot=$(mktemp -d)
   "$PY" tools/warp_aot.py --arch 90 --cache .devdata/warpcache -- pipeline --preset smoke --vision --out "$aot/run" --device cpu
   rm -rf "$aot"
   (cd .devdata/warpcache && find . -name "*.sm90.cubin" | sort > shipped.txt && \
