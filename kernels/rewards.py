@@ -4,7 +4,8 @@
     R_d = -w_d * mean_i d_i                  d_i: keypoint-to-cloud distances (kernels/distance.py)
     f_c = 1[mean_i d_i < contact_threshold]
     R_o = -w_o * ||q - q_open||              q: the 22 finger joint angles
-    R_l =  w_l * (1 + a_z)                   a_z: the wrist-force z action, in [-1, 1]
+    R_l =  w_l * (1 + a_z) * 1[h > lift_gate] a_z: the wrist-force z action, in [-1, 1]; h: height of the
+                                             object's lowest cloud point above the table top
     R_g =  g_0 - w_g * ||x_obj - x_goal||
     R_s =  w_s * 1[||x_obj - x_goal|| < success_threshold]
 The goal offset g_0 = 0.9 is the authors' code (their goal reward is ``0.9 - 2 * goal_dist`` once the hand holds
@@ -15,16 +16,31 @@ object still on the table, 0.27 m below the goal), and only beat hovering once t
 (docs/results/logs/scripted_grasp_rewards_cpu.log, tools/scripted_grasp_rewards.py). A PPO
 teacher then learns to hover next to the object and never touch it, which is what the session-3 H100
 teachers did (0/100 each). With g_0 = 0.9 contact pays (R_g = +0.36 with the object on the table) and every cm of lift pays more.
-Both thresholds are strict (``<``), as in the paper. ``x_obj`` is the object body's origin (the frame of its
-canonical cloud), read from ``body_q``.
+The lift gate is the authors' code too (their lift reward ``0.1 + 0.1 * a_z`` pays only once the object's lowest
+point is 1 cm above the table top, ``lowest >= 0.61`` with the table top at 0.6); the paper writes R_l ungated
+and ``lift_gate: null`` gives that form. Why it matters: ungated, R_l pays for pushing up whether or not anything
+rises, so it is a constant 0.1 for contact plus 0.1 * a_z, and the first centimetre of lift adds only what R_g
+pays for it (0.02). Gated, that centimetre is worth up to 0.2 a step more than pressing. A box teacher trained
+ungated on the CPU (128 worlds, 146 iterations) learned to press the object into the table: 99.5% of its
+evaluation steps in contact, the object never 2 cm up, R_l falling as a_z went negative. The gated run of the
+same size had not lifted either after its 97 iterations (docs/results/logs/lift_gate_probe_cpu.log): what the
+gate does to learning is for a GPU run to measure.
+Both distance thresholds are strict (``<``), as in the paper; the lift gate too (``h > lift_gate``). ``x_obj`` is
+the object body's origin (the frame of its canonical cloud), read from ``body_q``.
 
 Public API
 ----------
 ``TERM_NAMES = ("R_d", "f_c", "R_o", "R_l", "R_g", "R_s")``: the columns of ``terms``. Terms are written
-ungated (R_o even when f_c = 1, etc.), so a logger sees each one; the reward applies the gating.
+without the f_c gating (R_o even when f_c = 1, etc.), so a logger sees each one; the reward applies it. R_l
+keeps its lift gate, which is part of its definition.
 
 ``RewardParams``: dataclass of weights and thresholds (paper defaults); ``RewardParams(**section)`` from a
 config mapping.
+
+``object_lift_kernel(world_mask, clouds, world_object, body_q, object_body, table_top, lift)``, ``dim=W``:
+    lift[w] = min over the object's cloud points of their world z, minus ``table_top`` [m] (about -0.002 for
+    an object at rest: MuJoCo's soft contact lets it sink that far). Inputs as in kernels/distance.py.
+``object_lift(clouds, world_object, body_q, object_body, table_top, lift=None, world_mask=None) -> lift``.
 
 ``reward_kernel(...)``, ``dim=W``; inputs:
     world_mask      wp.array(int32)          [W] or [0] worlds to write (0 = skip); [0] = every world
@@ -35,10 +51,11 @@ config mapping.
     q_open          wp.array(float32)        [J]       the opening pose (reference.md's order)
     actions         wp.array2d(float32)      [W, A]    the actions just applied
     lift_index      int                                column of a_z in actions (2)
+    lift            wp.array(float32)        [W]       object lift above the table (``object_lift``)
     body_q          wp.array(wp.transform)   [n_bodies] Newton's state.body_q
     object_body     wp.array(int32)          [W]       index in body_q of each world's object
     goal            wp.array(wp.vec3)        [W]       goal position per world [m]
-    w_d, w_o, w_l, w_g, goal_offset, w_s, contact_threshold, success_threshold: float
+    w_d, w_o, w_l, w_g, goal_offset, w_s, contact_threshold, success_threshold, lift_gate: float
 outputs:
     reward          wp.array(float32)        [W]
     terms           wp.array2d(float32)      [W, 6]    TERM_NAMES
@@ -47,7 +64,7 @@ outputs:
                                                        zeroes it on reset)
 
 ``compute_rewards(params, mean_dist, joint_q, finger_q_start, finger_q_offset, q_open, actions, body_q,
-object_body, goal, success, reward=None, terms=None, lift_index=2, world_mask=None) -> (reward, terms)``.
+object_body, goal, success, lift, reward=None, terms=None, lift_index=2, world_mask=None) -> (reward, terms)``.
 """
 
 from __future__ import annotations
@@ -82,12 +99,41 @@ class RewardParams:
     w_s: float = 1.0
     contact_threshold: float = 0.06
     success_threshold: float = 0.05
+    lift_gate: float | None = 0.01  # R_l pays once the object is this far up [m] (authors' code); None = ungated
 
     def __post_init__(self):
         # Thresholds are distances: a non-positive one would make f_c or R_s constant.
         for name in ("contact_threshold", "success_threshold"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
+        if self.lift_gate is not None and not self.lift_gate >= 0:
+            raise ValueError(f"lift_gate must be >= 0 [m] or null (ungated), got {self.lift_gate}")
+
+    @property
+    def lift_gate_value(self) -> float:
+        """The gate as the kernel takes it: an object at rest sits ~2 mm below the table top, so -1 m never gates."""
+        return -1.0 if self.lift_gate is None else float(self.lift_gate)
+
+
+@wp.kernel
+def object_lift_kernel(
+    world_mask: wp.array(dtype=wp.int32),
+    clouds: wp.array2d(dtype=wp.vec3),
+    world_object: wp.array(dtype=wp.int32),
+    body_q: wp.array(dtype=wp.transform),
+    object_body: wp.array(dtype=wp.int32),
+    table_top: float,
+    lift: wp.array(dtype=wp.float32),
+):
+    w = wp.tid()
+    if world_skipped(world_mask, w):
+        return
+    x = body_q[object_body[w]]
+    row = world_object[w]
+    low = float(3.4e38)
+    for i in range(clouds.shape[1]):
+        low = wp.min(low, wp.transform_point(x, clouds[row, i])[2])
+    lift[w] = low - table_top
 
 
 @wp.kernel
@@ -100,6 +146,7 @@ def reward_kernel(
     q_open: wp.array(dtype=wp.float32),
     actions: wp.array2d(dtype=wp.float32),
     lift_index: int,
+    lift: wp.array(dtype=wp.float32),
     body_q: wp.array(dtype=wp.transform),
     object_body: wp.array(dtype=wp.int32),
     goal: wp.array(dtype=wp.vec3),
@@ -111,6 +158,7 @@ def reward_kernel(
     w_s: float,
     contact_threshold: float,
     success_threshold: float,
+    lift_gate: float,
     reward: wp.array(dtype=wp.float32),
     terms: wp.array2d(dtype=wp.float32),
     success: wp.array(dtype=wp.int32),
@@ -131,7 +179,9 @@ def reward_kernel(
         s += e * e
     r_o = -w_o * wp.sqrt(s)
 
-    r_l = w_l * (1.0 + actions[w, lift_index])
+    r_l = float(0.0)
+    if lift[w] > lift_gate:
+        r_l = w_l * (1.0 + actions[w, lift_index])
 
     gd = wp.length(wp.transform_get_translation(body_q[object_body[w]]) - goal[w])
     r_g = goal_offset - w_g * gd
@@ -161,19 +211,22 @@ def compute_rewards(
     object_body: wp.array,
     goal: wp.array,
     success: wp.array,
+    lift: wp.array,
     reward: wp.array | None = None,
     terms: wp.array | None = None,
     lift_index: int = 2,
     world_mask: wp.array | None = None,
 ):
     """Reward [W] and its terms [W, 6]; updates the sticky ``success`` flags in place (with ``world_mask``,
-    int32 [W], only in the worlds whose entry is non-zero)."""
+    int32 [W], only in the worlds whose entry is non-zero). ``lift`` [W]: ``object_lift``'s output."""
     n_worlds = mean_dist.shape[0]
     dev = mean_dist.device
     if finger_q_offset.shape[0] != q_open.shape[0]:
         raise ValueError(f"finger_q_offset has {finger_q_offset.shape[0]} joints, q_open {q_open.shape[0]}")
     if not 0 <= lift_index < actions.shape[1]:
         raise ValueError(f"lift_index {lift_index} outside the {actions.shape[1]} action columns")
+    if lift.shape != (n_worlds,):
+        raise ValueError(f"lift has shape {lift.shape}, expected ({n_worlds},)")
     if reward is None:
         reward = wp.empty(n_worlds, dtype=wp.float32, device=dev)
     if terms is None:
@@ -184,11 +237,36 @@ def compute_rewards(
         dim=n_worlds,
         inputs=[
             world_mask_or_all(world_mask, n_worlds, dev), mean_dist, joint_q, finger_q_start, finger_q_offset, q_open, actions, int(lift_index),
-            body_q, object_body, goal,
+            lift, body_q, object_body, goal,
             float(p.w_d), float(p.w_o), float(p.w_l), float(p.w_g), float(p.goal_offset), float(p.w_s),
-            float(p.contact_threshold), float(p.success_threshold),
+            float(p.contact_threshold), float(p.success_threshold), p.lift_gate_value,
         ],
         outputs=[reward, terms, success],
         device=dev,
     )  # fmt: skip
     return reward, terms
+
+
+def object_lift(
+    clouds: wp.array,
+    world_object: wp.array,
+    body_q: wp.array,
+    object_body: wp.array,
+    table_top: float,
+    lift: wp.array | None = None,
+    world_mask: wp.array | None = None,
+):
+    """Height [W] of each world's lowest object-cloud point above ``table_top`` (with ``world_mask``, int32 [W],
+    only the worlds whose entry is non-zero are written)."""
+    n_worlds = world_object.shape[0]
+    dev = world_object.device
+    if lift is None:
+        lift = wp.empty(n_worlds, dtype=wp.float32, device=dev)
+    wp.launch(
+        object_lift_kernel,
+        dim=n_worlds,
+        inputs=[world_mask_or_all(world_mask, n_worlds, dev), clouds, world_object, body_q, object_body, float(table_top)],
+        outputs=[lift],
+        device=dev,
+    )
+    return lift

@@ -81,8 +81,11 @@ def test_observations_and_rewards_match_numpy(env):
         mean_d = d.mean()
         f_c = float(mean_d < 0.06)
         g = np.linalg.norm(ob[:3] - np.array(env.cfg.goal))
+        lift = world_cloud[:, 2].min() - env.cfg.scene.table_top  # the object's lowest point above the table
+        assert abs(env.lift.numpy()[w] - lift) < 1e-5
+        r_l = 0.1 * (1 + env.actions_t[w, 2].item()) * float(lift > 0.01)
         r = -mean_d + (1 - f_c) * -0.1 * np.linalg.norm(q - np.array(spec.q_open)) + \
-            f_c * (0.1 * (1 + env.actions_t[w, 2].item()) - 2.0 * g + float(g < 0.05))
+            f_c * (r_l + 0.9 - 2.0 * g + float(g < 0.05))
         assert abs(env.reward_t[w].item() - r) < 1e-4
         # previous action = the sanitised action just applied
         a, n = env.layout["previous_action"]

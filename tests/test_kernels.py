@@ -149,12 +149,13 @@ def test_distance_rejects_bad_variant():
 # ---------------------------------------------------------------- rewards
 
 
-def reward_ref(p: kr.RewardParams, mean_dist, q, q_open, a_z, x_obj, goal):
+def reward_ref(p: kr.RewardParams, mean_dist, q, q_open, a_z, x_obj, goal, lift):
     r_d = -p.w_d * mean_dist
     # The kernel compares float32 values: a mean of float32(0.06) is not below a threshold of 0.06.
     f_c = (mean_dist.astype(np.float32) < np.float32(p.contact_threshold)).astype(np.float64)
     r_o = -p.w_o * np.linalg.norm(q - q_open, axis=1)
-    r_l = p.w_l * (1.0 + a_z)
+    lifted = np.ones(len(lift), bool) if p.lift_gate is None else lift.astype(np.float32) > np.float32(p.lift_gate)
+    r_l = p.w_l * (1.0 + a_z) * lifted
     gd = np.linalg.norm(x_obj - goal, axis=1)
     r_g = p.goal_offset - p.w_g * gd
     r_s = p.w_s * (gd < p.success_threshold)
@@ -162,8 +163,9 @@ def reward_ref(p: kr.RewardParams, mean_dist, q, q_open, a_z, x_obj, goal):
     return total, np.stack([r_d, f_c, r_o, r_l, r_g, r_s], 1), gd < p.success_threshold
 
 
-def reward_setup(rng, mean_dist, obj_offset):
-    """Worlds whose mean distance and object-goal offset are given; everything else random."""
+def reward_setup(rng, mean_dist, obj_offset, lift=None):
+    """Worlds whose mean distance and object-goal offset are given (and object lift: default 5 cm, above the
+    gate); everything else random."""
     n_w = len(mean_dist)
     joint_q = rng.uniform(-1, 1, size=n_w * N_COORD).astype(np.float32)
     q_start = (np.arange(n_w) * N_COORD + 7).astype(np.int32)
@@ -177,6 +179,7 @@ def reward_setup(rng, mean_dist, obj_offset):
     return dict(
         mean_dist=np.asarray(mean_dist, np.float32), joint_q=joint_q, q_start=q_start, q_off=q_off,
         actions=actions, body_q=body_q, object_body=object_body, goal=goal, q=q,
+        lift=np.full(n_w, 0.05, np.float32) if lift is None else np.asarray(lift, np.float32),
     )  # fmt: skip
 
 
@@ -185,31 +188,36 @@ def run_reward(params, s, success, lift_index=2, reward=None, terms=None, world_
         params, wa(s["mean_dist"], wp.float32), wa(s["joint_q"], wp.float32), wa(s["q_start"], wp.int32),
         wa(s["q_off"], wp.int32), wa(np.array(kr.Q_OPEN, np.float32), wp.float32), wa(s["actions"], wp.float32),
         wa(s["body_q"], wp.transform), wa(s["object_body"], wp.int32), wa(s["goal"], wp.vec3), success,
-        reward=reward, terms=terms, lift_index=lift_index, world_mask=world_mask,
+        wa(s["lift"], wp.float32), reward=reward, terms=terms, lift_index=lift_index, world_mask=world_mask,
     )  # fmt: skip
     return reward.numpy(), terms.numpy()
 
 
 @pytest.mark.parametrize("params", [
-    kr.RewardParams(), kr.RewardParams(goal_offset=0.0),  # the authors' R_g and the paper's written one
+    kr.RewardParams(), kr.RewardParams(goal_offset=0.0, lift_gate=None),  # the authors' code and the paper's form
     kr.RewardParams(w_d=0.5, w_o=0.3, w_l=0.2, w_g=1.5, goal_offset=0.4, w_s=4.0, contact_threshold=0.1,
-                    success_threshold=0.02)])
+                    success_threshold=0.02, lift_gate=0.03)])
 def test_reward_matches_numpy_with_threshold_edges(params):
     rng = np.random.default_rng(4)
     c, g = params.contact_threshold, params.success_threshold
+    h = 0.01 if params.lift_gate is None else params.lift_gate
     # mean distance just below / exactly at / just above the contact threshold (strict <), and far;
-    # object 1e-4 inside / exactly at (float32) / 1e-4 outside the success radius, and far.
+    # object 1e-4 inside / exactly at (float32) / 1e-4 outside the success radius, and far;
+    # lift just above / exactly at / below the gate (strict >), at rest (-2 mm) and high.
     mean_dist = [c - 1e-4, c, c + 1e-4, 0.3, c - 1e-4, c - 1e-4]
     offsets = [[0, 0, g - 1e-4], [g - 1e-4, 0, 0], [0, g - 1e-4, 0], [0, 0, 0], [0, 0, g + 1e-4], [0.3, 0.1, 0]]
-    s = reward_setup(rng, mean_dist, offsets)
+    lift = [h + 1e-4, h, h - 1e-4, -0.002, 0.3, h + 1e-4]
+    s = reward_setup(rng, mean_dist, offsets, lift)
     success = wa(np.zeros(len(mean_dist), np.int32), wp.int32)
     got, terms = run_reward(params, s, success)
     x_obj = s["body_q"][s["object_body"], :3].astype(np.float64)
     ref, ref_terms, ref_succ = reward_ref(
         params, s["mean_dist"].astype(np.float64), s["q"], np.array(kr.Q_OPEN), s["actions"][:, 2].astype(np.float64),
-        x_obj, s["goal"].astype(np.float64),
+        x_obj, s["goal"].astype(np.float64), s["lift"],
     )  # fmt: skip
     np.testing.assert_allclose(terms, ref_terms, atol=ATOL)
+    lifted = terms[:, 3] != 0  # a_z is uniform in (-1, 1): 1 + a_z is never 0
+    np.testing.assert_array_equal(lifted, [True] * 6 if params.lift_gate is None else [1, 0, 0, 0, 1, 1])
     np.testing.assert_allclose(got, ref, atol=ATOL)
     np.testing.assert_array_equal(terms[:, 1], [1, 0, 0, 0, 1, 1])  # f_c, strict at the threshold
     np.testing.assert_array_equal(success.numpy(), [1, 1, 1, 1, 0, 0])
@@ -221,13 +229,55 @@ def test_contact_pays_with_the_goal_offset():
     # must beat hovering 7 cm away with the authors' goal offset, and loses under the paper's written R_g:
     # the trap that kept the session-3 teachers from ever touching their objects.
     rng = np.random.default_rng(6)
-    s = reward_setup(rng, [0.05, 0.07], [[0, 0, -0.3], [0, 0, -0.3]])
+    s = reward_setup(rng, [0.05, 0.07], [[0, 0, -0.3], [0, 0, -0.3]], lift=[-0.002, -0.002])
     s["joint_q"][(s["q_start"][:, None] + s["q_off"][None, :]).ravel()] = np.tile(np.float32(kr.Q_OPEN), 2)
     s["actions"][:, 2] = 0.0
     touch, hover = run_reward(kr.RewardParams(), s, wa(np.zeros(2, np.int32), wp.int32))[0]
     assert touch > hover
     touch, hover = run_reward(kr.RewardParams(goal_offset=0.0), s, wa(np.zeros(2, np.int32), wp.int32))[0]
     assert touch < hover
+
+
+def test_pressing_down_pays_nothing_with_the_lift_gate():
+    # Two grasps of an object on the table: one pushes down (a_z = -1), one pulls up (a_z = +1) without the
+    # object rising. Gated (the authors' code), both earn the same: R_l pays for lift, not for the action.
+    # Ungated (the paper's form), pushing up pays 0.2 a step more whatever the object does.
+    rng = np.random.default_rng(7)
+    s = reward_setup(rng, [0.04, 0.04, 0.04], [[0, 0, -0.3]] * 3, lift=[-0.002, -0.002, 0.02])
+    s["actions"][:, 2] = [-1.0, 1.0, 1.0]
+    s["joint_q"][:] = 0.0
+    gated, _ = run_reward(kr.RewardParams(), s, wa(np.zeros(3, np.int32), wp.int32))
+    assert gated[0] == pytest.approx(gated[1], abs=1e-6)
+    assert gated[2] == pytest.approx(gated[1] + 0.2, abs=1e-5)  # 2 cm up: R_l pays w_l * (1 + 1)
+    ungated, _ = run_reward(kr.RewardParams(lift_gate=None), s, wa(np.zeros(3, np.int32), wp.int32))
+    assert ungated[1] == pytest.approx(ungated[0] + 0.2, abs=1e-5)
+    with pytest.raises(ValueError, match="lift_gate"):
+        kr.RewardParams(lift_gate=-0.01)
+    with pytest.raises(ValueError, match="lift has shape"):
+        kr.compute_rewards(kr.RewardParams(), wa(s["mean_dist"], wp.float32), wa(s["joint_q"], wp.float32),
+                           wa(s["q_start"], wp.int32), wa(s["q_off"], wp.int32),
+                           wa(np.array(kr.Q_OPEN, np.float32), wp.float32), wa(s["actions"], wp.float32),
+                           wa(s["body_q"], wp.transform), wa(s["object_body"], wp.int32), wa(s["goal"], wp.vec3),
+                           wa(np.zeros(3, np.int32), wp.int32), wa(np.zeros(2, np.float32), wp.float32))  # fmt: skip
+
+
+def test_object_lift_matches_numpy():
+    rng = np.random.default_rng(8)
+    n_w, n_obj, n_p = 5, 2, 300
+    clouds = rng.uniform(-0.06, 0.06, size=(n_obj, n_p, 3)).astype(np.float32)
+    world_object = np.array([0, 1, 1, 0, 1], np.int32)
+    body_q = random_poses(rng, n_w * N_BODY)
+    object_body = (np.arange(n_w) * N_BODY + N_HAND).astype(np.int32)
+    lift = kr.object_lift(wa(clouds, wp.vec3), wa(world_object, wp.int32), wa(body_q, wp.transform),
+                          wa(object_body, wp.int32), 0.6).numpy()
+    ref = [world_points(body_q[object_body[w]], clouds[world_object[w]])[:, 2].min() - 0.6 for w in range(n_w)]
+    np.testing.assert_allclose(lift, ref, atol=ATOL)
+    # masked: only world 2 is rewritten
+    out = wa(np.full(n_w, 7.0, np.float32), wp.float32)
+    mask = wa(np.array([0, 0, 1, 0, 0], np.int32), wp.int32)
+    kr.object_lift(wa(clouds, wp.vec3), wa(world_object, wp.int32), wa(body_q, wp.transform),
+                   wa(object_body, wp.int32), 0.6, lift=out, world_mask=mask)
+    np.testing.assert_allclose(out.numpy(), [7.0, 7.0, ref[2], 7.0, 7.0], atol=ATOL)
 
 
 def test_success_is_sticky_and_lift_index_is_an_argument():

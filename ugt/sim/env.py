@@ -183,6 +183,7 @@ class GraspEnv:
         self.dist = wp.zeros((W, K), dtype=wp.float32, device=self.device)
         self.mean_dist = wp.zeros(W, dtype=wp.float32, device=self.device)
         self.reward = wp.zeros(W, dtype=wp.float32, device=self.device)
+        self.lift = wp.zeros(W, dtype=wp.float32, device=self.device)  # lowest cloud point above the table [m]
         self.terms = wp.zeros((W, len(TERM_NAMES)), dtype=wp.float32, device=self.device)
         self.success = wp.zeros(W, dtype=wp.int32, device=self.device)
         self.progress = wp.zeros(W, dtype=wp.int32, device=self.device)
@@ -313,7 +314,7 @@ class GraspEnv:
         from ugt.kernels.distance import object_distance
         from ugt.kernels.keypoints import compute_keypoints
         from ugt.kernels.observations import ObsScales, assemble_teacher_obs
-        from ugt.kernels.rewards import compute_rewards
+        from ugt.kernels.rewards import compute_rewards, object_lift
 
         sc, c = self.scene, self.cfg
         st = sc.state_0
@@ -322,9 +323,11 @@ class GraspEnv:
                           world_mask=m)
         object_distance(self.keypoints, self.clouds, self.world_object, st.body_q, sc.obj_body,
                         dist=self.dist, mean=self.mean_dist, world_mask=m)
+        object_lift(self.clouds, self.world_object, st.body_q, sc.obj_body, c.scene.table_top, lift=self.lift,
+                    world_mask=m)
         compute_rewards(c.reward, self.mean_dist, st.joint_q, self.finger_q_start,
                         self.finger_q_offset, self.q_open, sc.actions, st.body_q, sc.obj_body, self.goal,
-                        self.success, reward=self.reward, terms=self.terms, world_mask=m)
+                        self.success, self.lift, reward=self.reward, terms=self.terms, world_mask=m)
         o = c.obs
         scales = ObsScales(o.joint_vel_scale, o.joint_force_scale, o.wrench_scale, o.obj_angvel_scale,
                            1.0 / c.episode_length, o.clip)
