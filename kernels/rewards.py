@@ -13,14 +13,16 @@ the object); the paper's appendix writes R_g without it, and ``goal_offset: 0`` 
 it matters: without it, making contact *lowers* the reward. A scripted grasp of a 6 cm box measured on the
 CPU went from -0.24 per step (hovering, f_c = 0: R_d + R_o) to -0.47 to -0.49 on contact (R_g = -0.54 with the
 object still on the table, 0.27 m below the goal), and only beat hovering once the object was about 0.13 m up
-(docs/results/logs/scripted_grasp_rewards_cpu.log, tools/scripted_grasp_rewards.py). A PPO
+(R_l ungated; docs/results/logs/scripted_grasp_rewards_cpu.log, tools/scripted_grasp_rewards.py). A PPO
 teacher then learns to hover next to the object and never touch it, which is what the session-3 H100
 teachers did (0/100 each). With g_0 = 0.9 contact pays (R_g = +0.36 with the object on the table) and every cm of lift pays more.
 The lift gate is the authors' code too (their lift reward ``0.1 + 0.1 * a_z`` pays only once the object's lowest
 point is 1 cm above the table top, ``lowest >= 0.61`` with the table top at 0.6); the paper writes R_l ungated
 and ``lift_gate: null`` gives that form. Why it matters: ungated, R_l pays for pushing up whether or not anything
 rises, so it is a constant 0.1 for contact plus 0.1 * a_z, and the first centimetre of lift adds only what R_g
-pays for it (0.02). Gated, that centimetre is worth up to 0.2 a step more than pressing. A box teacher trained
+pays for it (0.02). Gated, that centimetre is worth up to 0.2 a step more than pressing. Along the scripted box
+grasp (the log above, with g_0 = 0.9), grasping on the table (t = 30-80) earns 0.32-0.37 a step gated against
+0.41-0.49 ungated, and the lifted grasp at t = 90 0.60-0.62 either way. A box teacher trained
 ungated on the CPU (128 worlds, 146 iterations) learned to press the object into the table: 99.5% of its
 evaluation steps in contact, the object never 2 cm up, R_l falling as a_z went negative. The gated run of the
 same size had not lifted either after its 97 iterations (docs/results/logs/lift_gate_probe_cpu.log): what the
