@@ -25,8 +25,9 @@ grasp (the log above, with g_0 = 0.9), grasping on the table (t = 30-80) earns 0
 0.41-0.49 ungated, and the lifted grasp at t = 90 0.60-0.62 either way. A box teacher trained
 ungated on the CPU (128 worlds, 146 iterations) learned to press the object into the table: 99.5% of its
 evaluation steps in contact, the object never 2 cm up, R_l falling as a_z went negative. The gated run of the
-same size had not lifted either after its 97 iterations (docs/results/logs/lift_gate_probe_cpu.log): what the
-gate does to learning is for a GPU run to measure.
+same size had not lifted either at 97 iterations; at 336 it lifted the box 2 cm in 16 of 32 evaluation episodes,
+none to the goal (docs/results/logs/lift_gate_probe_cpu.log). The ungated run stopped at 146, so the two do not
+compare: what the gate does to learning is for a GPU run to measure.
 Both distance thresholds are strict (``<``), as in the paper; the lift gate too (``h > lift_gate``). ``x_obj`` is
 the object body's origin (the frame of its canonical cloud), read from ``body_q``.
 
