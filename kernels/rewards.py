@@ -72,6 +72,7 @@ object_body, goal, success, lift, reward=None, terms=None, lift_index=2, world_m
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import warp as wp
@@ -114,8 +115,8 @@ class RewardParams:
 
     @property
     def lift_gate_value(self) -> float:
-        """The gate as the kernel takes it: an object at rest sits ~2 mm below the table top, so -1 m never gates."""
-        return -1.0 if self.lift_gate is None else float(self.lift_gate)
+        """The gate as the kernel takes it: ungated is -inf, which every finite lift exceeds."""
+        return -math.inf if self.lift_gate is None else float(self.lift_gate)
 
 
 @wp.kernel

@@ -254,11 +254,7 @@ def test_pressing_down_pays_nothing_with_the_lift_gate():
     with pytest.raises(ValueError, match="lift_gate"):
         kr.RewardParams(lift_gate=-0.01)
     with pytest.raises(ValueError, match="lift has shape"):
-        kr.compute_rewards(kr.RewardParams(), wa(s["mean_dist"], wp.float32), wa(s["joint_q"], wp.float32),
-                           wa(s["q_start"], wp.int32), wa(s["q_off"], wp.int32),
-                           wa(np.array(kr.Q_OPEN, np.float32), wp.float32), wa(s["actions"], wp.float32),
-                           wa(s["body_q"], wp.transform), wa(s["object_body"], wp.int32), wa(s["goal"], wp.vec3),
-                           wa(np.zeros(3, np.int32), wp.int32), wa(np.zeros(2, np.float32), wp.float32))  # fmt: skip
+        run_reward(kr.RewardParams(), {**s, "lift": np.zeros(2, np.float32)}, wa(np.zeros(3, np.int32), wp.int32))
 
 
 def test_object_lift_matches_numpy():

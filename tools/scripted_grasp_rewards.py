@@ -9,6 +9,7 @@ MuJoCo constraint rows a world used (``scene.njmax``, ugt/sim/scene.py). Each go
 from __future__ import annotations
 
 import argparse
+import itertools
 import sys
 from pathlib import Path
 
@@ -46,7 +47,7 @@ def main() -> None:
     for asset in (ObjectAsset.box(0.06, id="box"), ObjectAsset.cylinder(0.03, 0.08, id="cylinder")):
         cloud = trimesh.Trimesh(*asset.pieces[0]).sample(1024, seed=0).astype(np.float32)
         objs.append(EnvObject(asset, cloud, np.array([[0, 0, 0.6 + asset.half_height, 0, 0, 0, 1]], np.float32)))
-    for g0, gate in ((g0, gate) for g0 in a.goal_offset for gate in a.lift_gate):
+    for g0, gate in itertools.product(a.goal_offset, a.lift_gate):
         env = GraspEnv(objs, [0, 1], EnvConfig(device="cpu", reward=RewardParams(goal_offset=g0, lift_gate=gate)))
         env.reset()
         sc = env.scene
