@@ -10,7 +10,8 @@
 #   .devsrc/ugt.tar          the project at HEAD (`git archive`, so uncommitted edits stay home)
 #   .devdata/libdefault.tgz  the default library (device_session unpacks it instead of building it there)
 #   .devdata/slim/lib64      the 64-object benchmark library with its smoke poses
-#   .devdata/warpcache.tgz   sm_90 CUBINs of every Warp module the benchmark and the smoke pipeline load
+#   .devdata/warpcache.tgz   sm_90 CUBINs of every Warp module the benchmark and the smoke pipeline load,
+#                            rebuilt when .devdata/warpcache.stamp no longer matches the kernel sources
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=${PY:-.venv/bin/python}
@@ -42,7 +43,20 @@ fi
 part "settling its smoke poses (resumes; finished objects are skipped)"
 ugt poses --library .devdata/slim/lib64 --preset smoke
 
+# The cache is only good for the kernel sources it was compiled from: stamp it with a hash of every file that
+# defines a Warp kernel or function and of the Warp, Newton and MuJoCo Warp versions, and rebuild on a change.
+warp_sources_stamp() {
+  { grep -rlZ -e "@wp.kernel" -e "@wp.func" ugt kernels tools | sort -z | xargs -0 sha256sum
+    "$PY" -c "import importlib.metadata as m; print(*(m.version(p) for p in ('warp-lang', 'newton', 'mujoco-warp')))"
+  } | sha256sum | cut -c1-16
+}
+stamp=$(warp_sources_stamp)
+if [ -f .devdata/warpcache.tgz ] && [ "$(cat .devdata/warpcache.stamp 2>/dev/null)" != "$stamp" ]; then
+  part "the sm_90 Warp cache predates these kernel sources (stamp $stamp): rebuilding it"
+  rm -rf .devdata/warpcache .devdata/warpcache.tgz
+fi
 if [ ! -f .devdata/warpcache.tgz ]; then
+  rm -rf .devdata/warpcache  # modules of older sources would ship beside the current ones
   aot=$(mktemp -d)  # the two workloads' own outputs, discarded
   part "compiling the sm_90 Warp cache: the benchmark's modules"
   "$PY" tools/warp_aot.py --arch 90 --cache .devdata/warpcache --tool tools/bench_env.py -- \
@@ -54,5 +68,6 @@ if [ ! -f .devdata/warpcache.tgz ]; then
   (cd .devdata/warpcache && find . -name "*.sm90.cubin" | sort > shipped.txt && \
     find . -name "*.sm90.cubin" -o -name "*.meta" -o -name shipped.txt | tar -czf ../warpcache.tgz.tmp -T -)
   mv .devdata/warpcache.tgz.tmp .devdata/warpcache.tgz
+  echo "$stamp" > .devdata/warpcache.stamp
 fi
 part "ready: $(du -ch .devwhl/c5 .devsrc .devdata/slim .devdata/libdefault.tgz .devdata/warpcache.tgz | tail -1 | cut -f1) in the last call's carry"
