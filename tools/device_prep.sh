@@ -44,9 +44,10 @@ part "settling its smoke poses (resumes; finished objects are skipped)"
 ugt poses --library .devdata/slim/lib64 --preset smoke
 
 # The cache is only good for the kernel sources it was compiled from: stamp it with a hash of every file that
-# defines a Warp kernel or function and of the Warp, Newton and MuJoCo Warp versions, and rebuild on a change.
+# defines a Warp kernel or function, of warp_aot.py and of the Warp, Newton and MuJoCo Warp versions, and
+# rebuild on a change.
 warp_sources_stamp() {
-  { grep -rlZ -e "@wp.kernel" -e "@wp.func" ugt kernels tools | sort -z | xargs -0 sha256sum
+  { { grep -rlZ -e "@wp.kernel" -e "@wp.func" ugt kernels tools; printf 'tools/warp_aot.py\0'; } | sort -z | xargs -0 sha256sum
     "$PY" -c "import importlib.metadata as m; print(*(m.version(p) for p in ('warp-lang', 'newton', 'mujoco-warp')))"
   } | sha256sum | cut -c1-16
 }

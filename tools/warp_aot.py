@@ -31,15 +31,30 @@ def install(arch: int, use_ptx: bool, record: list) -> None:
 
     A CUDA launch runs a module at the block size it asks for (256 when it asks for none); the CPU runs every
     launch at 1. Module hashes include the block size, so the launch's request is kept for the compile."""
+    import warp
     from warp._src import context as ctx
 
-    resolve, load = ctx._resolve_launch_block_dim, ctx.Module.load
+    resolve, load, launch_tiled = ctx._resolve_launch_block_dim, ctx.Module.load, ctx.launch_tiled
     requested = threading.local()
     seen: set = set()
 
-    def resolve_and_keep(device, block_dim):
+    def keep(block_dim):
         requested.cuda = 256 if block_dim is None or int(block_dim) <= 0 else int(block_dim)
+
+    def resolve_and_keep(device, block_dim):
+        if not getattr(requested, "tiled", False):
+            keep(block_dim)
         return resolve(device, block_dim)
+
+    def launch_tiled_and_keep(*args, **kwargs):
+        # launch_tiled resolves its request and hands the result (1 on the CPU) to launch, which resolves again:
+        # keep the first, or every tiled module would compile at block size 1, which no GPU launch loads.
+        keep(kwargs.get("block_dim"))
+        requested.tiled = True
+        try:
+            return launch_tiled(*args, **kwargs)
+        finally:
+            requested.tiled = False
 
     def load_and_compile(self, device, block_dim=None, *args, **kwargs):
         exec_ = load(self, device, block_dim, *args, **kwargs)
@@ -61,6 +76,7 @@ def install(arch: int, use_ptx: bool, record: list) -> None:
 
     ctx._resolve_launch_block_dim = resolve_and_keep
     ctx.Module.load = load_and_compile
+    ctx.launch_tiled = warp.launch_tiled = launch_tiled_and_keep
 
 
 def main(argv: list[str] | None = None) -> int:
