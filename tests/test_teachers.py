@@ -665,3 +665,75 @@ def test_model_activation_is_one_rsl_rl_knows():
     for name in typing.get_args(Activation):  # every accepted name builds in rsl-rl
         assert isinstance(resolve_nn_activation(name), torch.nn.Module)
         ModelConfig(activation=name)
+
+
+def _signal_at_step(monkeypatch, n, signum=signal.SIGTERM):
+    """The process signals itself during its n-th env step (as a scheduler's TERM or a Ctrl-C would arrive)."""
+    from ugt.sim.env import GraspEnv
+
+    step, calls = GraspEnv.step, []
+
+    def step_and_signal(self, actions):
+        calls.append(1)
+        if len(calls) == n:
+            os.kill(os.getpid(), signum)
+        return step(self, actions)
+
+    monkeypatch.setattr(GraspEnv, "step", step_and_signal)
+
+
+@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT])
+def test_a_stop_signal_checkpoints_the_iteration_and_the_rerun_resumes(tmp_path, monkeypatch, signum):
+    """The lockstep loop (K teachers): a signal mid-iteration lets the iteration finish, saves every teacher
+    still training and ends with a one-line error; handlers are restored; the same call resumes from there."""
+    from ugt.teachers.multi import train_teachers_together
+    from ugt.teachers.stop import TeachingStopped
+    from ugt.teachers.train import newest_checkpoint, read_done
+
+    before = signal.getsignal(signum)
+    cfg = _cfg(iterations=1000, together=2, checkpoint_every=1000)  # no periodic checkpoint after the first
+    objs = [_box(0.06, seed=0), _box(0.05, seed=1)]
+    _signal_at_step(monkeypatch, n=cfg.num_steps_per_env + 2, signum=signum)  # inside the second iteration
+    name = signal.Signals(signum).name
+    with pytest.raises(TeachingStopped, match=f"stopped by {name} with a at 2 iterations, b at 2 iterations; "
+                                              "the checkpoints are saved: re-run the same command to resume"):
+        train_teachers_together(None, ["a", "b"], cfg, tmp_path, env_objects=objs)
+    assert signal.getsignal(signum) is before
+    for oid in ("a", "b"):
+        ck = newest_checkpoint(tmp_path / oid)
+        assert ck.name == "model_1.pt" and torch.load(ck, weights_only=False)["infos"]["completed"] == 2
+        assert read_done(tmp_path / oid) is None
+    monkeypatch.undo()
+    res = train_teachers_together(None, ["a", "b"], _cfg(iterations=3, together=2, checkpoint_every=1000),
+                                  tmp_path, env_objects=objs, require_resume=True)
+    assert all(res[o]["resumed_from"] == 2 and res[o]["iterations"] == 3 for o in ("a", "b"))
+    assert all(read_done(tmp_path / o)["iterations"] == 3 for o in ("a", "b"))
+
+
+def test_a_stop_signal_checkpoints_the_single_teacher_runner_too(tmp_path, monkeypatch):
+    """One teacher without a time budget trains through rsl-rl's OnPolicyRunner.learn: the same clean stop."""
+    from ugt.teachers.stop import TeachingStopped
+    from ugt.teachers.train import newest_checkpoint, read_done, train_teacher
+
+    cfg = _cfg(iterations=5, checkpoint_every=1000)
+    _signal_at_step(monkeypatch, n=cfg.num_steps_per_env + 2)
+    with pytest.raises(TeachingStopped, match="stopped by SIGTERM with box at 2 iterations"):
+        train_teacher(None, "box", cfg, tmp_path, env_object=_box())
+    ck = newest_checkpoint(tmp_path / "box")
+    state = torch.load(ck, weights_only=False)
+    assert ck.name == "model_1.pt" and state["iter"] == 1 and state["infos"]["completed"] == 2
+    assert read_done(tmp_path / "box") is None
+    monkeypatch.undo()
+    again = train_teacher(None, "box", cfg, tmp_path, env_object=_box(), require_resume=True)
+    assert again["resumed_from"] == 2 and again["iterations_this_run"] == 3 and again["iterations"] == 5
+
+
+def test_a_second_stop_signal_stops_at_once():
+    from ugt.teachers.stop import GracefulStop
+
+    with GracefulStop() as stop:
+        os.kill(os.getpid(), signal.SIGINT)
+        assert stop.requested and stop.name == "SIGINT"
+        with pytest.raises(KeyboardInterrupt):
+            os.kill(os.getpid(), signal.SIGTERM)
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler

@@ -25,6 +25,7 @@ import numpy as np
 from ugt import UgtError
 from ugt.teachers.batched import compact_state
 from ugt.teachers.config import TeachConfig
+from ugt.teachers.stop import GracefulStop
 from ugt.teachers.train import (DONE, NUM_ACTIONS, checkpoint_progress, checkpoints, env_config, newest_checkpoint,
                                 prepare_folder, done_enough, read_done, resume_state, runner_cfg, save_checkpoint,
                                 teacher_device, weights_fit, write_json)
@@ -252,80 +253,84 @@ def train_teachers_together(library: Path | None, object_ids: Sequence[str], cfg
     # kernels, StepTimer), the rest of collection (policy, PPO storage, bookkeeping), update, log + checkpoint.
     split = {"env_step": 0.0, "collect_other": 0.0, "update": 0.0, "log_and_checkpoint": 0.0}
     env_timer = StepTimer(env.torch_device)
-    while any(training(k, now) for k in range(K)) and (stop_after is None or lockstep < stop_after):
-        active = [k for k in range(K) if training(k, now)]
-        if use_batched and (batched is None or batched.algs != [algs[k] for k in active]):
-            batched = _batched([algs[k] for k in active])  # (re)built when the active set changes
-            use_batched = batched is not None
-        t0 = time.perf_counter()
-        # The active teachers as a device index, made once per iteration: indexing a CUDA tensor with a Python
-        # list copies the list from pageable host memory each time, and that copy waits for the GPU.
-        act_idx = torch.as_tensor(active, device=env.torch_device)
-        with torch.inference_mode():
-            for _ in range(cfg.num_steps_per_env):
-                actions = torch.empty(W, NUM_ACTIONS, device=env.torch_device)
-                if use_batched:
-                    x = obs["policy"].view(K, N, -1)
-                    acts = batched.act(x if len(active) == K else x.index_select(0, act_idx),
-                                       [obs[slices[k]] for k in active])
-                    actions.view(K, N, -1).index_copy_(0, act_idx, acts)
-                for k in range(K):
-                    sl = slices[k]
-                    if k not in active:
-                        actions[sl] = algs[k].actor(obs[sl])  # finished: its mean action
-                    elif not use_batched:
-                        actions[sl] = algs[k].act(obs[sl])
-                t_env = env_timer.start()
-                _, rew, dones, extras = env.step(actions)
-                env_timer.stop(t_env)
-                obs = observe()
-                steps_run += W
-                term_means = env.terms_t.view(K, N, -1).mean(1)  # [K, terms]: one launch, not K x terms
-                per_teacher = {}
+    stopping = False  # read once per iteration: a signal after the checkpoint decision waits for the next one
+    with GracefulStop() as stop:  # a TERM or Ctrl-C ends the loop after a checkpoint, not mid-iteration
+        while any(training(k, now) for k in range(K)) and (stop_after is None or lockstep < stop_after) \
+                and not stopping:
+            active = [k for k in range(K) if training(k, now)]
+            if use_batched and (batched is None or batched.algs != [algs[k] for k in active]):
+                batched = _batched([algs[k] for k in active])  # (re)built when the active set changes
+                use_batched = batched is not None
+            t0 = time.perf_counter()
+            # The active teachers as a device index, made once per iteration: indexing a CUDA tensor with a Python
+            # list copies the list from pageable host memory each time, and that copy waits for the GPU.
+            act_idx = torch.as_tensor(active, device=env.torch_device)
+            with torch.inference_mode():
+                for _ in range(cfg.num_steps_per_env):
+                    actions = torch.empty(W, NUM_ACTIONS, device=env.torch_device)
+                    if use_batched:
+                        x = obs["policy"].view(K, N, -1)
+                        acts = batched.act(x if len(active) == K else x.index_select(0, act_idx),
+                                           [obs[slices[k]] for k in active])
+                        actions.view(K, N, -1).index_copy_(0, act_idx, acts)
+                    for k in range(K):
+                        sl = slices[k]
+                        if k not in active:
+                            actions[sl] = algs[k].actor(obs[sl])  # finished: its mean action
+                        elif not use_batched:
+                            actions[sl] = algs[k].act(obs[sl])
+                    t_env = env_timer.start()
+                    _, rew, dones, extras = env.step(actions)
+                    env_timer.stop(t_env)
+                    obs = observe()
+                    steps_run += W
+                    term_means = env.terms_t.view(K, N, -1).mean(1)  # [K, terms]: one launch, not K x terms
+                    per_teacher = {}
+                    for k in active:
+                        sl = slices[k]
+                        ex = {"time_outs": extras["time_outs"][sl],
+                              "log": {f"/reward/{n}": term_means[k, i] for i, n in enumerate(env.term_names)}}
+                        algs[k].process_env_step(obs[sl], rew[sl], dones[sl], ex)
+                        per_teacher[k] = ex
+                    episodes.step(loggers, active, rew, dones, per_teacher)
                 for k in active:
-                    sl = slices[k]
-                    ex = {"time_outs": extras["time_outs"][sl],
-                          "log": {f"/reward/{n}": term_means[k, i] for i, n in enumerate(env.term_names)}}
-                    algs[k].process_env_step(obs[sl], rew[sl], dones[sl], ex)
-                    per_teacher[k] = ex
-                episodes.step(loggers, active, rew, dones, per_teacher)
-            for k in active:
-                algs[k].compute_returns(obs[slices[k]])
-            # this iteration's episode means and success rates: one host read
-            episodes.flush(loggers, active, *(c.view(K, N).sum(1) for c in env.pop_episode_stats()))
-            env_timer.read()  # the host waited just now anyway; keeps the event list short
-        t_update = time.perf_counter()
-        collect = (t_update - t0) / len(active)
-        split["collect_other"] += t_update - t0
-        if use_batched:
-            t1 = time.perf_counter()
-            updates = batched.update()
-            learn = [(time.perf_counter() - t1) / len(active)] * len(active)
-        else:
-            updates, learn = [], []
-            for k in active:
+                    algs[k].compute_returns(obs[slices[k]])
+                # this iteration's episode means and success rates: one host read
+                episodes.flush(loggers, active, *(c.view(K, N).sum(1) for c in env.pop_episode_stats()))
+                env_timer.read()  # the host waited just now anyway; keeps the event list short
+            t_update = time.perf_counter()
+            collect = (t_update - t0) / len(active)
+            split["collect_other"] += t_update - t0
+            if use_batched:
                 t1 = time.perf_counter()
-                updates.append(algs[k].update())
-                learn.append(time.perf_counter() - t1)
-        t_log = time.perf_counter()
-        split["update"] += t_log - t_update
-        for k, d, lt in zip(active, updates, learn):
-            losses[k].append(d)
-            loggers[k].log(it=completed[k], start_it=started[k], total_it=cfg.iterations, collect_time=collect,
-                           learn_time=lt, loss_dict=d, learning_rate=algs[k].learning_rate,
-                           action_std=_action_std(algs[k]), rnd_weight=None, print_minimal=True)
-            completed[k] += 1
-        now = time.perf_counter()
-        last_call = stop_after is not None and lockstep + 1 >= stop_after
-        for k in active:
-            it = completed[k] - 1
-            if it % cfg.checkpoint_every == 0 or not training(k, now) or last_call:
-                state = compact_state(algs[k].save())  # batched: the tensors are views into K-teacher stacks
-                saved_seconds[k] = round(spent(k, now), 3)
-                state["iter"], state["infos"] = it, {"completed": it + 1, "train_seconds": saved_seconds[k]}
-                save_checkpoint(state, out / ids[k] / f"model_{it}.pt", cfg.keep_checkpoints)
-        lockstep += 1
-        split["log_and_checkpoint"] += time.perf_counter() - t_log
+                updates = batched.update()
+                learn = [(time.perf_counter() - t1) / len(active)] * len(active)
+            else:
+                updates, learn = [], []
+                for k in active:
+                    t1 = time.perf_counter()
+                    updates.append(algs[k].update())
+                    learn.append(time.perf_counter() - t1)
+            t_log = time.perf_counter()
+            split["update"] += t_log - t_update
+            for k, d, lt in zip(active, updates, learn):
+                losses[k].append(d)
+                loggers[k].log(it=completed[k], start_it=started[k], total_it=cfg.iterations, collect_time=collect,
+                               learn_time=lt, loss_dict=d, learning_rate=algs[k].learning_rate,
+                               action_std=_action_std(algs[k]), rnd_weight=None, print_minimal=True)
+                completed[k] += 1
+            now = time.perf_counter()
+            stopping = stop.requested
+            last_call = (stop_after is not None and lockstep + 1 >= stop_after) or stopping
+            for k in active:
+                it = completed[k] - 1
+                if it % cfg.checkpoint_every == 0 or not training(k, now) or last_call:
+                    state = compact_state(algs[k].save())  # batched: the tensors are views into K-teacher stacks
+                    saved_seconds[k] = round(spent(k, now), 3)
+                    state["iter"], state["infos"] = it, {"completed": it + 1, "train_seconds": saved_seconds[k]}
+                    save_checkpoint(state, out / ids[k] / f"model_{it}.pt", cfg.keep_checkpoints)
+            lockstep += 1
+            split["log_and_checkpoint"] += time.perf_counter() - t_log
     split["env_step"] = env_timer.read()
     split["collect_other"] = max(0.0, split["collect_other"] - split["env_step"])
     seconds = time.perf_counter() - t_start
@@ -352,6 +357,9 @@ def train_teachers_together(library: Path | None, object_ids: Sequence[str], cfg
             s["stopped_by"] = "iterations" if completed[k] >= cfg.iterations else "max_minutes"
             write_json(out / oid / DONE, s)
         results[oid] = s
+    if stopping:
+        raise stop.stopped(", ".join(f"{oid} at {results[oid]['iterations']} iterations" for oid in ids
+                                     if not done_enough(results[oid], cfg)) or "every teacher finished")
     if return_algs:
         results["_algs"] = dict(zip(ids, algs))
     return results

@@ -24,6 +24,7 @@ from pathlib import Path
 from typing import Sequence
 
 from ugt import UgtError
+from ugt.teachers.stop import GracefulStop
 from ugt.devices import matmul_precision, resolve_device
 from ugt.io import atomic_torch_save, atomic_write_json, load_torch, read_json, saved_state_fits
 from ugt.teachers.config import TeachConfig
@@ -299,11 +300,18 @@ def _make_runner(venv, cfg: TeachConfig, folder: Path, device: str):
     runner = _Runner(venv, runner_cfg(cfg), log_dir=str(folder), device=device)
     runner.logger.git_status_repos = []  # config.json records the run; no git diff copy per object
     runner.losses = []
+    runner.stop = None  # a GracefulStop: after the update it has seen a signal in, checkpoint and stop
+    runner.next_it = 0  # the index of the iteration whose update runs next (set by _resume)
     update = runner.alg.update
 
     def _update():
         d = update()
         runner.losses.append(d)
+        it, runner.next_it = runner.next_it, runner.next_it + 1
+        if runner.stop is not None and runner.stop.requested:
+            runner.current_learning_iteration = it  # what learn() would set next; save() records it
+            runner.save(str(folder / f"model_{it}.pt"))
+            raise runner.stop.stopped(f"{folder.name} at {it + 1} iterations")
         return d
 
     runner.alg.update = _update
@@ -318,7 +326,7 @@ def _resume(runner, ck: Path | None, state: dict | None) -> int:
     with weights_fit(ck, "actor, critic or optimizer"):
         runner.alg.load(state, None, True)
     completed, _ = checkpoint_progress(state, ck)
-    runner.current_learning_iteration = completed  # the next iteration's index
+    runner.current_learning_iteration = runner.next_it = completed  # the next iteration's index
     return completed
 
 
@@ -363,9 +371,12 @@ def train_teacher(library: Path | None, object_id: str, cfg: TeachConfig, out_di
         todo = min(todo, max(0, int(stop_after)))
     t0 = time.perf_counter()
     if todo:
-        runner.learn(todo, init_at_random_ep_len=cfg.random_episode_start and completed == 0)
-        if runner.logger.writer is not None:
-            runner.logger.writer.close()  # rsl-rl only stops its own writer classes; flush TensorBoard's
+        with GracefulStop() as runner.stop:  # a TERM or Ctrl-C: checkpoint after this iteration's update, stop
+            try:
+                runner.learn(todo, init_at_random_ep_len=cfg.random_episode_start and completed == 0)
+            finally:
+                if runner.logger.writer is not None:
+                    runner.logger.writer.close()  # rsl-rl only stops its own writer classes; flush TensorBoard's
     seconds = time.perf_counter() - t0
     completed += todo
     steps = todo * cfg.num_steps_per_env * cfg.worlds
