@@ -737,3 +737,13 @@ def test_a_second_stop_signal_stops_at_once():
         with pytest.raises(KeyboardInterrupt):
             os.kill(os.getpid(), signal.SIGTERM)
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+
+
+def test_logger_none_writes_no_tensorboard_files_but_every_checkpoint(tmp_path):
+    from ugt.teachers.train import read_done, train_teacher
+
+    s = train_teacher(None, "box", _cfg(logger="none"), tmp_path, env_object=_box())
+    folder = tmp_path / "box"
+    assert s["iterations"] == 2 and read_done(folder)["iterations"] == 2
+    assert sorted(p.name for p in folder.glob("model_*.pt")) == ["model_0.pt", "model_1.pt"]
+    assert not list(folder.rglob("events.out.tfevents*"))

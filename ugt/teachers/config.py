@@ -66,7 +66,7 @@ class TeachConfig(StrictModel):
     random_episode_start: bool = True
     model: ModelConfig = Field(default_factory=ModelConfig)
     ppo: PPOConfig = Field(default_factory=PPOConfig)
-    logger: Literal["tensorboard", "none"] = "tensorboard"
+    logger: Literal["tensorboard", "none"] = "tensorboard"  # none: no TensorBoard files (checkpoints still are)
     eval_episodes: int = Field(1000, ge=1)  # `ugt teach eval`: episodes per object on its evaluation poses
     eval_worlds: int = Field(1000, ge=1)
     device: str = "auto"  # auto = cuda if available, else cpu

@@ -219,7 +219,8 @@ def train_teachers_together(library: Path | None, object_ids: Sequence[str], cfg
         lg = Logger(log_dir=str(out / oid), cfg=c, env_cfg=env.cfg.model_dump(), num_envs=N, is_distributed=False,
                     gpu_world_size=1, gpu_global_rank=0, device=tdev)
         lg.git_status_repos = []  # no git diff of site-packages per object
-        lg.init_logging_writer()
+        if cfg.logger != "none":  # none: no writer, so no TensorBoard files and no console table
+            lg.init_logging_writer()
         alg.train_mode()
         algs.append(alg)
         loggers.append(lg)

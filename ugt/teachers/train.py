@@ -346,7 +346,9 @@ def train_teacher(library: Path | None, object_id: str, cfg: TeachConfig, out_di
     done = read_done(folder)
     if done_enough(done, cfg):
         return {**done, "skipped": True}
-    if cfg.max_minutes is not None:  # a time budget needs the lockstep loop, which checks the clock per update
+    # A time budget needs the lockstep loop, which checks the clock per update; so does logger none, since
+    # rsl-rl's runner writes its checkpoints only through its log writer.
+    if cfg.max_minutes is not None or cfg.logger == "none":
         from ugt.teachers.multi import train_teachers_together
 
         return train_teachers_together(library, [object_id], cfg, out_dir, require_resume=require_resume,
