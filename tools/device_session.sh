@@ -77,9 +77,12 @@ pack() {
        ; do [ -e "$f" ] && cp -r --parents "$f" "$W/results/run"; done)
   fi
   if [ -d /tmp/warpcache ]; then  # which modules the home-built cache lacked (compiled on this machine)
-    (cd /tmp/warpcache && find . -name "*.sm*.cubin" -o -name "*.sm*.ptx" | sort > /tmp/warpcache_now.txt
-     echo "shipped $(wc -l < shipped.txt 2>/dev/null || echo 0), now $(wc -l < /tmp/warpcache_now.txt)" > "$W/results/warpcache.txt"
-     comm -13 shipped.txt /tmp/warpcache_now.txt >> "$W/results/warpcache.txt" 2>/dev/null)
+    # both lists sorted here, in one collation: shipped.txt was sorted at home, and comm on lists sorted under
+    # two locales reported 65 modules as new in session 15 where 11 were
+    (cd /tmp/warpcache && find . -name "*.sm*.cubin" -o -name "*.sm*.ptx" | LC_ALL=C sort > /tmp/warpcache_now.txt
+     LC_ALL=C sort shipped.txt > /tmp/warpcache_shipped.txt 2>/dev/null
+     echo "shipped $(wc -l < /tmp/warpcache_shipped.txt), now $(wc -l < /tmp/warpcache_now.txt)" > "$W/results/warpcache.txt"
+     LC_ALL=C comm -13 /tmp/warpcache_shipped.txt /tmp/warpcache_now.txt >> "$W/results/warpcache.txt")
   fi
   if [ -d "$W/smoke" ]; then  # the smoke run's records (stage results, reports), not its checkpoints or data
     mkdir -p "$W/results/smoke"
