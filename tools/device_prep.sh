@@ -43,18 +43,18 @@ fi
 part "settling its smoke poses (resumes; finished objects are skipped)"
 ugt poses --library .devdata/slim/lib64 --preset smoke
 
-# The cache is only good for the kernel sources it was compiled from: stamp it with a hash of every file that
-# defines a Warp kernel or function, of warp_aot.py and of the Warp, Newton and MuJoCo Warp versions, and
+# The cache is only good for the kernel sources it was compiled from: stamp it with a hash of every Python file
+# that defines a Warp kernel or function (not this script, which names them, nor bytecode), of warp_aot.py and of the Warp, Newton and MuJoCo Warp versions, and
 # rebuild on a change.
 warp_sources_stamp() {
-  { { grep -rlZ -e "@wp.kernel" -e "@wp.func" ugt kernels tools; printf 'tools/warp_aot.py\0'; } | sort -z | xargs -0 sha256sum
+  { { grep -rlZ --include="*.py" -e "@wp.kernel" -e "@wp.func" ugt kernels tools; printf 'tools/warp_aot.py\0'; } | sort -z | xargs -0 sha256sum
     "$PY" -c "import importlib.metadata as m; print(*(m.version(p) for p in ('warp-lang', 'newton', 'mujoco-warp')))"
   } | sha256sum | cut -c1-16
 }
 stamp=$(warp_sources_stamp)
 if [ -f .devdata/warpcache.tgz ] && [ "$(cat .devdata/warpcache.stamp 2>/dev/null)" != "$stamp" ]; then
   part "the sm_90 Warp cache predates these kernel sources (stamp $stamp): rebuilding it"
-  rm -rf .devdata/warpcache .devdata/warpcache.tgz
+  rm -f .devdata/warpcache.tgz  # the block below rebuilds it, from an emptied cache folder
 fi
 if [ ! -f .devdata/warpcache.tgz ]; then
   rm -rf .devdata/warpcache  # modules of older sources would ship beside the current ones

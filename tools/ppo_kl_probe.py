@@ -49,7 +49,7 @@ def main(argv: list[str] | None = None) -> int:
     model = {}
     if a.hidden:
         model["hidden_dims"] = a.hidden
-    if a.init_std:
+    if a.init_std is not None:  # a bad value reaches TeachConfig, which names it
         model["init_std"] = a.init_std
     cfg = TeachConfig(worlds=a.worlds, iterations=a.iterations, device=a.device, model=model)
     shutil.rmtree(a.out, ignore_errors=True)

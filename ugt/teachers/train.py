@@ -24,10 +24,10 @@ from pathlib import Path
 from typing import Sequence
 
 from ugt import UgtError
-from ugt.teachers.stop import GracefulStop
 from ugt.devices import matmul_precision, resolve_device
 from ugt.io import atomic_torch_save, atomic_write_json, load_torch, read_json, saved_state_fits
 from ugt.teachers.config import TeachConfig
+from ugt.teachers.stop import GracefulStop
 
 CKPT = re.compile(r"^model_(\d+)\.pt$")
 DONE = "done.json"
