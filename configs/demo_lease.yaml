@@ -30,6 +30,8 @@ teach:
   max_minutes: 9  # session 4 ran 11 (teachers.json); 9 from session 6, whose lease runs bench_env first and the vision branch last
   checkpoint_every: 20  # a call's time-out loses at most the iterations since the last checkpoint
   tf32: true  # TF32 matmuls in the teachers' networks (tools/bench_ppo_update.py times both)
+  model:  # half the paper's 0.8: a lease gives each teacher ~300 updates, and on the CPU the 0.4 box teacher held the
+    init_std: 0.4  # box sooner (return 59.5 against 17 at update 224; docs/results/logs/lift_gate_probe_cpu.log)
   eval_episodes: 100
   eval_worlds: 100
 rollout:  # M = 100 from up to 500 poses: a teacher needs 20% success to fill its quota
