@@ -58,12 +58,20 @@ def _close(a, b, what):
     torch.testing.assert_close(a, b, rtol=2e-4, atol=2e-6, msg=what)
 
 
-@pytest.mark.parametrize("ppo", [{}, {"schedule": "fixed", "use_clipped_value_loss": False, "entropy_coef": 0.01}])
-def test_batched_update_equals_sequential_rsl_rl_updates(ppo):
+@pytest.mark.parametrize("ppo,head_start", [({}, False), ({}, True),
+                                             ({"schedule": "fixed", "use_clipped_value_loss": False,
+                                               "entropy_coef": 0.01}, False)])
+def test_batched_update_equals_sequential_rsl_rl_updates(ppo, head_start):
     ref = _algs(3, **ppo)
     ours = copy.deepcopy(ref)
-    batched = BatchedPPO(ours)
     real_randperm = torch.randperm
+    if head_start:  # teacher 0 resumed from a later checkpoint than the others: its Adam step count is ahead
+        perm = real_randperm(STEPS * N)
+        for algs in (ref, ours):
+            _fill(algs[:1], 99)
+            with _randperms([perm]):
+                algs[0].update()
+    batched = BatchedPPO(ours)
     for it in range(3):
         _fill(ref, it)
         _fill(ours, it)
@@ -89,7 +97,7 @@ def test_batched_update_equals_sequential_rsl_rl_updates(ppo):
         sr, so = ref[k].optimizer.state_dict(), ours[k].optimizer.state_dict()
         assert so["param_groups"][0]["lr"] == pytest.approx(sr["param_groups"][0]["lr"])
         for i, st in sr["state"].items():
-            assert float(so["state"][i]["step"]) == float(st["step"]) == 3 * 2 * 3
+            assert float(so["state"][i]["step"]) == float(st["step"]) == 3 * 2 * 3 + (2 * 3 if head_start and k == 0 else 0)
             _close(so["state"][i]["exp_avg"], st["exp_avg"], f"exp_avg {k} {i}")
             _close(so["state"][i]["exp_avg_sq"], st["exp_avg_sq"], f"exp_avg_sq {k} {i}")
 
@@ -129,7 +137,7 @@ def test_checkpoints_hold_one_teacher_and_resume_into_a_new_batch():
     for a in fresh:
         a.load(copy.deepcopy(state), None, True)
     again = BatchedPPO(fresh)  # Adam moments and step come from the loaded optimizer state
-    assert again.step == 2 * 3
+    assert again.steps == [2 * 3, 2 * 3]
     for p, q in zip(algs[1].actor.parameters(), fresh[0].actor.parameters()):
         assert torch.equal(p.detach(), q.detach())
     _fill(fresh, 1)

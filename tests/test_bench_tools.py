@@ -224,3 +224,23 @@ def test_tool_scripts_parse(script):
 
     r = subprocess.run(["bash", "-n", str(ROOT / "tools" / script)], capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
+
+
+def test_session_results_reads_a_rewritten_student_summary_from_its_log(tmp_path):
+    # session 16: the third call found the demo student finished and rewrote train.json with loss NaN, 0.2 s
+    import json
+
+    sys.path.insert(0, str(ROOT / "tools"))
+    try:
+        import session_results
+    finally:
+        sys.path.pop(0)
+    (tmp_path / "train.json").write_text(json.dumps({"step": 1500, "steps": 1500, "resumed_from": 1500,
+                                                     "loss": float("nan"), "seconds": 0.197}))
+    (tmp_path / "log.csv").write_text("step,loss,l2,lr,grad_norm,samples_per_s,elapsed_s\n"
+                                      "1450,0.0052,0.33,0.0001,0.04,29728.1,136.96\n"
+                                      "1500,0.0041615,0.30,0.0001,0.06,32575.1,140.10\n")
+    tr = session_results._student_train(tmp_path)
+    assert tr["loss"] == 0.0041615 and tr["seconds"] == 140.1 and tr["from_log_csv"]
+    (tmp_path / "train.json").write_text(json.dumps({"step": 1500, "resumed_from": 0, "loss": 0.004, "seconds": 9.0}))
+    assert session_results._student_train(tmp_path) == {"step": 1500, "resumed_from": 0, "loss": 0.004, "seconds": 9.0}

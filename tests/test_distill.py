@@ -101,6 +101,11 @@ def test_distill_trains_checkpoints_and_resumes(tmp_path):
     assert s["step"] == 5 and s["resumed_from"] == 3 and np.isfinite(s["loss"])
     rows = (out / "log.csv").read_text().splitlines()[1:]
     assert [int(r.split(",")[0]) for r in rows] == [1, 2, 3, 4, 5]
+    # a call that finds the run finished keeps its figures (it wrote loss NaN and its own 0.2 s before)
+    again = distill([tmp_path / "st"], clouds, enc, out, StudentConfig(**TINY, steps=5), resume=True, progress=False)
+    assert again["resumed_from"] == 5 and again["loss"] == pytest.approx(s["loss"], rel=1e-5)
+    assert again["seconds"] >= s["seconds"] > 0 and again["seconds_this_call"] < again["seconds"]
+    assert json.loads((out / "train.json").read_text())["loss"] == again["loss"]
     other = make_encoder(tmp_path / "enc2.pt", seed=1)
     with pytest.raises(UgtError, match="started with encoder"):
         distill([tmp_path / "st"], clouds, other, out, StudentConfig(**TINY, steps=6), resume=True, progress=False)

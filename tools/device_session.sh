@@ -42,25 +42,7 @@ if [ -n "${TEACH_MINUTES:-}" ]; then  # a short lease: the same preset with less
   preset=$W/preset_teach${TEACH_MINUTES}.yaml
 fi
 
-step() {  # step NAME MIN_SECONDS CMD...: run CMD unless done; give up when fewer than MIN_SECONDS are left
-  local name=$1 need=$2; shift 2
-  [ -z "${ONLY:-}" ] || [[ " $ONLY " == *" $name "* ]] || return 0  # ONLY="a b": just those steps
-  [ -f "$W/done/$name" ] && { echo "skip $name (done)"; return 0; }
-  local left=$(( deadline - $(date +%s) ))
-  if [ "$left" -lt "$need" ]; then echo "defer $name: $left s left, needs $need"; return 1; fi
-  echo "=== $name ($left s left) $(date +%T)"
-  local t0=$(date +%s)
-  # in the background so that a TERM to this script can end the step's process group (timeout leads it)
-  timeout --kill-after=10 $(( left - 5 )) bash -c "$*" >>"$W/logs/$name.log" 2>&1 &
-  step_pid=$!
-  wait "$step_pid"
-  local rc=$?
-  step_pid=
-  echo "$name rc=$rc $(( $(date +%s) - t0 )) s" | tee -a "$W/logs/steps.txt"
-  grep -v "^Module\|^Warp\|it/s\]" "$W/logs/$name.log" | tail -n "${TAIL:-6}"
-  [ "$rc" -eq 0 ] && touch "$W/done/$name"
-  return "$rc"
-}
+source "$repo/tools/device_step.sh" || exit 1  # step NAME MIN_SECONDS CMD, end_group PGID
 export -f ugt
 export PY
 
@@ -109,7 +91,7 @@ pack() {
 step_pid=
 trap pack EXIT
 # killed from outside (the call's limit): stop the running step too, or it runs on into the next call
-trap '[ -n "$step_pid" ] && kill -TERM -- -"$step_pid" 2>/dev/null; exit 143' TERM INT
+trap '[ -n "$step_pid" ] && { kill -TERM -- -"$step_pid" 2>/dev/null; end_group "$step_pid"; }; exit 143' TERM INT
 
 # A library built at home (.devdata/libdefault.tgz: `ugt assets build --preset default`, poses removed) saves
 # the lease the CPU-bound build; the pipeline's library stage then finds every object built and skips it.

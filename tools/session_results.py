@@ -251,17 +251,31 @@ def eval_demo(run: Path, card: str, date: str) -> dict | None:
         e = _load(run / folder / "eval.json")
         if e is None:
             continue
-        tr = _load(run / student / "train.json") or {}
+        tr = _student_train(run / student)
         out["students"][name] = {
             "splits": e["splits"], "sizes": e["sizes"], "timing": e["timing"], "device": e["device"],
             "parameters": e["policy"].get("parameters"), "student_steps": e["policy"].get("step"),
-            "train": {k: tr.get(k) for k in ("steps", "loss", "seconds", "device", "world_size")},
+            "train": {k: tr.get(k) for k in ("steps", "loss", "seconds", "device", "world_size", "from_log_csv")
+                      if k in tr or k != "from_log_csv"},
             "objects": {k: {kk: v[kk] for kk in ("split", "category", "success", "episodes")}
                         for k, v in e["objects"].items()},
         }
     if "K=12 vision" in out["students"]:
         out["setting"] = "state and vision"
     return out if out["students"] else None
+
+
+def _student_train(folder: Path) -> dict:
+    """The student's train.json; where a later call found the run finished and rewrote it with loss NaN and its
+    own seconds (before session 16's fix in ugt.student.train), the loss and elapsed seconds of log.csv's last row."""
+    tr = dict(_load(folder / "train.json") or {})
+    loss = tr.get("loss")
+    if tr and (loss is None or loss != loss) and tr.get("resumed_from") == tr.get("step"):
+        rows = _log_rows(folder / "log.csv")
+        if rows:
+            tr["loss"], tr["seconds"] = float(rows[-1]["loss"]), float(rows[-1]["elapsed_s"])
+            tr["from_log_csv"] = True
+    return tr
 
 
 def _log_rows(path: Path) -> list[dict]:

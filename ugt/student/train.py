@@ -20,6 +20,7 @@ Choices and why:
 from __future__ import annotations
 
 import csv
+import json
 import math
 import os
 import random
@@ -323,10 +324,25 @@ def train_student(
             except OSError:  # its unflushed rows hit the same full disk; the error above says so
                 pass
 
+    this_call = round(time.perf_counter() - t0, 3)
     summary = {"step": step, "steps": cfg.steps, "resumed_from": start_step, "loss": last_loss,
                "parameters": n_params, "world_size": world, "device": str(device),
-               "seconds": round(time.perf_counter() - t0, 3)}
+               "seconds": this_call, "seconds_this_call": this_call}
     if main:
+        # A resumed run reports the whole run: its training seconds summed over the calls, and the last logged
+        # loss where this call logged none (a call that found the run finished used to write loss NaN and
+        # 0.2 s over the real figures: session 16's demo student).
+        if start_step and (out / SUMMARY).is_file():
+            try:
+                prior = json.loads((out / SUMMARY).read_text())
+                summary["seconds"] = round(float(prior.get("seconds", 0.0)) + this_call, 3)
+            except (OSError, ValueError, TypeError):
+                pass  # an unreadable summary: this call's seconds only
+        if math.isnan(last_loss) and rows:
+            try:
+                summary["loss"] = float(rows[-1][1])
+            except (IndexError, ValueError):
+                pass
         atomic_write_json(out / SUMMARY, summary, indent=2)
     return summary
 

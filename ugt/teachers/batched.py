@@ -96,7 +96,6 @@ class BatchedPPO:
         self.params: list[torch.Tensor] = []  # stacked leaves [K, ...], shared with every teacher's parameters
         self.exp_avg: list[torch.Tensor] = []
         self.exp_avg_sq: list[torch.Tensor] = []
-        steps = set()
         for j in range(len(per_alg[0])):
             stack = torch.stack([ps[j].detach() for ps in per_alg]).clone().requires_grad_(True)
             moments = []
@@ -104,15 +103,17 @@ class BatchedPPO:
                 old = [a.optimizer.state.get(ps[j], {}).get(name) for a, ps in zip(self.algs, per_alg)]
                 moments.append(torch.stack([torch.zeros_like(ps[j]) if o is None else o.detach().to(ps[j])
                                             for o, ps in zip(old, per_alg)]))
-            for a, ps in zip(self.algs, per_alg):
-                st = a.optimizer.state.get(ps[j], {})
-                steps.add(int(st["step"]) if "step" in st else 0)
             self.params.append(stack)
             self.exp_avg.append(moments[0])
             self.exp_avg_sq.append(moments[1])
-        if len(steps) != 1:
-            raise ValueError(f"teachers' Adam states are at different step counts {sorted(steps)}; train them apart")
-        self.step = steps.pop()
+        # Each teacher's Adam step count (its bias correction). Teachers resumed from checkpoints of different
+        # iterations (a kill that landed between two teachers' periodic saves) differ here, and each keeps its own.
+        self.steps: list[int] = []
+        for k, (a, ps) in enumerate(zip(self.algs, per_alg)):
+            own = {int(a.optimizer.state[p]["step"]) if "step" in a.optimizer.state.get(p, {}) else 0 for p in ps}
+            if len(own) != 1:
+                raise ValueError(f"teacher {k}'s Adam state holds parameters at different step counts {sorted(own)}")
+            self.steps.append(own.pop())
         self.actor_params, self.critic_params = self.params[:n_actor], self.params[n_actor:]
         pos = {id(p): j for j, p in enumerate(per_alg[0])}  # MLPModel registers its std before its MLP
         self.actor_layers = self._layers(a0.actor.mlp, [self.params[pos[id(q)]] for q in a0.actor.mlp.parameters()])
@@ -121,13 +122,13 @@ class BatchedPPO:
         if len(self.actor_params) != len(list(a0.actor.mlp.parameters())) + 1 or \
                 len(self.critic_params) != len(list(a0.critic.mlp.parameters())):
             raise ValueError("actor or critic has parameters outside its MLP and Gaussian std")
-        # Re-point each teacher's parameters and Adam state into the stacks (shared storage, no copies); the
-        # step count is one tensor that every teacher's optimizer state holds.
-        self._step_t = torch.tensor(float(self.step))
+        # Re-point each teacher's parameters and Adam state into the stacks (shared storage, no copies); a
+        # teacher's step count is one tensor that all its parameters' optimizer states hold.
+        self._step_t = [torch.tensor(float(n)) for n in self.steps]
         for k, (a, ps) in enumerate(zip(self.algs, per_alg)):
             for j, p in enumerate(ps):
                 p.data = self.params[j].data[k]
-                a.optimizer.state[p] = {"step": self._step_t, "exp_avg": self.exp_avg[j][k],
+                a.optimizer.state[p] = {"step": self._step_t[k], "exp_avg": self.exp_avg[j][k],
                                         "exp_avg_sq": self.exp_avg_sq[j][k]}
         self.std_range = a0.actor.distribution.std_range
         self.device = self.params[0].device
@@ -266,19 +267,22 @@ class BatchedPPO:
 
     @torch.no_grad()
     def _adam(self, lr: torch.Tensor) -> None:
-        """torch.optim.Adam's update (betas 0.9 / 0.999, eps 1e-8) with each teacher's learning rate."""
+        """torch.optim.Adam's update (betas 0.9 / 0.999, eps 1e-8) with each teacher's learning rate and step."""
         b1, b2, eps = 0.9, 0.999, 1e-8
-        self.step += 1
-        self._step_t.fill_(float(self.step))
-        bc1 = 1.0 - b1 ** self.step
-        bc2_sqrt = math.sqrt(1.0 - b2 ** self.step)
+        self.steps = [n + 1 for n in self.steps]
+        for t, n in zip(self._step_t, self.steps):
+            t.fill_(float(n))
+        # bias corrections in double on the host, as torch's Adam computes them, then one copy per step
+        bc1 = torch.tensor([1.0 - b1 ** n for n in self.steps], dtype=torch.float64)
+        bc2_sqrt = torch.tensor([math.sqrt(1.0 - b2 ** n) for n in self.steps], dtype=torch.float64)
+        bc1, bc2_sqrt = bc1.to(self.device, lr.dtype), bc2_sqrt.to(self.device, lr.dtype)
         for p, m, v in zip(self.params, self.exp_avg, self.exp_avg_sq):
             g = p.grad
+            shape = (-1, *([1] * (p.dim() - 1)))
             m.lerp_(g, 1.0 - b1)
             v.mul_(b2).addcmul_(g, g, value=1.0 - b2)
-            denom = (v.sqrt() / bc2_sqrt).add_(eps)
-            step_size = (lr / bc1).view(-1, *([1] * (p.dim() - 1)))
-            p.data.sub_(step_size * m / denom)
+            denom = (v.sqrt() / bc2_sqrt.view(shape)).add_(eps)
+            p.data.sub_((lr / bc1).view(shape) * m / denom)
 
 
 def compact_state(state):

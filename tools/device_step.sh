@@ -1,0 +1,44 @@
+# step and end_group for tools/device_session.sh (sourced; tests/test_device_step.py runs them alone).
+# They read W (the work folder: logs/, done/), deadline (epoch seconds), ONLY and TAIL, and set step_pid.
+STOP_GRACE=${STOP_GRACE:-30}  # seconds a stopped step has to save its work (16 teachers' checkpoints)
+group_alive() {  # group_alive PGID: a process of that group still runs (zombies do not count: an orphan's
+  # parent may be a PID 1 that never reaps, and kill -0 succeeds on a zombie)
+  if command -v ps >/dev/null; then
+    ps -eo pgid=,stat= | awk -v g="$1" '$1 == g && $2 !~ /^Z/ { found = 1 } END { exit !found }'
+  else
+    kill -0 -- -"$1" 2>/dev/null
+  fi
+}
+end_group() {  # end_group PGID: wait up to STOP_GRACE s for the group's processes to exit, then KILL the rest
+  local g=0
+  while group_alive "$1" && [ "$g" -lt "$STOP_GRACE" ]; do sleep 1; g=$(( g + 1 )); done
+  if group_alive "$1"; then
+    echo "device_session: step still running $STOP_GRACE s after its stop signal: killed" >&2
+    kill -KILL -- -"$1" 2>/dev/null
+  fi
+}
+step() {  # step NAME MIN_SECONDS CMD...: run CMD unless done; give up when fewer than MIN_SECONDS are left
+  local name=$1 need=$2; shift 2
+  [ -z "${ONLY:-}" ] || [[ " $ONLY " == *" $name "* ]] || return 0  # ONLY="a b": just those steps
+  [ -f "$W/done/$name" ] && { echo "skip $name (done)"; return 0; }
+  local left=$(( deadline - $(date +%s) ))
+  if [ "$left" -lt "$need" ]; then echo "defer $name: $left s left, needs $need"; return 1; fi
+  echo "=== $name ($left s left) $(date +%T)"
+  local t0=$(date +%s)
+  # in the background so that a TERM to this script can end the step's process group (timeout leads it).
+  # timeout's TERM ends its child bash at once, and timeout returns then, while a teacher inside goes on to
+  # finish its iteration and checkpoint (ugt.teachers.stop): session 16's first call returned, and its
+  # teachers were killed mid-save (7 of 16 had saved iteration 240, 9 only 220). So the TERM comes STOP_GRACE
+  # seconds before the deadline, and the step ends when its whole process group has (a command bash runs by
+  # exec is timeout's own child, which --kill-after ends).
+  timeout --kill-after="$STOP_GRACE" $(( left - 5 - STOP_GRACE )) bash -c "$*" >>"$W/logs/$name.log" 2>&1 &
+  step_pid=$!
+  wait "$step_pid"
+  local rc=$?
+  end_group "$step_pid"
+  step_pid=
+  echo "$name rc=$rc $(( $(date +%s) - t0 )) s" | tee -a "$W/logs/steps.txt"
+  grep -v "^Module\|^Warp\|it/s\]" "$W/logs/$name.log" | tail -n "${TAIL:-6}"
+  [ "$rc" -eq 0 ] && touch "$W/done/$name"
+  return "$rc"
+}
