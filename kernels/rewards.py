@@ -5,7 +5,8 @@
     f_c = 1[mean_i d_i < contact_threshold]
     R_o = -w_o * ||q - q_open||              q: the 22 finger joint angles
     R_l =  w_l * (1 + a_z) * 1[h > lift_gate] a_z: the wrist-force z action, in [-1, 1]; h: height of the
-                                             object's lowest cloud point above the table top
+                                             object's lowest cloud point above the table top;
+           2 w_l once h >= lift_cap            constant from lift_cap up (authors' code)
     R_g =  g_0 - w_g * ||x_obj - x_goal||
     R_s =  w_s * 1[||x_obj - x_goal|| < success_threshold]
 The goal offset g_0 = 0.9 is the authors' code (their goal reward is ``0.9 - 2 * goal_dist`` once the hand holds
@@ -28,7 +29,14 @@ evaluation steps in contact, the object never 2 cm up, R_l falling as a_z went n
 same size had not lifted either at 97 iterations; at 336 it lifted the box 2 cm in 16 of 32 evaluation episodes,
 none to the goal (docs/results/logs/lift_gate_probe_cpu.log). The ungated run stopped at 146, so the two do not
 compare: what the gate does to learning is for a GPU run to measure.
-Both distance thresholds are strict (``<``), as in the paper; the lift gate too (``h > lift_gate``). ``x_obj`` is
+The lift cap is the authors' code as well (``hand_up`` becomes the constant 0.2 once ``lowest >= 0.80``, 0.2 m
+above their table top; ``lift_cap: null`` removes it). Why it matters: uncapped, pushing up pays at any height,
+and session 16's H100 teachers carried their objects through the goal (0.3 m up) and on out of the workspace:
+torus and ellipsoid lifted 0.77 m and 1.13 m at the most on average, and the guard's resets took their
+evaluation success from 100% to 76% and from 92% to 72% (docs/results/teachers.json). From 0.2 m up, only R_g and
+R_s say where to go.
+Both distance thresholds are strict (``<``), as in the paper; the lift gate too (``h > lift_gate``); the cap is
+reached at ``h >= lift_cap``, as in the authors' code. ``x_obj`` is
 the object body's origin (the frame of its canonical cloud), read from ``body_q``.
 
 Public API
@@ -58,7 +66,7 @@ config mapping.
     body_q          wp.array(wp.transform)   [n_bodies] Newton's state.body_q
     object_body     wp.array(int32)          [W]       index in body_q of each world's object
     goal            wp.array(wp.vec3)        [W]       goal position per world [m]
-    w_d, w_o, w_l, w_g, goal_offset, w_s, contact_threshold, success_threshold, lift_gate: float
+    w_d, w_o, w_l, w_g, goal_offset, w_s, contact_threshold, success_threshold, lift_gate, lift_cap: float
 outputs:
     reward          wp.array(float32)        [W]
     terms           wp.array2d(float32)      [W, 6]    TERM_NAMES
@@ -104,6 +112,7 @@ class RewardParams:
     contact_threshold: float = 0.06
     success_threshold: float = 0.05
     lift_gate: float | None = 0.01  # R_l pays once the object is this far up [m] (authors' code); None = ungated
+    lift_cap: float | None = 0.2  # from this lift [m] R_l is the constant 2 w_l (authors' code); None = no cap
 
     def __post_init__(self):
         # Thresholds are distances: a non-positive one would make f_c or R_s constant.
@@ -112,11 +121,19 @@ class RewardParams:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
         if self.lift_gate is not None and not self.lift_gate >= 0:
             raise ValueError(f"lift_gate must be >= 0 [m] or null (ungated), got {self.lift_gate}")
+        if self.lift_cap is not None and not self.lift_cap > (self.lift_gate or 0.0):
+            raise ValueError(f"lift_cap must be above lift_gate ({self.lift_gate}) [m] or null (no cap), "
+                             f"got {self.lift_cap}")
 
     @property
     def lift_gate_value(self) -> float:
         """The gate as the kernel takes it: ungated is -inf, which every finite lift exceeds."""
         return -math.inf if self.lift_gate is None else float(self.lift_gate)
+
+    @property
+    def lift_cap_value(self) -> float:
+        """The cap as the kernel takes it: no cap is +inf, which no finite lift reaches."""
+        return math.inf if self.lift_cap is None else float(self.lift_cap)
 
 
 @wp.kernel
@@ -163,6 +180,7 @@ def reward_kernel(
     contact_threshold: float,
     success_threshold: float,
     lift_gate: float,
+    lift_cap: float,
     reward: wp.array(dtype=wp.float32),
     terms: wp.array2d(dtype=wp.float32),
     success: wp.array(dtype=wp.int32),
@@ -184,7 +202,9 @@ def reward_kernel(
     r_o = -w_o * wp.sqrt(s)
 
     r_l = float(0.0)
-    if lift[w] > lift_gate:
+    if lift[w] >= lift_cap:
+        r_l = 2.0 * w_l
+    elif lift[w] > lift_gate:
         r_l = w_l * (1.0 + actions[w, lift_index])
 
     gd = wp.length(wp.transform_get_translation(body_q[object_body[w]]) - goal[w])
@@ -243,7 +263,7 @@ def compute_rewards(
             world_mask_or_all(world_mask, n_worlds, dev), mean_dist, joint_q, finger_q_start, finger_q_offset, q_open, actions, int(lift_index),
             lift, body_q, object_body, goal,
             float(p.w_d), float(p.w_o), float(p.w_l), float(p.w_g), float(p.goal_offset), float(p.w_s),
-            float(p.contact_threshold), float(p.success_threshold), p.lift_gate_value,
+            float(p.contact_threshold), float(p.success_threshold), p.lift_gate_value, p.lift_cap_value,
         ],
         outputs=[reward, terms, success],
         device=dev,

@@ -155,7 +155,8 @@ def reward_ref(p: kr.RewardParams, mean_dist, q, q_open, a_z, x_obj, goal, lift)
     f_c = (mean_dist.astype(np.float32) < np.float32(p.contact_threshold)).astype(np.float64)
     r_o = -p.w_o * np.linalg.norm(q - q_open, axis=1)
     lifted = np.ones(len(lift), bool) if p.lift_gate is None else lift.astype(np.float32) > np.float32(p.lift_gate)
-    r_l = p.w_l * (1.0 + a_z) * lifted
+    capped = np.zeros(len(lift), bool) if p.lift_cap is None else lift.astype(np.float32) >= np.float32(p.lift_cap)
+    r_l = np.where(capped, 2.0 * p.w_l, p.w_l * (1.0 + a_z) * lifted)
     gd = np.linalg.norm(x_obj - goal, axis=1)
     r_g = p.goal_offset - p.w_g * gd
     r_s = p.w_s * (gd < p.success_threshold)
@@ -194,7 +195,7 @@ def run_reward(params, s, success, lift_index=2, reward=None, terms=None, world_
 
 
 @pytest.mark.parametrize("params", [
-    kr.RewardParams(), kr.RewardParams(goal_offset=0.0, lift_gate=None),  # the authors' code and the paper's form
+    kr.RewardParams(), kr.RewardParams(goal_offset=0.0, lift_gate=None, lift_cap=None),  # authors' code, paper's form
     kr.RewardParams(w_d=0.5, w_o=0.3, w_l=0.2, w_g=1.5, goal_offset=0.4, w_s=4.0, contact_threshold=0.1,
                     success_threshold=0.02, lift_gate=0.03)])
 def test_reward_matches_numpy_with_threshold_edges(params):
@@ -255,6 +256,25 @@ def test_pressing_down_pays_nothing_with_the_lift_gate():
         kr.RewardParams(lift_gate=-0.01)
     with pytest.raises(ValueError, match="lift has shape"):
         run_reward(kr.RewardParams(), {**s, "lift": np.zeros(2, np.float32)}, wa(np.zeros(3, np.int32), wp.int32))
+
+
+def test_lift_reward_is_constant_from_the_cap():
+    # Just below the cap R_l follows a_z; at it and above, it is 2 w_l whatever a_z (no pay for pushing on up).
+    rng = np.random.default_rng(8)
+    cap = np.float32(0.2)
+    lift = [np.nextafter(cap, np.float32(0)), cap, np.float32(0.5), np.float32(0.5)]
+    s = reward_setup(rng, [0.04] * 4, [[0, 0, 0.3]] * 4, lift=lift)
+    s["actions"][:, 2] = [1.0, -1.0, -1.0, 1.0]
+    _, terms = run_reward(kr.RewardParams(), s, wa(np.zeros(4, np.int32), wp.int32))
+    np.testing.assert_allclose(terms[:, 3], [0.2, 0.2, 0.2, 0.2], atol=1e-6)
+    s["actions"][:, 2] = -0.5
+    _, terms = run_reward(kr.RewardParams(), s, wa(np.zeros(4, np.int32), wp.int32))
+    np.testing.assert_allclose(terms[:, 3], [0.05, 0.2, 0.2, 0.2], atol=1e-6)
+    _, terms = run_reward(kr.RewardParams(lift_cap=None), s, wa(np.zeros(4, np.int32), wp.int32))
+    np.testing.assert_allclose(terms[:, 3], [0.05] * 4, atol=1e-6)
+    for bad in (0.01, 0.0, -1.0):
+        with pytest.raises(ValueError, match="lift_cap must be above lift_gate"):
+            kr.RewardParams(lift_cap=bad)
 
 
 def test_object_lift_matches_numpy():
