@@ -42,17 +42,17 @@ echo "rc=$?"
 
 
 def test_step_waits_for_a_stopped_process_to_save(tmp_path):
-    # left 9 s: TERM at 9 - 5 - 3 = 1 s; saving takes 2 s, within the 3 s grace
-    out, marker, took = _run_step(tmp_path, save_s=2, grace=3, left=9)
+    # left 11 s: TERM at 11 - 5 - 3 = 3 s (the handler is in place by then); saving takes 2 s, within the 3 s grace
+    out, marker, took = _run_step(tmp_path, save_s=2, grace=3, left=11)
     assert marker.read_text() == "saved", out.stdout + out.stderr  # present when the step returned
     assert "killed" not in out.stderr
-    assert "demo rc=124" in out.stdout and took < 9
+    assert "demo rc=124" in out.stdout and took < 11
 
 
 def test_step_kills_what_outlives_the_grace(tmp_path):
-    out, marker, took = _run_step(tmp_path, save_s=20, grace=2, left=8)
+    out, marker, took = _run_step(tmp_path, save_s=20, grace=2, left=10)  # TERM at 3 s, KILL 2 s later
     assert "still running 2 s after its stop signal: killed" in out.stderr
-    assert not marker.exists() and took < 10
+    assert not marker.exists() and took < 12
     time.sleep(0.5)
     gone = subprocess.run(["pgrep", "-f", str(tmp_path / "saver.py")], capture_output=True)
     assert gone.returncode == 1, "the process group was killed"
