@@ -708,6 +708,16 @@ def test_a_stop_signal_checkpoints_the_iteration_and_the_rerun_resumes(tmp_path,
                                   tmp_path, env_objects=objs, require_resume=True)
     assert all(res[o]["resumed_from"] == 2 and res[o]["iterations"] == 3 for o in ("a", "b"))
     assert all(read_done(tmp_path / o)["iterations"] == 3 for o in ("a", "b"))
+    from ugt.teachers.multi import read_calls
+
+    for oid in ("a", "b"):  # both calls' figures survive, not only the finishing call's (done.json)
+        calls = read_calls(tmp_path / oid)
+        assert [c["iterations_this_run"] for c in calls] == [2, 1]
+        assert [c["stopped_by_signal"] for c in calls] == [name, None]
+        assert all(c["loop_split_s"]["update"] > 0 and c["lockstep_iterations"] for c in calls)
+    with open(tmp_path / "a" / "calls.jsonl", "a") as f:
+        f.write('{"iterations_this_run": 4')  # a line torn by a kill is skipped
+    assert len(read_calls(tmp_path / "a")) == 2
 
 
 def test_a_stop_signal_checkpoints_the_single_teacher_runner_too(tmp_path, monkeypatch):

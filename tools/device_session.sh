@@ -49,7 +49,7 @@ export PY
 pack() {
   mkdir -p "$W/results/run"
   if [ -d "$run" ]; then  # the small files that the result files are built from
-    (cd "$run" && find teachers -maxdepth 2 \( -name "done.json" -o -name "config.json" -o -name "eval.json" \) \
+    (cd "$run" && find teachers -maxdepth 2 \( -name "done.json" -o -name "config.json" -o -name "eval.json" -o -name "calls.jsonl" \) \
        -print0 2>/dev/null | xargs -0 -r cp --parents -t "$W/results/run")
     (cd "$run" && for f in trajectories/manifest.json trajectories/config.json encoder_s/train.json \
        encoder_s/eval.json encoder_s/log.csv student/train.json student/distill.json student/log.csv \

@@ -5,7 +5,7 @@
 Writes, from what the run itself recorded (nothing is typed in by hand):
   teachers.json      one record per teacher: object, category, mass and size, success_rate (ugt teach eval), training
                      env_steps_per_s, gpu_minutes, iterations, trajectories kept (M target), and the run's
-                     teachers_per_gpu_hour; bench_teachers' K-together vs one-by-one figures beside it
+                     teachers_per_gpu_hour, each call's iterations and loop split (calls.jsonl); bench_teachers' K-together vs one-by-one figures beside it
   eval_demo.json     the student (K = 12) and the MLP-only baseline (K = 0): success per split
                      (train, test_seen_category, test_unseen_category), sizes, timings, card
   demo/              the evaluation reports (Markdown + PNG) of both students
@@ -167,6 +167,8 @@ def teachers(run: Path, card: str, date: str, bench: dict | None, steps: dict, s
     tdir = run / "teachers"
     if not tdir.is_dir():
         return None
+    from ugt.teachers.multi import read_calls  # each teacher's calls.jsonl
+
     ev = (_load(tdir / "eval.json") or {}).get("objects", {})
     lib = _load(run / "library" / "library.json") or {}
     lib_objects = {o["id"]: o for o in lib.get("objects", [])} if isinstance(lib.get("objects"), list) else {}
@@ -205,6 +207,9 @@ def teachers(run: Path, card: str, date: str, bench: dict | None, steps: dict, s
             "trajectories": stored.get(d.name, {}).get("trajectories", 0),
             "trajectory_steps": stored.get(d.name, {}).get("steps", 0),
             "loop_split_s": done.get("loop_split_s"),  # the finishing call's loop: env.step / rest / update / ...
+            # every call that trained it (teachers/<id>/calls.jsonl, from session 16 on): iterations, loop split
+            "calls": [{k: c.get(k) for k in ("iterations_this_run", "seconds", "batched_update", "loop_split_s",
+                                             "stopped_by_signal")} for c in read_calls(d)] or None,
         })
     if not records:
         return None

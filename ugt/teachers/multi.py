@@ -15,6 +15,7 @@ reaches ``iterations`` first stops updating and its worlds run its mean action u
 from __future__ import annotations
 
 import copy
+import json
 import math
 import time
 from pathlib import Path
@@ -118,6 +119,35 @@ class StepTimer:
         self.pairs.clear()
         return self.total
 
+
+CALLS = "calls.jsonl"  # one line per call that trained the teacher: done.json covers only the finishing call
+
+
+def _append_call(folder: Path, record: dict, signal_name: str | None) -> None:
+    """Append this call's part of a teacher's training (its iterations, seconds and loop split) to calls.jsonl,
+    so that a run resumed over several calls (a GPU lease's) keeps every call's figures. A line torn by a kill
+    is skipped by ``read_calls``."""
+    keys = ("iterations", "iterations_this_run", "resumed_from", "seconds", "train_seconds", "batched_update",
+            "loop_split_s", "lockstep_iterations", "together", "worlds", "device")
+    line = json.dumps({**{k: record.get(k) for k in keys}, "stopped_by_signal": signal_name}, sort_keys=True)
+    with open(folder / CALLS, "a") as f:
+        f.write(line + "\n")
+
+
+def read_calls(folder: Path) -> list[dict]:
+    """calls.jsonl's records, oldest first (unreadable lines skipped); [] where there is none."""
+    p = Path(folder) / CALLS
+    if not p.is_file():
+        return []
+    out = []
+    for line in p.read_text().splitlines():
+        try:
+            rec = json.loads(line)
+        except ValueError:
+            continue
+        if isinstance(rec, dict):
+            out.append(rec)
+    return out
 
 def _batched(algs):
     """A BatchedPPO for these teachers, or None (printing why) where it cannot take them."""
@@ -354,6 +384,8 @@ def train_teachers_together(library: Path | None, object_ids: Sequence[str], cfg
              # The newest checkpoint's clock (this call's loop may have run on after a budget-stopped teacher).
              "train_seconds": saved_seconds[k], "max_minutes": cfg.max_minutes, "batched_update": use_batched,
              "loop_split_s": {n: round(v, 3) for n, v in split.items()}, "lockstep_iterations": lockstep}
+        if ran > 0:
+            _append_call(out / oid, s, stop.name if stopping else None)
         if done_enough(s, cfg):
             s["stopped_by"] = "iterations" if completed[k] >= cfg.iterations else "max_minutes"
             write_json(out / oid / DONE, s)
