@@ -137,6 +137,13 @@ if [ -f "$run/teachers/eval.json" ]; then
   step bench_env_policy 120 "$PY $src/tools/bench_env.py --library $run/library --policy $run/teachers/$best --cases \
      ${BENCH_POLICY_CASES:-16384x1,16384x1/iterations=20/ls_iterations=10} --profile ${PROFILE_STEPS:-20} \
      --device $DEVICE --out $W/results/bench_env_policy.json" || true
+elif [ -n "$(ls "$repo/.devdata/policy" 2>/dev/null)" ]; then
+  # no pipeline run on this machine (a short lease): a teacher of an earlier lease carried from home
+  # (.devdata/policy/<id>: its config.json and actor checkpoint) drives its object in the 64-object library
+  best=$(ls "$repo/.devdata/policy" | head -1)
+  step bench_env_policy 120 "$PY $src/tools/bench_env.py --library $lib64 --policy $repo/.devdata/policy/$best --cases \
+     ${BENCH_POLICY_CASES:-16384x1,16384x1/iterations=20/ls_iterations=10} --profile ${PROFILE_STEPS:-20} \
+     --device $DEVICE --out $W/results/bench_env_policy.json" || true
 fi
 # 3b. the MLP-only baseline (K = 0) on the same trajectories, S-Encoder and eval poses (once the state eval is
 #    in: a vision branch still running or failed does not hold it back); after the env benchmarks, which this
