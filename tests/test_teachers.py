@@ -718,6 +718,10 @@ def test_a_stop_signal_checkpoints_the_iteration_and_the_rerun_resumes(tmp_path,
     with open(tmp_path / "a" / "calls.jsonl", "a") as f:
         f.write('{"iterations_this_run": 4')  # a line torn by a kill is skipped
     assert len(read_calls(tmp_path / "a")) == 2
+    from ugt.teachers.multi import _append_call
+
+    _append_call(tmp_path / "a", {"iterations_this_run": 1}, None)  # the next call's record starts a new line
+    assert [c["iterations_this_run"] for c in read_calls(tmp_path / "a")] == [2, 1, 1]
 
 
 def test_a_stop_signal_checkpoints_the_single_teacher_runner_too(tmp_path, monkeypatch):

@@ -132,19 +132,18 @@ step pipeline 120 "ugt pipeline --preset $preset --out $run --device $DEVICE" ||
 # 3. the env in the states a trained teacher drives (contacts load the solver; random actions barely touch the
 #     object): the best teacher of the pipeline's teach eval, with a solver-iteration cap as the variant, and
 #     where each step's GPU time goes (--profile: kernel by kernel, summed by module)
+policy=
 if [ -f "$run/teachers/eval.json" ]; then
   best=$($PY -c "import json; d = json.load(open('$run/teachers/eval.json'))['objects']; print(max(d, key=lambda k: d[k]['success_rate']))")
-  step bench_env_policy 120 "$PY $src/tools/bench_env.py --library $run/library --policy $run/teachers/$best --cases \
-     ${BENCH_POLICY_CASES:-16384x1,16384x1/iterations=20/ls_iterations=10} --profile ${PROFILE_STEPS:-20} \
-     --device $DEVICE --out $W/results/bench_env_policy.json" || true
+  policy=$run/teachers/$best policy_lib=$run/library
 elif [ -n "$(ls "$repo/.devdata/policy" 2>/dev/null)" ]; then
   # no pipeline run on this machine (a short lease): a teacher of an earlier lease carried from home
   # (.devdata/policy/<id>: its config.json and actor checkpoint) drives its object in the 64-object library
-  best=$(ls "$repo/.devdata/policy" | head -1)
-  step bench_env_policy 120 "$PY $src/tools/bench_env.py --library $lib64 --policy $repo/.devdata/policy/$best --cases \
-     ${BENCH_POLICY_CASES:-16384x1,16384x1/iterations=20/ls_iterations=10} --profile ${PROFILE_STEPS:-20} \
-     --device $DEVICE --out $W/results/bench_env_policy.json" || true
+  policy=$repo/.devdata/policy/$(ls "$repo/.devdata/policy" | head -1) policy_lib=$lib64
 fi
+[ -n "$policy" ] && step bench_env_policy 120 "$PY $src/tools/bench_env.py --library $policy_lib --policy $policy --cases \
+   ${BENCH_POLICY_CASES:-16384x1,16384x1/iterations=20/ls_iterations=10} --profile ${PROFILE_STEPS:-20} \
+   --device $DEVICE --out $W/results/bench_env_policy.json" || true
 # 3b. the MLP-only baseline (K = 0) on the same trajectories, S-Encoder and eval poses (once the state eval is
 #    in: a vision branch still running or failed does not hold it back); after the env benchmarks, which this
 #    lease needs more (session 4 measured K = 0 beside K = 12)

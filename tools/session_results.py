@@ -260,8 +260,8 @@ def eval_demo(run: Path, card: str, date: str) -> dict | None:
         out["students"][name] = {
             "splits": e["splits"], "sizes": e["sizes"], "timing": e["timing"], "device": e["device"],
             "parameters": e["policy"].get("parameters"), "student_steps": e["policy"].get("step"),
-            "train": {k: tr.get(k) for k in ("steps", "loss", "seconds", "device", "world_size", "from_log_csv")
-                      if k in tr or k != "from_log_csv"},
+            "train": {**{k: tr.get(k) for k in ("steps", "loss", "seconds", "device", "world_size")},
+                      **({"from_log_csv": True} if tr.get("from_log_csv") else {})},
             "objects": {k: {kk: v[kk] for kk in ("split", "category", "success", "episodes")}
                         for k, v in e["objects"].items()},
         }

@@ -130,8 +130,11 @@ def _append_call(folder: Path, record: dict, signal_name: str | None) -> None:
     keys = ("iterations", "iterations_this_run", "resumed_from", "seconds", "train_seconds", "batched_update",
             "loop_split_s", "lockstep_iterations", "together", "worlds", "device")
     line = json.dumps({**{k: record.get(k) for k in keys}, "stopped_by_signal": signal_name}, sort_keys=True)
-    with open(folder / CALLS, "a") as f:
-        f.write(line + "\n")
+    path = folder / CALLS
+    # after a torn last line, start on a new one: appended to the torn text, this record would be lost with it
+    torn = path.is_file() and path.stat().st_size > 0 and not path.read_bytes().endswith(b"\n")
+    with open(path, "a") as f:
+        f.write(("\n" if torn else "") + line + "\n")
 
 
 def read_calls(folder: Path) -> list[dict]:
@@ -148,6 +151,7 @@ def read_calls(folder: Path) -> list[dict]:
         if isinstance(rec, dict):
             out.append(rec)
     return out
+
 
 def _batched(algs):
     """A BatchedPPO for these teachers, or None (printing why) where it cannot take them."""
