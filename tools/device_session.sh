@@ -128,7 +128,9 @@ if [[ " ${ONLY:-} " == *" smoke_gpu "* ]]; then
 fi
 # 2. the demo pipeline (hand, library, poses, 16 teachers, teacher eval, rollout, S-Encoder, student K=12, eval,
 #    then the vision branch: vision rollout, V-Encoder, vision student, vision eval)
-step pipeline 120 "ugt pipeline --preset $preset --out $run --device $DEVICE" || true
+# PIPELINE_ARGS: extra pipeline flags, e.g. --no-vision (a lease that spends the vision branch's ~480 s on
+# teaching and the K = 0 student instead)
+step pipeline 120 "ugt pipeline --preset $preset --out $run --device $DEVICE ${PIPELINE_ARGS:-}" || true
 # 3. the env in the states a trained teacher drives (contacts load the solver; random actions barely touch the
 #     object): the best teacher of the pipeline's teach eval, with a solver-iteration cap as the variant, and
 #     where each step's GPU time goes (--profile: kernel by kernel, summed by module)
