@@ -244,3 +244,19 @@ def test_session_results_reads_a_rewritten_student_summary_from_its_log(tmp_path
     assert tr["loss"] == 0.0041615 and tr["seconds"] == 140.1 and tr["from_log_csv"]
     (tmp_path / "train.json").write_text(json.dumps({"step": 1500, "resumed_from": 0, "loss": 0.004, "seconds": 9.0}))
     assert session_results._student_train(tmp_path) == {"step": 1500, "resumed_from": 0, "loss": 0.004, "seconds": 9.0}
+
+
+def test_k12_against_k0_is_paired_object_by_object_within_each_split():
+    sys.path.insert(0, str(ROOT / "tools"))
+    try:
+        from session_results import paired_comparison
+    finally:
+        sys.path.pop(0)
+    a = {"a": {"split": "train", "success": 0.9}, "b": {"split": "train", "success": 0.5},
+         "c": {"split": "test_unseen_category", "success": 0.3}, "only_k12": {"split": "train", "success": 1.0}}
+    b = {"a": {"split": "train", "success": 0.7}, "b": {"split": "train", "success": 0.6},
+         "c": {"split": "test_unseen_category", "success": 0.3}}
+    out = paired_comparison(a, b)
+    assert out["train"] == {"objects": 2, "mean_difference": 0.05, "k12_better": 1, "k0_better": 1, "ties": 0}
+    assert out["test_unseen_category"] == {"objects": 1, "mean_difference": 0.0, "k12_better": 0, "k0_better": 0,
+                                           "ties": 1}

@@ -268,7 +268,22 @@ def eval_demo(run: Path, card: str, date: str) -> dict | None:
         }
     if "K=12 vision" in out["students"]:
         out["setting"] = "state and vision"
+    if "K=12" in out["students"] and "K=0" in out["students"]:
+        out["k12_vs_k0"] = paired_comparison(out["students"]["K=12"]["objects"], out["students"]["K=0"]["objects"])
     return out if out["students"] else None
+
+
+def paired_comparison(a: dict, b: dict) -> dict:
+    """K = 12 against K = 0 object by object on the same eval poses, per split: the mean of the per-object
+    differences and how many objects each wins. One training seed each, so a split's mean over a handful of
+    objects says little by itself; the win count shows whether a gap is broad or one object's."""
+    out = {}
+    for obj, r in a.items():
+        if obj in b:
+            out.setdefault(r["split"], []).append(r["success"] - b[obj]["success"])
+    return {split: {"objects": len(d), "mean_difference": round(sum(d) / len(d), 4),
+                    "k12_better": sum(x > 0 for x in d), "k0_better": sum(x < 0 for x in d),
+                    "ties": sum(x == 0 for x in d)} for split, d in out.items()}
 
 
 def _student_train(folder: Path) -> dict:
