@@ -203,6 +203,21 @@ def test_constraint_rows_cover_a_full_contact_buffer(scene):
         build_scene([ObjectAsset.box(0.06, id="box")], [0], pyramidal, device="cpu")
 
 
+def test_convex_collision_knobs_reach_mujoco_warp(scene):
+    # scene.ccd_iterations / ccd_tolerance (bench_env's variants under a grasping teacher) must reach the solver;
+    # unset, MuJoCo's defaults (35, 1e-6) stay
+    from pydantic import ValidationError
+
+    opt = scene.solver.mjw_model.opt
+    assert int(opt.ccd_iterations) == 35 and abs(float(opt.ccd_tolerance.numpy()[0]) - 1e-6) < 1e-12
+    s = build_scene([ObjectAsset.box(0.06, id="box")], [0], SceneConfig(ccd_iterations=12, ccd_tolerance=1e-4,
+                                                                        multiccd=False), device="cpu")
+    opt = s.solver.mjw_model.opt
+    assert int(opt.ccd_iterations) == 12 and abs(float(opt.ccd_tolerance.numpy()[0]) - 1e-4) < 1e-10
+    with pytest.raises(ValidationError, match="ccd_iterations"):
+        SceneConfig(ccd_iterations=0)
+
+
 def test_eager_steps_without_the_graph_and_restores_it(scene):
     # bench_env --profile times each launch, so its steps run outside the CUDA graph, which comes back after
     graph, use = scene._graph, scene.use_graph

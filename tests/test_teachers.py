@@ -761,3 +761,39 @@ def test_logger_none_writes_no_tensorboard_files_but_every_checkpoint(tmp_path):
     assert s["iterations"] == 2 and read_done(folder)["iterations"] == 2
     assert sorted(p.name for p in folder.glob("model_*.pt")) == ["model_0.pt", "model_1.pt"]
     assert not list(folder.rglob("events.out.tfevents*"))
+
+
+def test_a_resumed_call_staggers_episode_starts_too(tmp_path, monkeypatch):
+    # rsl-rl's init_at_random_ep_len applies to a fresh run; a resumed call builds a new env whose worlds all sit
+    # at step 0, so no episode ends for T steps (session 17's curves: no success for ~12 iterations after the
+    # resume). Both training paths stagger at the start of every call.
+    import rsl_rl.runners
+
+    from ugt.teachers import multi
+    from ugt.teachers.train import train_teacher
+
+    seen = []
+    real = multi.stagger_episode_starts
+
+    def spy(env):
+        real(env)
+        seen.append(env.progress_t.clone())
+
+    monkeypatch.setattr(multi, "stagger_episode_starts", spy)
+    cfg = _cfg(iterations=2, together=2, worlds=8)
+    objs = [_box(0.06, seed=0), _box(0.05, seed=1)]
+    multi.train_teachers_together(None, ["a", "b"], cfg, tmp_path / "multi", env_objects=objs, stop_after=1)
+    multi.train_teachers_together(None, ["a", "b"], cfg, tmp_path / "multi", env_objects=objs)
+    assert len(seen) == 2 and all(int((p > 0).sum()) > 0 and int(p.max()) < T for p in seen)
+
+    flags = []
+    learn = rsl_rl.runners.OnPolicyRunner.learn
+
+    def record(self, n, init_at_random_ep_len=False):
+        flags.append(init_at_random_ep_len)
+        return learn(self, n, init_at_random_ep_len=init_at_random_ep_len)
+
+    monkeypatch.setattr(rsl_rl.runners.OnPolicyRunner, "learn", record)
+    train_teacher(None, "box", _cfg(), tmp_path / "one", env_object=_box(), stop_after=1)
+    train_teacher(None, "box", _cfg(), tmp_path / "one", env_object=_box(), require_resume=True)
+    assert flags == [True, True]

@@ -132,8 +132,11 @@ fi
 # teaching and the K = 0 student instead)
 step pipeline 120 "ugt pipeline --preset $preset --out $run --device $DEVICE ${PIPELINE_ARGS:-}" || true
 # 3. the env in the states a trained teacher drives (contacts load the solver; random actions barely touch the
-#     object): the best teacher of the pipeline's teach eval, with a solver-iteration cap as the variant, and
-#     where each step's GPU time goes (--profile: kernel by kernel, summed by module)
+#     object): the best teacher of the pipeline's teach eval, and where each step's GPU time goes (--profile:
+#     kernel by kernel, summed by module). Session 17 found the convex collision at 66% of a step under the bowl
+#     teacher (the solver-iteration cap changed nothing), so the variants are the convex collision's knobs:
+#     multiccd off, a looser GJK/EPA tolerance, fewer GJK/EPA iterations; each case's closed-loop success says
+#     whether the teacher still grasps under it
 policy=
 if [ -f "$run/teachers/eval.json" ]; then
   best=$($PY -c "import json; d = json.load(open('$run/teachers/eval.json'))['objects']; print(max(d, key=lambda k: d[k]['success_rate']))")
@@ -143,8 +146,8 @@ elif [ -n "$(ls "$repo/.devdata/policy" 2>/dev/null)" ]; then
   # (.devdata/policy/<id>: its config.json and actor checkpoint) drives its object in the 64-object library
   policy=$repo/.devdata/policy/$(ls "$repo/.devdata/policy" | head -1) policy_lib=$lib64
 fi
-[ -n "$policy" ] && step bench_env_policy 120 "$PY $src/tools/bench_env.py --library $policy_lib --policy $policy --cases \
-   ${BENCH_POLICY_CASES:-16384x1,16384x1/iterations=20/ls_iterations=10} --profile ${PROFILE_STEPS:-20} \
+[ -n "$policy" ] && step bench_env_policy 240 "$PY $src/tools/bench_env.py --library $policy_lib --policy $policy --cases \
+   ${BENCH_POLICY_CASES:-16384x1,16384x1/multiccd=false,16384x1/ccd_tolerance=0.0001,16384x1/ccd_iterations=12} --profile ${PROFILE_STEPS:-20} \
    --device $DEVICE --out $W/results/bench_env_policy.json" || true
 # 3b. the MLP-only baseline (K = 0) on the same trajectories, S-Encoder and eval poses (once the state eval is
 #    in: a vision branch still running or failed does not hold it back); after the env benchmarks, which this

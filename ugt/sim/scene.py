@@ -105,6 +105,10 @@ class SceneConfig(StrictModel):
     # MuJoCo's convex-convex collision returns one point per geom pair; a box then rests on one point
     # (tilted, 2.4 mm deep). multiccd gives up to 4 points per pair: flat faces rest and grip flat.
     multiccd: bool = True
+    # Convex collision (GJK/EPA, MuJoCo's ccd_iterations and ccd_tolerance; None: MuJoCo's 35 and 1e-6). Under
+    # a grasping teacher the convex-collision kernel is most of a step (bench_env_policy.json): these bound it.
+    ccd_iterations: int | None = Field(None, ge=1)
+    ccd_tolerance: float | None = Field(None, gt=0)
     # Guard: a world is flagged when a body is non-finite, the palm/object is faster than these [m/s],
     # or either leaves |x|,|y| < max_dist, 0 < z < table_top + 2 max_dist.
     max_palm_speed: float = Field(20.0, gt=0)
@@ -383,6 +387,8 @@ class Scene:
             njmax=cfg.njmax,
             nconmax=cfg.nconmax,
             enable_multiccd=cfg.multiccd,
+            ccd_iterations=cfg.ccd_iterations,
+            ccd_tolerance=cfg.ccd_tolerance,
         )
         need = constraint_rows_needed(self.solver.mjw_model, cfg)
         if cfg.njmax < need:  # rows dropped once contacts fill up: the physics goes wrong before any NaN shows

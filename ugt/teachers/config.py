@@ -63,6 +63,7 @@ class TeachConfig(StrictModel):
     # rsl-rl's init_at_random_ep_len: each world's first episode starts at a random step, so every PPO batch
     # mixes episode phases instead of all 1,024 worlds sitting at the same step. The authors' dedicated
     # teachers do this (dedicated_policy.yaml `random_time: True`: their first reset draws the progress in [0, T)).
+    # Every training call does it, a resumed one too (its new env would start all worlds at step 0).
     random_episode_start: bool = True
     model: ModelConfig = Field(default_factory=ModelConfig)
     ppo: PPOConfig = Field(default_factory=PPOConfig)

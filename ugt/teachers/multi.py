@@ -185,6 +185,16 @@ class SliceEnv:
         self.cfg = {}
 
 
+def stagger_episode_starts(env) -> None:
+    """Start each world's first episode at a random step of [0, T) (rsl-rl's init_at_random_ep_len), so that
+    every PPO batch mixes episode phases. Done at the start of every training call, a resumed one included: its
+    env is new, and with all worlds at step 0 no episode ends for T steps. Session 17's teachers, resumed at
+    iteration 242 without it, logged no success for about 12 iterations and took about 20 to climb back."""
+    import torch
+
+    env.progress_t.copy_(torch.randint_like(env.progress_t, high=int(env.max_episode_length)))
+
+
 def train_teachers_together(library: Path | None, object_ids: Sequence[str], cfg: TeachConfig, out_dir: Path, *,
                             env_objects=None, stop_after: int | None = None, require_resume: bool = False,
                             return_algs: bool = False) -> dict:
@@ -262,8 +272,8 @@ def train_teachers_together(library: Path | None, object_ids: Sequence[str], cfg
         started.append(n)
         spent_before.append(sec)
     losses: list[list[dict]] = [[] for _ in ids]
-    if cfg.random_episode_start and all(n == 0 for n in completed):
-        env.progress_t.copy_(torch.randint_like(env.progress_t, high=int(env.max_episode_length)))
+    if cfg.random_episode_start:  # fresh or resumed: a new env starts every world at step 0 either way
+        stagger_episode_starts(env)
         obs = observe()
 
     budget = None if cfg.max_minutes is None else 60.0 * cfg.max_minutes

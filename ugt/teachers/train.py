@@ -375,7 +375,7 @@ def train_teacher(library: Path | None, object_id: str, cfg: TeachConfig, out_di
     if todo:
         with GracefulStop() as runner.stop:  # a TERM or Ctrl-C: checkpoint after this iteration's update, stop
             try:
-                runner.learn(todo, init_at_random_ep_len=cfg.random_episode_start and completed == 0)
+                runner.learn(todo, init_at_random_ep_len=cfg.random_episode_start)  # resumed runs too (multi.stagger_episode_starts)
             finally:
                 if runner.logger.writer is not None:
                     runner.logger.writer.close()  # rsl-rl only stops its own writer classes; flush TensorBoard's
