@@ -218,6 +218,24 @@ def test_convex_collision_knobs_reach_mujoco_warp(scene):
         SceneConfig(ccd_iterations=0)
 
 
+@pytest.mark.parametrize("ground", [True, False])
+def test_an_object_off_the_table_lands_on_the_ground(ground):
+    # the reference's Isaac Gym scene has a ground plane: an object knocked off the table lands on it and its
+    # episode goes on; without one it falls out of the workspace and the guard flags the world
+    s = build_scene([ObjectAsset.box(0.06, id="box")], [0], SceneConfig(ground=ground), device="cpu")
+    pose = s.initial_object_pose.copy()
+    pose[0, :3] = [0.7, 0.0, 0.2]  # beside the table (x in +-0.5), 20 cm up
+    s.reset_worlds(np.ones(1, bool), pose)
+    flagged = False
+    for _ in range(60):  # 1 s: the drop takes 0.2 s
+        s.step(np.zeros((1, 24), np.float32))
+        flagged |= bool(s.flags.numpy().any())
+    if ground:
+        assert not flagged and abs(float(s.object_pose()[0, 2]) - 0.03) < 0.005  # resting on its face at z = 0
+    else:
+        assert flagged
+
+
 def test_eager_steps_without_the_graph_and_restores_it(scene):
     # bench_env --profile times each launch, so its steps run outside the CUDA graph, which comes back after
     graph, use = scene._graph, scene.use_graph

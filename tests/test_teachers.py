@@ -708,7 +708,7 @@ def test_a_stop_signal_checkpoints_the_iteration_and_the_rerun_resumes(tmp_path,
                                   tmp_path, env_objects=objs, require_resume=True)
     assert all(res[o]["resumed_from"] == 2 and res[o]["iterations"] == 3 for o in ("a", "b"))
     assert all(read_done(tmp_path / o)["iterations"] == 3 for o in ("a", "b"))
-    from ugt.teachers.multi import read_calls
+    from ugt.teachers.train import read_calls
 
     for oid in ("a", "b"):  # both calls' figures survive, not only the finishing call's (done.json)
         calls = read_calls(tmp_path / oid)
@@ -718,9 +718,9 @@ def test_a_stop_signal_checkpoints_the_iteration_and_the_rerun_resumes(tmp_path,
     with open(tmp_path / "a" / "calls.jsonl", "a") as f:
         f.write('{"iterations_this_run": 4')  # a line torn by a kill is skipped
     assert len(read_calls(tmp_path / "a")) == 2
-    from ugt.teachers.multi import _append_call
+    from ugt.teachers.train import append_call
 
-    _append_call(tmp_path / "a", {"iterations_this_run": 1}, None)  # the next call's record starts a new line
+    append_call(tmp_path / "a", {"iterations_this_run": 1}, None)  # the next call's record starts a new line
     assert [c["iterations_this_run"] for c in read_calls(tmp_path / "a")] == [2, 1, 1]
 
 
@@ -740,6 +740,13 @@ def test_a_stop_signal_checkpoints_the_single_teacher_runner_too(tmp_path, monke
     monkeypatch.undo()
     again = train_teacher(None, "box", cfg, tmp_path, env_object=_box(), require_resume=True)
     assert again["resumed_from"] == 2 and again["iterations_this_run"] == 3 and again["iterations"] == 5
+    # each call's part is on record (calls.jsonl), the stopped one with its signal
+    from ugt.teachers.train import read_calls
+
+    calls = read_calls(tmp_path / "box")
+    assert [(c["iterations"], c["iterations_this_run"], c["resumed_from"], c["stopped_by_signal"], c["together"])
+            for c in calls] == [(2, 2, 0, "SIGTERM", 1), (5, 3, 2, None, 1)]
+    assert all(c["seconds"] > 0 and c["device"] == "cpu" for c in calls)
 
 
 def test_a_second_stop_signal_stops_at_once():

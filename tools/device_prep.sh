@@ -44,10 +44,11 @@ part "settling its smoke poses (resumes; finished objects are skipped)"
 ugt poses --library .devdata/slim/lib64 --preset smoke
 
 # The cache is only good for the kernel sources it was compiled from: stamp it with a hash of every Python file
-# that defines a Warp kernel or function (not this script, which names them, nor bytecode), of warp_aot.py and of the Warp, Newton and MuJoCo Warp versions, and
-# rebuild on a change.
+# that defines a Warp kernel or function (not this script, which names them, nor bytecode), of warp_aot.py, of
+# ugt/sim/scene.py (its geom types and solver options decide which MuJoCo Warp kernels are generated: session 17's
+# ground plane needs plane collision kernels) and of the Warp, Newton and MuJoCo Warp versions, and rebuild on a change.
 warp_sources_stamp() {
-  { { grep -rlZ --include="*.py" -e "@wp.kernel" -e "@wp.func" ugt kernels tools; printf 'tools/warp_aot.py\0'; } | sort -z | xargs -0 sha256sum
+  { { grep -rlZ --include="*.py" -e "@wp.kernel" -e "@wp.func" ugt kernels tools; printf 'tools/warp_aot.py\0ugt/sim/scene.py\0'; } | sort -z | xargs -0 sha256sum
     "$PY" -c "import importlib.metadata as m; print(*(m.version(p) for p in ('warp-lang', 'newton', 'mujoco-warp')))"
   } | sha256sum | cut -c1-16
 }
@@ -63,6 +64,13 @@ if [ ! -f .devdata/warpcache.tgz ]; then
   "$PY" tools/warp_aot.py --arch 90 --cache .devdata/warpcache --tool tools/bench_env.py -- \
     --library .devdata/slim/lib64 --cases 4x1,4x1/nconmax=48/njmax=240,4x1/cone=pyramidal/njmax=720 \
     --steps 3 --physics-steps 3 --profile 1 --device cpu --out "$aot/aot_bench.json"
+  teacher=$(ls -d .devdata/policy/*/ 2>/dev/null | head -1)
+  if [ -n "$teacher" ]; then  # bench_env_policy's convex-collision variants generate their own ccd kernels
+    part "compiling the sm_90 Warp cache: bench_env_policy's variants (teacher $teacher)"
+    "$PY" tools/warp_aot.py --arch 90 --cache .devdata/warpcache --tool tools/bench_env.py -- \
+      --library .devdata/slim/lib64 --policy "$teacher" --device cpu --out "$aot/aot_policy.json" --profile 1 \
+      --cases 2x1,2x1/multiccd=false,2x1/ccd_tolerance=0.0001,2x1/ccd_iterations=12
+  fi
   part "compiling the sm_90 Warp cache: the smoke pipeline's modules"
   "$PY" tools/warp_aot.py --arch 90 --cache .devdata/warpcache -- pipeline --preset smoke --vision --out "$aot/run" --device cpu
   rm -rf "$aot"

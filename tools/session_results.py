@@ -167,7 +167,7 @@ def teachers(run: Path, card: str, date: str, bench: dict | None, steps: dict, s
     tdir = run / "teachers"
     if not tdir.is_dir():
         return None
-    from ugt.teachers.multi import read_calls  # each teacher's calls.jsonl
+    from ugt.teachers.train import read_calls  # each teacher's calls.jsonl
 
     ev = (_load(tdir / "eval.json") or {}).get("objects", {})
     lib = _load(run / "library" / "library.json") or {}

@@ -28,7 +28,9 @@ Choices:
   session 3 the median teacher's mean episode lasted 31-77 of 200 steps over the first 7 iterations
   (docs/results/logs/lease_h100_episode_lengths_session3.log). The value it
   bootstraps from is V of the last finite observation, taken before the step. ``pop_episode_stats()``
-  counts a guard-cut episode as ended and failed, as evaluation does.
+  counts a guard-cut episode as ended and failed, as evaluation does. The ground plane under the table
+  (``scene.ground``) keeps an object knocked off the table inside the workspace, so that episode goes on
+  instead, and the teacher sees what losing its object costs.
 - Logged counts are 0-d device tensors and success rates are read once per logging window
   (``pop_episode_stats``): a per-step host read made the GPU wait on the host every step.
 """

@@ -73,6 +73,12 @@ class SceneConfig(StrictModel):
     substeps: int = Field(2, ge=1, le=32)
     table_top: float = 0.6
     table_size: tuple[float, float, float] = (1.0, 1.0, 0.6)
+    # A ground plane at z = 0 under the table, as the reference's Isaac Gym scene has: an object pushed or flung
+    # off the table lands and its episode goes on (the paper resets on time-out only), scored by the goal
+    # distance it now has. Without it the object fell out of the workspace into a guard reset, which PPO
+    # bootstraps through, so flinging an object cost a teacher nothing it could see (session 17: the box, sphere
+    # and cone teachers lost 10-21 of 100 evaluation episodes to the workspace guard).
+    ground: bool = True
     friction: float = Field(1.0, ge=0)
     object_density: float = Field(500.0, gt=0)
     palm_mass: float = Field(4.0, gt=0)
@@ -243,6 +249,8 @@ def _world_template(hand_b, obj: ObjectAsset, cfg: SceneConfig, pieces: int | No
     hx, hy, hz = (s / 2 for s in cfg.table_size)
     b.add_shape_box(-1, xform=wp.transform(wp.vec3(0.0, 0.0, cfg.table_top - hz), wp.quat_identity()),
                     hx=hx, hy=hy, hz=hz, cfg=_object_shape_cfg(cfg, 0.0), label="table")
+    if cfg.ground:
+        b.add_ground_plane(cfg=_object_shape_cfg(cfg, 0.0), label="ground")
     pose = resting_pose(obj, cfg.table_top)
     given = obj.mass is not None and obj.inertia is not None
     body = b.add_body(

@@ -15,7 +15,6 @@ reaches ``iterations`` first stops updating and its worlds run its mean action u
 from __future__ import annotations
 
 import copy
-import json
 import math
 import time
 from pathlib import Path
@@ -27,9 +26,9 @@ from ugt import UgtError
 from ugt.teachers.batched import compact_state
 from ugt.teachers.config import TeachConfig
 from ugt.teachers.stop import GracefulStop
-from ugt.teachers.train import (DONE, NUM_ACTIONS, checkpoint_progress, checkpoints, env_config, newest_checkpoint,
-                                prepare_folder, done_enough, read_done, resume_state, runner_cfg, save_checkpoint,
-                                teacher_device, weights_fit, write_json)
+from ugt.teachers.train import (DONE, NUM_ACTIONS, append_call, checkpoint_progress, checkpoints, env_config,
+                                newest_checkpoint, prepare_folder, done_enough, read_done, resume_state, runner_cfg,
+                                save_checkpoint, teacher_device, weights_fit, write_json)
 
 
 class EpisodeSums:
@@ -118,39 +117,6 @@ class StepTimer:
             self.total += a.elapsed_time(b) / 1000.0
         self.pairs.clear()
         return self.total
-
-
-CALLS = "calls.jsonl"  # one line per call that trained the teacher: done.json covers only the finishing call
-
-
-def _append_call(folder: Path, record: dict, signal_name: str | None) -> None:
-    """Append this call's part of a teacher's training (its iterations, seconds and loop split) to calls.jsonl,
-    so that a run resumed over several calls (a GPU lease's) keeps every call's figures. A line torn by a kill
-    is skipped by ``read_calls``."""
-    keys = ("iterations", "iterations_this_run", "resumed_from", "seconds", "train_seconds", "batched_update",
-            "loop_split_s", "lockstep_iterations", "together", "worlds", "device")
-    line = json.dumps({**{k: record.get(k) for k in keys}, "stopped_by_signal": signal_name}, sort_keys=True)
-    path = folder / CALLS
-    # after a torn last line, start on a new one: appended to the torn text, this record would be lost with it
-    torn = path.is_file() and path.stat().st_size > 0 and not path.read_bytes().endswith(b"\n")
-    with open(path, "a") as f:
-        f.write(("\n" if torn else "") + line + "\n")
-
-
-def read_calls(folder: Path) -> list[dict]:
-    """calls.jsonl's records, oldest first (unreadable lines skipped); [] where there is none."""
-    p = Path(folder) / CALLS
-    if not p.is_file():
-        return []
-    out = []
-    for line in p.read_text().splitlines():
-        try:
-            rec = json.loads(line)
-        except ValueError:
-            continue
-        if isinstance(rec, dict):
-            out.append(rec)
-    return out
 
 
 def _batched(algs):
@@ -399,7 +365,7 @@ def train_teachers_together(library: Path | None, object_ids: Sequence[str], cfg
              "train_seconds": saved_seconds[k], "max_minutes": cfg.max_minutes, "batched_update": use_batched,
              "loop_split_s": {n: round(v, 3) for n, v in split.items()}, "lockstep_iterations": lockstep}
         if ran > 0:
-            _append_call(out / oid, s, stop.name if stopping else None)
+            append_call(out / oid, s, stop.name if stopping else None)
         if done_enough(s, cfg):
             s["stopped_by"] = "iterations" if completed[k] >= cfg.iterations else "max_minutes"
             write_json(out / oid / DONE, s)

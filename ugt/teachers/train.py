@@ -27,7 +27,7 @@ from ugt import UgtError
 from ugt.devices import matmul_precision, resolve_device
 from ugt.io import atomic_torch_save, atomic_write_json, load_torch, read_json, saved_state_fits
 from ugt.teachers.config import TeachConfig
-from ugt.teachers.stop import GracefulStop
+from ugt.teachers.stop import GracefulStop, TeachingStopped
 
 CKPT = re.compile(r"^model_(\d+)\.pt$")
 DONE = "done.json"
@@ -102,6 +102,39 @@ def save_checkpoint(state: dict, path: Path, keep: int) -> None:
     atomic_torch_save(path, state)
     for _, old in checkpoints(path.parent)[:-keep]:
         old.unlink(missing_ok=True)
+
+
+CALLS = "calls.jsonl"  # one line per call that trained the teacher: done.json covers only the finishing call
+
+
+def append_call(folder: Path, record: dict, signal_name: str | None) -> None:
+    """Append this call's part of a teacher's training (its iterations, seconds and loop split) to calls.jsonl,
+    so that a run resumed over several calls (a GPU lease's) keeps every call's figures. A line torn by a kill
+    is skipped by ``read_calls``."""
+    keys = ("iterations", "iterations_this_run", "resumed_from", "seconds", "train_seconds", "batched_update",
+            "loop_split_s", "lockstep_iterations", "together", "worlds", "device")
+    line = json.dumps({**{k: record.get(k) for k in keys}, "stopped_by_signal": signal_name}, sort_keys=True)
+    path = folder / CALLS
+    # after a torn last line, start on a new one: appended to the torn text, this record would be lost with it
+    torn = path.is_file() and path.stat().st_size > 0 and not path.read_bytes().endswith(b"\n")
+    with open(path, "a") as f:
+        f.write(("\n" if torn else "") + line + "\n")
+
+
+def read_calls(folder: Path) -> list[dict]:
+    """calls.jsonl's records, oldest first (unreadable lines skipped); [] where there is none."""
+    p = Path(folder) / CALLS
+    if not p.is_file():
+        return []
+    out = []
+    for line in p.read_text().splitlines():
+        try:
+            rec = json.loads(line)
+        except ValueError:
+            continue
+        if isinstance(rec, dict):
+            out.append(rec)
+    return out
 
 
 def file_sha256(path: Path) -> str:
@@ -376,6 +409,11 @@ def train_teacher(library: Path | None, object_id: str, cfg: TeachConfig, out_di
         with GracefulStop() as runner.stop:  # a TERM or Ctrl-C: checkpoint after this iteration's update, stop
             try:
                 runner.learn(todo, init_at_random_ep_len=cfg.random_episode_start)  # resumed runs too (multi.stagger_episode_starts)
+            except TeachingStopped:  # this call's part still goes on record, as the lockstep loop's does
+                append_call(folder, {"iterations": runner.next_it, "iterations_this_run": runner.next_it - completed,
+                                     "resumed_from": completed, "seconds": round(time.perf_counter() - t0, 3),
+                                     "together": 1, "worlds": cfg.worlds, "device": tdev}, runner.stop.name)
+                raise
             finally:
                 if runner.logger.writer is not None:
                     runner.logger.writer.close()  # rsl-rl only stops its own writer classes; flush TensorBoard's
@@ -392,6 +430,8 @@ def train_teacher(library: Path | None, object_id: str, cfg: TeachConfig, out_di
         "checkpoint": newest_checkpoint(folder).name if newest_checkpoint(folder) else None,
         "device": tdev, "worlds": cfg.worlds,
     }
+    if todo:
+        append_call(folder, {**summary, "together": 1}, None)
     if completed >= cfg.iterations:
         write_json(folder / DONE, summary)
     return summary
