@@ -237,6 +237,8 @@ def test_eval_writes_success_rates(trained, tmp_path):
     # why the guard cut episodes short: each cut episode counts under at least one reason
     assert set(e["guard_reasons"]) == {"non_finite", "too_fast", "left_workspace"}
     assert sum(e["guard_reasons"].values()) >= e["guard_resets"]
+    assert set(e["guard_object_exits"]) == {"sideways", "below", "above", "inside"}
+    assert sum(e["guard_object_exits"].values()) == e["guard_resets"]
     assert 0.0 <= e["contact_fraction"] <= 1.0 and 0.0 <= e["lifted_fraction"] <= 1.0 and e["mean_max_lift_m"] >= 0.0
 
 
@@ -804,3 +806,34 @@ def test_a_resumed_call_staggers_episode_starts_too(tmp_path, monkeypatch):
     train_teacher(None, "box", _cfg(), tmp_path / "one", env_object=_box(), stop_after=1)
     train_teacher(None, "box", _cfg(), tmp_path / "one", env_object=_box(), require_resume=True)
     assert flags == [True, True]
+
+
+def test_object_exit_names_the_bound_a_guard_cut_object_was_nearest():
+    from ugt.teachers.evaluate import object_exit
+
+    pos = [[0.95, 0.1, 0.7], [0.0, -0.9, 0.7], [0.1, 0.0, 0.05], [0.0, 0.0, 2.5], [0.0, 0.0, 0.9], [0.5, 0.0, 2.59]]
+    assert object_exit(pos, 1.0, 0.6) == ["sideways", "sideways", "below", "above", "inside", "above"]
+    # within 0.35 m of a bound (one step at 20 m/s) counts as crossing it; farther in, the object stayed inside
+    assert object_exit([[0.7, 0.0, 0.9], [0.6, 0.0, 0.9]], 1.0, 0.6) == ["sideways", "inside"]
+    assert object_exit(np.zeros((0, 3)), 1.0, 0.6) == []
+
+
+def test_run_batch_records_where_the_object_was_before_the_guard_cut_it():
+    # an object shot straight up at 15 m/s (under the 20 m/s speed bound) leaves the workspace through its top
+    # (z = 0.6 + 2 m) in about 9 steps; run_batch keeps its position from the step before the reset
+    from ugt.sim.env import pose_env
+    from ugt.teachers.evaluate import object_exit
+    from ugt.teachers.rollout import run_batch
+
+    env = pose_env([_box()], [0, 0], _env_cfg().model_copy(update={"episode_length": 30}))
+    env.reset_to([0, 1])
+    sc = env.scene
+    qd = sc.state_0.joint_qd.numpy()
+    qd[sc._obj_dof.numpy()[0] + 2] = 15.0  # world 0's object: free-joint linear z velocity
+    sc.state_0.joint_qd.assign(qd)
+    zero = [(slice(0, 2), lambda td: torch.zeros(td.batch_size[0], 24))]
+    r = run_batch(env, zero, 30)
+    pos = r["guard_object_pos"].cpu().numpy()
+    assert bool(r["broken"][0]) and not bool(r["broken"][1]) and int(r["guard_flags"][0]) & 4
+    assert 2.6 - 0.35 < pos[0, 2] <= 2.6 and np.isnan(pos[1]).all()
+    assert object_exit(pos[:1], 1.0, 0.6) == ["above"]

@@ -197,6 +197,7 @@ def teachers(run: Path, card: str, date: str, bench: dict | None, steps: dict, s
             "object": d.name, "category": cats.get(d.name), **physical(d.name), "finished": True,
             "success_rate": e.get("success_rate"), "eval_episodes": e.get("episodes"),
             "eval_guard_resets": e.get("guard_resets"), "eval_guard_reasons": e.get("guard_reasons"),
+            "eval_guard_object_exits": e.get("guard_object_exits"),  # which way guard-cut objects left (teach eval since session 17)
             **{f"eval_{k}": e.get(k) for k in ("success_rate_before_guard", "contact_fraction", "lifted_fraction",
                                                "mean_max_lift_m") if k in e},
             "iterations": done.get("iterations"), "stopped_by": done.get("stopped_by"),

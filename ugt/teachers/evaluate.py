@@ -24,6 +24,20 @@ from ugt.teachers.train import file_sha256, load_policy, teacher_device, write_j
 
 # The guard's flag bits: an episode cut short counts under every reason it showed.
 GUARD_REASONS = {FLAG_NONFINITE: "non_finite", FLAG_SPEED: "too_fast", FLAG_FAR: "left_workspace"}
+GUARD_EXITS = ("sideways", "below", "above", "inside")
+
+
+def object_exit(pos, max_dist: float, top: float) -> list[str]:
+    """Which workspace bound each guard-reset world's object was nearest to crossing on its last step, from its
+    position then ([N, 3]; the guard's box: |x|, |y| < max_dist, 0 < z < top + 2 max_dist): "sideways",
+    "below", "above", or "inside" where the object stayed more than 0.35 m (20 m/s for one step) from every
+    bound, i.e. the palm or a speed or NaN tripped the guard."""
+    import numpy as np
+
+    p = np.asarray(pos, np.float64).reshape(-1, 3)
+    margin = np.stack([np.abs(p[:, :2]).max(axis=1) - max_dist, -p[:, 2], p[:, 2] - (top + 2 * max_dist)], axis=1)
+    names = np.array(GUARD_EXITS[:3])[margin.argmax(axis=1)]
+    return [str(n) if m > -0.35 else "inside" for n, m in zip(names, margin.max(axis=1))]
 LIFTED_M = 0.02  # an episode "lifted" its object when it rose this far above its start at some step
 
 
@@ -86,6 +100,7 @@ def evaluate_teachers(library: Path | None, teachers_dir: Path, out: Path, *, ob
         successes, broken, done = [0] * len(group), [0] * len(group), [0] * len(group)
         early = [0] * len(group)
         reasons = [dict.fromkeys(GUARD_REASONS.values(), 0) for _ in group]
+        exits = [dict.fromkeys(GUARD_EXITS, 0) for _ in group]
         touch, lifted, lift_sum = [0.0] * len(group), [0] * len(group), [0.0] * len(group)
         while any(d < g[4] for d, g in zip(done, group)):
             idx = []
@@ -93,8 +108,9 @@ def evaluate_teachers(library: Path | None, teachers_dir: Path, out: Path, *, ob
                 idx += [(done[k] + w) % len(o.poses) for w in range(n)]
             e.reset_to(idx)
             r = run_batch(e, policies, env_cfg.episode_length)
-            ok, ok_early, bad, why, steps_touched, lift = (r[k].cpu().numpy() for k in (
-                "success", "success_before_guard", "broken", "guard_flags", "contact_steps", "max_lift"))
+            ok, ok_early, bad, why, steps_touched, lift, exit_pos = (r[k].cpu().numpy() for k in (
+                "success", "success_before_guard", "broken", "guard_flags", "contact_steps", "max_lift",
+                "guard_object_pos"))
             for k, (a, n, g) in enumerate(zip(starts, sizes, group)):
                 m = max(0, min(n, g[4] - done[k]))  # a block that has its E episodes runs on, unused
                 successes[k] += int(ok[a:a + m].sum())
@@ -105,12 +121,16 @@ def evaluate_teachers(library: Path | None, teachers_dir: Path, out: Path, *, ob
                 lift_sum[k] += float(lift[a:a + m].sum())
                 for bit, name in GUARD_REASONS.items():
                     reasons[k][name] += int(((why[a:a + m] & bit) != 0).sum())
+                hit = why[a:a + m] != 0
+                for name in object_exit(exit_pos[a:a + m][hit], env_cfg.scene.max_dist, env_cfg.scene.table_top):
+                    exits[k][name] += 1
                 done[k] += m
         del e
         for k, (oid, _, ck, h, E, _) in enumerate(group):
             results["objects"][oid] = {"success_rate": successes[k] / E, "episodes": E, "successes": successes[k],
                                        "success_rate_before_guard": early[k] / E,
                                        "guard_resets": broken[k], "guard_reasons": reasons[k],
+                                       "guard_object_exits": exits[k],  # which way the object left (object_exit)
                                        # how far a failing teacher got: in contact, lifting at all
                                        "contact_fraction": round(touch[k] / E, 4),
                                        "lifted_fraction": lifted[k] / E, "mean_max_lift_m": round(lift_sum[k] / E, 4),

@@ -72,6 +72,8 @@ def run_batch(env, policies, steps: int, record: bool = False) -> dict:
     worlds that succeeded before the guard reset them: the paper's sticky flag, which no guard clears),
     ``broken`` [W] bool, ``guard_flags`` [W]
     int32 (the guard's reasons, OR-ed over the episode: 1 non-finite, 2 too fast, 4 left the workspace),
+    ``guard_object_pos`` [W, 3] (where the object was on the step before the world's first guard reset; NaN
+    where there was none: which way a flung object left the workspace),
     ``contact_steps`` [W] (steps with the contact flag f_c on) and ``max_lift`` [W] (the object's highest
     rise above its start [m]): what a failing policy did get to,
     ``hit`` [T, W] bool (state after action t within the success threshold) and, with ``record``,
@@ -89,6 +91,7 @@ def run_batch(env, policies, steps: int, record: bool = False) -> dict:
     contact = torch.zeros(W, device=dev)
     z0 = env.object_pose_t()[:, 2].clone()
     lift = torch.zeros(W, device=dev)
+    exit_pos = torch.full((W, 3), float("nan"), device=dev)
     f_c = env.term_names.index("f_c")
     hit = torch.zeros(T, W, dtype=torch.bool, device=dev)
     arrays = {}
@@ -115,7 +118,10 @@ def run_batch(env, policies, steps: int, record: bool = False) -> dict:
                 if env.sensor is not None:  # the clouds rendered from the state the action is taken in
                     for name in VISION_STORE_NAMES:
                         arrays[name][t] = env.obs_group(name)
+            before = env.object_pose_t()[:, :3].clone()  # a guard reset moves the object back to a pose
             _, _, _, ex = batch.step(actions)
+            first = (ex["guard_flags"] != 0) & (why == 0)
+            exit_pos = torch.where(first[:, None], before, exit_pos)
             why |= ex["guard_flags"]
             contact += env.terms_t[:, f_c]
             if record:
@@ -125,7 +131,7 @@ def run_batch(env, policies, steps: int, record: bool = False) -> dict:
             lift = torch.maximum(lift, pos[:, 2] - z0)
     broken = batch.broken
     return {"success": batch.success(), "success_before_guard": batch.success_before_guard(),
-            "broken": broken, "guard_flags": why, "contact_steps": contact, "max_lift": lift,
+            "broken": broken, "guard_flags": why, "guard_object_pos": exit_pos, "contact_steps": contact, "max_lift": lift,
             "hit": hit & ~broken[None], "arrays": arrays}
 
 
