@@ -75,9 +75,9 @@ class SceneConfig(StrictModel):
     table_size: tuple[float, float, float] = (1.0, 1.0, 0.6)
     # A ground plane at z = 0 under the table, as the reference's Isaac Gym scene has: an object pushed or flung
     # off the table lands and its episode goes on (the paper resets on time-out only), scored by the goal
-    # distance it now has. Without it the object fell out of the workspace into a guard reset, which PPO
-    # bootstraps through, so flinging an object cost a teacher nothing it could see (session 17: the box, sphere
-    # and cone teachers lost 10-21 of 100 evaluation episodes to the workspace guard).
+    # distance it now has. Without it such an object fell out of the workspace into a guard reset, which PPO
+    # bootstraps through, so losing it cost a teacher nothing it could see. (Session 17's box, sphere and cone
+    # teachers lost 10-21 of 100 evaluation episodes to the workspace guard; which way out was not recorded.)
     ground: bool = True
     friction: float = Field(1.0, ge=0)
     object_density: float = Field(500.0, gt=0)

@@ -25,6 +25,7 @@ from ugt.teachers.train import file_sha256, load_policy, teacher_device, write_j
 # The guard's flag bits: an episode cut short counts under every reason it showed.
 GUARD_REASONS = {FLAG_NONFINITE: "non_finite", FLAG_SPEED: "too_fast", FLAG_FAR: "left_workspace"}
 GUARD_EXITS = ("sideways", "below", "above", "inside")
+LIFTED_M = 0.02  # an episode "lifted" its object when it rose this far above its start at some step
 
 
 def object_exit(pos, max_dist: float, top: float) -> list[str]:
@@ -38,7 +39,6 @@ def object_exit(pos, max_dist: float, top: float) -> list[str]:
     margin = np.stack([np.abs(p[:, :2]).max(axis=1) - max_dist, -p[:, 2], p[:, 2] - (top + 2 * max_dist)], axis=1)
     names = np.array(GUARD_EXITS[:3])[margin.argmax(axis=1)]
     return [str(n) if m > -0.35 else "inside" for n, m in zip(names, margin.max(axis=1))]
-LIFTED_M = 0.02  # an episode "lifted" its object when it rose this far above its start at some step
 
 
 def evaluate_teachers(library: Path | None, teachers_dir: Path, out: Path, *, objects: Sequence[str] | None = None,
