@@ -32,6 +32,7 @@ def test_diversity_range_and_short_objects(tmp_path):
     np.testing.assert_allclose(d["range"], t * 0.6)  # mean(a) = 0.3 t, b = 0.9 t
     assert abs(d["range_mean"] - 0.3) < 1e-9 and d["fewer_than_k"] == ["b"] and d["no_success"] == ["c"]
     assert d["per_split"]["test_seen_category"]["range_mean"] is None and len(d["notes"]) == 2
+    assert d["notes"][0].startswith("1 object (b) had fewer than 2") and d["notes"][1].startswith("1 object (c) had no")
     pytest.importorskip("matplotlib")
     assert plot_diversity(d, tmp_path / "d.png").stat().st_size > 1000
 

@@ -16,6 +16,12 @@ import numpy as np
 from ugt.io import atomic_save_figure
 
 
+def _objects(ids: list[str]) -> str:
+    """"1 object (a)", "3 objects (a, b, c)": the report names them (up to 8, then a count)."""
+    shown = ", ".join(ids[:8]) + (f" and {len(ids) - 8} more" if len(ids) > 8 else "")
+    return f"{len(ids)} object{'s' if len(ids) != 1 else ''} ({shown})"
+
+
 def diversity(curves: dict[str, list], splits: dict[str, str] | None = None, k: int = 10) -> dict:
     """``curves``: object id -> list of [T] arrays (successful trajectories). Returns a JSON-able dict:
     per-object curve and count, per-step range, its mean (overall and per split), and the short objects."""
@@ -35,9 +41,9 @@ def diversity(curves: dict[str, list], splits: dict[str, str] | None = None, k: 
             out["per_split"][s] = {"objects_with_curve": len(members), "range_mean": r["range_mean"]}
     notes = []
     if fewer:
-        notes.append(f"{len(fewer)} objects had fewer than {k} successful trajectories; their curves average fewer")
+        notes.append(f"{_objects(fewer)} had fewer than {k} successful trajectories; their curves average fewer")
     if none:
-        notes.append(f"{len(none)} objects had no successful trajectory and no curve")
+        notes.append(f"{_objects(none)} had no successful trajectory and no curve")
     if len(per_obj) < 2:
         notes.append("fewer than 2 objects with a curve: the range across objects is 0 by construction")
     out["notes"] = notes
