@@ -30,7 +30,7 @@ teach:
   max_minutes: 9  # session 4 ran 11 (teachers.json); 9 from session 6, whose lease runs bench_env first and the vision branch last
   # Since session 16 a call's deadline sends TERM 30 s early and every teacher saves on it, so periodic checkpoints
   # only guard against a KILL. At 20, log + checkpoint took 37 s of each 424-s call in session 17 (16 teachers
-  # x ~100 MB every 20 iterations, beside the per-iteration logging; teachers.json calls[].loop_split_s)
+  # x ~50 MB (actor, critic, Adam) every 20 iterations, beside the per-iteration logging; teachers.json calls[].loop_split_s)
   checkpoint_every: 50
   tf32: true  # TF32 matmuls in the teachers' networks (tools/bench_ppo_update.py times both)
   model:  # half the paper's 0.8: a lease gives each teacher ~300 updates, and on the CPU the 0.4 box teacher held the
