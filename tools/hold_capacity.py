@@ -62,7 +62,9 @@ def main() -> None:
                  "object did not drop below 30 N (or, with held_z near 0.63, the scripted grasp never lifted it)")
     for label, kw in (("default scene (friction 1)", {}), ("friction 2", {"friction": 2.0}),
                       ("density 1500 (3x the mass: the grasp, tuned on the light objects, must acquire it)",
-                       {"object_density": 1500.0})):
+                       {"object_density": 1500.0}),
+                      ("density 40 (9 g: the weight of the lease's bottle and L-shape, which no teacher lifted)",
+                       {"object_density": 40.0})):
         r = hold_capacity(kw)
         log.add(f"{label}: {r}")
     log.write(a.out)
