@@ -69,6 +69,8 @@ def test_evaluate_heterogeneous_worlds(tmp_path):
     assert r["splits"]["test_unseen_category"]["note"] == "no objects in this split"
     assert r["objects"]["cyl"]["distinct_poses"] == 2  # episode i on pose i
     assert r["sizes"]["worlds_max"] == 4 and r["sizes"]["envs"] == 1 and r["timing"]["env_steps"] == 20
+    tm = r["timing"]  # the rollout's time split: env.step and the policy's forward, parts of it, each measured
+    assert tm["env_step_s"] > 0 and tm["policy_s"] > 0 and tm["env_step_s"] + tm["policy_s"] <= tm["rollout_s"] + 1e-3
     c = r.pop("curves")
     assert [len(v) for v in c.values()] == [2, 2] and c["box"][0].shape == (5,)
     assert ((c["box"][0] >= 0) & (c["box"][0] <= 1)).all()

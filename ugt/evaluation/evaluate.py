@@ -106,6 +106,11 @@ def run_batch(policy, objects: Sequence, cfg: EvalConfig, env_cfg, progress=None
     successes_early = np.zeros(n, np.int64)
     poses: list[set] = [set() for _ in range(n)]
     kept: list[list[np.ndarray]] = [[] for _ in range(n)]
+    # where a step's time goes (the vision eval ran 13x slower than the state one in session 16): env.step
+    # (physics, our kernels, the cameras where the env renders) apart from the policy's forward
+    from ugt.gpu_timer import StepTimer
+
+    env_timer, policy_timer = StepTimer(dev), StepTimer(dev)
     t1 = time.perf_counter()
     steps = 0
     for r in range(math.ceil(E / wpo)):
@@ -116,7 +121,12 @@ def run_batch(policy, objects: Sequence, cfg: EvalConfig, env_cfg, progress=None
         for t in range(T):
             q = wp.to_torch(sc.state_0.joint_q)[coord]  # [W, 22]; state_0 re-read, the scene may swap it
             curves[:, t] = ((q - lo) / span).clamp_(0, 1).mean(1)
-            batch.step(policy.act(env))
+            t_act = policy_timer.start()
+            actions = policy.act(env)
+            policy_timer.stop(t_act)
+            t_env = env_timer.start()
+            batch.step(actions)
+            env_timer.stop(t_env)
             steps += 1
             if progress is not None:
                 progress.update(1)
@@ -141,7 +151,8 @@ def run_batch(policy, objects: Sequence, cfg: EvalConfig, env_cfg, progress=None
     rollout_s = time.perf_counter() - t1
     return {"episodes": episodes, "successes": successes, "successes_before_guard": successes_early,
             "broken": broken, "poses": poses, "curves": kept,
-            "build_s": build_s, "rollout_s": rollout_s, "steps": steps, "worlds": W, "worlds_per_object": wpo,
+            "build_s": build_s, "rollout_s": rollout_s, "env_step_s": env_timer.read(), "policy_s": policy_timer.read(),
+            "steps": steps, "worlds": W, "worlds_per_object": wpo,
             "env_steps": steps * W, "episode_length": T, "device": dev}
 
 
@@ -162,7 +173,7 @@ def evaluate(policy, objects: Sequence, splits: dict[str, list[str]], cfg: EvalC
     t0 = time.perf_counter()
     per_object: dict[str, dict] = {}
     curves: dict[str, list] = {}
-    totals = {"build_s": 0.0, "rollout_s": 0.0, "env_steps": 0, "batches": 0}
+    totals = {"build_s": 0.0, "rollout_s": 0.0, "env_step_s": 0.0, "policy_s": 0.0, "env_steps": 0, "batches": 0}
     wpo, groups = plan_batches(len(objs), cfg.episodes_per_object, cfg.worlds, cfg.worlds_per_object) if objs else (0, [])
     T = env_cfg.episode_length
     rounds = math.ceil(cfg.episodes_per_object / wpo) if objs else 0
@@ -175,7 +186,7 @@ def evaluate(policy, objects: Sequence, splits: dict[str, list[str]], cfg: EvalC
             r = run_batch(policy, batch, cfg, env_cfg, bar)
             dev = r["device"]
             worlds_max = max(worlds_max, r["worlds"])
-            for k in ("build_s", "rollout_s", "env_steps"):
+            for k in ("build_s", "rollout_s", "env_step_s", "policy_s", "env_steps"):
                 totals[k] += r[k]
             totals["batches"] += 1
             for j, o in enumerate(batch):
@@ -218,7 +229,10 @@ def evaluate(policy, objects: Sequence, splits: dict[str, list[str]], cfg: EvalC
         "device": device_info(dev),
         "timing": {"wall_s": round(wall, 3), "build_s": round(totals["build_s"], 3),
                    "rollout_s": round(totals["rollout_s"], 3), "env_steps": env_steps,
-                   "env_steps_per_s": round(env_steps / totals["rollout_s"], 1) if totals["rollout_s"] else None},
+                   "env_steps_per_s": round(env_steps / totals["rollout_s"], 1) if totals["rollout_s"] else None,
+                   # of rollout_s: env.step (physics, our kernels, cameras) and the policy's forward (encoder
+                   # included), each its GPU time on CUDA; the rest is resets, curves and bookkeeping
+                   "env_step_s": round(totals["env_step_s"], 3), "policy_s": round(totals["policy_s"], 3)},
         "policy": policy.describe(),
         "config": {"eval": cfg.model_dump(mode="json"), "env": env_cfg.model_dump(mode="json")},
         "curves": curves,
