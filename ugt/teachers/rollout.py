@@ -89,7 +89,8 @@ def run_batch(env, policies, steps: int, record: bool = False) -> dict:
     batch = GuardedEpisodes(env)
     why = torch.zeros(W, dtype=torch.int32, device=dev)
     contact = torch.zeros(W, device=dev)
-    z0 = env.object_pose_t()[:, 2].clone()
+    pose = env.object_pose_t()  # [W, 7], a copy (gathered from state_0); re-read once per step below
+    z0 = pose[:, 2]
     lift = torch.zeros(W, device=dev)
     exit_pos = torch.full((W, 3), float("nan"), device=dev)
     f_c = env.term_names.index("f_c")
@@ -113,20 +114,20 @@ def run_batch(env, policies, steps: int, record: bool = False) -> dict:
             if record:
                 for name, (a, n) in env.layout.items():
                     arrays[name][t] = obs[:, a:a + n]
-                # state_0 is read each step: the scene may swap its state buffers while stepping
-                arrays["object_pose"][t] = env.object_pose_t()
+                arrays["object_pose"][t] = pose  # the state the action is taken in
                 if env.sensor is not None:  # the clouds rendered from the state the action is taken in
                     for name in VISION_STORE_NAMES:
                         arrays[name][t] = env.obs_group(name)
-            before = env.object_pose_t()[:, :3].clone()  # a guard reset moves the object back to a pose
             _, _, _, ex = batch.step(actions)
             first = (ex["guard_flags"] != 0) & (why == 0)
-            exit_pos = torch.where(first[:, None], before, exit_pos)
+            # the pose before this step: a guard reset has already moved the object back to a stored pose
+            exit_pos = torch.where(first[:, None], pose[:, :3], exit_pos)
             why |= ex["guard_flags"]
             contact += env.terms_t[:, f_c]
             if record:
                 arrays["action"][t] = env.actions_t
-            pos = env.object_pose_t()[:, :3]
+            pose = env.object_pose_t()  # state_0 re-read: the scene may swap its state buffers while stepping
+            pos = pose[:, :3]
             hit[t] = torch.linalg.norm(pos - goal, dim=1) < thr
             lift = torch.maximum(lift, pos[:, 2] - z0)
     broken = batch.broken
