@@ -47,10 +47,7 @@ student:
   log_every: 50
   compile: true
 distill:
-  # No loader workers: a store this small is one epoch every few dozen batches, and the loader starts its
-  # workers anew each epoch. At 25K steps and batch 2,048 on a 2-core CPU, 4 workers read 41-51K samples/s and
-  # the main process alone 141-171K (docs/results/logs/reader_small_store_cpu.log); session 16's H100 student
-  # trained at 32K samples/s with 4. The paper preset, whose epochs are long, keeps 8.
+  # No loader workers: see the same setting's comment in configs/presets/demo.yaml.
   num_workers: 0
 eval:
   episodes_per_object: 100

@@ -140,6 +140,31 @@ def test_stream_resumes_where_it_stopped(tmp_path):
             torch.testing.assert_close(x["action"], y["action"])
 
 
+def test_stream_with_persistent_workers_resumes_inside_an_epoch(tmp_path):
+    # workers=2: one loader whose two worker processes serve every epoch; a resume inside epoch 1 must pick
+    # up the uninterrupted stream's batch at that step, also where epochs differ in length.
+    from ugt.data.reader import TrajectoryDataset
+    from ugt.student.distill import _per_epoch, make_batches
+
+    make_store(tmp_path / "st", ["a", "b", "c"], chunk_steps=20)  # 90 steps: chunks of 20, 20, 20, 20, 10
+    ds = TrajectoryDataset([tmp_path / "st"], groups=["action", "object_index"], batch_size=8, drop_last=True,
+                           buffer_chunks=1, rank=0, world_size=1)
+    n = [_per_epoch(ds, 0, 1, 2, e) for e in range(3)]
+    assert len(set(n)) > 1, n  # the 10-step chunk changes worker: epochs of different length
+    stream = make_batches(ds, lambda b: b, 2, False)
+    total = sum(n)
+    full = [b for _, b in zip(range(total), stream(0))]
+    assert [len(b["action"]) for b in full] == [8] * total
+    starts = (n[0], n[0] + 1, n[0] + n[1] - 1, n[0] + n[1])  # epoch 1's first, second and last; epoch 2's first
+    for start in starts:
+        again = [b for _, b in zip(range(total - start), stream(start))]
+        assert len(again) == total - start
+        for x, y in zip(full[start:], again):
+            torch.testing.assert_close(x["action"], y["action"], rtol=0, atol=0)
+    ids = [tuple(b["action"][:, 0].tolist()) for b in full]
+    assert ids[:n[0]] != ids[n[0]:n[0] + n[1]]
+
+
 def test_distill_cli_errors(tmp_path, capsys):
     from ugt.cli import main
 

@@ -104,6 +104,62 @@ def test_reader_yields_every_step_once_with_written_values(tmp_path, workers):
     assert len(set(batches[0]["object_index"].tolist())) > 1
 
 
+def _round_robin(shards):
+    """A DataLoader's order over IterableDataset workers: one batch from each worker still yielding, in turn."""
+    out, its = [], [iter(s) for s in shards]
+    while its:
+        alive = []
+        for it in its:
+            b = next(it, None)
+            if b is not None:
+                out.append(b)
+                alive.append(it)
+        its = alive
+    return out
+
+
+def _same_batches(got, want):
+    assert len(got) == len(want)
+    for g, w in zip(got, want):
+        assert g.keys() == w.keys()
+        for k in w:
+            torch.testing.assert_close(g[k], w[k], rtol=0, atol=0)
+
+
+def test_persistent_workers_advance_the_epoch_pass_after_pass(tmp_path):
+    # Uneven chunks (episodes of 3-15 steps in chunks of <= 20) so the chunk deal changes the shards' lengths.
+    rows = write_store(tmp_path, chunk_steps=20)
+    kw = dict(groups=list(GROUPS) + ["object_index"], batch_size=8, buffer_chunks=2, seed=1)
+    ds = TrajectoryDataset(tmp_path, **kw)
+    ds.set_epoch(0)
+    loader = make_loader(ds, num_workers=2, persistent_workers=True)
+    # Worker w of 2 deals and shuffles exactly as rank w of 2 without workers, so the reference is a fresh
+    # set_epoch(e) + num_workers=0 pass of each such rank, interleaved as the loader takes its workers.
+    ranks = [TrajectoryDataset(tmp_path, **kw, rank=r, world_size=2, even_shards=False) for r in (0, 1)]
+    passes = []
+    for e in range(3):
+        got = list(loader)  # the same two worker processes every pass
+        want = []
+        for r in ranks:
+            r.set_epoch(e)
+            want.append(list(make_loader(r, num_workers=0)))
+        _same_batches(got, _round_robin(want))
+        assert set(_collect(got)) == set(rows)  # every step once per epoch
+        assert [sum(len(b["action"]) == 8 for b in w) for w in want] == ds.batches_per_shard(2, e)
+        passes.append(got)
+    assert ds.next_epoch == 0  # the main process's copy never iterated: the workers counted the passes
+    ids = [[tuple(b["action"][:, 0].tolist()) for b in p] for p in passes]
+    assert ids[0] != ids[1] and ids[1] != ids[2] and ids[0] != ids[2]
+    # Without workers the dataset counts its own passes: pass k after set_epoch(1) is epoch 1 + k.
+    ds.set_epoch(1)
+    again = [list(make_loader(ds)) for _ in range(2)]
+    assert ds.next_epoch == 3
+    for k, e in enumerate((1, 2)):
+        fresh = TrajectoryDataset(tmp_path, **kw)
+        fresh.set_epoch(e)
+        _same_batches(again[k], list(fresh))
+
+
 def test_reader_shards_for_ranks_and_objects(tmp_path):
     rows = write_store(tmp_path, chunk_steps=20)
     parts = [list(TrajectoryDataset(tmp_path, groups=["action"], batch_size=8, rank=r, world_size=2)) for r in (0, 1)]

@@ -2,11 +2,16 @@
 
 ``TrajectoryDataset`` is an ``IterableDataset`` that yields ready batches (``dict[name -> Tensor]``),
 so use it with ``batch_size=None`` (``make_loader`` does). Per epoch it permutes the chunks (the same
-permutation on every rank and worker, from ``seed`` and ``set_epoch``), deals them round-robin to the
+permutation on every rank and worker, from ``seed`` and the pass's epoch), deals them round-robin to the
 ``world_size * num_workers`` shards, and each shard loads ``buffer_chunks`` chunks at a time, permutes
 their steps and gathers whole batches with one ``np.take`` per group (no per-sample Python). Steps left
 over from one buffer are carried into the next, so every batch but a shard's last is full; they are not copied, and the buffer is never
 concatenated (a sorted batch index splits into one contiguous run per chunk).
+
+Epochs: pass k over the dataset (``iter``) after ``set_epoch(e)`` shuffles as epoch ``e + k``, counted on
+the object that iterates: the dataset itself without workers, each worker's copy with them. So calling
+``set_epoch(e)`` before every pass reads epoch e, and a persistent-worker loader whose dataset got
+``set_epoch(e)`` before its first pass reads epochs e, e+1, ... pass after pass (see ``make_loader``).
 
 Shuffle quality: a batch mixes the steps of ``buffer_chunks`` random chunks. Rollout writes one object
 after another, so a chunk holds few objects; raise ``buffer_chunks`` (memory: buffer_chunks x chunk
@@ -69,6 +74,7 @@ class TrajectoryDataset(IterableDataset):
     rank / world_size: this process's shard (default: torch.distributed if initialised, else 0 / 1).
     even_shards (default: world_size > 1): every shard yields the same number of full batches, so
     distributed ranks stay in step; the few steps beyond that are dropped for this epoch.
+    ``epoch`` is the base set by ``set_epoch``; ``next_epoch`` the one this object's next pass shuffles as.
     """
 
     def __init__(self, stores, groups=None, objects=None, batch_size: int = 32768, buffer_chunks: int = 8,
@@ -91,7 +97,7 @@ class TrajectoryDataset(IterableDataset):
             raise UgtError(f"rank {rank} must be in [0, world_size={world_size})")
         self.rank, self.world_size = int(rank), int(world_size)
         self.even_shards = self.world_size > 1 if even_shards is None else bool(even_shards)
-        self.epoch = 0
+        self.epoch, self._passes = 0, 0  # a pass shuffles as epoch + passes before it (set_epoch resets)
         self._specs = {g: self.stores[0].groups[g] for g in self._file_groups}
         self._specs.update({k: ((), np.dtype(np.int64)) for k in self.keys if k in META_KEYS})
         # Units of work: (store, chunk name, selected steps, episode table [object_index, pose, start, length]).
@@ -109,21 +115,30 @@ class TrajectoryDataset(IterableDataset):
             raise UgtError("the selected objects have no stored steps; check objects= and the store")
 
     def set_epoch(self, epoch: int) -> None:
-        """Choose the epoch's shuffle (call before iterating, on every rank, as with DistributedSampler)."""
-        self.epoch = int(epoch)
+        """Make the next pass shuffle as ``epoch`` (and later passes as epoch + 1, + 2, ...). Call it on
+        every rank, as with DistributedSampler: before each pass, or once before a persistent-worker
+        loader's first pass (the workers' copies count their own passes)."""
+        self.epoch, self._passes = int(epoch), 0
+
+    @property
+    def next_epoch(self) -> int:
+        """The epoch this object's next pass shuffles as. With workers the passes happen on the workers'
+        copies, which this one does not see: there, name the epoch (``batches_per_shard(shards, epoch)``)."""
+        return self.epoch + self._passes
 
     def _shard(self) -> tuple[int, int]:
         info = get_worker_info()
         workers, wid = (info.num_workers, info.id) if info is not None else (1, 0)
         return self.rank * workers + wid, self.world_size * workers
 
-    def _order(self) -> np.ndarray:
+    def _order(self, epoch: int) -> np.ndarray:
         n = len(self._units)
-        return np.random.default_rng([self.seed, self.epoch]).permutation(n) if self.shuffle else np.arange(n)
+        return np.random.default_rng([self.seed, epoch]).permutation(n) if self.shuffle else np.arange(n)
 
-    def batches_per_shard(self, shards: int) -> list[int]:
-        """Full batches each of ``shards`` shards yields this epoch (before any partial last batch)."""
-        order = self._order()
+    def batches_per_shard(self, shards: int, epoch: int | None = None) -> list[int]:
+        """Full batches each of ``shards`` shards yields in ``epoch`` (default ``next_epoch``), before any
+        partial last batch."""
+        order = self._order(self.next_epoch if epoch is None else int(epoch))
         return [sum(self._units[u][2] for u in order[s::shards]) // self.batch_size for s in range(shards)]
 
     def _load(self, unit) -> dict[str, np.ndarray]:
@@ -160,17 +175,24 @@ class TrajectoryDataset(IterableDataset):
         return out
 
     def __iter__(self):
+        # Not a generator itself: the pass is counted when iter() is called (a worker calls it at the start
+        # of each of the loader's epochs), not when the first batch is asked for.
+        epoch = self.next_epoch
+        self._passes += 1
+        return self._batches(epoch)
+
+    def _batches(self, epoch: int):
         shard, shards = self._shard()
         shared = get_worker_info() is not None
-        order = self._order()
+        order = self._order(epoch)
         mine = [self._units[u] for u in order[shard::shards]]
         limit = None
         if self.even_shards:
-            limit = min(self.batches_per_shard(shards))
+            limit = min(self.batches_per_shard(shards, epoch))
             if limit == 0:
                 raise UgtError(f"{self.steps} steps over {shards} shards give no full batch of {self.batch_size}; "
                                "lower batch_size or use fewer workers/ranks")
-        rng = np.random.default_rng([self.seed, self.epoch, shard, 1])
+        rng = np.random.default_rng([self.seed, epoch, shard, 1])
         B, done = self.batch_size, 0
         sources: list[dict] = []
         offs = np.zeros(1, np.int64)
@@ -226,8 +248,14 @@ class EpisodeDataset(Dataset):
 
 def make_loader(dataset: TrajectoryDataset, num_workers: int = 0, pin_memory: bool = False,
                 persistent_workers: bool = False, prefetch_factor: int = 2) -> DataLoader:
-    """A DataLoader over ready batches (``batch_size=None``). Call ``dataset.set_epoch(e)`` before each
-    epoch; persistent workers keep the dataset copy they started with and so never see it."""
+    """A DataLoader over ready batches (``batch_size=None``).
+
+    Each pass over the loader is the dataset's next epoch. Without persistent workers, call
+    ``dataset.set_epoch(e)`` before each pass (each new set of workers copies the dataset as it is then).
+    With ``persistent_workers=True``, call ``dataset.set_epoch(e)`` once, before the loader's first pass
+    (its workers copy the dataset then): they keep their copies and count passes themselves, so pass k
+    reads epoch e + k; a later ``set_epoch`` on the main process's dataset does not reach them (build a
+    new loader to jump epochs)."""
     kw = {"prefetch_factor": prefetch_factor, "persistent_workers": persistent_workers} if num_workers > 0 else {}
     return DataLoader(dataset, batch_size=None, num_workers=num_workers, pin_memory=pin_memory, **kw)
 

@@ -122,29 +122,35 @@ def _first_batch(ds, convert) -> None:
         convert(first)
 
 
-def _per_epoch(ds, rank: int, world: int, workers: int) -> int:
-    """Full batches this rank yields per epoch (drop_last), as TrajectoryDataset deals them."""
-    bps = ds.batches_per_shard(world * max(1, workers))
+def _per_epoch(ds, rank: int, world: int, workers: int, epoch: int | None = None) -> int:
+    """Full batches this rank yields in ``epoch`` (default the dataset's next; drop_last), as
+    TrajectoryDataset deals them."""
+    bps = ds.batches_per_shard(world * max(1, workers), epoch)
     w = max(1, workers)
     return w * min(bps) if ds.even_shards else sum(bps[rank * w:(rank + 1) * w])
 
 
 def make_batches(ds, convert, workers: int, pin_memory: bool):
-    """``batches(start_step)``: an endless stream of converted batches, epoch after epoch, from ``start_step``."""
+    """``batches(start_step)``: an endless stream of converted batches, epoch after epoch, from ``start_step``.
+
+    With workers, one loader with persistent workers serves every epoch: the dataset is set to the start
+    epoch once, before the workers copy it, and each pass over the loader is the workers' next epoch."""
     from ugt.data.reader import make_loader
 
     def batches(start: int):
         # Epochs may differ in length across shards (the chunk deal changes), so walk them.
         epoch, skip = 0, int(start)
         while True:
-            ds.set_epoch(epoch)
-            n = _per_epoch(ds, ds.rank, ds.world_size, workers)
+            n = _per_epoch(ds, ds.rank, ds.world_size, workers, epoch)
             if skip < n:
                 break
             skip, epoch = skip - n, epoch + 1
+        ds.set_epoch(epoch)  # workers copy the dataset at the first pass and count the epochs on from this one
+        loader = make_loader(ds, num_workers=workers, pin_memory=pin_memory, persistent_workers=workers > 0)
         while True:
-            ds.set_epoch(epoch)
-            for i, b in enumerate(make_loader(ds, num_workers=workers, pin_memory=pin_memory)):
+            if workers == 0:
+                ds.set_epoch(epoch)
+            for i, b in enumerate(loader):  # one pass: one epoch
                 if i >= skip:  # the skipped ones were trained on before the resume
                     yield convert(b)
             skip, epoch = 0, epoch + 1
