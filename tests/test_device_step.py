@@ -56,3 +56,32 @@ def test_step_kills_what_outlives_the_grace(tmp_path):
     time.sleep(0.5)
     gone = subprocess.run(["pgrep", "-f", str(tmp_path / "saver.py")], capture_output=True)
     assert gone.returncode == 1, "the process group was killed"
+
+
+def test_warpcache_harvest_lists_and_packs_only_the_modules_compiled_on_the_machine(tmp_path):
+    # A cache as the lease's machine leaves it: one module shipped from home, two compiled there
+    import tarfile
+
+    cache = tmp_path / "cache" / "1.19.0"
+    for mod in ("wp_shipped_aaa", "wp_new_bbb", "wp_new_ccc"):
+        (cache / mod).mkdir(parents=True)
+        (cache / mod / f"{mod}.sm90.cubin").write_bytes(b"\0")
+        (cache / mod / f"{mod}.meta").write_text("{}")
+    (tmp_path / "cache" / "shipped.txt").write_text("./1.19.0/wp_shipped_aaa/wp_shipped_aaa.sm90.cubin\n")
+    listing, tgz = tmp_path / "warpcache.txt", tmp_path / "out" / "warpcache_new.tgz"
+    tgz.parent.mkdir()
+    script = f"source {STEP}; warpcache_harvest {tmp_path / 'cache'} {listing} {tgz}"
+    subprocess.run(["bash", "-c", script], check=True, timeout=30)
+    lines = listing.read_text().splitlines()
+    assert lines[0] == "shipped 1, now 3"
+    assert lines[1:] == ["./1.19.0/wp_new_bbb/wp_new_bbb.sm90.cubin", "./1.19.0/wp_new_ccc/wp_new_ccc.sm90.cubin"]
+    with tarfile.open(tgz) as t:
+        names = {n.lstrip("./") for n in t.getnames()}
+    assert "1.19.0/wp_new_bbb/wp_new_bbb.meta" in names and "1.19.0/wp_new_ccc/wp_new_ccc.sm90.cubin" in names
+    assert not any("shipped_aaa" in n for n in names)
+    # nothing compiled there: the listing says so and no tarball is left behind (a stale one is removed)
+    (cache / "wp_new_bbb").rename(tmp_path / "gone_b")
+    (cache / "wp_new_ccc").rename(tmp_path / "gone_c")
+    subprocess.run(["bash", "-c", script], check=True, timeout=30)
+    assert listing.read_text().splitlines() == ["shipped 1, now 1"]
+    assert not tgz.exists()

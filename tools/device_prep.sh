@@ -79,4 +79,15 @@ if [ ! -f .devdata/warpcache.tgz ]; then
   mv .devdata/warpcache.tgz.tmp .devdata/warpcache.tgz
   echo "$stamp" > .devdata/warpcache.stamp
 fi
+# Modules a lease compiled on the GPU machine itself (its warpcache_new.tgz, saved into .devdata/warpcache_new/):
+# merged into the cache so that the next lease loads them; only into a cache of the same stamp (the tarball's
+# folder name carries the stamp it was compiled against: .devdata/warpcache_new/<stamp>/*.tgz)
+new=$(ls .devdata/warpcache_new/"$stamp"/*.tgz 2>/dev/null)
+if [ -n "$new" ] && [ -f .devdata/warpcache.tgz ]; then
+  part "merging $(echo "$new" | wc -l) tarball(s) of device-compiled modules into the sm_90 Warp cache"
+  for t in $new; do tar -xzf "$t" -C .devdata/warpcache && mv "$t" "$t.merged"; done
+  (cd .devdata/warpcache && find . -name "*.sm90.cubin" | sort > shipped.txt && \
+    find . -name "*.sm90.cubin" -o -name "*.meta" -o -name shipped.txt | tar -czf ../warpcache.tgz.tmp -T -)
+  mv .devdata/warpcache.tgz.tmp .devdata/warpcache.tgz
+fi
 part "ready: $(du -ch .devwhl/c5 .devsrc .devdata/slim .devdata/libdefault.tgz .devdata/warpcache.tgz | tail -1 | cut -f1) in the last call's carry"

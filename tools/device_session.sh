@@ -42,7 +42,7 @@ if [ -n "${TEACH_MINUTES:-}" ]; then  # a short lease: the same preset with less
   preset=$W/preset_teach${TEACH_MINUTES}.yaml
 fi
 
-source "$repo/tools/device_step.sh" || exit 1  # step NAME MIN_SECONDS CMD, end_group PGID
+source "$repo/tools/device_step.sh" || exit 1  # step NAME MIN_SECONDS CMD, end_group PGID, warpcache_harvest
 export -f ugt
 export PY
 
@@ -58,14 +58,8 @@ pack() {
        student_vision/train.json student_vision/distill.json student_vision/log.csv eval_vision report.md \
        ; do [ -e "$f" ] && cp -r --parents "$f" "$W/results/run"; done)
   fi
-  if [ -d /tmp/warpcache ]; then  # which modules the home-built cache lacked (compiled on this machine)
-    # both lists sorted here, in one collation: shipped.txt was sorted at home, and comm on lists sorted under
-    # two locales reported 65 modules as new in session 15 where 11 were
-    (cd /tmp/warpcache && find . -name "*.sm*.cubin" -o -name "*.sm*.ptx" | LC_ALL=C sort > /tmp/warpcache_now.txt
-     LC_ALL=C sort shipped.txt > /tmp/warpcache_shipped.txt 2>/dev/null
-     echo "shipped $(wc -l < /tmp/warpcache_shipped.txt), now $(wc -l < /tmp/warpcache_now.txt)" > "$W/results/warpcache.txt"
-     LC_ALL=C comm -13 /tmp/warpcache_shipped.txt /tmp/warpcache_now.txt >> "$W/results/warpcache.txt")
-  fi
+  # which modules the home-built cache lacked (compiled on this machine), and those modules, for home
+  [ -d /tmp/warpcache ] && warpcache_harvest /tmp/warpcache "$W/results/warpcache.txt" "$OUT/warpcache_new.tgz"
   if [ -d "$W/smoke" ]; then  # the smoke run's records (stage results, reports), not its checkpoints or data
     mkdir -p "$W/results/smoke"
     (cd "$W/smoke" && find . -maxdepth 3 \( -name "eval.json" -o -name "report.md" -o -name "done.json" \

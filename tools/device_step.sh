@@ -1,4 +1,5 @@
-# step and end_group for tools/device_session.sh (sourced; tests/test_device_step.py runs them alone).
+# step, end_group and warpcache_harvest for tools/device_session.sh (sourced; tests/test_device_step.py runs them
+# alone).
 # They read W (the work folder: logs/, done/), deadline (epoch seconds), ONLY and TAIL, and set step_pid.
 STOP_GRACE=${STOP_GRACE:-30}  # seconds a stopped step has to save its work (16 teachers' checkpoints)
 group_alive() {  # group_alive PGID: a process of that group still runs (zombies do not count: an orphan's
@@ -41,4 +42,23 @@ step() {  # step NAME MIN_SECONDS CMD...: run CMD unless done; give up when fewe
   grep -v "^Module\|^Warp\|it/s\]" "$W/logs/$name.log" | tail -n "${TAIL:-6}"
   [ "$rc" -eq 0 ] && touch "$W/done/$name"
   return "$rc"
+}
+warpcache_harvest() {  # warpcache_harvest CACHE LIST_TXT OUT_TGZ: the modules CACHE holds beyond its shipped.txt
+  # (compiled on this machine) are listed in LIST_TXT and packed, module folders whole, into OUT_TGZ (none: no
+  # OUT_TGZ), for tools/device_prep.sh to merge at home. Session 18's lease compiled 15 broadphase modules that
+  # the CPU-built cache lacks: mujoco_warp's _nxn_broadphase is specialised on geom_aabb.shape[0], the world
+  # count where objects differ across worlds, and every fresh machine compiled them again.
+  # Both lists are sorted here, in one collation: shipped.txt was sorted at home, and comm on lists sorted under
+  # two locales reported 65 modules as new in session 15 where 11 were.
+  local now shipped
+  now=$(mktemp) shipped=$(mktemp)
+  (cd "$1" && find . -name "*.sm*.cubin" -o -name "*.sm*.ptx" | LC_ALL=C sort > "$now"
+   LC_ALL=C sort shipped.txt > "$shipped" 2>/dev/null
+   echo "shipped $(wc -l < "$shipped"), now $(wc -l < "$now")" > "$2"
+   LC_ALL=C comm -13 "$shipped" "$now" >> "$2"
+   LC_ALL=C comm -13 "$shipped" "$now" | xargs -r -n1 dirname | sort -u > "$now.dirs"
+   rm -f "$3"; [ ! -s "$now.dirs" ] || tar -czf "$3" -T "$now.dirs")
+  local rc=$?
+  rm -f "$now" "$now.dirs" "$shipped"
+  return $rc
 }
