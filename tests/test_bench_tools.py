@@ -190,7 +190,8 @@ def test_teacher_records_carry_the_objects_eval_mass_and_size(tmp_path):
         {"id": "box_000", "category": "box", "mass": 0.3231, "max_dim": 0.098044},
         {"id": "mug_000", "category": "mug", "mass": 0.16}]}))
     (run / "teachers" / "eval.json").write_text(json.dumps({"objects": {
-        "box_000": {"success_rate": 0.0, "episodes": 100, "contact_fraction": 0.4}}}))
+        "box_000": {"success_rate": 0.75, "episodes": 100, "contact_fraction": 0.4, "success_rate_before_guard": 0.8,
+                    "guard_object_exits": {"sideways": 3, "below": 1, "above": 0, "inside": 0}}}}))
     (run / "teachers" / "box_000" / "done.json").write_text(json.dumps(
         {"iterations": 10, "env_steps": 1000, "train_seconds": 20.0, "together": 2, "stopped_by": "iterations"}))
     (run / "teachers" / "box_000" / "config.json").write_text(json.dumps({"teach": {"worlds": 4, "together": 2}}))
@@ -198,7 +199,10 @@ def test_teacher_records_carry_the_objects_eval_mass_and_size(tmp_path):
     box, mug = out["objects"]
     assert box["object"] == "box_000" and box["category"] == "box" and box["finished"]
     assert box["mass_g"] == 323.1 and box["max_dim_cm"] == 9.8
-    assert box["success_rate"] == 0.0 and box["eval_contact_fraction"] == 0.4
+    assert box["success_rate"] == 0.75 and box["eval_contact_fraction"] == 0.4
+    # 0.75 misses 80%, the paper's sticky flag (0.8) makes it; the unfinished mug has neither
+    assert out["teachers_at_or_above_0.8"] == 0 and out["teachers_at_or_above_0.8_before_guard"] == 1
+    assert out["eval_guard_object_exits_total"] == {"sideways": 3, "below": 1, "above": 0, "inside": 0}
     assert box["gpu_minutes"] == round(20.0 / 60 / 2, 3) and box["env_steps_per_s"] == 50.0
     assert mug["finished"] is False and mug["mass_g"] == 160.0 and mug["max_dim_cm"] is None
     assert out["teachers"] == 2 and out["teachers_finished"] == 1 and out["config"]["worlds"] == 4
@@ -260,3 +264,23 @@ def test_k12_against_k0_is_paired_object_by_object_within_each_split():
     assert out["train"] == {"objects": 2, "mean_difference": 0.05, "k12_better": 1, "k0_better": 1, "ties": 0}
     assert out["test_unseen_category"] == {"objects": 1, "mean_difference": 0.0, "k12_better": 0, "k0_better": 0,
                                            "ties": 1}
+
+
+def test_compare_teacher_curves_counts_teachers_higher_and_lower_within_a_window():
+    sys.path.insert(0, str(ROOT / "tools"))
+    try:
+        from compare_teacher_curves import compare
+    finally:
+        sys.path.pop(0)
+
+    def curves(**vals):  # teacher -> values at iterations 0, 10, 20, 30
+        return {"teachers": {k: {"/success": {"iteration": [0, 10, 20, 30], "value": v}} for k, v in vals.items()}}
+
+    a = curves(box=[0, 0.2, 0.4, 0.6], mug=[0.5, 0.5, 0.1, 0.1], cone=[0, 0, 0, 0], only_a=[1, 1, 1, 1])
+    b = curves(box=[0, 0.1, 0.2, 0.3], mug=[0.5, 0.5, 0.3, 0.3], cone=[0, 0, 0, 0])
+    r = compare(a, b, 20, 40)  # the points at 20 and 30
+    assert r["rows"]["box"] == (0.5, 0.25) and r["rows"]["mug"] == (0.1, 0.3)
+    assert r["higher_in_a"] == ["box"] and r["lower_in_a"] == ["mug"] and r["level"] == ["cone"]
+    assert "only_a" not in r["rows"]  # a teacher in one run only is not compared
+    r = compare(a, b, 0, 10)  # the first point only: mug level, box level
+    assert r["higher_in_a"] == [] and r["lower_in_a"] == [] and sorted(r["level"]) == ["box", "cone", "mug"]

@@ -162,6 +162,18 @@ def plot_teacher_curves(curves: dict, path: Path) -> None:
     print(f"wrote {path}")
 
 
+def _sum_counts(dicts) -> dict | None:
+    """{key: sum} over the dicts that are there (None where none is)."""
+    present = [d for d in dicts if isinstance(d, dict)]
+    if not present:
+        return None
+    out: dict = {}
+    for d in present:
+        for k, v in d.items():
+            out[k] = out.get(k, 0) + int(v)
+    return out
+
+
 def teachers(run: Path, card: str, date: str, bench: dict | None, steps: dict, stages: dict,
              target: int | None) -> dict | None:
     tdir = run / "teachers"
@@ -229,6 +241,12 @@ def teachers(run: Path, card: str, date: str, bench: dict | None, steps: dict, s
         "teachers_finished": len(finished),
         "mean_success_rate": round(sum(rates) / len(rates), 4) if rates else None,
         "teachers_at_or_above_0.8": sum(1 for r in rates if r >= 0.8),
+        # the paper's metric: a sticky success flag, so an episode the guard cut after the goal still counts
+        "teachers_at_or_above_0.8_before_guard": sum(
+            1 for r in records if (r.get("eval_success_rate_before_guard") or 0.0) >= 0.8) if any(
+            "eval_success_rate_before_guard" in r for r in records) else None,
+        # which way the guard-cut objects left, summed over every teacher's evaluation
+        "eval_guard_object_exits_total": _sum_counts(r.get("eval_guard_object_exits") for r in records),
         "teachers_per_gpu_hour": paper,
         "teachers_per_gpu_hour_this_run": round(len(finished) / gpu_h, 2) if gpu_h else None,
         # the run's own loop, scaled to the paper's iterations (each teacher counts iterations / 10,000)
