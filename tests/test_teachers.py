@@ -130,6 +130,10 @@ def test_many_teachers_at_once_keep_their_own_worlds(tmp_path):
         assert set(split) == {"env_step", "collect_other", "update", "log_and_checkpoint"}
         assert all(v >= 0 for v in split.values()) and split["env_step"] > 0 and split["update"] > 0
         assert sum(split.values()) <= res[oid]["seconds"] + 1e-3
+        # and what the call spent before its loop, which a lease pays on every call
+        setup = res[oid]["setup_s"]
+        assert set(setup) == {"objects_and_checkpoints", "env_build", "teachers_build_and_load"}
+        assert all(v >= 0 for v in setup.values()) and setup["env_build"] > 0
     # same init (seeded) -> different parameters after training on different worlds
     torch.manual_seed(cfg.seed)
     init = make_actor(cfg, "cpu").state_dict()
@@ -717,6 +721,7 @@ def test_a_stop_signal_checkpoints_the_iteration_and_the_rerun_resumes(tmp_path,
         assert [c["iterations_this_run"] for c in calls] == [2, 1]
         assert [c["stopped_by_signal"] for c in calls] == [name, None]
         assert all(c["loop_split_s"]["update"] > 0 and c["lockstep_iterations"] for c in calls)
+        assert all(c["setup_s"]["env_build"] > 0 for c in calls)
     with open(tmp_path / "a" / "calls.jsonl", "a") as f:
         f.write('{"iterations_this_run": 4')  # a line torn by a kill is skipped
     assert len(read_calls(tmp_path / "a")) == 2

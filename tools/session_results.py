@@ -223,7 +223,7 @@ def teachers(run: Path, card: str, date: str, bench: dict | None, steps: dict, s
             "lockstep_iterations": done.get("lockstep_iterations"),  # that loop's iterations (all K teachers' worlds)
             # every call that trained it (teachers/<id>/calls.jsonl, from session 16 on): iterations, loop split
             "calls": [{k: c.get(k) for k in ("iterations_this_run", "seconds", "batched_update", "loop_split_s",
-                                             "stopped_by_signal")} for c in read_calls(d)] or None,
+                                             "setup_s", "stopped_by_signal")} for c in read_calls(d)] or None,
         })
     if not records:
         return None

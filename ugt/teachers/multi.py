@@ -138,6 +138,7 @@ def train_teachers_together(library: Path | None, object_ids: Sequence[str], cfg
 
     from ugt.sim.env import GraspEnv, stage_objects
 
+    t_call = time.perf_counter()  # what a call spends before its loop (setup_s): a lease pays it on every call
     out = Path(out_dir)
     results: dict[str, dict] = {}
     ids, objs = [], []
@@ -163,9 +164,13 @@ def train_teachers_together(library: Path | None, object_ids: Sequence[str], cfg
     resume = {oid: resume_state(out / oid, cfg, "cpu") for oid in ids}
     for oid in ids:
         prepare_folder(out / oid, cfg)
+    setup = {"objects_and_checkpoints": time.perf_counter() - t_call}
 
     K, N = len(ids), cfg.worlds
+    t0 = time.perf_counter()
     env = GraspEnv(objs, np.repeat(np.arange(K), N), env_config(cfg, device))
+    setup["env_build"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
     tdev = str(env.torch_device)
     W = env.num_envs
     slices = [slice(k * N, (k + 1) * N) for k in range(K)]
@@ -207,6 +212,7 @@ def train_teachers_together(library: Path | None, object_ids: Sequence[str], cfg
     budget = None if cfg.max_minutes is None else 60.0 * cfg.max_minutes
     saved_seconds = list(spent_before)
     t_start = time.perf_counter()
+    setup["teachers_build_and_load"] = t_start - t0
 
     def spent(k: int, now: float) -> float:  # this teacher's training-loop seconds, over every run so far
         return spent_before[k] + now - t_start
@@ -325,7 +331,8 @@ def train_teachers_together(library: Path | None, object_ids: Sequence[str], cfg
              "checkpoint": ck.name if ck else None, "device": tdev, "worlds": N,
              # The newest checkpoint's clock (this call's loop may have run on after a budget-stopped teacher).
              "train_seconds": saved_seconds[k], "max_minutes": cfg.max_minutes, "batched_update": use_batched,
-             "loop_split_s": {n: round(v, 3) for n, v in split.items()}, "lockstep_iterations": lockstep}
+             "loop_split_s": {n: round(v, 3) for n, v in split.items()}, "lockstep_iterations": lockstep,
+             "setup_s": {n: round(v, 3) for n, v in setup.items()}}
         if ran > 0:
             append_call(out / oid, s, stop.name if stopping else None)
         if done_enough(s, cfg):

@@ -112,7 +112,7 @@ def append_call(folder: Path, record: dict, signal_name: str | None) -> None:
     so that a run resumed over several calls (a GPU lease's) keeps every call's figures. A line torn by a kill
     is skipped by ``read_calls``."""
     keys = ("iterations", "iterations_this_run", "resumed_from", "seconds", "train_seconds", "batched_update",
-            "loop_split_s", "lockstep_iterations", "together", "worlds", "device")
+            "loop_split_s", "setup_s", "lockstep_iterations", "together", "worlds", "device")
     line = json.dumps({**{k: record.get(k) for k in keys}, "stopped_by_signal": signal_name}, sort_keys=True)
     path = folder / CALLS
     # after a torn last line, start on a new one: appended to the torn text, this record would be lost with it
