@@ -284,3 +284,50 @@ def test_compare_teacher_curves_counts_teachers_higher_and_lower_within_a_window
     assert "only_a" not in r["rows"]  # a teacher in one run only is not compared
     r = compare(a, b, 0, 10)  # the first point only: mug level, box level
     assert r["higher_in_a"] == [] and r["lower_in_a"] == [] and sorted(r["level"]) == ["box", "cone", "mug"]
+
+
+def test_extra_student_seeds_are_compared_seed_by_seed_and_over_the_seeds(tmp_path):
+    # device_session's STUDENT_SEEDS: eval_seed<N>/ and eval_k0_seed<N>/ beside eval/ and eval_k0/
+    import json
+
+    sys.path.insert(0, str(ROOT / "tools"))
+    try:
+        import session_results
+    finally:
+        sys.path.pop(0)
+    run = tmp_path / "run"
+
+    def write_eval(folder, rates):  # rates: {object: success}; objects a, b train, c test_seen_category
+        split = {"a": "train", "b": "train", "c": "test_seen_category"}
+        objects = {o: {"split": split[o], "category": o, "success": r, "episodes": 10} for o, r in rates.items()}
+        splits = {}
+        for s_ in ("train", "test_seen_category", "test_unseen_category"):
+            rs = [r for o, r in rates.items() if split[o] == s_]
+            splits[s_] = {"success": sum(rs) / len(rs) if rs else None, "objects": len(rs)}
+        (run / folder).mkdir(parents=True)
+        (run / folder / "eval.json").write_text(json.dumps({
+            "splits": splits, "objects": objects, "sizes": {}, "timing": {}, "device": "cpu",
+            "policy": {"parameters": 1, "step": 2}}))
+
+    write_eval("eval", {"a": 0.9, "b": 0.5, "c": 0.4})
+    write_eval("eval_k0", {"a": 0.7, "b": 0.6, "c": 0.4})
+    write_eval("eval_seed1", {"a": 0.8, "b": 0.7, "c": 0.2})
+    write_eval("eval_k0_seed1", {"a": 0.6, "b": 0.6, "c": 0.5})
+    (run / "eval_seed_x").mkdir()  # not a seed folder
+    out = session_results.eval_demo(run, "card", "2026-12-22")
+    assert set(out["students"]) == {"K=12", "K=0", "K=12 seed 1", "K=0 seed 1"}
+    by = out["k12_vs_k0_by_seed"]
+    assert set(by) == {"seed 0", "seed 1"}
+    assert by["seed 1"]["train"] == {"objects": 2, "mean_difference": 0.15, "k12_better": 2, "k0_better": 0, "ties": 0}
+    over = out["k12_vs_k0_over_seeds"]
+    tr, seen = over["train"], over["test_seen_category"]
+    assert tr["seeds"] == 2 and tr["k12_success"]["per_seed"] == [0.7, 0.75] and tr["k0_success"]["mean"] == 0.625
+    # object a: (0.2 + 0.2) / 2, b: (-0.1 + 0.1) / 2 -> one win for K = 12, one tie
+    assert tr["mean_difference"] == 0.1 and (tr["k12_better"], tr["k0_better"], tr["ties"]) == (1, 0, 1)
+    assert seen["mean_difference"] == -0.15 and seen["k0_better"] == 1 and seen["k12_success"]["range"] == [0.2, 0.4]
+    assert "test_unseen_category" not in over  # no objects there
+    # one seed only: no seed summary
+    for f in ("eval_seed1", "eval_k0_seed1"):
+        (run / f / "eval.json").unlink()
+        (run / f).rmdir()
+    assert "k12_vs_k0_over_seeds" not in session_results.eval_demo(run, "card", "2026-12-22")

@@ -111,6 +111,45 @@ def test_distill_trains_checkpoints_and_resumes(tmp_path):
         distill([tmp_path / "st"], clouds, other, out, StudentConfig(**TINY, steps=6), resume=True, progress=False)
 
 
+def test_a_seed_is_another_training_run_and_the_same_seed_repeats_it(tmp_path):
+    # `ugt distill --seed`: student.seed (initial weights, dropout) and distill.seed (data order) together
+    from ugt.student.distill import DistillConfig, distill
+
+    make_store(tmp_path / "st", ["a", "b"])
+    enc = make_encoder(tmp_path / "enc.pt")
+    clouds = {"a": np.random.rand(64, 3).astype(np.float32), "b": np.random.rand(50, 3).astype(np.float32)}
+
+    def run(name, seed):
+        torch.manual_seed(123)  # whatever drew from the global generator before must not matter
+        distill([tmp_path / "st"], clouds, enc, tmp_path / name, StudentConfig(**TINY, steps=2, seed=seed),
+                DistillConfig(seed=seed), progress=False)
+        ck = torch.load(tmp_path / name / "checkpoint.pt", weights_only=False)
+        return ck["model"], [float(r.split(",")[1]) for r in (tmp_path / name / "log.csv").read_text().splitlines()[1:]]
+
+    (w0, l0), (w0b, l0b), (w1, l1) = run("s0", 0), run("s0b", 0), run("s1", 1)
+    assert l0 == l0b and all(torch.equal(w0[k], w0b[k]) for k in w0)
+    assert l0 != l1 and any(not torch.equal(w0[k], w1[k]) for k in w0)
+    assert json.loads((tmp_path / "s1" / "distill.json").read_text())["distill"]["seed"] == 1
+
+
+def test_distill_cli_seed_sets_both_seeds(tmp_path, monkeypatch):
+    from ugt.cli import main
+    import ugt.student.distill as d
+
+    seen = {}
+
+    def fake(stores, library, s_encoder, out, scfg, dcfg, **kw):  # only the parsed configs matter here
+        seen.update(student=scfg.seed, distill=dcfg.seed)
+        return {"setting": "state", "step": 0, "resumed_from": 0, "device": "cpu", "objects": 0, "epochs": 0,
+                "store_steps": 0, "loss": float("nan")}
+
+    monkeypatch.setattr(d, "distill", fake)
+    args = ["distill", "--store", str(tmp_path), "--library", str(tmp_path), "--out", str(tmp_path / "r"),
+            "--preset", "smoke"]
+    assert main(args + ["--seed", "3"]) == 0 and seen == {"student": 3, "distill": 3}
+    assert main(args) == 0 and seen == {"student": 0, "distill": 0}
+
+
 def test_batch_larger_than_every_loader_shard_is_named(tmp_path):
     # Batches are cut within a loader shard's chunks: 60 steps over 4 workers cannot fill a batch of 40
     # even though the store holds more than 40 steps (the H100 lease's 17,159 steps vs 8,192 over 4 workers).

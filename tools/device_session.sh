@@ -56,6 +56,7 @@ pack() {
        student_k0/train.json student_k0/distill.json student_k0/log.csv eval eval_k0 library/library.json library/poses.json \
        trajectories_vision/manifest.json encoder_v/train.json encoder_v/eval.json encoder_v/log.csv \
        student_vision/train.json student_vision/distill.json student_vision/log.csv eval_vision report.md \
+       student*_seed*/train.json student*_seed*/distill.json student*_seed*/log.csv eval*_seed* \
        ; do [ -e "$f" ] && cp -r --parents "$f" "$W/results/run"; done)
   fi
   # which modules the home-built cache lacked (compiled on this machine), and those modules, for home
@@ -152,6 +153,21 @@ if [ -f "$run/eval/eval.json" ]; then
      --out $run/student_k0 --preset $preset --blocks 0 --no-progress \$( [ -f $run/student_k0/checkpoint.pt ] && echo --resume ) --device $DEVICE" || true
   [ -f "$W/done/distill_k0" ] && step eval_k0 60 "ugt eval --library $run/library --policy student:$run/student_k0 \
      --s-encoder $run/encoder_s --out $run/eval_k0 --preset $preset --no-progress --device $DEVICE --objects $objs" || true
+  # 3c. STUDENT_SEEDS="1 2": both students again per seed (`ugt distill --seed`: another initialisation and data
+  #     order; the same trajectories, S-Encoder and eval poses), so that K = 12 against K = 0 is not one seed's
+  #     draw (session 17's held-out splits split 3-4 and 4-4). About 170 s a seed for both at demo_lease size.
+  for sd in ${STUDENT_SEEDS:-}; do
+    [ -f "$W/done/eval_k0" ] || break
+    for sfx in "" _k0; do
+      name=seed${sd}${sfx:-_k12} folder=student${sfx}_seed$sd
+      ONLY="${ONLY:+$ONLY ${name}_distill}" step ${name}_distill 90 "ugt distill --store $run/trajectories --library $run/library \
+         --s-encoder $run/encoder_s --out $run/$folder --preset $preset ${sfx:+--blocks 0} --seed $sd --no-progress \
+         \$( [ -f $run/$folder/checkpoint.pt ] && echo --resume ) --device $DEVICE" || true
+      [ -f "$W/done/${name}_distill" ] && ONLY="${ONLY:+$ONLY ${name}_eval}" step ${name}_eval 60 "ugt eval --library $run/library \
+         --policy student:$run/$folder --s-encoder $run/encoder_s --out $run/eval${sfx}_seed$sd --preset $preset --no-progress \
+         --device $DEVICE --objects $objs" || true
+    done
+  done
 fi
 # 4. the PPO update of 16 teachers (paper network, 1,024 worlds each): 16 rsl-rl updates vs one batched update
 step bench_ppo 60 "$PY $src/tools/bench_ppo_update.py --k 16 --worlds 1024 --device $DEVICE \

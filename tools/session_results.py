@@ -269,10 +269,19 @@ def teachers(run: Path, card: str, date: str, bench: dict | None, steps: dict, s
     return out
 
 
+def _seeds(run: Path) -> list[int]:
+    """The extra training seeds the lease ran (device_session's STUDENT_SEEDS: eval_seed<N>/, eval_k0_seed<N>/)."""
+    import re
+
+    return sorted({int(m.group(1)) for p in run.glob("eval*_seed*") if (m := re.fullmatch(r"eval(?:_k0)?_seed(\d+)", p.name))})
+
+
 def eval_demo(run: Path, card: str, date: str) -> dict | None:
     out = {"card": card, "date": date, "setting": "state", "students": {}}
+    seeded = [(f"{k} seed {sd}", f"eval{sfx}_seed{sd}", f"student{sfx}_seed{sd}")
+              for sd in _seeds(run) for k, sfx in (("K=12", ""), ("K=0", "_k0"))]
     for name, folder, student in (("K=12", "eval", "student"), ("K=0", "eval_k0", "student_k0"),
-                                  ("K=12 vision", "eval_vision", "student_vision")):
+                                  ("K=12 vision", "eval_vision", "student_vision"), *seeded):
         e = _load(run / folder / "eval.json")
         if e is None:
             continue
@@ -289,7 +298,40 @@ def eval_demo(run: Path, card: str, date: str) -> dict | None:
         out["setting"] = "state and vision"
     if "K=12" in out["students"] and "K=0" in out["students"]:
         out["k12_vs_k0"] = paired_comparison(out["students"]["K=12"]["objects"], out["students"]["K=0"]["objects"])
+    st = out["students"]
+    pairs = [("", "K=12", "K=0")] + [(f" seed {sd}", f"K=12 seed {sd}", f"K=0 seed {sd}") for sd in _seeds(run)]
+    pairs = [(tag, a, b) for tag, a, b in pairs if a in st and b in st]
+    if len(pairs) > 1:  # more than one training seed of both: each seed's comparison, and over the seeds
+        out["k12_vs_k0_by_seed"] = {("seed 0" if not tag else tag.strip()): paired_comparison(st[a]["objects"], st[b]["objects"])
+                                    for tag, a, b in pairs}
+        out["k12_vs_k0_over_seeds"] = seed_summary([(st[a], st[b]) for _, a, b in pairs])
     return out if out["students"] else None
+
+
+def seed_summary(pairs: list[tuple[dict, dict]]) -> dict:
+    """K = 12 against K = 0 over several training seeds (each pair: one seed's two students, same eval poses):
+    per split, each student's success per seed, their mean and range, and object by object the mean over seeds
+    of the difference, with how many objects each student wins on that mean."""
+    out = {}
+    for split in pairs[0][0]["splits"]:
+        a = [p[0]["splits"].get(split, {}).get("success") for p in pairs]
+        b = [p[1]["splits"].get(split, {}).get("success") for p in pairs]
+        if None in a or None in b:  # a split without objects, or missing from a seed's eval: nothing to compare
+            continue
+        diffs: dict[str, list[float]] = {}
+        for sa, sb in pairs:
+            for obj, r in sa["objects"].items():
+                if r["split"] == split and obj in sb["objects"]:
+                    diffs.setdefault(obj, []).append(r["success"] - sb["objects"][obj]["success"])
+        per_obj = [sum(d) / len(d) for d in diffs.values() if len(d) == len(pairs)]
+        out[split] = {"seeds": len(pairs),
+                      "k12_success": {"per_seed": a, "mean": round(sum(a) / len(a), 4), "range": [min(a), max(a)]},
+                      "k0_success": {"per_seed": b, "mean": round(sum(b) / len(b), 4), "range": [min(b), max(b)]},
+                      "objects": len(per_obj),
+                      "mean_difference": round(sum(per_obj) / len(per_obj), 4) if per_obj else None,
+                      "k12_better": sum(x > 0 for x in per_obj), "k0_better": sum(x < 0 for x in per_obj),
+                      "ties": sum(x == 0 for x in per_obj)}
+    return out
 
 
 def paired_comparison(a: dict, b: dict) -> dict:

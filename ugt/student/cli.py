@@ -23,6 +23,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--resume", action="store_true", help="continue the checkpoint in --out")
     p.add_argument("--steps", type=int, default=None, help="override student.steps")
     p.add_argument("--blocks", type=int, default=None, help="override student.blocks (K; 0 = the MLP-only baseline)")
+    p.add_argument("--seed", type=int, default=None,
+                   help="override student.seed (initial weights, dropout) and distill.seed (data order): another "
+                        "training run of the same student on the same data")
     p.add_argument("--device", default=None, help="override student.device (auto | cpu | cuda[:N])")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=_distill)
@@ -34,9 +37,10 @@ def _distill(args) -> int:
     from ugt.student.distill import DistillConfig, distill
     from ugt.student.train import StudentConfig
 
-    over = {k: v for k, v in (("steps", args.steps), ("blocks", args.blocks), ("device", args.device)) if v is not None}
+    over = {k: v for k, v in (("steps", args.steps), ("blocks", args.blocks), ("device", args.device),
+                              ("seed", args.seed)) if v is not None}
     scfg = load_section(args.preset, "student", StudentConfig, over)
-    dcfg = load_section(args.preset, "distill", DistillConfig)
+    dcfg = load_section(args.preset, "distill", DistillConfig, {"seed": args.seed} if args.seed is not None else None)
     s = distill(args.store, args.library, args.s_encoder, args.out, scfg, dcfg, v_encoder=args.v_encoder,
                 resume=args.resume, progress=not args.no_progress, setting=args.setting)
     how = f", resumed at {s['resumed_from']}" if s["resumed_from"] else ""

@@ -254,6 +254,9 @@ def distill(stores, library, s_encoder, out, student_cfg=None, distill_cfg: Dist
         out.mkdir(parents=True, exist_ok=True)
         atomic_write_json(out / DISTILL_JSON, record)
 
+    import torch
+
+    torch.manual_seed(scfg.seed)  # the initial weights follow student.seed (`ugt distill --seed`), as dropout does
     model = build_model(scfg)
     summary = train_student(model, make_batches(ds, convert, dcfg.num_workers, non_blocking), scfg, out,
                             resume=resume, progress=progress)
