@@ -15,14 +15,20 @@ mujoco_warp = pytest.importorskip("mujoco_warp")
 ROOT = Path(__file__).resolve().parents[1]
 
 
-@pytest.fixture(scope="module")
-def bench_env():
+def tool(name: str):
+    """The module tools/<name>.py (the tools are scripts, not a package)."""
+    import importlib
+
     sys.path.insert(0, str(ROOT / "tools"))
     try:
-        import bench_env
+        return importlib.import_module(name)
     finally:
         sys.path.pop(0)
-    return bench_env
+
+
+@pytest.fixture(scope="module")
+def bench_env():
+    return tool("bench_env")
 
 
 def test_kernel_records_are_attributed_to_the_module_that_defines_them(bench_env):
@@ -59,11 +65,7 @@ def test_gpu_memory_is_none_off_the_gpu(bench_env):
 def test_teacher_rate_divides_like_by_like():
     # a teacher resumed over two calls: all its env steps over all its training time (teachers.json of session 4
     # had divided the last call's steps by both calls' time); the single-teacher loop has only this run's clock
-    sys.path.insert(0, str(ROOT / "tools"))
-    try:
-        from session_results import _teacher_rate
-    finally:
-        sys.path.pop(0)
+    _teacher_rate = tool("session_results")._teacher_rate
     both = {"env_steps": 5_177_344, "env_steps_this_run": 2_539_520, "train_seconds": 661.5, "seconds": 330.0}
     assert _teacher_rate(both) == round(5_177_344 / 661.5, 1)
     assert _teacher_rate({"env_steps": 300, "env_steps_this_run": 100, "seconds": 2.0}) == 50.0
@@ -73,11 +75,7 @@ def test_teacher_rate_divides_like_by_like():
 def test_teacher_curves_keep_the_later_value_of_a_resumed_iteration_and_thin_long_runs(tmp_path, monkeypatch):
     from torch.utils.tensorboard import SummaryWriter
 
-    sys.path.insert(0, str(ROOT / "tools"))
-    try:
-        import session_results
-    finally:
-        sys.path.pop(0)
+    session_results = tool("session_results")
     monkeypatch.setattr(session_results, "CURVE_POINTS", 10)
     first = SummaryWriter(str(tmp_path / "teachers" / "box_000"))  # a run cut at iteration 30 ...
     for it in range(30):
@@ -130,11 +128,7 @@ def test_a_smoke_run_on_the_gpu_becomes_smoke_gpu_json(tmp_path):
     with tarfile.open(tgz, "w:gz") as tf:
         tf.add(root / "results", "results")
         tf.add(root / "logs", "logs")
-    sys.path.insert(0, str(ROOT / "tools"))
-    try:
-        import session_results
-    finally:
-        sys.path.pop(0)
+    session_results = tool("session_results")
     out = tmp_path / "docs"
     session_results.main([str(tgz), "--out", str(out)])
     sm = json.loads((out / "smoke_gpu.json").read_text())
@@ -148,11 +142,7 @@ def test_a_smoke_run_on_the_gpu_becomes_smoke_gpu_json(tmp_path):
 def test_bench_build_times_the_env_with_each_hand_and_finds_its_three_parts(tmp_path):
     # The profile's parts are found by Newton's function and file names: a rename there would leave them out
     # silently, and the ratio would then rest on the total alone.
-    sys.path.insert(0, str(ROOT / "tools"))
-    try:
-        import bench_build
-    finally:
-        sys.path.pop(0)
+    bench_build = tool("bench_build")
     import trimesh
 
     from ugt.assets.hand import write_hand_mjcf
@@ -177,11 +167,7 @@ def test_teacher_records_carry_the_objects_eval_mass_and_size(tmp_path):
     # teachers.json is built from the run's own files: done.json, config.json, the teach eval and library.json
     import json
 
-    sys.path.insert(0, str(ROOT / "tools"))
-    try:
-        import session_results
-    finally:
-        sys.path.pop(0)
+    session_results = tool("session_results")
     run = tmp_path / "run"
     (run / "teachers" / "box_000").mkdir(parents=True)
     (run / "teachers" / "mug_000").mkdir()
@@ -209,11 +195,7 @@ def test_teacher_records_carry_the_objects_eval_mass_and_size(tmp_path):
 
 
 def test_bench_main_reads_the_pipelines_last_stage_seconds_line():
-    sys.path.insert(0, str(ROOT / "tools"))
-    try:
-        from bench_main import stage_seconds
-    finally:
-        sys.path.pop(0)
+    stage_seconds = tool("bench_main").stage_seconds
     out = ("stage seconds: hand 9.0\n=== eval\nstage seconds: hand 1.5, teach eval 1.8, encoder v 58.0, "
            "eval vision 12.4\nreport: runs/smoke/report.md\n")
     assert stage_seconds(out) == {"hand": 1.5, "teach eval": 1.8, "encoder v": 58.0, "eval vision": 12.4}
@@ -234,11 +216,7 @@ def test_session_results_reads_a_rewritten_student_summary_from_its_log(tmp_path
     # session 16: the third call found the demo student finished and rewrote train.json with loss NaN, 0.2 s
     import json
 
-    sys.path.insert(0, str(ROOT / "tools"))
-    try:
-        import session_results
-    finally:
-        sys.path.pop(0)
+    session_results = tool("session_results")
     (tmp_path / "train.json").write_text(json.dumps({"step": 1500, "steps": 1500, "resumed_from": 1500,
                                                      "loss": float("nan"), "seconds": 0.197}))
     (tmp_path / "log.csv").write_text("step,loss,l2,lr,grad_norm,samples_per_s,elapsed_s\n"
@@ -251,11 +229,7 @@ def test_session_results_reads_a_rewritten_student_summary_from_its_log(tmp_path
 
 
 def test_k12_against_k0_is_paired_object_by_object_within_each_split():
-    sys.path.insert(0, str(ROOT / "tools"))
-    try:
-        from session_results import paired_comparison
-    finally:
-        sys.path.pop(0)
+    paired_comparison = tool("session_results").paired_comparison
     a = {"a": {"split": "train", "success": 0.9}, "b": {"split": "train", "success": 0.5},
          "c": {"split": "test_unseen_category", "success": 0.3}, "only_k12": {"split": "train", "success": 1.0}}
     b = {"a": {"split": "train", "success": 0.7}, "b": {"split": "train", "success": 0.6},
@@ -267,11 +241,7 @@ def test_k12_against_k0_is_paired_object_by_object_within_each_split():
 
 
 def test_compare_teacher_curves_counts_teachers_higher_and_lower_within_a_window():
-    sys.path.insert(0, str(ROOT / "tools"))
-    try:
-        from compare_teacher_curves import compare
-    finally:
-        sys.path.pop(0)
+    compare = tool("compare_teacher_curves").compare
 
     def curves(**vals):  # teacher -> values at iterations 0, 10, 20, 30
         return {"teachers": {k: {"/success": {"iteration": [0, 10, 20, 30], "value": v}} for k, v in vals.items()}}
@@ -290,11 +260,7 @@ def test_extra_student_seeds_are_compared_seed_by_seed_and_over_the_seeds(tmp_pa
     # device_session's STUDENT_SEEDS: eval_seed<N>/ and eval_k0_seed<N>/ beside eval/ and eval_k0/
     import json
 
-    sys.path.insert(0, str(ROOT / "tools"))
-    try:
-        import session_results
-    finally:
-        sys.path.pop(0)
+    session_results = tool("session_results")
     run = tmp_path / "run"
 
     def write_eval(folder, rates):  # rates: {object: success}; objects a, b train, c test_seen_category
