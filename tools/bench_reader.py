@@ -76,14 +76,18 @@ def main() -> None:
     cases = {}
     for workers in args.workers:
         ds = TrajectoryDataset(store, groups=list(STATE_GROUPS), batch_size=args.batch, buffer_chunks=args.buffer_chunks)
+        ds.set_epoch(0)
+        # one loader for every epoch, its workers kept, as the student's trainer reads (distill.make_batches):
+        # the dataset moves to the next epoch's shuffle on each pass by itself
+        loader = make_loader(ds, num_workers=workers, persistent_workers=workers > 0)
         per_epoch = []
         for epoch in range(args.epochs):
-            ds.set_epoch(epoch)
             t0, n = time.perf_counter(), 0
-            for b in make_loader(ds, num_workers=workers):
+            for b in loader:
                 n += len(b["action"])
             per_epoch.append(n / (time.perf_counter() - t0))
             assert n == store.steps, (n, store.steps)
+        del loader
         # epoch 0 includes worker start-up; report the best of the rest (page cache warm in all epochs)
         best = max(per_epoch[1:] or per_epoch)
         cases[f"workers_{workers}"] = {"samples_per_s": round(best), "per_epoch": [round(x) for x in per_epoch]}
@@ -96,6 +100,8 @@ def main() -> None:
         "config": {"objects": args.objects, "trajectories": args.trajectories, "steps": args.steps,
                    "groups": {k: list(s) for k, (s, _) in STATE_GROUPS.items()}, "batch": args.batch,
                    "chunk_steps": args.chunk_steps, "buffer_chunks": args.buffer_chunks, "epochs": args.epochs,
+                   "loader": "one DataLoader over all epochs, persistent workers (since session 18; new loader "
+                             "and workers every epoch before)",
                    "data": "random float32 (time group: real embedding); page cache warm",
                    "writer": "durable=True (fsync), blosc-lz4 + shuffle"},
         "store_steps": store.steps, "chunks": len(store.chunks),
