@@ -404,15 +404,18 @@ def train_teacher(library: Path | None, object_id: str, cfg: TeachConfig, out_di
     todo = max(0, cfg.iterations - completed)
     if stop_after is not None:
         todo = min(todo, max(0, int(stop_after)))
-    t0 = time.perf_counter()
+    t0, started = time.perf_counter(), completed
+
+    def this_call(done_at: int) -> dict:  # this call's part of the training, as calls.jsonl keeps it
+        return {"iterations": done_at, "iterations_this_run": done_at - started, "resumed_from": started,
+                "seconds": round(time.perf_counter() - t0, 3), "together": 1, "worlds": cfg.worlds, "device": tdev}
+
     if todo:
         with GracefulStop() as runner.stop:  # a TERM or Ctrl-C: checkpoint after this iteration's update, stop
             try:
                 runner.learn(todo, init_at_random_ep_len=cfg.random_episode_start)  # resumed runs too (multi.stagger_episode_starts)
             except TeachingStopped:  # this call's part still goes on record, as the lockstep loop's does
-                append_call(folder, {"iterations": runner.next_it, "iterations_this_run": runner.next_it - completed,
-                                     "resumed_from": completed, "seconds": round(time.perf_counter() - t0, 3),
-                                     "together": 1, "worlds": cfg.worlds, "device": tdev}, runner.stop.name)
+                append_call(folder, this_call(runner.next_it), runner.stop.name)
                 raise
             finally:
                 if runner.logger.writer is not None:
@@ -431,7 +434,7 @@ def train_teacher(library: Path | None, object_id: str, cfg: TeachConfig, out_di
         "device": tdev, "worlds": cfg.worlds,
     }
     if todo:
-        append_call(folder, {**summary, "together": 1}, None)
+        append_call(folder, {**this_call(completed), "seconds": summary["seconds"]}, None)
     if completed >= cfg.iterations:
         write_json(folder / DONE, summary)
     return summary
