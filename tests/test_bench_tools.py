@@ -297,3 +297,28 @@ def test_extra_student_seeds_are_compared_seed_by_seed_and_over_the_seeds(tmp_pa
         (run / f / "eval.json").unlink()
         (run / f).rmdir()
     assert "k12_vs_k0_over_seeds" not in session_results.eval_demo(run, "card", "2026-12-22")
+
+
+def test_constraint_rows_counts_each_worlds_contacts_and_rows():
+    # a box resting on the table in each of two worlds (it touches the table) under random actions
+    import torch
+
+    from ugt.sim.env import EnvConfig, EnvObject, GraspEnv
+    from ugt.sim.scene import ObjectAsset, resting_pose
+
+    cr = tool("constraint_rows")
+    box = ObjectAsset.box(0.06)
+    cloud = np.random.default_rng(0).uniform(-0.03, 0.03, (64, 3)).astype(np.float32)
+    env = GraspEnv([EnvObject(box, cloud, resting_pose(box)[None])], [0, 0],
+                   EnvConfig(episode_length=4, device="cpu", seed=0))
+    env.reset_to(np.zeros(2, dtype=int))
+    env.step(torch.zeros(2, env.num_actions))
+    contacts, rows = cr._counts(env)
+    d = env.scene.solver.mjw_data
+    assert contacts.shape == rows.shape == (2,) and contacts.sum() == int(d.nacon.numpy()[0])
+    assert (contacts >= 1).all()  # the box on the table
+    assert (rows >= 3 * contacts).all()  # an elliptic contact of condim >= 3 takes at least 3 rows
+    r = cr.count_steps(env, 3)
+    assert r["worlds"] == 2 and r["steps"] == 3 and r["successes"] is None
+    assert 1 <= r["contacts_max"] and r["contacts_mean"] <= r["contacts_max"] <= r["rows_max"]
+    assert r["nconmax"] == env.scene.cfg.nconmax and r["overflow_world_steps"] == 0

@@ -95,7 +95,8 @@ if [ ! -d "$run/library" ] && [ -f "$repo/.devdata/libdefault.tgz" ]; then
 fi
 # 1. the environment at 16,384 worlds under random actions, each case with its kernel profile: the default, then
 #    variants that each test one reason why the physics is slow: half-sized contact and row buffers (kernels that
-#    launch a thread per allocated row) and a pyramidal cone (2 (condim - 1) rows a contact:
+#    launch a thread per allocated row; below what grasps need, logs/constraint_rows_cpu.log: a cost, not a
+#    setting) and a pyramidal cone (2 (condim - 1) rows a contact:
 #    njmax 720); the iteration cap was measured in session 3 (no faster). First in the lease: issue 3 has waited two sessions for it, and it compiles MuJoCo Warp's kernels
 #    that the pipeline reuses. (64 objects and multiccd off were measured in session 4.)
 lib64=$W/lib64
