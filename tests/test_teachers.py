@@ -127,7 +127,8 @@ def test_many_teachers_at_once_keep_their_own_worlds(tmp_path):
         assert w.untyped_storage().nbytes() == w.numel() * w.element_size()
         assert algs[oid].storage.num_envs == cfg.worlds  # each PPO stores only its own slice
         split = res[oid]["loop_split_s"]  # where the loop's time went: parts of it, each measured
-        assert set(split) == {"env_step", "collect_other", "update", "log_and_checkpoint"}
+        assert set(split) == {"env_step", "collect_other", "update", "log", "checkpoint"}
+        assert split["checkpoint"] > 0  # iteration 0 is saved
         assert all(v >= 0 for v in split.values()) and split["env_step"] > 0 and split["update"] > 0
         assert sum(split.values()) <= res[oid]["seconds"] + 1e-3
         # and what the call spent before its loop, which a lease pays on every call

@@ -230,7 +230,8 @@ def train_teachers_together(library: Path | None, object_ids: Sequence[str], cfg
     lockstep = 0
     # Where this call's loop time went, summed over lockstep iterations: env.step's GPU time (physics + our
     # kernels, StepTimer), the rest of collection (policy, PPO storage, bookkeeping), update, log + checkpoint.
-    split = {"env_step": 0.0, "collect_other": 0.0, "update": 0.0, "log_and_checkpoint": 0.0}
+    # log and checkpoint apart since session 18 (one "log_and_checkpoint" before): 7% of a lease call, of unknown mix
+    split = {"env_step": 0.0, "collect_other": 0.0, "update": 0.0, "log": 0.0, "checkpoint": 0.0}
     env_timer = StepTimer(env.torch_device)
     stopping = False  # read once per iteration: a signal after the checkpoint decision waits for the next one
     with GracefulStop() as stop:  # a TERM or Ctrl-C ends the loop after a checkpoint, not mid-iteration
@@ -299,6 +300,7 @@ def train_teachers_together(library: Path | None, object_ids: Sequence[str], cfg
                                action_std=_action_std(algs[k]), rnd_weight=None, print_minimal=True)
                 completed[k] += 1
             now = time.perf_counter()
+            split["log"] += now - t_log
             stopping = stop.requested
             last_call = (stop_after is not None and lockstep + 1 >= stop_after) or stopping
             for k in active:
@@ -309,7 +311,7 @@ def train_teachers_together(library: Path | None, object_ids: Sequence[str], cfg
                     state["iter"], state["infos"] = it, {"completed": it + 1, "train_seconds": saved_seconds[k]}
                     save_checkpoint(state, out / ids[k] / f"model_{it}.pt", cfg.keep_checkpoints)
             lockstep += 1
-            split["log_and_checkpoint"] += time.perf_counter() - t_log
+            split["checkpoint"] += time.perf_counter() - now
     split["env_step"] = env_timer.read()
     split["collect_other"] = max(0.0, split["collect_other"] - split["env_step"])
     seconds = time.perf_counter() - t_start
