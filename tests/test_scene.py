@@ -70,6 +70,23 @@ def _closed(p: dict) -> dict:
     return q
 
 
+def test_scripted_grasp_lifts_a_thin_cylinder_lying_on_the_table():
+    # The bottle_000 teacher's object lies 2 cm high in every settled pose and its teacher is at 0%: the hand can
+    # still lift such an object (tools/low_object_grasp.py found 104 of 675 grasps of this family that do,
+    # docs/results/logs/low_object_grasp_cpu.log), so that 0% is the teacher's, not the physics'.
+    s45 = np.sin(np.pi / 4)
+    scene = build_scene([ObjectAsset.cylinder(0.01, 0.07, id="thin")], [0], SceneConfig(), device="cpu")
+    scene.reset_worlds(object_poses=np.array([[0, 0, 0.61, s45, 0, 0, s45]], np.float32))  # axis along y
+    top = scene.object_pose()[:, 2] + 0.01
+    grasp = [dict(J2=1.5, J1=1.4, THJ4=1.0, THJ3=1.0, THJ1=0.3, THJ0=0.0, dy=0.12, dz=0.01)]
+    near = []
+    for t in range(200):
+        scene.step(_scripted_actions(scene, t, grasp, top, scene.hand_start_q[3:7]))
+        near.append(float(np.linalg.norm(scene.object_pose()[0, :3] - GOAL)))
+    assert not scene.flags.numpy().any()
+    assert max(near[-20:]) < 0.05, f"distance to the goal over the last 20 steps up to {max(near[-20:]):.3f} m"
+
+
 def test_sanitiser_counts_and_neutralises(scene):
     W = scene.num_worlds
     a = np.zeros((W, 24), np.float32)
