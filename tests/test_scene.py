@@ -235,6 +235,19 @@ def test_convex_collision_knobs_reach_mujoco_warp(scene):
         SceneConfig(ccd_iterations=0)
 
 
+def test_the_jacobian_layout_reaches_mujoco_warp(scene):
+    # 34 dofs: MuJoCo Warp's auto picks sparse (above 32); scene.jacobian "dense" (a bench_env variant) must arrive
+    from pydantic import ValidationError
+
+    assert scene.solver.mjw_model.nv == 34 and scene.solver.mjw_model.is_sparse
+    s = build_scene([ObjectAsset.box(0.06, id="box")], [0], SceneConfig(jacobian="dense"), device="cpu")
+    assert not s.solver.mjw_model.is_sparse
+    s.step(np.zeros((1, 24), np.float32))
+    assert np.isfinite(s.object_pose()).all()
+    with pytest.raises(ValidationError, match="jacobian"):
+        SceneConfig(jacobian="blocked")
+
+
 @pytest.mark.parametrize("ground", [True, False])
 def test_an_object_off_the_table_lands_on_the_ground(ground):
     # the reference's Isaac Gym scene has a ground plane: an object knocked off the table lands on it and its

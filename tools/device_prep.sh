@@ -62,14 +62,14 @@ if [ ! -f .devdata/warpcache.tgz ]; then
   aot=$(mktemp -d)  # the two workloads' own outputs, discarded
   part "compiling the sm_90 Warp cache: the benchmark's modules"
   "$PY" tools/warp_aot.py --arch 90 --cache .devdata/warpcache --tool tools/bench_env.py -- \
-    --library .devdata/slim/lib64 --cases 4x1,4x1/nconmax=48/njmax=240,4x1/cone=pyramidal/njmax=720 \
+    --library .devdata/slim/lib64 --cases 4x1,4x1/nconmax=48/njmax=240,4x1/cone=pyramidal/njmax=720,4x1/jacobian=dense \
     --steps 3 --physics-steps 3 --profile 1 --device cpu --out "$aot/aot_bench.json"
   teacher=$(ls -d .devdata/policy/*/ 2>/dev/null | head -1)
   if [ -n "$teacher" ]; then  # bench_env_policy's convex-collision variants generate their own ccd kernels
     part "compiling the sm_90 Warp cache: bench_env_policy's variants (teacher $teacher)"
     "$PY" tools/warp_aot.py --arch 90 --cache .devdata/warpcache --tool tools/bench_env.py -- \
       --library .devdata/slim/lib64 --policy "$teacher" --device cpu --out "$aot/aot_policy.json" --profile 1 \
-      --cases 2x1,2x1/multiccd=false,2x1/ccd_tolerance=0.0001,2x1/ccd_iterations=12
+      --cases 2x1,2x1/multiccd=false,2x1/ccd_tolerance=0.0001,2x1/ccd_iterations=12,2x1/jacobian=dense
   fi
   part "compiling the sm_90 Warp cache: the smoke pipeline's modules"
   "$PY" tools/warp_aot.py --arch 90 --cache .devdata/warpcache -- pipeline --preset smoke --vision --out "$aot/run" --device cpu

@@ -97,14 +97,15 @@ fi
 # 1. the environment at 16,384 worlds under random actions, each case with its kernel profile: the default, then
 #    variants that each test one reason why the physics is slow: half-sized contact and row buffers (kernels that
 #    launch a thread per allocated row; below what grasps need, logs/constraint_rows_cpu.log: a cost, not a
-#    setting) and a pyramidal cone (2 (condim - 1) rows a contact:
+#    setting), the dense constraint Jacobian (MuJoCo Warp's auto goes sparse above 32 dofs; the scene has 34)
+#    and a pyramidal cone (2 (condim - 1) rows a contact:
 #    njmax 720); the iteration cap was measured in session 3 (no faster). First in the lease: issue 3 has waited two sessions for it, and it compiles MuJoCo Warp's kernels
 #    that the pipeline reuses. (64 objects and multiccd off were measured in session 4.)
 lib64=$W/lib64
 [ -d "$lib64" ] || cp -r "$repo/.devdata/slim/lib64" "$lib64"
 step poses64 60 "ugt poses --library $lib64 --preset smoke --device $DEVICE --worlds 4096" || true
 step bench_env 200 "$PY $src/tools/bench_env.py --library $lib64 --cases \
-   ${BENCH_CASES:-16384x1,16384x1/nconmax=48/njmax=240,16384x1/cone=pyramidal/njmax=720} --steps ${BENCH_STEPS:-1000} \
+   ${BENCH_CASES:-16384x1,16384x1/jacobian=dense,16384x1/nconmax=48/njmax=240,16384x1/cone=pyramidal/njmax=720} --steps ${BENCH_STEPS:-1000} \
    --profile ${PROFILE_STEPS:-20} --device $DEVICE --out $W/results/bench_env.json" || true
 # 1b. every stage on the GPU at smoke size, the vision branch included (its numbers mean nothing): the GPU code
 #     paths of a lease too short for the demo pipeline's vision branch; only where ONLY names it (a full lease's
@@ -144,7 +145,7 @@ elif [ -n "$(ls "$repo/.devdata/policy" 2>/dev/null)" ]; then
   policy=$repo/.devdata/policy/$(ls "$repo/.devdata/policy" | head -1) policy_lib=$lib64
 fi
 [ -n "$policy" ] && step bench_env_policy 240 "$PY $src/tools/bench_env.py --library $policy_lib --policy $policy --cases \
-   ${BENCH_POLICY_CASES:-16384x1,16384x1/multiccd=false,16384x1/ccd_tolerance=0.0001,16384x1/ccd_iterations=12} --profile ${PROFILE_STEPS:-20} \
+   ${BENCH_POLICY_CASES:-16384x1,16384x1/multiccd=false,16384x1/ccd_tolerance=0.0001,16384x1/ccd_iterations=12,16384x1/jacobian=dense} --profile ${PROFILE_STEPS:-20} \
    --device $DEVICE --out $W/results/bench_env_policy.json" || true
 # 3b. the MLP-only baseline (K = 0) on the same trajectories, S-Encoder and eval poses (once the state eval is
 #    in: a vision branch still running or failed does not hold it back); after the env benchmarks, which this

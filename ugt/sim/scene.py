@@ -56,7 +56,7 @@ import contextlib
 import functools
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Any, Callable, Literal, Sequence
 
 import numpy as np
 from pydantic import Field
@@ -95,6 +95,10 @@ class SceneConfig(StrictModel):
     torque_scale: float = Field(1.0 / 60.0 * 0.1e3, ge=0)  # N m per unit action (reference: dt * 0.1e3)
     integrator: str = "implicitfast"
     cone: str = "elliptic"
+    # Constraint Jacobian layout. MuJoCo Warp's "auto" takes sparse above 32 dofs, and this scene has 34 (palm 6,
+    # fingers 22, object 6): random-action steps spend most of their time in the solver, so bench_env measures
+    # "dense" beside it.
+    jacobian: Literal["auto", "dense", "sparse"] = "auto"
     impratio: float = Field(10.0, ge=1)
     iterations: int = Field(100, ge=1)
     ls_iterations: int = Field(50, ge=1)
@@ -389,6 +393,7 @@ class Scene:
             solver="newton",
             integrator=cfg.integrator,
             cone=cfg.cone,
+            jacobian=cfg.jacobian,
             impratio=cfg.impratio,
             iterations=cfg.iterations,
             ls_iterations=cfg.ls_iterations,
