@@ -82,7 +82,7 @@ fi
 # Modules a lease compiled on the GPU machine itself (its warpcache_new.tgz, saved into .devdata/warpcache_new/):
 # merged into the cache so that the next lease loads them; only into a cache of the same stamp (the tarball's
 # folder name carries the stamp it was compiled against: .devdata/warpcache_new/<stamp>/*.tgz)
-new=$(ls .devdata/warpcache_new/"$stamp"/*.tgz 2>/dev/null)
+new=$(ls .devdata/warpcache_new/"$stamp"/*.tgz 2>/dev/null || true)  # none: nothing to merge (set -e)
 if [ -n "$new" ] && [ -f .devdata/warpcache.tgz ]; then
   part "merging $(echo "$new" | wc -l) tarball(s) of device-compiled modules into the sm_90 Warp cache"
   for t in $new; do tar -xzf "$t" -C .devdata/warpcache && mv "$t" "$t.merged"; done
