@@ -52,6 +52,13 @@ warp_sources_stamp() {
     "$PY" -c "import importlib.metadata as m; print(*(m.version(p) for p in ('warp-lang', 'newton', 'mujoco-warp')))"
   } | sha256sum | cut -c1-16
 }
+# .devdata/warpcache -> .devdata/warpcache.tgz: the binaries, their .meta and shipped.txt (the list the lease
+# compares its cache against), written whole or not at all
+pack_cache() {
+  (cd .devdata/warpcache && find . -name "*.sm90.cubin" | sort > shipped.txt && \
+    find . -name "*.sm90.cubin" -o -name "*.meta" -o -name shipped.txt | tar -czf ../warpcache.tgz.tmp -T -)
+  mv .devdata/warpcache.tgz.tmp .devdata/warpcache.tgz
+}
 stamp=$(warp_sources_stamp)
 if [ -f .devdata/warpcache.tgz ] && [ "$(cat .devdata/warpcache.stamp 2>/dev/null)" != "$stamp" ]; then
   part "the sm_90 Warp cache predates these kernel sources (stamp $stamp): rebuilding it"
@@ -74,9 +81,7 @@ if [ ! -f .devdata/warpcache.tgz ]; then
   part "compiling the sm_90 Warp cache: the smoke pipeline's modules"
   "$PY" tools/warp_aot.py --arch 90 --cache .devdata/warpcache -- pipeline --preset smoke --vision --out "$aot/run" --device cpu
   rm -rf "$aot"
-  (cd .devdata/warpcache && find . -name "*.sm90.cubin" | sort > shipped.txt && \
-    find . -name "*.sm90.cubin" -o -name "*.meta" -o -name shipped.txt | tar -czf ../warpcache.tgz.tmp -T -)
-  mv .devdata/warpcache.tgz.tmp .devdata/warpcache.tgz
+  pack_cache
   echo "$stamp" > .devdata/warpcache.stamp
 fi
 # Modules a lease compiled on the GPU machine itself (its warpcache_new.tgz, saved into .devdata/warpcache_new/):
@@ -86,8 +91,6 @@ new=$(ls .devdata/warpcache_new/"$stamp"/*.tgz 2>/dev/null || true)  # none: not
 if [ -n "$new" ] && [ -f .devdata/warpcache.tgz ]; then
   part "merging $(echo "$new" | wc -l) tarball(s) of device-compiled modules into the sm_90 Warp cache"
   for t in $new; do tar -xzf "$t" -C .devdata/warpcache && mv "$t" "$t.merged"; done
-  (cd .devdata/warpcache && find . -name "*.sm90.cubin" | sort > shipped.txt && \
-    find . -name "*.sm90.cubin" -o -name "*.meta" -o -name shipped.txt | tar -czf ../warpcache.tgz.tmp -T -)
-  mv .devdata/warpcache.tgz.tmp .devdata/warpcache.tgz
+  pack_cache
 fi
 part "ready: $(du -ch .devwhl/c5 .devsrc .devdata/slim .devdata/libdefault.tgz .devdata/warpcache.tgz | tail -1 | cut -f1) in the last call's carry"

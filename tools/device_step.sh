@@ -54,11 +54,11 @@ warpcache_harvest() {  # warpcache_harvest CACHE LIST_TXT OUT_TGZ: the modules C
   now=$(mktemp) shipped=$(mktemp)
   (cd "$1" && find . -name "*.sm*.cubin" -o -name "*.sm*.ptx" | LC_ALL=C sort > "$now"
    LC_ALL=C sort shipped.txt > "$shipped" 2>/dev/null
-   echo "shipped $(wc -l < "$shipped"), now $(wc -l < "$now")" > "$2"
-   LC_ALL=C comm -13 "$shipped" "$now" >> "$2"
-   LC_ALL=C comm -13 "$shipped" "$now" | xargs -r -n1 dirname | sort -u > "$now.dirs"
+   LC_ALL=C comm -13 "$shipped" "$now" > "$now.new"
+   { echo "shipped $(wc -l < "$shipped"), now $(wc -l < "$now")"; cat "$now.new"; } > "$2"
+   xargs -r -n1 dirname < "$now.new" | sort -u > "$now.dirs"
    rm -f "$3"; [ ! -s "$now.dirs" ] || tar -czf "$3" -T "$now.dirs")
   local rc=$?
-  rm -f "$now" "$now.dirs" "$shipped"
+  rm -f "$now" "$now.new" "$now.dirs" "$shipped"
   return $rc
 }

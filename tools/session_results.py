@@ -278,8 +278,9 @@ def _seeds(run: Path) -> list[int]:
 
 def eval_demo(run: Path, card: str, date: str) -> dict | None:
     out = {"card": card, "date": date, "setting": "state", "students": {}}
+    seeds = _seeds(run)
     seeded = [(f"{k} seed {sd}", f"eval{sfx}_seed{sd}", f"student{sfx}_seed{sd}")
-              for sd in _seeds(run) for k, sfx in (("K=12", ""), ("K=0", "_k0"))]
+              for sd in seeds for k, sfx in (("K=12", ""), ("K=0", "_k0"))]
     for name, folder, student in (("K=12", "eval", "student"), ("K=0", "eval_k0", "student_k0"),
                                   ("K=12 vision", "eval_vision", "student_vision"), *seeded):
         e = _load(run / folder / "eval.json")
@@ -299,7 +300,7 @@ def eval_demo(run: Path, card: str, date: str) -> dict | None:
     if "K=12" in out["students"] and "K=0" in out["students"]:
         out["k12_vs_k0"] = paired_comparison(out["students"]["K=12"]["objects"], out["students"]["K=0"]["objects"])
     st = out["students"]
-    pairs = [("", "K=12", "K=0")] + [(f" seed {sd}", f"K=12 seed {sd}", f"K=0 seed {sd}") for sd in _seeds(run)]
+    pairs = [("", "K=12", "K=0")] + [(f" seed {sd}", f"K=12 seed {sd}", f"K=0 seed {sd}") for sd in seeds]
     pairs = [(tag, a, b) for tag, a, b in pairs if a in st and b in st]
     if len(pairs) > 1:  # more than one training seed of both: each seed's comparison, and over the seeds
         out["k12_vs_k0_by_seed"] = {("seed 0" if not tag else tag.strip()): paired_comparison(st[a]["objects"], st[b]["objects"])
@@ -327,11 +328,15 @@ def seed_summary(pairs: list[tuple[dict, dict]]) -> dict:
         out[split] = {"seeds": len(pairs),
                       "k12_success": {"per_seed": a, "mean": round(sum(a) / len(a), 4), "range": [min(a), max(a)]},
                       "k0_success": {"per_seed": b, "mean": round(sum(b) / len(b), 4), "range": [min(b), max(b)]},
-                      "objects": len(per_obj),
-                      "mean_difference": round(sum(per_obj) / len(per_obj), 4) if per_obj else None,
-                      "k12_better": sum(x > 0 for x in per_obj), "k0_better": sum(x < 0 for x in per_obj),
-                      "ties": sum(x == 0 for x in per_obj)}
+                      **_wins(per_obj)}
     return out
+
+
+def _wins(diffs: list[float]) -> dict:
+    """Per-object differences (K = 12 minus K = 0): their count and mean, and how many objects each student wins."""
+    return {"objects": len(diffs), "mean_difference": round(sum(diffs) / len(diffs), 4) if diffs else None,
+            "k12_better": sum(x > 0 for x in diffs), "k0_better": sum(x < 0 for x in diffs),
+            "ties": sum(x == 0 for x in diffs)}
 
 
 def paired_comparison(a: dict, b: dict) -> dict:
@@ -342,9 +347,7 @@ def paired_comparison(a: dict, b: dict) -> dict:
     for obj, r in a.items():
         if obj in b:
             out.setdefault(r["split"], []).append(r["success"] - b[obj]["success"])
-    return {split: {"objects": len(d), "mean_difference": round(sum(d) / len(d), 4),
-                    "k12_better": sum(x > 0 for x in d), "k0_better": sum(x < 0 for x in d),
-                    "ties": sum(x == 0 for x in d)} for split, d in out.items()}
+    return {split: _wins(d) for split, d in out.items()}
 
 
 def _student_train(folder: Path) -> dict:

@@ -6,7 +6,8 @@ import time
 
 
 class StepTimer:
-    """Seconds spent in env.step, summed: on CUDA from event pairs on torch's stream (the env's Warp stream
+    """Seconds spent in one repeated call (env.step, a policy's forward), summed: on CUDA from event pairs on
+    torch's stream (the env's Warp stream
     is a blocking stream, so an event there waits for the Warp work queued before it), read once per
     iteration and without making the host wait per step; on the CPU from the host clock."""
 
