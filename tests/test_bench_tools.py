@@ -322,3 +322,13 @@ def test_constraint_rows_counts_each_worlds_contacts_and_rows():
     assert r["worlds"] == 2 and r["steps"] == 3 and r["successes"] is None
     assert 1 <= r["contacts_max"] and r["contacts_mean"] <= r["contacts_max"] <= r["rows_max"]
     assert r["nconmax"] == env.scene.cfg.nconmax and r["overflow_world_steps"] == 0
+
+
+def test_low_object_grasp_refuses_unknown_cases_and_bad_densities(monkeypatch, capsys, tmp_path):
+    low = tool("low_object_grasp")
+    for argv, words in ((["--cases", "teapot"], "names none of"), (["--densities", "0"], "must be positive")):
+        monkeypatch.setattr(sys, "argv", ["low_object_grasp.py", "--out", str(tmp_path / "x.log"), *argv])
+        with pytest.raises(SystemExit):
+            low.main()
+        assert words in capsys.readouterr().err
+    assert not (tmp_path / "x.log").exists()

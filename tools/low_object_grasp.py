@@ -6,6 +6,19 @@ iterations (docs/results/teachers.json): this separates "no grasp of this hand l
 not found one".
 
     python tools/low_object_grasp.py --out docs/results/logs/low_object_grasp_cpu.log
+
+``--densities`` repeats the chosen cases at other object densities [kg/m^3] (the scene's default is 500): does
+a light object (the bottle and the L-shape weigh 8 g) slip out of a grip that holds a heavier one of the same
+shape? ``--cases`` picks cases by a word of their name and ``--dy`` narrows the palm-offset axis of the grid.
+
+    python tools/low_object_grasp.py --cases "along y" plate --dy 0.12 --densities 50 500 5000 \
+        --out docs/results/logs/low_object_grasp_density_cpu.log
+
+``--library DIR --objects ID ...`` grasps library objects instead, each in its first stored eval pose moved to
+the table centre (its mass and pieces as the teachers see them), with the palm above the top of its posed cloud:
+
+    python tools/low_object_grasp.py --library .devdata/slim/lib64 --objects convex_hull_000 \
+        --out docs/results/logs/low_object_grasp_library_cpu.log
 """
 
 from __future__ import annotations
@@ -28,20 +41,41 @@ GRID = dict(J2=[0.9, 1.2, 1.5], J1=[0.6, 1.0, 1.4], THJ3=[0.6, 1.0, 1.3], dy=[0.
             dz=[-0.02, -0.01, 0.0, 0.01, 0.02])
 
 
-def try_grasps(kind: str, args: tuple, pose, height: float, steps: int = 200) -> dict:
+def primitive(kind: str, args: tuple):
+    from ugt.sim.scene import ObjectAsset
+
+    return getattr(ObjectAsset, kind)(*args, id=kind)
+
+
+def library_case(library: Path, oid: str):
+    """(asset, pose [7], top of the posed cloud above its centre [m]) of a library object's first eval pose,
+    moved to x = y = 0 (the scripted grasp aims at the table centre)."""
+    from ugt.sim.env import objects_from_library
+
+    (o,) = objects_from_library(library, [oid], "eval")
+    pose = np.asarray(o.poses[0], np.float64).copy()
+    pose[:2] = 0.0
+    x, y, z, w = pose[3:]  # rotate the cloud by the pose's quaternion (xyzw) to find its top
+    rz = np.array([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)])
+    return o.asset, pose.tolist(), float((o.cloud @ rz).max())
+
+
+def try_grasps(obj, pose, top_above_centre: float, steps: int = 200, density: float | None = None,
+               grid: dict | None = None) -> dict:
     sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
     from test_scene import GOAL, _scripted_actions  # the scene test's scripted grasp
 
-    from ugt.sim.scene import ObjectAsset, SceneConfig, build_scene
+    from ugt.sim.scene import SceneConfig, build_scene
 
-    obj = getattr(ObjectAsset, kind)(*args, id=kind)
-    keys = list(GRID)
-    params = [dict(zip(keys, v), THJ4=1.0, THJ1=0.3, THJ0=0.0) for v in itertools.product(*GRID.values())]
+    grid = grid or GRID
+    keys = list(grid)
+    params = [dict(zip(keys, v), THJ4=1.0, THJ1=0.3, THJ0=0.0) for v in itertools.product(*grid.values())]
     W = len(params)
-    scene = build_scene([obj], [0] * W, SceneConfig(), device="cpu")
+    cfg = SceneConfig() if density is None else SceneConfig(object_density=density)
+    scene = build_scene([obj], [0] * W, cfg, device="cpu")
     scene.reset_worlds(object_poses=np.repeat(np.asarray(pose, np.float32)[None], W, 0))
     z0 = scene.object_pose()[:, 2].copy()
-    top = z0 + height / 2
+    top = z0 + top_above_centre
     q0 = scene.hand_start_q[3:7]
     lift, held = np.zeros(W), np.zeros(W, bool)
     for t in range(steps):
@@ -50,7 +84,9 @@ def try_grasps(kind: str, args: tuple, pose, height: float, steps: int = 200) ->
         lift = np.maximum(lift, z - z0)
     held = np.linalg.norm(scene.object_pose()[:, :3] - GOAL, axis=1) < 0.05  # at the goal on the last step
     best = int(np.argmax(lift))
-    return {"worlds": W, "lifted_5cm": int((lift > 0.05).sum()), "at_goal_at_the_end": int(held.sum()),
+    mass_g = round(float(scene.model.body_mass.numpy()[scene.obj_body.numpy()[0]]) * 1e3, 2)
+    return {"mass_g": mass_g, "worlds": W, "lifted_5cm": int((lift > 0.05).sum()),
+            "at_goal_at_the_end": int(held.sum()),
             "best_lift_m": round(float(lift[best]), 3), "flagged": int((scene.flags.numpy() != 0).sum()),
             "best": {k: params[best][k] for k in keys},
             "at_goal": [{k: p[k] for k in keys} for p, h in zip(params, held) if h][:5]}
@@ -59,18 +95,44 @@ def try_grasps(kind: str, args: tuple, pose, height: float, steps: int = 200) ->
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", type=Path, required=True, help="the text log to write")
+    ap.add_argument("--cases", nargs="+", metavar="WORD", help="only the cases whose name holds one of these words")
+    ap.add_argument("--densities", nargs="+", type=float, metavar="KG_M3",
+                    help="object densities to repeat each case at (default: the scene's 500)")
+    ap.add_argument("--dy", nargs="+", type=float, metavar="M", help="palm offsets dy to try (default: the grid's)")
+    ap.add_argument("--library", type=Path, help="an object library with poses (`ugt poses`), for --objects")
+    ap.add_argument("--objects", nargs="+", metavar="ID", help="library objects to grasp instead of the cases")
     a = ap.parse_args()
+    if bool(a.library) != bool(a.objects):
+        ap.error("--library and --objects go together: pass both, or neither for the built-in cases")
+    if a.objects and a.densities:
+        ap.error("--densities applies to the built-in cases: a library object has its own mass (library.json)")
+    if a.objects:
+        cases = {oid: oid for oid in a.objects}
+    else:
+        cases = {n: c for n, c in CASES.items() if not a.cases or any(w in n for w in a.cases)}
+        if not cases:
+            ap.error(f"--cases {' '.join(a.cases)} names none of: {'; '.join(CASES)}")
+    if any(d <= 0 for d in a.densities or []):
+        ap.error("--densities must be positive [kg/m^3]")
+    grid = dict(GRID, dy=a.dy) if a.dy else GRID
     import warp as wp
 
     from cpu_log import CpuLog
 
     wp.config.quiet = True
-    log = CpuLog(f"python tools/low_object_grasp.py; grid {GRID}; {200} steps (lift from step 80, 0.3 m/s)")
-    for name, (kind, args, pose, height) in CASES.items():
-        r = try_grasps(kind, args, pose, height)
-        log.add(f"{name}: {r['worlds']} grasps, {r['lifted_5cm']} lift it 5 cm, {r['at_goal_at_the_end']} hold it "
-                f"at the goal at the end; highest lift {r['best_lift_m']} m with {r['best']}; guard-flagged "
-                f"{r['flagged']}; at the goal with e.g. {r['at_goal'][:3]}")
+    log = CpuLog(f"python tools/low_object_grasp.py {' '.join(sys.argv[1:])}; grid {grid}; {200} steps "
+                 "(lift from step 80, 0.3 m/s)")
+    for (name, case), density in itertools.product(cases.items(), a.densities or [None]):
+        if a.objects:
+            obj, pose, top = library_case(a.library, case)
+        else:
+            kind, args, pose, height = case
+            obj, top = primitive(kind, args), height / 2
+        r = try_grasps(obj, pose, top, density=density, grid=grid)
+        at = "" if density is None else f" at {density:g} kg/m^3"
+        log.add(f"{name}{at}: {r['mass_g']} g, {r['worlds']} grasps, {r['lifted_5cm']} lift it 5 cm, "
+                f"{r['at_goal_at_the_end']} hold it at the goal at the end; highest lift {r['best_lift_m']} m with "
+                f"{r['best']}; guard-flagged {r['flagged']}; at the goal with e.g. {r['at_goal'][:3]}")
     log.write(a.out)
 
 
