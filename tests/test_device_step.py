@@ -85,3 +85,49 @@ def test_warpcache_harvest_lists_and_packs_only_the_modules_compiled_on_the_mach
     subprocess.run(["bash", "-c", script], check=True, timeout=30)
     assert listing.read_text().splitlines() == ["shipped 1, now 1"]
     assert not tgz.exists()
+
+
+def _detached(tmp_path, cmd: str, left: int, poll: float = 0.2):
+    """One device call's detached_step (a fresh bash each time, as each call is), `left` seconds to its deadline."""
+    if shutil.which("setsid") is None:
+        pytest.skip("no util-linux setsid")
+    script = f"""
+set -u
+W={tmp_path}/w; mkdir -p $W/done $W/logs
+DETACHED_POLL_S={poll}
+source {STEP}
+deadline=$(( $(date +%s) + {left} ))
+detached_step demo 1 "{cmd}"
+echo "rc=$?"
+"""
+    return subprocess.run(["bash", "-c", script], capture_output=True, text=True, timeout=60)
+
+
+def test_detached_step_runs_on_across_calls_and_the_call_that_sees_it_end_records_it(tmp_path):
+    marker = tmp_path / "finished.txt"
+    first = _detached(tmp_path, f"sleep 4; echo finished > {marker}", left=7)  # waits 2 s of the 4
+    assert "still running at this call's deadline" in first.stdout and "rc=75" in first.stdout, first.stdout
+    assert not marker.exists() and not (tmp_path / "w/done/demo").exists()
+    second = _detached(tmp_path, "false", left=30)  # the next call: the running step, not this command, counts
+    assert "still running (detached" in second.stdout, second.stdout
+    assert marker.read_text() == "finished\n" and "rc=0" in second.stdout
+    assert (tmp_path / "w/done/demo").exists()
+    assert (tmp_path / "w/logs/steps.txt").read_text().startswith("demo rc=0 ")
+    third = _detached(tmp_path, "false", left=30)
+    assert "skip demo (done)" in third.stdout
+
+
+def test_detached_step_reports_a_failure_and_restarts_a_process_that_vanished(tmp_path):
+    failed = _detached(tmp_path, "exit 3", left=30)
+    assert "demo rc=3" in failed.stdout and "rc=3" in failed.stdout.splitlines()[-1]
+    assert not (tmp_path / "w/done/demo").exists()
+    # killed between calls without writing its exit code (the machine's processes ended): the next call starts
+    # it again, and the stages' own resume carries on from what was saved
+    started = _detached(tmp_path, "sleep 30", left=6)
+    assert "rc=75" in started.stdout
+    pgid = int((tmp_path / "w/detached/demo.pid").read_text())
+    subprocess.run(["kill", "-KILL", "--", f"-{pgid}"], check=True)
+    time.sleep(0.5)
+    again = _detached(tmp_path, "true", left=30)
+    assert "gone without an exit code: starting it again" in again.stdout, again.stdout
+    assert "demo rc=0" in again.stdout and (tmp_path / "w/done/demo").exists()

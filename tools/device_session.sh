@@ -13,6 +13,8 @@ repo=$(pwd)
 deadline=${DEADLINE:-$(( $(date +%s) + ${1:-570} ))}
 W=${UGT_DEVICE_WORK:-/tmp/ugtw}
 mkdir -p "$W/done" "$W/logs" "$W/results" "${OUT:=/tmp/ugt_out}"
+# step / detached_step NAME MIN_SECONDS CMD, end_group PGID, group_alive PGID, warpcache_harvest
+source "$repo/tools/device_step.sh" || exit 1
 [ -f /tmp/stage/env.sh ] && source /tmp/stage/env.sh  # absent: a local dry run (DEVICE=cpu PRESET=smoke)
 PY=${PY:-python3}
 DEVICE=${DEVICE:-cuda:0}
@@ -21,7 +23,10 @@ DEVICE=${DEVICE:-cuda:0}
 [ -d /tmp/warpcache ] && export WARP_CACHE_PATH=/tmp/warpcache
 export PYTHONUNBUFFERED=1 PYTHONPATH=/tmp/ugtsite:/tmp/site:${PYTHONPATH:-} PYTHONWARNINGS=ignore
 
-if ! cmp -s "$repo/.devsrc/ugt.tar" "$W/ugt.tar"; then  # (re)install the project when the snapshot changed
+running=$(for f in "$W"/detached/*.pid; do [ -f "$f" ] && group_alive "$(cat "$f")" && basename "$f" .pid; done 2>/dev/null)
+if [ -n "$running" ] && ! cmp -s "$repo/.devsrc/ugt.tar" "$W/ugt.tar"; then  # its code must stay as it started
+  echo "device_session: a new .devsrc/ugt.tar, but '$running' still runs (detached) on the installed one: kept that"
+elif ! cmp -s "$repo/.devsrc/ugt.tar" "$W/ugt.tar"; then  # (re)install the project when the snapshot changed
   rm -rf "$W/src" /tmp/ugtsite && mkdir -p "$W/src"
   tar -xf "$repo/.devsrc/ugt.tar" -C "$W/src"
   if ! $PY -m pip install -q --no-deps --no-build-isolation --target /tmp/ugtsite "$W/src" >"$W/logs/install.log" 2>&1; then
@@ -42,7 +47,6 @@ if [ -n "${TEACH_MINUTES:-}" ]; then  # a short lease: the same preset with less
   preset=$W/preset_teach${TEACH_MINUTES}.yaml
 fi
 
-source "$repo/tools/device_step.sh" || exit 1  # step NAME MIN_SECONDS CMD, end_group PGID, warpcache_harvest
 export -f ugt
 export PY
 
@@ -128,7 +132,18 @@ fi
 #    then the vision branch: vision rollout, V-Encoder, vision student, vision eval)
 # PIPELINE_ARGS: extra pipeline flags, e.g. --no-vision (a lease that spends the vision branch's ~480 s on
 # teaching and the K = 0 student instead)
-step pipeline 120 "ugt pipeline --preset $preset --out $run --device $DEVICE ${PIPELINE_ARGS:-}" || true
+# DETACH=1 (the default where the calls run as root, whose session-leader processes the machine keeps between
+# calls): the pipeline runs on across calls in its own session (device_step.sh's detached_step) instead of being
+# stopped at each call's deadline and resumed by the next; while it runs, a call does nothing else and returns
+# at its deadline. DETACH=0: stopped and resumed, as before session 19.
+: "${DETACH:=$([ "$(id -u)" = 0 ] && echo 1 || echo 0)}"
+echo "DETACH=$DETACH (uid $(id -u))"
+if [ "$DETACH" = 1 ]; then
+  detached_step pipeline 120 "ugt pipeline --preset $preset --out $run --device $DEVICE ${PIPELINE_ARGS:-}"
+  [ $? -eq 75 ] && exit 0  # still running: no other GPU work beside it (the EXIT trap packs what there is)
+else
+  step pipeline 120 "ugt pipeline --preset $preset --out $run --device $DEVICE ${PIPELINE_ARGS:-}" || true
+fi
 # 3. the env in the states a trained teacher drives (contacts load the solver; random actions barely touch the
 #     object): the best teacher of the pipeline's teach eval, and where each step's GPU time goes (--profile:
 #     kernel by kernel, summed by module). Session 17 found the convex collision at 66% of a step under the bowl

@@ -1,5 +1,5 @@
-# step, end_group and warpcache_harvest for tools/device_session.sh (sourced; tests/test_device_step.py runs them
-# alone).
+# step, detached_step, end_group and warpcache_harvest for tools/device_session.sh (sourced;
+# tests/test_device_step.py runs them alone).
 # They read W (the work folder: logs/, done/), deadline (epoch seconds), ONLY and TAIL, and set step_pid.
 STOP_GRACE=${STOP_GRACE:-30}  # seconds a stopped step has to save its work (16 teachers' checkpoints)
 group_alive() {  # group_alive PGID: a process of that group still runs (zombies do not count: an orphan's
@@ -40,6 +40,57 @@ step() {  # step NAME MIN_SECONDS CMD...: run CMD unless done; give up when fewe
   step_pid=
   echo "$name rc=$rc $(( $(date +%s) - t0 )) s" | tee -a "$W/logs/steps.txt"
   grep -v "^Module\|^Warp\|it/s\]" "$W/logs/$name.log" | tail -n "${TAIL:-6}"
+  [ "$rc" -eq 0 ] && touch "$W/done/$name"
+  return "$rc"
+}
+detached_step() {  # detached_step NAME MIN_SECONDS CMD...: CMD in a process session of its own (setsid), which the
+  # device machine keeps running after a call returns, until the machine goes back (../shared/device README: a
+  # command's other processes are killed when it returns). So a step longer than one call (the demo pipeline's
+  # teachers) runs on across calls instead of being stopped and resumed by each: session 18 spent 87 s of a
+  # 538-s call outside the teachers' loop, rebuilding the env and reloading 16 teachers, and every resume dipped
+  # the curves. The call that starts it and each later call wait for it until their deadline; the call that
+  # sees it end records it as `step` does. Returns its exit code once it has ended, 1 when deferred, and 75
+  # while it still runs at the deadline: the caller then ends its call, so that no other GPU work runs beside
+  # it. A process gone without its exit code (killed with the machine's user, say) is started again: every
+  # ugt stage resumes.
+  local name=$1 need=$2; shift 2
+  [ -z "${ONLY:-}" ] || [[ " $ONLY " == *" $name "* ]] || return 0
+  [ -f "$W/done/$name" ] && { echo "skip $name (done)"; return 0; }
+  local d=$W/detached/$name
+  mkdir -p "$W/detached"
+  if [ -f "$d.rc" ]; then
+    echo "=== $name ended between calls"
+  elif [ -f "$d.pid" ] && group_alive "$(cat "$d.pid")"; then
+    echo "=== $name still running (detached, $(( $(date +%s) - $(cat "$d.start") )) s so far); waiting $(date +%T)"
+  else
+    [ -f "$d.pid" ] && echo "$name: its detached process is gone without an exit code: starting it again"
+    local left=$(( deadline - $(date +%s) ))
+    if [ "$left" -lt "$need" ]; then echo "defer $name: $left s left, needs $need"; return 1; fi
+    echo "=== $name ($left s left, detached) $(date +%T)"
+    rm -f "$d.pid" "$d.rc"
+    [ -f "$d.start" ] || date +%s > "$d.start"  # a restart keeps the first start: steps.txt gives the whole span
+    # bash's $$ inside is the session leader, whose process group is the whole step; CMD in a subshell, so that
+    # even its `exit` leaves the exit code behind
+    setsid bash -c "echo \$\$ > '$d.pid.tmp' && mv '$d.pid.tmp' '$d.pid'; ( $* ); echo \$? > '$d.rc.tmp'; mv '$d.rc.tmp' '$d.rc'" \
+      >>"$W/logs/$name.log" 2>&1 < /dev/null &
+    local t=0
+    while [ ! -f "$d.pid" ] && [ "$t" -lt 50 ]; do sleep 0.1; t=$(( t + 1 )); done
+  fi
+  while [ ! -f "$d.rc" ] && [ -f "$d.pid" ] && group_alive "$(cat "$d.pid")" && [ "$(date +%s)" -lt $(( deadline - 5 )) ]; do
+    sleep "${DETACHED_POLL_S:-2}"
+  done
+  if [ ! -f "$d.rc" ]; then
+    if [ -f "$d.pid" ] && group_alive "$(cat "$d.pid")"; then
+      echo "$name still running at this call's deadline: it goes on, detached, into the next call"
+      return 75
+    fi
+    sleep 0.5; [ -f "$d.rc" ] || { echo "$name: its detached process ended without an exit code"; rm -f "$d.pid"; return 1; }
+  fi
+  local rc
+  rc=$(cat "$d.rc")
+  echo "$name rc=$rc $(( $(date +%s) - $(cat "$d.start") )) s" | tee -a "$W/logs/steps.txt"
+  grep -v "^Module\|^Warp\|it/s\]" "$W/logs/$name.log" | tail -n "${TAIL:-6}"
+  rm -f "$d.pid" "$d.rc" "$d.start"
   [ "$rc" -eq 0 ] && touch "$W/done/$name"
   return "$rc"
 }
