@@ -27,18 +27,25 @@ def _run_step(tmp_path, save_s, grace, left):
         pytest.skip("no coreutils timeout")
     (tmp_path / "saver.py").write_text(SAVER)
     marker = tmp_path / "saved.txt"
+    t0 = time.monotonic()
+    # not exec'd: like the `ugt` function
+    out = _call(tmp_path, f"STOP_GRACE={grace}", left, f'step demo 1 "python3 {tmp_path}/saver.py {marker} {save_s}; true"')
+    return out, marker, time.monotonic() - t0
+
+
+def _call(tmp_path, setting: str, left: int, line: str):
+    """One device call (a fresh bash, as each call is) that sources device_step.sh with `setting`, has `left`
+    seconds to its deadline and runs `line`, then prints its exit code."""
     script = f"""
 set -u
 W={tmp_path}/w; mkdir -p $W/done $W/logs
-STOP_GRACE={grace}
+{setting}
 source {STEP}
 deadline=$(( $(date +%s) + {left} ))
-step demo 1 "python3 {tmp_path}/saver.py {marker} {save_s}; true"  # not exec'd: like the `ugt` function
+{line}
 echo "rc=$?"
 """
-    t0 = time.monotonic()
-    out = subprocess.run(["bash", "-c", script], capture_output=True, text=True, timeout=60)
-    return out, marker, time.monotonic() - t0
+    return subprocess.run(["bash", "-c", script], capture_output=True, text=True, timeout=60)
 
 
 def test_step_waits_for_a_stopped_process_to_save(tmp_path):
@@ -88,19 +95,10 @@ def test_warpcache_harvest_lists_and_packs_only_the_modules_compiled_on_the_mach
 
 
 def _detached(tmp_path, cmd: str, left: int, poll: float = 0.2):
-    """One device call's detached_step (a fresh bash each time, as each call is), `left` seconds to its deadline."""
+    """One device call's detached_step, `left` seconds to its deadline."""
     if shutil.which("setsid") is None:
         pytest.skip("no util-linux setsid")
-    script = f"""
-set -u
-W={tmp_path}/w; mkdir -p $W/done $W/logs
-DETACHED_POLL_S={poll}
-source {STEP}
-deadline=$(( $(date +%s) + {left} ))
-detached_step demo 1 "{cmd}"
-echo "rc=$?"
-"""
-    return subprocess.run(["bash", "-c", script], capture_output=True, text=True, timeout=60)
+    return _call(tmp_path, f"DETACHED_POLL_S={poll}", left, f'detached_step demo 1 "{cmd}"')
 
 
 def test_detached_step_runs_on_across_calls_and_the_call_that_sees_it_end_records_it(tmp_path):
