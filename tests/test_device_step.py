@@ -29,7 +29,8 @@ def _run_step(tmp_path, save_s, grace, left):
     marker = tmp_path / "saved.txt"
     t0 = time.monotonic()
     # not exec'd: like the `ugt` function
-    out = _call(tmp_path, f"STOP_GRACE={grace}", left, f'step demo 1 "python3 {tmp_path}/saver.py {marker} {save_s}; true"')
+    saver = f"python3 {tmp_path}/saver.py {marker} {save_s}; true"
+    out = _call(tmp_path, f"STOP_GRACE={grace}", left, f'step demo 1 "{saver}"')
     return out, marker, time.monotonic() - t0
 
 
