@@ -330,14 +330,23 @@ def test_rollout_trims_counts_and_resumes_after_a_kill_mid_chunk(trained, tmp_pa
 
 def test_episode_sums_match_rsl_rl_loggers(tmp_path):
     # The lockstep loop's device-side episode bookkeeping gives each teacher's logger what rsl-rl's own
-    # Logger.process_env_step would over a window: as many episodes, the same mean return and length, the
-    # same extras; plus the window's success rate. Inactive teachers stay untouched.
+    # Logger.process_env_step would over a window: as many episodes, the same mean return and length; and it
+    # writes the window's mean reward terms (what rsl-rl's log makes of per-step extras: the mean of the step
+    # means) and success rate at the teacher's iteration. Inactive teachers stay untouched.
     from rsl_rl.utils.logger import Logger
 
     from ugt.teachers.multi import EpisodeSums
 
     K, N, T = 3, 4, 40
     active = [0, 2]
+
+    class Scalars:  # stands in for a SummaryWriter: what add_scalar was given
+        def __init__(self):
+            self.seen = {}
+
+        def add_scalar(self, tag, value, step):
+            assert isinstance(value, float), f"{tag}: {type(value)} (a tensor would synchronise)"
+            self.seen[tag] = (value, step)
 
     def loggers(tag):
         out = []
@@ -350,26 +359,34 @@ def test_episode_sums_match_rsl_rl_loggers(tmp_path):
         return out
 
     ref, got = loggers("ref"), loggers("got")
-    sums = EpisodeSums(K, N, "cpu")
+    for lg in got:
+        lg.writer = Scalars()
+    sums = EpisodeSums(K, N, "cpu", ["a", "b"])
     g = torch.Generator().manual_seed(0)
     ended = torch.zeros(K)  # what the env's pop_episode_stats counts, per teacher
     for _ in range(T):
         rew = torch.randn(K * N, generator=g)
         dones = (torch.rand(K * N, generator=g) < 0.15).long()
         ended += dones.view(K, N).sum(1)
-        extras = {k: {"log": {"/x": torch.tensor(float(k))}} for k in active}
+        terms = torch.randn(K, 2, generator=g)
         for k in active:
             sl = slice(k * N, (k + 1) * N)
-            ref[k].process_env_step(rew[sl], dones[sl], extras[k])
-        sums.step(got, active, rew, dones, extras)
-    sums.flush(got, active, ended, torch.tensor([2, 0, 1]))
+            ref[k].process_env_step(rew[sl], dones[sl], {"log": {"/reward/a": terms[k, 0], "/reward/b": terms[k, 1]}})
+        sums.step(active, rew, dones, terms)
+    sums.flush(got, active, ended, torch.tensor([2, 0, 1]), its=[7, 8, 9])
     for k in active:
         assert 3 < len(ref[k].rewbuffer) < 100 and len(got[k].rewbuffer) == len(ref[k].rewbuffer)
         np.testing.assert_allclose(np.mean(got[k].rewbuffer), np.mean(ref[k].rewbuffer), rtol=1e-5)
         np.testing.assert_allclose(np.mean(got[k].lenbuffer), np.mean(ref[k].lenbuffer), rtol=1e-6)
-        assert len(got[k].ep_extras) == len(ref[k].ep_extras) + 1  # + the window's success rate
-        assert got[k].ep_extras[-1]["/success"] == pytest.approx([2, 0, 1][k] / len(ref[k].rewbuffer))
-    assert not got[1].rewbuffer and not got[1].ep_extras
+        seen = got[k].writer.seen
+        for name in ("/reward/a", "/reward/b"):
+            want = torch.mean(torch.stack([e[name] for e in ref[k].ep_extras])).item()  # rsl-rl's log
+            assert seen[name] == (pytest.approx(want, rel=1e-5), [7, 8, 9][k])
+        assert seen["/success"] == (pytest.approx([2, 0, 1][k] / len(ref[k].rewbuffer)), [7, 8, 9][k])
+        assert not got[k].ep_extras
+    assert not got[1].rewbuffer and not got[1].writer.seen
+    # the window is spent: the next one starts from zero
+    assert not sums.terms.any() and sums.term_steps == 0 and not sums.ended.any()
 
 
 def test_rollout_does_not_retry_failed_poses(trained, tmp_path):

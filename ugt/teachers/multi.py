@@ -41,20 +41,30 @@ class EpisodeSums:
     hands each logger its window's mean return and length, once per episode that ended in it (rsl-rl's
     100-episode means then weigh windows by their episodes), and the window's success rate. The episode
     counts are the env's own (``pop_episode_stats``).
+
+    The reward terms too: each step's [K, terms] means add up on the device, and ``flush`` writes each
+    teacher's window mean (what rsl-rl's logger makes of per-step extras: the mean of the step means) with
+    the success rate, from the same host read. Handed to the loggers as per-step extras, the terms cost each
+    teacher's log a torch.cat per term and step and a synchronisation per term (16 teachers: about 1,600
+    small launches and 200 waits an iteration; session 18's log and checkpoint took 0.13 s of 1.7).
     """
 
-    def __init__(self, num_teachers: int, worlds_per_teacher: int, device):
+    def __init__(self, num_teachers: int, worlds_per_teacher: int, device, term_names=()):
         import torch
 
         self.K, self.N = int(num_teachers), int(worlds_per_teacher)
         self.ret = torch.zeros(self.K * self.N, device=device)
         self.len = torch.zeros(self.K * self.N, device=device)
         self.ended = torch.zeros(2, self.K, device=device)  # rows: return sum, length sum of ended episodes
+        self.term_names = [f"/reward/{n}" for n in term_names]
+        self.terms = torch.zeros(len(self.term_names), self.K, device=device)  # summed step means, per teacher
+        self.term_steps = 0
 
-    def step(self, loggers, active, rewards, dones, extras_per_teacher) -> None:
-        for k in active:  # the extras each logger averages at its next log (no synchronisation)
-            if loggers[k].writer is not None:
-                loggers[k].ep_extras.append(extras_per_teacher[k]["log"])
+    def step(self, active, rewards, dones, term_means=None) -> None:
+        """``term_means`` [K, terms]: this step's mean reward terms per teacher (in ``term_names`` order)."""
+        if term_means is not None:
+            self.terms += term_means.T
+            self.term_steps += 1
         self.ret += rewards
         self.len += 1
         d = (dones > 0).to(self.ret.dtype)
@@ -63,22 +73,29 @@ class EpisodeSums:
         self.ret *= 1.0 - d
         self.len *= 1.0 - d
 
-    def flush(self, loggers, active, ended, won) -> None:
+    def flush(self, loggers, active, ended, won, its) -> None:
         """``ended``, ``won`` [K]: each teacher's ended and successful episodes of the window (the env's
-        ``pop_episode_stats`` summed per teacher)."""
+        ``pop_episode_stats`` summed per teacher); ``its``: each teacher's iteration, the step of its scalars."""
         import torch
 
         counts = torch.stack([c.reshape(self.K).to(self.ended.dtype) for c in (ended, won)])
-        rows = torch.cat([self.ended, counts]).tolist()  # one host read
+        rows = torch.cat([self.ended, counts, self.terms]).tolist()  # one host read
         self.ended.zero_()
+        self.terms.zero_()
+        steps, self.term_steps = self.term_steps, 0
         for k in active:
-            r, n, count, wins = (row[k] for row in rows)
+            r, n, count, wins = (row[k] for row in rows[:4])
             lg = loggers[k]
-            if count and lg.writer is not None:
+            if lg.writer is None:
+                continue
+            for name, row in zip(self.term_names, rows[4:]):
+                if steps:
+                    lg.writer.add_scalar(name, row[k] / steps, its[k])
+            if count:
                 c = int(count)
                 lg.rewbuffer.extend([r / count] * min(c, lg.rewbuffer.maxlen))
                 lg.lenbuffer.extend([n / count] * min(c, lg.lenbuffer.maxlen))
-                lg.ep_extras.append({"/success": wins / count})
+                lg.writer.add_scalar("/success", wins / count, its[k])
 
 
 def _batched(algs):
@@ -225,7 +242,7 @@ def train_teachers_together(library: Path | None, object_ids: Sequence[str], cfg
     # others' updates and stop unsaved, without its done.json (seen on the GPU with 16 teachers).
     now = t_start
     use_batched, batched = cfg.batched_update and K > 1, None
-    episodes = EpisodeSums(K, N, env.torch_device)
+    episodes = EpisodeSums(K, N, env.torch_device, env.term_names)
     steps_run = 0
     lockstep = 0
     # Where this call's loop time went, summed over lockstep iterations: env.step's GPU time (physics + our
@@ -264,19 +281,15 @@ def train_teachers_together(library: Path | None, object_ids: Sequence[str], cfg
                     env_timer.stop(t_env)
                     obs = observe()
                     steps_run += W
-                    term_means = env.terms_t.view(K, N, -1).mean(1)  # [K, terms]: one launch, not K x terms
-                    per_teacher = {}
                     for k in active:
                         sl = slices[k]
-                        ex = {"time_outs": extras["time_outs"][sl],
-                              "log": {f"/reward/{n}": term_means[k, i] for i, n in enumerate(env.term_names)}}
-                        algs[k].process_env_step(obs[sl], rew[sl], dones[sl], ex)
-                        per_teacher[k] = ex
-                    episodes.step(loggers, active, rew, dones, per_teacher)
+                        algs[k].process_env_step(obs[sl], rew[sl], dones[sl], {"time_outs": extras["time_outs"][sl]})
+                    # [K, terms]: one launch, not K x terms
+                    episodes.step(active, rew, dones, env.terms_t.view(K, N, -1).mean(1))
                 for k in active:
                     algs[k].compute_returns(obs[slices[k]])
                 # this iteration's episode means and success rates: one host read
-                episodes.flush(loggers, active, *(c.view(K, N).sum(1) for c in env.pop_episode_stats()))
+                episodes.flush(loggers, active, *(c.view(K, N).sum(1) for c in env.pop_episode_stats()), completed)
                 env_timer.read()  # the host waited just now anyway; keeps the event list short
             t_update = time.perf_counter()
             collect = (t_update - t0) / len(active)
