@@ -130,3 +130,15 @@ def test_detached_step_reports_a_failure_and_restarts_a_process_that_vanished(tm
     again = _detached(tmp_path, "true", left=30)
     assert "gone without an exit code: starting it again" in again.stdout, again.stdout
     assert "demo rc=0" in again.stdout and (tmp_path / "w/done/demo").exists()
+
+
+def test_stop_detached_lets_the_step_save_and_the_next_call_start_it_again(tmp_path):
+    (tmp_path / "saver.py").write_text(SAVER)
+    marker = tmp_path / "saved.txt"
+    started = _detached(tmp_path, f"python3 {tmp_path}/saver.py {marker} 1", left=6)
+    assert "rc=75" in started.stdout, started.stdout
+    stopped = _call(tmp_path, "STOP_GRACE=5", 30, "stop_detached demo")
+    assert "stopping the detached demo" in stopped.stdout and marker.read_text() == "saved"
+    assert "killed" not in stopped.stderr
+    again = _detached(tmp_path, "true", left=30)
+    assert "starting it again" in again.stdout and "demo rc=0" in again.stdout, again.stdout

@@ -23,6 +23,9 @@ DEVICE=${DEVICE:-cuda:0}
 [ -d /tmp/warpcache ] && export WARP_CACHE_PATH=/tmp/warpcache
 export PYTHONUNBUFFERED=1 PYTHONPATH=/tmp/ugtsite:/tmp/site:${PYTHONPATH:-} PYTHONWARNINGS=ignore
 
+# STOP_DETACHED="pipeline": stop a step still running from an earlier call (it saves, and resumes when next
+# started) before this call's work, e.g. to give a lease's last minutes to ONLY=bench_env
+for name in ${STOP_DETACHED:-}; do stop_detached "$name"; done
 running=$(for f in "$W"/detached/*.pid; do [ -f "$f" ] && group_alive "$(cat "$f")" && basename "$f" .pid; done 2>/dev/null)
 if [ -n "$running" ] && ! cmp -s "$repo/.devsrc/ugt.tar" "$W/ugt.tar"; then  # its code must stay as it started
   echo "device_session: a new .devsrc/ugt.tar, but '$running' still runs (detached) on the installed one: kept that"

@@ -1,4 +1,4 @@
-# step, detached_step, end_group and warpcache_harvest for tools/device_session.sh (sourced;
+# step, detached_step, stop_detached, end_group and warpcache_harvest for tools/device_session.sh (sourced;
 # tests/test_device_step.py runs them alone).
 # They read W (the work folder: logs/, done/), deadline (epoch seconds), ONLY and TAIL, and set step_pid.
 STOP_GRACE=${STOP_GRACE:-30}  # seconds a stopped step has to save its work (16 teachers' checkpoints)
@@ -93,6 +93,16 @@ detached_step() {  # detached_step NAME MIN_SECONDS CMD...: CMD in a process ses
   rm -f "$d.pid" "$d.rc" "$d.start"
   [ "$rc" -eq 0 ] && touch "$W/done/$name"
   return "$rc"
+}
+stop_detached() {  # stop_detached NAME: TERM a detached step's process group, wait STOP_GRACE s for it to save (the
+  # teachers checkpoint on TERM), then KILL what is left; the next detached_step of NAME starts it again, and it
+  # resumes. For a lease that must turn to other work while the pipeline still runs (STOP_DETACHED=pipeline).
+  local d=$W/detached/$1
+  if [ -f "$d.pid" ] && group_alive "$(cat "$d.pid")"; then
+    echo "stopping the detached $1 (process group $(cat "$d.pid")) $(date +%T)"
+    kill -TERM -- -"$(cat "$d.pid")" 2>/dev/null
+    end_group "$(cat "$d.pid")"
+  fi
 }
 warpcache_harvest() {  # warpcache_harvest CACHE LIST_TXT OUT_TGZ: the modules CACHE holds beyond its shipped.txt
   # (compiled on this machine) are listed in LIST_TXT and packed, module folders whole, into OUT_TGZ (none: no
