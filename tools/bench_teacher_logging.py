@@ -44,8 +44,6 @@ def one_iteration(lgs, it: int, k: int, n: int, steps: int, terms: int, device: 
             sums.step(active, rew, dones)
         else:
             sums.step(active, rew, dones, term_means)
-    if per_step:
-        sums.term_steps = 0  # nothing summed: only the success rate is written
     sums.flush(lgs, active, torch.ones(k, device=device), torch.ones(k, device=device), [it] * k)
     for lg in lgs:
         lg.log(it=it, start_it=0, total_it=100, collect_time=1.0, learn_time=0.1, loss_dict={"surrogate": 0.1},

@@ -26,7 +26,7 @@ export PYTHONUNBUFFERED=1 PYTHONPATH=/tmp/ugtsite:/tmp/site:${PYTHONPATH:-} PYTH
 # STOP_DETACHED="pipeline": stop a step still running from an earlier call (it saves, and resumes when next
 # started) before this call's work, e.g. to give a lease's last minutes to ONLY=bench_env
 for name in ${STOP_DETACHED:-}; do stop_detached "$name"; done
-running=$(for f in "$W"/detached/*.pid; do [ -f "$f" ] && group_alive "$(cat "$f")" && basename "$f" .pid; done 2>/dev/null)
+running=$(for f in "$W"/detached/*.pid; do detached_alive "${f%.pid}" && basename "$f" .pid; done 2>/dev/null)
 if [ -n "$running" ] && ! cmp -s "$repo/.devsrc/ugt.tar" "$W/ugt.tar"; then  # its code must stay as it started
   echo "device_session: a new .devsrc/ugt.tar, but '$running' still runs (detached) on the installed one: kept that"
 elif ! cmp -s "$repo/.devsrc/ugt.tar" "$W/ugt.tar"; then  # (re)install the project when the snapshot changed
@@ -141,11 +141,12 @@ fi
 # at its deadline. DETACH=0: stopped and resumed, as before session 19.
 : "${DETACH:=$([ "$(id -u)" = 0 ] && echo 1 || echo 0)}"
 echo "DETACH=$DETACH (uid $(id -u))"
+pipeline="ugt pipeline --preset $preset --out $run --device $DEVICE ${PIPELINE_ARGS:-}"
 if [ "$DETACH" = 1 ]; then
-  detached_step pipeline 120 "ugt pipeline --preset $preset --out $run --device $DEVICE ${PIPELINE_ARGS:-}"
+  detached_step pipeline 120 "$pipeline"
   [ $? -eq 75 ] && exit 0  # still running: no other GPU work beside it (the EXIT trap packs what there is)
 else
-  step pipeline 120 "ugt pipeline --preset $preset --out $run --device $DEVICE ${PIPELINE_ARGS:-}" || true
+  step pipeline 120 "$pipeline" || true
 fi
 # 3. the env in the states a trained teacher drives (contacts load the solver; random actions barely touch the
 #     object): the best teacher of the pipeline's teach eval, and where each step's GPU time goes (--profile:

@@ -1,4 +1,4 @@
-# step, detached_step, stop_detached, end_group and warpcache_harvest for tools/device_session.sh (sourced;
+# step, detached_step, stop_detached, end_group and warpcache_harvest (and their helpers) for tools/device_session.sh (sourced;
 # tests/test_device_step.py runs them alone).
 # They read W (the work folder: logs/, done/), deadline (epoch seconds), ONLY and TAIL, and set step_pid.
 STOP_GRACE=${STOP_GRACE:-30}  # seconds a stopped step has to save its work (16 teachers' checkpoints)
@@ -38,10 +38,16 @@ step() {  # step NAME MIN_SECONDS CMD...: run CMD unless done; give up when fewe
   local rc=$?
   end_group "$step_pid"
   step_pid=
-  echo "$name rc=$rc $(( $(date +%s) - t0 )) s" | tee -a "$W/logs/steps.txt"
-  grep -v "^Module\|^Warp\|it/s\]" "$W/logs/$name.log" | tail -n "${TAIL:-6}"
-  [ "$rc" -eq 0 ] && touch "$W/done/$name"
-  return "$rc"
+  finish_step "$name" "$rc" "$t0"
+}
+finish_step() {  # finish_step NAME RC START: the step's line in steps.txt, its log's tail, done/NAME where RC is 0
+  echo "$1 rc=$2 $(( $(date +%s) - $3 )) s" | tee -a "$W/logs/steps.txt"
+  grep -v "^Module\|^Warp\|it/s\]" "$W/logs/$1.log" | tail -n "${TAIL:-6}"
+  [ "$2" -eq 0 ] && touch "$W/done/$1"
+  return "$2"
+}
+detached_alive() {  # detached_alive PREFIX: the detached step whose files start PREFIX ($W/detached/NAME) still runs
+  [ -f "$1.pid" ] && group_alive "$(cat "$1.pid")"
 }
 detached_step() {  # detached_step NAME MIN_SECONDS CMD...: CMD in a process session of its own (setsid), which the
   # device machine keeps running after a call returns, until the machine goes back (../shared/device README: a
@@ -60,7 +66,7 @@ detached_step() {  # detached_step NAME MIN_SECONDS CMD...: CMD in a process ses
   mkdir -p "$W/detached"
   if [ -f "$d.rc" ]; then
     echo "=== $name ended between calls"
-  elif [ -f "$d.pid" ] && group_alive "$(cat "$d.pid")"; then
+  elif detached_alive "$d"; then
     echo "=== $name still running (detached, $(( $(date +%s) - $(cat "$d.start") )) s so far); waiting $(date +%T)"
   else
     [ -f "$d.pid" ] && echo "$name: its detached process is gone without an exit code: starting it again"
@@ -76,29 +82,26 @@ detached_step() {  # detached_step NAME MIN_SECONDS CMD...: CMD in a process ses
     local t=0
     while [ ! -f "$d.pid" ] && [ "$t" -lt 50 ]; do sleep 0.1; t=$(( t + 1 )); done
   fi
-  while [ ! -f "$d.rc" ] && [ -f "$d.pid" ] && group_alive "$(cat "$d.pid")" && [ "$(date +%s)" -lt $(( deadline - 5 )) ]; do
+  while [ ! -f "$d.rc" ] && detached_alive "$d" && [ "$(date +%s)" -lt $(( deadline - 5 )) ]; do
     sleep "${DETACHED_POLL_S:-2}"
   done
   if [ ! -f "$d.rc" ]; then
-    if [ -f "$d.pid" ] && group_alive "$(cat "$d.pid")"; then
+    if detached_alive "$d"; then
       echo "$name still running at this call's deadline: it goes on, detached, into the next call"
       return 75
     fi
     sleep 0.5; [ -f "$d.rc" ] || { echo "$name: its detached process ended without an exit code"; rm -f "$d.pid"; return 1; }
   fi
-  local rc
-  rc=$(cat "$d.rc")
-  echo "$name rc=$rc $(( $(date +%s) - $(cat "$d.start") )) s" | tee -a "$W/logs/steps.txt"
-  grep -v "^Module\|^Warp\|it/s\]" "$W/logs/$name.log" | tail -n "${TAIL:-6}"
+  local rc start
+  rc=$(cat "$d.rc") start=$(cat "$d.start")
   rm -f "$d.pid" "$d.rc" "$d.start"
-  [ "$rc" -eq 0 ] && touch "$W/done/$name"
-  return "$rc"
+  finish_step "$name" "$rc" "$start"
 }
 stop_detached() {  # stop_detached NAME: TERM a detached step's process group, wait STOP_GRACE s for it to save (the
   # teachers checkpoint on TERM), then KILL what is left; the next detached_step of NAME starts it again, and it
   # resumes. For a lease that must turn to other work while the pipeline still runs (STOP_DETACHED=pipeline).
   local d=$W/detached/$1
-  if [ -f "$d.pid" ] && group_alive "$(cat "$d.pid")"; then
+  if detached_alive "$d"; then
     echo "stopping the detached $1 (process group $(cat "$d.pid")) $(date +%T)"
     kill -TERM -- -"$(cat "$d.pid")" 2>/dev/null
     end_group "$(cat "$d.pid")"

@@ -88,8 +88,8 @@ class EpisodeSums:
             lg = loggers[k]
             if lg.writer is None:
                 continue
-            for name, row in zip(self.term_names, rows[4:]):
-                if steps:
+            if steps:  # none where the loop passed no terms
+                for name, row in zip(self.term_names, rows[4:]):
                     lg.writer.add_scalar(name, row[k] / steps, its[k])
             if count:
                 c = int(count)
