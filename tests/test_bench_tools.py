@@ -332,3 +332,26 @@ def test_low_object_grasp_refuses_unknown_cases_and_bad_densities(monkeypatch, c
             low.main()
         assert words in capsys.readouterr().err
     assert not (tmp_path / "x.log").exists()
+
+
+def test_hand_aperture_bound_holds_for_random_joint_angles(tmp_path, monkeypatch):
+    """The search's widest thumb-tip-to-fingertip distance is no less than any distance at random angles within
+    the limits (it is a maximum), and the log names each fingertip."""
+    import mujoco
+
+    ap = tool("hand_aperture")
+    from ugt.assets.hand import write_hand_mjcf
+
+    model = mujoco.MjModel.from_xml_path(str(write_hand_mjcf(tmp_path / "hand", visual_meshes=False)))
+    data = mujoco.MjData(model)
+    lo, hi = model.jnt_range[1:, 0], model.jnt_range[1:, 1]
+    rng = np.random.default_rng(1)
+    best, q = ap.widest(model, data, lo, hi, 1, 200, rng)
+    assert np.all(q >= lo) and np.all(q <= hi)
+    assert best == pytest.approx(ap.tip_distances(model, data, q)[1])
+    others = [ap.tip_distances(model, data, lo + (hi - lo) * rng.random(lo.size))[1] for _ in range(200)]
+    assert best >= max(others) and 0.05 < best < 0.5
+    monkeypatch.syspath_prepend(str(ROOT / "tools"))  # its log helper, as when run as a script
+    ap.main(["--draws", "20", "--out", str(tmp_path / "a.log")])
+    text = (tmp_path / "a.log").read_text()
+    assert all(f"thumb tip to {t[2:]}" in text for t in ap.TIPS)
