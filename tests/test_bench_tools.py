@@ -355,3 +355,23 @@ def test_hand_aperture_bound_holds_for_random_joint_angles(tmp_path, monkeypatch
     ap.main(["--draws", "20", "--out", str(tmp_path / "a.log")])
     text = (tmp_path / "a.log").read_text()
     assert all(f"thumb tip to {t[2:]}" in text for t in ap.TIPS)
+
+
+def test_bench_env_scripted_case_replays_a_contact_rich_episode(bench_env):
+    # --scripted: a recorded closed-loop episode of the scripted grasp, replayed through the env and the physics
+    # alone; short episodes on the CPU (the grasp closes from step 50, so 60 steps reach the object)
+    import trimesh
+
+    from ugt.sim.env import EnvConfig, EnvObject, GraspEnv
+    from ugt.sim.scene import ObjectAsset, resting_pose
+
+    box = ObjectAsset.box(0.06, id="box")
+    cloud = trimesh.Trimesh(*box.pieces[0]).sample(256, seed=0).astype(np.float32)
+    env = GraspEnv([EnvObject(box, cloud, resting_pose(box)[None])], [0, 0],
+                   EnvConfig(episode_length=60, device="cpu", seed=0))
+    r = bench_env._recorded_case(env, bench_env.scripted_actions(0), 2, 0.0, None, {})
+    assert r["worlds"] == 2 and r["steps"] == 60 and "scripted" in r["actions"]
+    assert r["env_steps_per_s"] > 0 and r["physics_only_steps_per_s"] > 0 and r["nan_worlds"] == 0
+    assert r["contacts_per_world_mean"] > 2  # the box on the table and the closing fingers on the box
+    with pytest.raises(SystemExit):
+        bench_env.main(["--library", "x", "--scripted", "--cases", "16x2", "--out", "y.json"])

@@ -12,62 +12,18 @@ import pytest
 wp = pytest.importorskip("warp")
 pytest.importorskip("newton")
 
+from ugt.sim.env import EnvConfig  # noqa: E402
 from ugt.sim.scene import ObjectAsset, SceneConfig, build_scene  # noqa: E402
+from ugt.sim.scripted_grasp import (GRASPS, ScriptedGrasp, cloud_top, draw_params, rotation_error,  # noqa: E402
+                                    scripted_scene, scripted_start)
 
-GOAL = np.array([0.0, 0.0, 0.9])
-
-# Scripted grasp parameters per object: finger targets [rad] when closed and the palm's grasp offset
-# (y, z above the object's top) - found by hand on this hand model (see the report in the PR).
-GRASPS = {
-    "box": dict(J2=1.0, J1=1.0, THJ4=1.0, THJ3=1.0, THJ1=0.3, THJ0=-0.3, dy=0.075, dz=0.016),
-    "cylinder": dict(J2=1.0, J1=1.2, THJ4=1.0, THJ3=1.2, THJ1=0.3, THJ0=0.0, dy=0.086, dz=0.016),
-}
-
-
-def scripted_scene(cfg: SceneConfig | None = None):
-    """The two worlds the scripted grasp is tuned for (tools/hold_capacity.py and tools/solver_iterations.py
-    build them too, with other scene settings)."""
-    objs = [ObjectAsset.box(0.06, id="box"), ObjectAsset.cylinder(0.03, 0.08, id="cylinder")]
-    return build_scene(objs, [0, 1], cfg or SceneConfig(), device="cpu")
-
-
-def scripted_start(scene):
-    """Reset both worlds; the scripted grasp's parameters per world and each object's top (z)."""
-    scene.reset_worlds()
-    return [GRASPS[o] for o in ("box", "cylinder")], scene.object_pose()[:, 2] + np.array([0.03, 0.04])
+GOAL = np.asarray(EnvConfig().goal)
 
 
 @pytest.fixture(scope="module")
 def scene():
     wp.config.quiet = True
     return scripted_scene()
-
-
-def _qmul(a, b):
-    ax, ay, az, aw = a
-    bx, by, bz, bw = b
-    return np.array([aw * bx + ax * bw + ay * bz - az * by, aw * by - ax * bz + ay * bw + az * bx,
-                     aw * bz + ax * by - ay * bx + az * bw, aw * bw - ax * bx - ay * by - az * bz])
-
-
-def _rot_err(q_target, q):
-    """Rotation vector (world) taking q to q_target, both xyzw."""
-    d = _qmul(q_target, q * np.array([-1.0, -1.0, -1.0, 1.0]))
-    return 2.0 * (d[:3] if d[3] >= 0 else -d[:3])
-
-
-def _finger_actions(scene, q: dict) -> np.ndarray:
-    """Actions [18] whose absolute targets are the angles in q (default 0 = open)."""
-    lo, hi = scene.target_lo.numpy(), scene.target_hi.numpy()
-    names = scene.spec.actuated
-    return np.array([2.0 * (q.get(n, 0.0) - lo[k]) / (hi[k] - lo[k]) - 1.0 for k, n in enumerate(names)], np.float32)
-
-
-def _closed(p: dict) -> dict:
-    q = {f"{f}J2": p["J2"] for f in ("FF", "MF", "RF", "LF")}
-    q.update({f"{f}J1": p["J1"] for f in ("FF", "MF", "RF", "LF")})
-    q.update({k: p[k] for k in ("THJ4", "THJ3", "THJ1", "THJ0")})
-    return q
 
 
 def test_scripted_grasp_lifts_a_thin_cylinder_lying_on_the_table():
@@ -79,9 +35,9 @@ def test_scripted_grasp_lifts_a_thin_cylinder_lying_on_the_table():
     scene.reset_worlds(object_poses=np.array([[0, 0, 0.61, s45, 0, 0, s45]], np.float32))  # axis along y
     top = scene.object_pose()[:, 2] + 0.01
     grasp = [dict(J2=1.5, J1=1.4, THJ4=1.0, THJ3=1.0, THJ1=0.3, THJ0=0.0, dy=0.12, dz=0.01)]
-    near = []
+    near, ctl = [], ScriptedGrasp(scene, grasp, top)
     for t in range(200):
-        scene.step(_scripted_actions(scene, t, grasp, top, scene.hand_start_q[3:7]))
+        scene.step(ctl.actions(t))
         near.append(float(np.linalg.norm(scene.object_pose()[0, :3] - GOAL)))
     assert not scene.flags.numpy().any()
     assert max(near[-20:]) < 0.05, f"distance to the goal over the last 20 steps up to {max(near[-20:]):.3f} m"
@@ -111,31 +67,44 @@ def test_sanitiser_counts_and_neutralises(scene):
     assert scene.bad_actions.numpy().tolist() == [0, 0]
 
 
-def _scripted_actions(scene, t, params, top, q_start) -> np.ndarray:
-    """Step t of the scripted grasp, one parameter set per world: above the object open, down, close, lift."""
-    P, O = scene.palm_pose(), scene.object_pose()
-    a = np.zeros((scene.num_worlds, 24), np.float32)
-    for w, p in enumerate(params):
-        grasp = np.array([0.0, p["dy"], top[w] + p["dz"]])
-        if t < 25:  # above the object, open
-            tgt, fq, lim = grasp + [0, 0, 0.06], {}, 1.0
-        elif t < 50:  # down, open
-            tgt, fq, lim = grasp, {}, 1.0
-        elif t < 80:  # close
-            tgt, fq, lim = grasp, _closed(p), 1.0
-        else:  # lift: move the palm so that the object goes to the goal, slowly (0.3 m/s)
-            tgt, fq, lim = P[w, :3] + (GOAL - O[w, :3]), _closed(p), 0.15
-        a[w, :3] = np.clip(6.0 * (tgt - P[w, :3]), -lim, lim)
-        a[w, 3:6] = np.clip(8.0 * _rot_err(q_start, P[w, 3:]), -1.0, 1.0)
-        a[w, 6:] = _finger_actions(scene, fq)
-    return a
+def test_rotation_error_matches_scipy_for_small_rotations():
+    # the grasp's wrist-torque feedback: the rotation vector from q to q_target, here against scipy's
+    from scipy.spatial.transform import Rotation as R
+
+    rng = np.random.default_rng(0)
+    q = R.random(50, random_state=1)
+    delta = R.from_rotvec(rng.normal(scale=0.05, size=(50, 3)))
+    target = (delta * q).as_quat()  # xyzw: target = delta applied in the world frame after q
+    got = rotation_error(target, q.as_quat())
+    assert np.allclose(got, delta.as_rotvec(), atol=2e-4)  # the small-angle vector part: 2 sin(a/2) ~ a
+    assert np.allclose(rotation_error(target, -q.as_quat()), got, atol=1e-12)  # q and -q are one rotation
+
+
+def test_cloud_top_and_drawn_parameters():
+    from scipy.spatial.transform import Rotation as R
+
+    rng = np.random.default_rng(2)
+    cloud = rng.normal(size=(300, 3)) * [0.05, 0.02, 0.01]
+    pose = np.concatenate([rng.uniform(-0.1, 0.7, (6, 3)), R.random(6, random_state=3).as_quat()], 1)
+    ref = [p[2] + R.from_quat(p[3:]).apply(cloud)[:, 2].max() for p in pose]
+    assert np.allclose(cloud_top(pose, cloud), ref, atol=1e-12)
+    drawn = draw_params(40, np.random.default_rng(0), dict(J2=[0.9, 1.5], dy=[0.06]))
+    assert {d["J2"] for d in drawn} == {0.9, 1.5} and {d["dy"] for d in drawn} == {0.06}
+    assert all(d["THJ4"] == 1.0 and d["THJ0"] == 0.0 for d in drawn)
+
+
+def test_scripted_grasp_refuses_parameter_sets_that_do_not_fit(scene):
+    with pytest.raises(ValueError, match="1 parameter sets for 2 worlds"):
+        ScriptedGrasp(scene, [GRASPS["box"]], [0.7, 0.7])
+    with pytest.raises(ValueError, match=r"lack \['dz'\]"):
+        ScriptedGrasp(scene, [{k: v for k, v in GRASPS["box"].items() if k != "dz"}, GRASPS["box"]], [0.7, 0.7])
 
 
 def test_scripted_grasp_lifts_box_and_cylinder(scene):
     params, top = scripted_start(scene)
-    near = []
+    near, ctl = [], ScriptedGrasp(scene, params, top)
     for t in range(200):
-        scene.step(_scripted_actions(scene, t, params, top, scene.hand_start_q[3:7]))
+        scene.step(ctl.actions(t))
         near.append(np.linalg.norm(scene.object_pose()[:, :3] - GOAL, axis=1))
     near = np.array(near)
     assert not scene.flags.numpy().any()
@@ -160,10 +129,11 @@ def test_episode_batch_reports_what_a_scripted_grasp_did():
     sc, top = env.scene, None
     env.reset_to([0, 0])
     top = sc.object_pose()[:, 2] + 0.03
-    step = {"t": 0}
+    step, ctl = {"t": 0}, ScriptedGrasp(sc, [GRASPS["box"]] * 2, top)
 
     def scripted(td):  # world 0 grasps, world 1 holds still
-        a = _scripted_actions(sc, step["t"], [GRASPS["box"]], top[:1], sc.hand_start_q[3:7])  # world 1: zeros
+        a = ctl.actions(step["t"])
+        a[1] = 0.0
         step["t"] += 1
         return torch.from_numpy(a)
 
@@ -190,10 +160,11 @@ def test_a_success_before_a_guard_reset_counts_only_before_guard():
     sc = env.scene
     env.reset_to([0, 0])
     top = sc.object_pose()[:, 2] + 0.03
-    step = {"t": 0}
+    step, ctl = {"t": 0}, ScriptedGrasp(sc, [GRASPS["box"]] * 2, top)
 
     def scripted(td):
-        a = _scripted_actions(sc, step["t"], [GRASPS["box"]], top[:1], sc.hand_start_q[3:7])
+        a = ctl.actions(step["t"])
+        a[1] = 0.0  # world 1 holds still
         if step["t"] >= 175:
             a[0, 0] = 1.0  # shove: about 2 m/s sideways, out of |x| < 0.3 m within a few steps
         step["t"] += 1

@@ -16,6 +16,12 @@ over one episode (T steps, so the physics-only pass needs no reset).
 
     python tools/bench_env.py --library RUN/library --policy RUN/teachers/bowl_000 --cases 16384x1,16384x1/iterations=20 --out b.json
 
+``--scripted`` does the same with the scripted top-down grasp (ugt.sim.scripted_grasp) on the library's box,
+its parameters drawn per world from a grid of which most hold the box at the goal: contact-rich states
+without a trained teacher, so a lease too short to train one still measures the solver under grasps.
+
+    python tools/bench_env.py --library LIB --scripted --cases 16384x1,16384x1/jacobian=dense --out b.json
+
 ``--profile N`` adds, per case, where the GPU time of a step goes: N more steps of the full env run without
 the CUDA graph under Warp's activity timer, and every kernel's time is summed by the module that defines it
 (MuJoCo Warp's collision, constraint, solver, smooth dynamics ...; Newton; our kernels). Torch ops are not
@@ -155,7 +161,7 @@ def profile_steps(step, actions, n: int, device) -> dict:
 
 def run_case(library: Path, worlds: int, k: int, steps: int, phys_steps: int, device: str, seed: int,
              hand: str | None = None, scene_overrides: dict | None = None, policy: Path | None = None,
-             profile: int = 0) -> dict:
+             profile: int = 0, scripted: bool = False) -> dict:
     import torch
 
     from ugt.sim.env import EnvConfig, GraspEnv
@@ -178,8 +184,9 @@ def run_case(library: Path, worlds: int, k: int, steps: int, phys_steps: int, de
     def actions():
         return torch.rand(worlds, 24, generator=gen, device=dev) * 2.0 - 1.0
 
-    if policy is not None:
-        out = _policy_case(env, Path(policy), worlds, build_s, mem0, scene_overrides, profile)
+    if policy is not None or scripted:
+        source = teacher_actions(Path(policy)) if policy is not None else scripted_actions(seed)
+        out = _recorded_case(env, source, worlds, build_s, mem0, scene_overrides, profile)
         out["object_ids"] = [objects[0].asset.id]
         del env
         return out
@@ -243,23 +250,58 @@ def _eager(env, fn, *args):
         return fn(*args)
 
 
-def _policy_case(env, policy: Path, worlds: int, build_s: float, mem0, scene_overrides, profile: int = 0) -> dict:
-    """Record one closed-loop teacher episode, then time its replay through the full env and the physics."""
-    import torch
+def teacher_actions(policy: Path):
+    """(make, label): make(env) -> act(t), the teacher's mean action on the env's current observation."""
     from tensordict import TensorDict
 
     from ugt.teachers.train import load_policy
 
-    actor, _, ck = load_policy(policy, str(env.torch_device))
+    ck_name = []
+
+    def make(env):
+        actor, _, ck = load_policy(policy, str(env.torch_device))
+        ck_name.append(ck.name)
+        W, dev = env.num_envs, env.torch_device
+        return lambda t: actor(TensorDict({"policy": env.obs_t}, batch_size=[W], device=dev))
+
+    return make, lambda: f"teacher {policy.name} ({ck_name[0]}): one closed-loop episode from reset, replayed open-loop"
+
+
+def scripted_actions(seed: int):
+    """(make, label): make(env) -> act(t), the scripted top-down grasp (ugt.sim.scripted_grasp) with its
+    parameters drawn per world from PARAM_GRID, aimed at each world's object as reset. A contact-rich action
+    source that needs no trained teacher: the hand closes on the object, lifts it and holds it."""
+    import torch
+
+    from ugt.sim.scripted_grasp import ScriptedGrasp, cloud_top, draw_params
+
+    def make(env):
+        sc, obj = env.scene, env.objects[0]
+        pose = sc.object_pose()  # [W, 7] xyz + xyzw, as reset
+        grasp = ScriptedGrasp(sc, draw_params(env.num_envs, np.random.default_rng(seed)), cloud_top(pose, obj.cloud),
+                              pose[:, :2])
+        return lambda t: torch.from_numpy(grasp.actions(t)).to(env.torch_device)
+
+    return make, lambda: ("the scripted top-down grasp (ugt.sim.scripted_grasp), parameters drawn per world from "
+                          "its PARAM_GRID: one closed-loop episode from reset, replayed open-loop")
+
+
+def _recorded_case(env, source, worlds: int, build_s: float, mem0, scene_overrides, profile: int = 0) -> dict:
+    """Record one closed-loop episode of ``source`` (teacher_actions or scripted_actions), then time its replay
+    through the full env and the physics."""
+    import torch
+
+    make, label = source
     W, T, dev = env.num_envs, env.max_episode_length, env.torch_device
     start = np.arange(W) % len(env.objects[0].poses)
     acts = torch.empty(T, W, env.num_actions, device=dev)
     contacts, overflow, guard, nan = [], 0, 0, 0
     env.reset_to(start)
     env.pop_episode_stats()
+    act = make(env)
     with torch.inference_mode():
         for t in range(T):  # closed loop, untimed; also the warm-up (kernel loading, graph capture)
-            acts[t] = actor(TensorDict({"policy": env.obs_t}, batch_size=[W], device=dev))
+            acts[t] = act(t)
             _, _, _, ex = env.step(acts[t])
             overflow += ex["log"]["/overflow_worlds"]
             guard += ex["log"]["/guard/speed"] + ex["log"]["/guard/workspace"]
@@ -292,7 +334,7 @@ def _policy_case(env, policy: Path, worlds: int, build_s: float, mem0, scene_ove
     env_rate, phys_rate = W * T / env_s, W * T / phys_s
     return {
         "worlds": W, "objects": 1, "steps": T, "physics_steps": T, "build_s": round(build_s, 2),
-        "actions": f"teacher {policy.name} ({ck.name}): one closed-loop episode from reset, replayed open-loop",
+        "actions": label(),
         "env_steps_per_s": round(env_rate), "physics_only_steps_per_s": round(phys_rate),
         "kernel_overhead": round(phys_rate / env_rate - 1.0, 4),
         "gpu_mem_mb": None if mem0 is None else round(mem1 - mem0, 1),
@@ -317,10 +359,16 @@ def main(argv=None) -> int:
     p.add_argument("--hand", default=None, help="hand.xml from `ugt assets hand` (default: convert here)")
     p.add_argument("--policy", type=Path, default=None,
                    help="a teacher folder (ugt teach): its mean actions on its own object instead of random ones")
+    p.add_argument("--scripted", action="store_true",
+                   help="the scripted top-down grasp on the one-object cases' box instead of random actions")
     p.add_argument("--profile", type=int, default=0, metavar="N",
                    help="also time N eager steps per case kernel by kernel, summed by module (0: skip)")
     p.add_argument("--out", type=Path, required=True)
     args = p.parse_args(argv)
+    if args.policy and args.scripted:
+        p.error("--policy and --scripted are two action sources: pass one")
+    if args.scripted and any(c.split("/")[0].split("x")[-1] != "1" for c in args.cases.split(",")):
+        p.error(f"--scripted grasps one object (a box): every case must be WORLDSx1, got --cases {args.cases}")
 
     import torch
     import warp as wp
@@ -330,7 +378,8 @@ def main(argv=None) -> int:
     card = torch.cuda.get_device_name(0) if args.device.startswith("cuda") and torch.cuda.is_available() else "cpu"
     result = {
         "benchmark": "grasp env: physics + our kernels vs physics only " + (
-            "(a teacher's actions, replayed)" if args.policy else "(random actions, wrist wrenches on)"),
+            "(a teacher's actions, replayed)" if args.policy else "(a scripted grasp's actions, replayed)"
+            if args.scripted else "(random actions, wrist wrenches on)"),
         "card": card, "date": dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds"),
         "versions": {"warp": wp.__version__, "newton": __import__("newton").__version__, "torch": torch.__version__,
                      "python": platform.python_version()},
@@ -347,7 +396,7 @@ def main(argv=None) -> int:
         print(f"case {w} worlds x {k} objects ...", flush=True)
         try:
             r = run_case(args.library, w, k, args.steps, args.physics_steps, args.device, args.seed, args.hand, over,
-                         args.policy, args.profile)
+                         args.policy, args.profile, args.scripted)
         except Exception as exc:  # record and go on: one broken case must not lose the others' numbers
             import traceback
 

@@ -10,30 +10,28 @@ finger strength, soft contacts) from "the policy has not learnt to grasp it" (is
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
 import numpy as np
 
 
 def hold_capacity(scene_kw: dict, pull_max: float = 30.0, ramp: int = 300) -> dict:
-    sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
-    from test_scene import _scripted_actions, scripted_scene, scripted_start  # the scene test's scripted grasp
+    from ugt.sim.scripted_grasp import ScriptedGrasp, scripted_scene, scripted_start  # the scene test's grasp
 
     from ugt.sim.scene import SceneConfig
 
     scene = scripted_scene(SceneConfig(**scene_kw))
     params, top = scripted_start(scene)
-    q0 = scene.hand_start_q[3:7]
+    grasp = ScriptedGrasp(scene, params, top)
     for t in range(160):  # grasp, lift, and hold at the goal
-        scene.step(_scripted_actions(scene, t, params, top, q0))
+        scene.step(grasp.actions(t))
     held = scene.object_pose()[:, 2].copy()
     mass = np.array([0.06 ** 3, np.pi * 0.03 ** 2 * 0.08]) * scene.cfg.object_density
     ob = scene.obj_body.numpy()
     drop: list[float | None] = [None, None]
     for i in range(ramp):
         pull = pull_max * i / ramp
-        scene.apply_actions(_scripted_actions(scene, 160 + i, params, top, q0))
+        scene.apply_actions(grasp.actions(160 + i))
         for st in (scene.state_0, scene.state_1):  # the substeps swap states: the pull goes into both
             bf = st.body_f.numpy()
             for w in range(2):

@@ -10,7 +10,6 @@ fingers sink into is pierced.
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -24,8 +23,7 @@ def main() -> None:
     import mujoco
     import warp as wp
 
-    sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
-    from test_scene import _scripted_actions, scripted_scene, scripted_start  # the scene test's grasp
+    from ugt.sim.scripted_grasp import ScriptedGrasp, scripted_scene, scripted_start  # the scene test's grasp
 
     from cpu_log import CpuLog
 
@@ -36,11 +34,12 @@ def main() -> None:
     is_obj = np.array(["object" in n for n in names])
     is_hand = np.array(["shadow_hand" in n for n in names])
     params, top = scripted_start(scene)
+    grasp = ScriptedGrasp(scene, params, top)
     z0 = scene.object_pose()[:, 2].copy()
     W = scene.num_worlds
     deepest, held = [], []
     for t in range(200):
-        scene.step(_scripted_actions(scene, t, params, top, scene.hand_start_q[3:7]))
+        scene.step(grasp.actions(t))
         n = int(d.nacon.numpy()[0])
         dist, geom, world = d.contact.dist.numpy()[:n], d.contact.geom.numpy()[:n], d.contact.worldid.numpy()[:n]
         hand_obj = (is_obj[geom[:, 0]] & is_hand[geom[:, 1]]) | (is_hand[geom[:, 0]] & is_obj[geom[:, 1]])

@@ -36,9 +36,6 @@ CASES = {  # name: (asset factory args, pose [7] on the table top at 0.6, object
     "cylinder r 1 cm x 7 cm lying along x": ("cylinder", (0.01, 0.07), [0, 0, 0.61, 0, S45, 0, S45], 0.02),
     "plate 5.2 x 4.7 x 1.3 cm lying flat": ("box", ((0.052, 0.047, 0.013),), [0, 0, 0.6065, 0, 0, 0, 1], 0.013),
 }
-# closed finger angles J2, J1 and thumb THJ3 [rad]; palm offset dy and height dz above the object's top [m]
-GRID = dict(J2=[0.9, 1.2, 1.5], J1=[0.6, 1.0, 1.4], THJ3=[0.6, 1.0, 1.3], dy=[0.06, 0.075, 0.09, 0.1, 0.12],
-            dz=[-0.02, -0.01, 0.0, 0.01, 0.02])
 
 
 def primitive(kind: str, args: tuple):
@@ -51,38 +48,37 @@ def library_case(library: Path, oid: str):
     """(asset, pose [7], top of the posed cloud above its centre [m]) of a library object's first eval pose,
     moved to x = y = 0 (the scripted grasp aims at the table centre)."""
     from ugt.sim.env import objects_from_library
+    from ugt.sim.scripted_grasp import cloud_top
 
     (o,) = objects_from_library(library, [oid], "eval")
     pose = np.asarray(o.poses[0], np.float64).copy()
     pose[:2] = 0.0
-    x, y, z, w = pose[3:]  # rotate the cloud by the pose's quaternion (xyzw) to find its top
-    rz = np.array([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)])
-    return o.asset, pose.tolist(), float((o.cloud @ rz).max())
+    return o.asset, pose.tolist(), float(cloud_top(pose, o.cloud)[0] - pose[2])
 
 
 def try_grasps(obj, pose, top_above_centre: float, steps: int = 200, density: float | None = None,
                grid: dict | None = None) -> dict:
-    sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
-    from test_scene import GOAL, _scripted_actions  # the scene test's scripted grasp
+    from ugt.sim.env import EnvConfig
+    from ugt.sim.scripted_grasp import FIXED, PARAM_GRID, ScriptedGrasp  # the scene test's scripted grasp
 
     from ugt.sim.scene import SceneConfig, build_scene
 
-    grid = grid or GRID
+    grid = grid or PARAM_GRID
     keys = list(grid)
-    params = [dict(zip(keys, v), THJ4=1.0, THJ1=0.3, THJ0=0.0) for v in itertools.product(*grid.values())]
+    params = [dict(zip(keys, v), **FIXED) for v in itertools.product(*grid.values())]
     W = len(params)
     cfg = SceneConfig() if density is None else SceneConfig(object_density=density)
     scene = build_scene([obj], [0] * W, cfg, device="cpu")
     scene.reset_worlds(object_poses=np.repeat(np.asarray(pose, np.float32)[None], W, 0))
     z0 = scene.object_pose()[:, 2].copy()
     top = z0 + top_above_centre
-    q0 = scene.hand_start_q[3:7]
+    grasp = ScriptedGrasp(scene, params, top)
     lift, held = np.zeros(W), np.zeros(W, bool)
     for t in range(steps):
-        scene.step(_scripted_actions(scene, t, params, top, q0))
+        scene.step(grasp.actions(t))
         z = scene.object_pose()[:, 2]
         lift = np.maximum(lift, z - z0)
-    held = np.linalg.norm(scene.object_pose()[:, :3] - GOAL, axis=1) < 0.05  # at the goal on the last step
+    held = np.linalg.norm(scene.object_pose()[:, :3] - np.asarray(EnvConfig().goal), axis=1) < 0.05  # at the goal on the last step
     best = int(np.argmax(lift))
     mass_g = round(float(scene.model.body_mass.numpy()[scene.obj_body.numpy()[0]]) * 1e3, 2)
     return {"mass_g": mass_g, "worlds": W, "lifted_5cm": int((lift > 0.05).sum()),
@@ -114,7 +110,9 @@ def main() -> None:
             ap.error(f"--cases {' '.join(a.cases)} names none of: {'; '.join(CASES)}")
     if any(d <= 0 for d in a.densities or []):
         ap.error("--densities must be positive [kg/m^3]")
-    grid = dict(GRID, dy=a.dy) if a.dy else GRID
+    from ugt.sim.scripted_grasp import PARAM_GRID
+
+    grid = dict(PARAM_GRID, dy=a.dy) if a.dy else PARAM_GRID
     import warp as wp
 
     from cpu_log import CpuLog

@@ -10,7 +10,6 @@ carries little more than a sign.
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -26,8 +25,7 @@ def main() -> None:
     import trimesh
     import warp as wp
 
-    sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
-    from test_scene import GRASPS, _scripted_actions  # the scene test's grasp
+    from ugt.sim.scripted_grasp import GRASPS, ScriptedGrasp  # the scene test's grasp
 
     from cpu_log import CpuLog
     from ugt.kernels.observations import SUB_LAYOUT
@@ -46,8 +44,9 @@ def main() -> None:
     top = sc.object_pose()[:, 2] + 0.03
     rng = np.random.default_rng(0)
     obs = []
+    grasp = ScriptedGrasp(sc, [GRASPS["box"]] * W, top)  # worlds G and on get random actions below
     for t in range(a.steps):
-        act = _scripted_actions(sc, t, [GRASPS["box"]] * G, top[:G], sc.hand_start_q[3:7])
+        act = grasp.actions(t)
         act[G:] = rng.uniform(-1.0, 1.0, (W - G, 24))
         env.step(torch.from_numpy(act))
         obs.append(env.obs_t.clone().numpy())

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import argparse
 import itertools
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -29,8 +28,7 @@ def main() -> None:
     import trimesh
     import warp as wp
 
-    sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
-    from test_scene import GRASPS, _scripted_actions  # the scripted grasp the scene test checks
+    from ugt.sim.scripted_grasp import GRASPS, ScriptedGrasp  # the scripted grasp the scene test checks
 
     from ugt.kernels.rewards import RewardParams
     from ugt.sim.env import EnvConfig, EnvObject, GraspEnv
@@ -54,9 +52,10 @@ def main() -> None:
         top = sc.object_pose()[:, 2] + np.array([0.03, 0.04])
         params = [GRASPS["box"], GRASPS["cylinder"]]
         rows = 0
+        grasp = ScriptedGrasp(sc, params, top)
         log.add(f"\n## goal_offset {g0}, lift_gate {gate}: reward per world [box, cylinder] and its terms", echo=False)
         for t in range(200):
-            _, r, _, _ = env.step(torch.from_numpy(_scripted_actions(sc, t, params, top, sc.hand_start_q[3:7])))
+            _, r, _, _ = env.step(torch.from_numpy(grasp.actions(t)))
             rows = max(rows, int(sc.solver.mjw_data.nefc.numpy().max()))
             if t % a.every == 0 or t == 199:
                 terms = " ".join(f"{n}={fmt(env.terms_t[:, i].numpy())}" for i, n in enumerate(env.term_names))

@@ -9,7 +9,6 @@ iterations a contact-rich grasp needs, and whether the grasp survives a cap (``s
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -22,8 +21,10 @@ def main() -> None:
     a = ap.parse_args()
     import warp as wp
 
-    sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
-    from test_scene import GOAL, _scripted_actions, scripted_scene, scripted_start  # the scene test's grasp
+    from ugt.sim.env import EnvConfig
+    from ugt.sim.scripted_grasp import ScriptedGrasp, scripted_scene, scripted_start  # the scene test's grasp
+
+    GOAL = np.asarray(EnvConfig().goal)
 
     from ugt.sim.scene import SceneConfig
 
@@ -37,9 +38,10 @@ def main() -> None:
         scene = scripted_scene(SceneConfig(iterations=it, ls_iterations=ls))
         scene.solver.mjw_model.opt.warn_overflow = 0  # the capped runs hit their caps on purpose
         params, top = scripted_start(scene)
+        grasp = ScriptedGrasp(scene, params, top)
         niter = []
         for t in range(200):
-            scene.step(_scripted_actions(scene, t, params, top, scene.hand_start_q[3:7]))
+            scene.step(grasp.actions(t))
             niter.append(scene.solver.mjw_data.solver_niter.numpy().copy())
         n = np.array(niter)
         dist = np.linalg.norm(scene.object_pose()[:, :3] - GOAL, axis=1)
