@@ -373,5 +373,6 @@ def test_bench_env_scripted_case_replays_a_contact_rich_episode(bench_env):
     assert r["worlds"] == 2 and r["steps"] == 60 and "scripted" in r["actions"]
     assert r["env_steps_per_s"] > 0 and r["physics_only_steps_per_s"] > 0 and r["nan_worlds"] == 0
     assert r["contacts_per_world_mean"] > 2  # the box on the table and the closing fingers on the box
-    with pytest.raises(SystemExit):
-        bench_env.main(["--library", "x", "--scripted", "--cases", "16x2", "--out", "y.json"])
+    for flags in (["--scripted"], ["--object", "bowl_000"], ["--scripted", "--policy", "t"]):
+        with pytest.raises(SystemExit):  # one object only; one action source only
+            bench_env.main(["--library", "x", *flags, "--cases", "16x1,16x2", "--out", "y.json"])

@@ -16,11 +16,13 @@ over one episode (T steps, so the physics-only pass needs no reset).
 
     python tools/bench_env.py --library RUN/library --policy RUN/teachers/bowl_000 --cases 16384x1,16384x1/iterations=20 --out b.json
 
-``--scripted`` does the same with the scripted top-down grasp (ugt.sim.scripted_grasp) on the library's box,
-its parameters drawn per world from a grid of which most hold the box at the goal: contact-rich states
-without a trained teacher, so a lease too short to train one still measures the solver under grasps.
+``--scripted`` does the same with the scripted top-down grasp (ugt.sim.scripted_grasp), its parameters drawn
+per world from a grid of which most hold the library's box at the goal: contact-rich states without a trained
+teacher, so a lease too short to train one still measures the solver under grasps. ``--object ID`` picks the
+one-object cases' object (default the first box): a decomposed one such as bowl_000 (16 convex pieces) loads
+the convex collision as session 17's grasping bowl teacher did.
 
-    python tools/bench_env.py --library LIB --scripted --cases 16384x1,16384x1/jacobian=dense --out b.json
+    python tools/bench_env.py --library LIB --scripted --object bowl_000 --cases 16384x1,16384x1/multiccd=false --out b.json
 
 ``--profile N`` adds, per case, where the GPU time of a step goes: N more steps of the full env run without
 the CUDA graph under Warp's activity timer, and every kernel's time is summed by the module that defines it
@@ -46,9 +48,9 @@ def _pick_objects(library: Path, k: int, pose_use: str, object_id: str | None = 
     from ugt.assets.library import load_library
     from ugt.sim.env import objects_from_library
 
-    if object_id is not None:  # a teacher's own object
+    if object_id is not None:  # a teacher's own object, or --object
         if k != 1:
-            raise SystemExit(f"--policy drives one object (its teacher's); the case asks for {k}")
+            raise SystemExit(f"--policy and --object name one object; the case asks for {k}")
         return objects_from_library(library, [object_id], pose_use)
     lib = load_library(library)
     ids = [o.id for o in lib]
@@ -161,7 +163,7 @@ def profile_steps(step, actions, n: int, device) -> dict:
 
 def run_case(library: Path, worlds: int, k: int, steps: int, phys_steps: int, device: str, seed: int,
              hand: str | None = None, scene_overrides: dict | None = None, policy: Path | None = None,
-             profile: int = 0, scripted: bool = False) -> dict:
+             profile: int = 0, scripted: bool = False, object_id: str | None = None) -> dict:
     import torch
 
     from ugt.sim.env import EnvConfig, GraspEnv
@@ -174,7 +176,7 @@ def run_case(library: Path, worlds: int, k: int, steps: int, phys_steps: int, de
         torch.cuda.empty_cache()
     mem0 = _gpu_used_mb(device)
     t0 = time.perf_counter()
-    objects = _pick_objects(library, k, "train", Path(policy).name if policy else None)
+    objects = _pick_objects(library, k, "train", Path(policy).name if policy else object_id)
     world_objects = np.repeat(np.arange(k), int(np.ceil(worlds / k)))[:worlds]
     env = GraspEnv(objects, world_objects, EnvConfig(device=device, seed=seed, scene=SceneConfig(hand_path=hand, **(scene_overrides or {}))))
     build_s = time.perf_counter() - t0
@@ -360,15 +362,21 @@ def main(argv=None) -> int:
     p.add_argument("--policy", type=Path, default=None,
                    help="a teacher folder (ugt teach): its mean actions on its own object instead of random ones")
     p.add_argument("--scripted", action="store_true",
-                   help="the scripted top-down grasp on the one-object cases' box instead of random actions")
+                   help="the scripted top-down grasp on the one-object cases' object instead of random actions")
+    p.add_argument("--object", default=None, metavar="ID",
+                   help="the one-object cases' object (default: the library's first box); e.g. bowl_000, whose "
+                        "16 convex pieces load the collision as a grasping teacher does")
     p.add_argument("--profile", type=int, default=0, metavar="N",
                    help="also time N eager steps per case kernel by kernel, summed by module (0: skip)")
     p.add_argument("--out", type=Path, required=True)
     args = p.parse_args(argv)
     if args.policy and args.scripted:
         p.error("--policy and --scripted are two action sources: pass one")
-    if args.scripted and any(c.split("/")[0].split("x")[-1] != "1" for c in args.cases.split(",")):
-        p.error(f"--scripted grasps one object (a box): every case must be WORLDSx1, got --cases {args.cases}")
+    if args.policy and args.object:
+        p.error("--policy drives its teacher's own object: leave out --object")
+    for flag, on in (("--scripted", args.scripted), ("--object", args.object), ("--policy", args.policy)):
+        if on and any(c.split("/")[0].split("x")[-1] != "1" for c in args.cases.split(",")):
+            p.error(f"{flag} runs one object: every case must be WORLDSx1, got --cases {args.cases}")
 
     import torch
     import warp as wp
@@ -396,7 +404,7 @@ def main(argv=None) -> int:
         print(f"case {w} worlds x {k} objects ...", flush=True)
         try:
             r = run_case(args.library, w, k, args.steps, args.physics_steps, args.device, args.seed, args.hand, over,
-                         args.policy, args.profile, args.scripted)
+                         args.policy, args.profile, args.scripted, args.object)
         except Exception as exc:  # record and go on: one broken case must not lose the others' numbers
             import traceback
 

@@ -115,11 +115,12 @@ step bench_env 200 "$PY $src/tools/bench_env.py --library $lib64 --cases \
    ${BENCH_CASES:-16384x1,16384x1/jacobian=dense,16384x1/nconmax=48/njmax=240,16384x1/cone=pyramidal/njmax=720} --steps ${BENCH_STEPS:-1000} \
    --profile ${PROFILE_STEPS:-20} --device $DEVICE --out $W/results/bench_env.json" || true
 # 1a. the same physics under grasps without a trained teacher: the scripted top-down grasp (bench_env --scripted)
-#     closes on the box, lifts it and holds it in most worlds, so the solver sees the contact-rich states that
+#     closes on the bowl (16 convex pieces; 18 contacts a world on the CPU against the bowl teacher's 24.6 in
+#     session 17, 6 of 16 worlds at the goal), so the solver sees the contact-rich states that
 #     the convex collision's knobs (multiccd, GJK/EPA tolerance and iterations) and the dense Jacobian act on;
 #     only where ONLY names it (a lease too short for teachers and bench_env_policy)
 if [[ " ${ONLY:-} " == *" bench_env_scripted "* ]]; then
-  step bench_env_scripted 240 "$PY $src/tools/bench_env.py --library $lib64 --scripted --cases \
+  step bench_env_scripted 240 "$PY $src/tools/bench_env.py --library $lib64 --scripted --object ${BENCH_SCRIPTED_OBJECT:-bowl_000} --cases \
      ${BENCH_SCRIPTED_CASES:-16384x1,16384x1/jacobian=dense,16384x1/multiccd=false,16384x1/ccd_tolerance=0.0001,16384x1/ccd_iterations=12} \
      --profile ${PROFILE_STEPS:-20} --device $DEVICE --out $W/results/bench_env_scripted.json" || true
 fi
