@@ -5,8 +5,8 @@ GPU), but only if no world needs more: a dropped contact or row makes the physic
 This counts, step by step, each world's contacts (MuJoCo Warp's contact list) and rows (``nefc``) under a
 trained teacher's closed loop (a grasp: the most contacts) and under random actions.
 
-    python tools/constraint_rows.py --library .devdata/slim/lib64 --policy .devdata/policy/bowl_000 \\
-        --policy .devdata/policy/mug_000 --worlds 32 --out docs/results/logs/constraint_rows_cpu.log
+    python tools/constraint_rows.py --library .devdata/slim/lib64 --policy RUN/teachers/bowl_000 \\
+        --policy RUN/teachers/mug_000 --worlds 32 --out docs/results/logs/constraint_rows_cpu.log
 """
 
 from __future__ import annotations
