@@ -22,7 +22,8 @@ teacher, so a lease too short to train one still measures the solver under grasp
 one-object cases' object (default the first box): a decomposed one such as bowl_000 (16 convex pieces) loads
 the convex collision as session 17's grasping bowl teacher did.
 
-    python tools/bench_env.py --library LIB --scripted --object bowl_000 --cases 16384x1,16384x1/multiccd=false --out b.json
+    python tools/bench_env.py --library LIB --scripted --object bowl_000 --cases 16384x1,16384x1/multiccd=false \\
+        --out b.json
 
 ``--profile N`` adds, per case, where the GPU time of a step goes: N more steps of the full env run without
 the CUDA graph under Warp's activity timer, and every kernel's time is summed by the module that defines it

@@ -1,4 +1,4 @@
-"""How much the hand can hold, on the CPU: the scripted grasp of tests/test_scene.py (6 cm box, r 3 cm cylinder,
+"""How much the hand can hold, on the CPU: the scripted grasp of ugt/sim/scripted_grasp.py (6 cm box, r 3 cm cylinder,
 108 g and 113 g) lifts its object to the goal, then a downward pull on the object ramps up 0 -> 30 N over
 300 steps (5 s) while the hand keeps its grasp. The pull at which the object drops 2 cm below its held height,
 plus its own weight, is the hold capacity. It separates "the physics cannot hold a heavy object" (friction,

@@ -1,4 +1,4 @@
-"""How deep the hand sinks into a held object: along the scripted grasp of tests/test_scene.py (6 cm box,
+"""How deep the hand sinks into a held object: along the scripted grasp of ugt/sim/scripted_grasp.py (6 cm box,
 r 3 cm cylinder) on the CPU, the deepest hand-object contact of each control step (MuJoCo's soft contacts let
 bodies overlap under load) while the object is lifted. The importers' wall-thickness floor
 (``ProcessParams.min_thickness``, ugt/assets/process.py) rests on this figure: a sheet thinner than what the

@@ -1,4 +1,4 @@
-"""Can the hand lift a low object off the table at all? The scripted top-down grasp of tests/test_scene.py (palm
+"""Can the hand lift a low object off the table at all? The scripted top-down grasp of ugt/sim/scripted_grasp.py (palm
 above the object, fingers closed, lift to the goal) over a grid of its parameters, one parameter set per world,
 on a 2 x 7 cm cylinder lying on its side (the bottle_000 teacher's object, 8 g, lies so in every settled pose)
 and a 5.2 x 4.7 x 1.3 cm plate lying flat (the L-shape's size and height). Both teachers are at 0% after 497
@@ -78,7 +78,8 @@ def try_grasps(obj, pose, top_above_centre: float, steps: int = 200, density: fl
         scene.step(grasp.actions(t))
         z = scene.object_pose()[:, 2]
         lift = np.maximum(lift, z - z0)
-    held = np.linalg.norm(scene.object_pose()[:, :3] - np.asarray(EnvConfig().goal), axis=1) < 0.05  # at the goal on the last step
+    goal = np.asarray(EnvConfig().goal)
+    held = np.linalg.norm(scene.object_pose()[:, :3] - goal, axis=1) < 0.05  # at the goal on the last step
     best = int(np.argmax(lift))
     mass_g = round(float(scene.model.body_mass.numpy()[scene.obj_body.numpy()[0]]) * 1e3, 2)
     return {"mass_g": mass_g, "worlds": W, "lifted_5cm": int((lift > 0.05).sum()),

@@ -1,5 +1,5 @@
 """How much of the teacher's observation sits at the clamp: per observation sub-group, the fraction of values
-at +-clip and the median |value|, along the scripted grasp of tests/test_scene.py (6 cm box; approach, close,
+at +-clip and the median |value|, along the scripted grasp of ugt/sim/scripted_grasp.py (6 cm box; approach, close,
 lift) and under uniform random actions (an untrained policy), on the CPU. The scales are the reference's
 (joint velocity x0.2, forces x10, clip 5; ugt/sim/env.py ObsConfig); a group that is mostly at the clamp
 carries little more than a sign.

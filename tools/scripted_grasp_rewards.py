@@ -1,4 +1,4 @@
-"""The reward terms along the scripted grasp of tests/test_scene.py (6 cm box, r 3 cm cylinder), on the CPU:
+"""The reward terms along the scripted grasp of ugt/sim/scripted_grasp.py (6 cm box, r 3 cm cylinder), on the CPU:
 the measurement behind ``reward.goal_offset`` and ``reward.lift_gate`` (kernels/rewards.py); also the most
 MuJoCo constraint rows a world used (``scene.njmax``, ugt/sim/scene.py). Each goal offset runs with each lift gate
 (``none``: R_l ungated, the paper's written form).

@@ -1,4 +1,4 @@
-"""Solver iterations along the scripted grasp of tests/test_scene.py (6 cm box, r 3 cm cylinder), on the CPU,
+"""Solver iterations along the scripted grasp of ugt/sim/scripted_grasp.py (6 cm box, r 3 cm cylinder), on the CPU,
 under the default cap (100 iterations, 50 line-search) and tighter ones: how many MuJoCo Newton-solver
 iterations a contact-rich grasp needs, and whether the grasp survives a cap (``scene.iterations`` /
 ``scene.ls_iterations``, ugt/sim/scene.py; ``bench_env --policy`` times the caps on the GPU).
@@ -21,14 +21,12 @@ def main() -> None:
     a = ap.parse_args()
     import warp as wp
 
+    from cpu_log import CpuLog
     from ugt.sim.env import EnvConfig
+    from ugt.sim.scene import SceneConfig
     from ugt.sim.scripted_grasp import ScriptedGrasp, scripted_scene, scripted_start  # the scene test's grasp
 
     GOAL = np.asarray(EnvConfig().goal)
-
-    from ugt.sim.scene import SceneConfig
-
-    from cpu_log import CpuLog
 
     wp.config.quiet = True
     log = CpuLog(f"python tools/solver_iterations.py --caps {a.caps}; per world [box, cylinder]: solver iterations of "
