@@ -188,6 +188,14 @@ def test_eval_inputs_are_checked_before_out_is_made(tiny_run, tmp_path, capsys):
     e = _one_line(main, base + ["--policy", f"student:{tiny_run['run']}", "--objects", oid], capsys)
     assert f"object '{oid}' has no settled poses" in e and "ugt poses" in e
     assert not out.exists()
+    oid2 = tiny_run["ids"][1]  # two without poses: one line names both (not one run per missing object)
+    kept = poses["objects"].pop(oid2)
+    (lib / "poses.json").write_text(json.dumps(poses))
+    e = _one_line(main, base + ["--policy", f"student:{tiny_run['run']}", "--objects", oid, oid2], capsys)
+    assert f"object '{oid}' has no settled poses, nor have 1 more of the 2 asked for ({oid2})" in e
+    assert not out.exists()
+    poses["objects"][oid2] = kept
+    (lib / "poses.json").write_text(json.dumps(poses))
     garbage = tmp_path / "garbage.pt"
     garbage.write_bytes(b"\x09garbage" * 300)
     e = _one_line(main, base + ["--policy", f"student:{garbage}"], capsys)

@@ -93,9 +93,10 @@ class EnvObject:
 def objects_from_library(library_dir: Path, ids: Sequence[str], pose_use: str) -> list[EnvObject]:
     """Load objects (pieces, mass, inertia, cloud) and their stored poses for ``pose_use``."""
     from ugt.assets.library import load_library
-    from ugt.sim.poses import load_poses
+    from ugt.sim.poses import load_poses, require_poses
 
     lib = load_library(library_dir)
+    require_poses(library_dir, ids)
     out = []
     for oid in ids:
         e = lib[oid]

@@ -275,6 +275,19 @@ def _complete(library_dir: Path, oid: str, count: int) -> bool:
         return False
 
 
+def require_poses(library_dir: Path, ids) -> None:
+    """One error for all of ``ids`` that have no stored poses, instead of one run per missing object."""
+    if not (Path(library_dir) / "poses.json").is_file():
+        return  # load_poses says so
+    have = _read_manifest(library_dir).get("objects", {})
+    missing = [oid for oid in ids if oid not in have]
+    if len(missing) > 1:
+        more = ", ".join(missing[1:6]) + (", ..." if len(missing) > 6 else "")
+        raise UgtError(f"{library_dir}: object '{missing[0]}' has no settled poses, nor have {len(missing) - 1} more "
+                       f"of the {len(ids)} asked for ({more}); run `ugt poses --library {library_dir}` to settle "
+                       "them, or pass --objects with objects that have poses")
+
+
 def load_poses(library_dir: Path, oid: str, use: str) -> np.ndarray:
     """The stored poses of one object for one use: 'train', 'rollout' or 'eval'."""
     manifest_path = Path(library_dir) / "poses.json"
