@@ -351,6 +351,11 @@ def test_hand_aperture_bound_holds_for_random_joint_angles(tmp_path, monkeypatch
     assert best == pytest.approx(ap.tip_distances(model, data, q)[1])
     others = [ap.tip_distances(model, data, lo + (hi - lo) * rng.random(lo.size))[1] for _ in range(200)]
     assert best >= max(others) and 0.05 < best < 0.5
+    # the narrowest horizontal width: a 10 x 4 x 2 cm box's cloud flat (4 cm) and stood on its 4 cm side (2 cm)
+    box = np.random.default_rng(0).uniform(-0.5, 0.5, (2000, 3)) * [0.10, 0.04, 0.02]
+    s45 = np.sqrt(0.5)
+    widths = ap.narrowest_widths(box, np.array([[0, 0, 0.6, 0, 0, 0, 1], [0, 0, 0.6, s45, 0, 0, s45]]))
+    assert widths == pytest.approx([0.04, 0.02], abs=1e-3)
     monkeypatch.syspath_prepend(str(ROOT / "tools"))  # its log helper, as when run as a script
     ap.main(["--draws", "20", "--out", str(tmp_path / "a.log")])
     text = (tmp_path / "a.log").read_text()

@@ -2,9 +2,12 @@
 could straddle, from the converted MJCF's kinematics alone (MuJoCo, no contacts): joint angles drawn uniformly
 within their limits, forward kinematics, the largest thumb-tip-to-fingertip distance kept, then refined by a
 coordinate search from the best draw. It answers whether a library object's narrowest width in its settled poses
-(convex_hull_000: 12.7 cm, every eval pose, the widest of the 16 teacher objects) rules it out by size alone.
+rules it out by size alone: ``--library DIR --objects ID ...`` adds, per object and pose use, the narrowest
+horizontal width of its posed cloud (the least extent over 180 directions in the table plane), which is what a
+top-down grasp must straddle.
 
-    python tools/hand_aperture.py --out docs/results/logs/hand_aperture_cpu.log
+    python tools/hand_aperture.py --library .devdata/slim/lib64 --objects convex_hull_000 box_000 mug_000 \\
+        --out docs/results/logs/hand_aperture_cpu.log
 """
 
 from __future__ import annotations
@@ -48,14 +51,31 @@ def widest(model, data, lo, hi, k: int, draws: int, rng) -> tuple[float, np.ndar
     return best, q
 
 
+def narrowest_widths(cloud: np.ndarray, poses: np.ndarray, directions: int = 180) -> np.ndarray:
+    """Per pose [N, 7] (xyz xyzw), the least horizontal extent [m] of the posed cloud [P, 3] over ``directions``."""
+    from scipy.spatial.transform import Rotation
+
+    a = np.linspace(0.0, np.pi, directions, endpoint=False)
+    u = np.stack([np.cos(a), np.sin(a)], 1)  # [D, 2] directions in the table plane
+    out = []
+    for q in np.asarray(poses, np.float64):
+        proj = Rotation.from_quat(q[3:]).apply(cloud)[:, :2] @ u.T  # [P, D]
+        out.append(float((proj.max(0) - proj.min(0)).min()))
+    return np.array(out)
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--draws", type=int, default=20000, help="random joint vectors per fingertip (default 20000)")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--library", type=Path, help="an object library with poses (`ugt poses`), for --objects")
+    ap.add_argument("--objects", nargs="+", metavar="ID", help="library objects whose narrowest widths to add")
     ap.add_argument("--out", type=Path, required=True, help="the text log to write")
     a = ap.parse_args(argv)
     if a.draws < 1:
-        sys.exit(f"hand_aperture: --draws must be at least 1, got {a.draws}")
+        ap.error(f"--draws must be at least 1, got {a.draws}")
+    if bool(a.library) != bool(a.objects):
+        ap.error("--library and --objects go together")
     import mujoco
 
     from cpu_log import CpuLog
@@ -72,6 +92,16 @@ def main(argv=None) -> None:
         best, q = widest(model, data, lo, hi, k, a.draws, rng)
         log.add(f"thumb tip to {tip[2:]}: at most {best * 100:.1f} cm apart ({a.draws} draws + coordinate search); "
                 f"{rest[k] * 100:.1f} cm with every joint at 0 (clipped to its limits)")
+    for oid in a.objects or []:
+        from ugt.assets.library import load_library
+        from ugt.sim.poses import load_poses
+
+        cloud = load_library(a.library)[oid].cloud().astype(np.float64)
+        parts = []
+        for use in ("train", "rollout", "eval"):
+            w = narrowest_widths(cloud, load_poses(a.library, oid, use)) * 100
+            parts.append(f"{use} ({len(w)}) min {w.min():.1f} median {np.median(w):.1f} max {w.max():.1f}")
+        log.add(f"{oid}: narrowest horizontal width in its settled poses [cm]: " + "; ".join(parts))
     log.write(a.out)
 
 
