@@ -4,7 +4,7 @@ No learning: feedback on the palm's and the object's poses read from the scene e
 world (closed finger angles, the palm's offset from the object). It is the evidence that a grasp is physically
 possible (tests/test_scene.py), the probe of which objects the hand can lift at all (tools/low_object_grasp.py)
 and a contact-rich action source for the env benchmark that needs no trained teacher (tools/bench_env.py
---scripted). Vectorised over worlds, so recording one episode at 16,384 worlds costs seconds, not minutes.
+--scripted). Vectorised over worlds: numpy on [W, ...] arrays, no Python loop over worlds.
 """
 
 from __future__ import annotations
