@@ -14,8 +14,8 @@ pytest.importorskip("newton")
 
 from ugt.sim.env import EnvConfig  # noqa: E402
 from ugt.sim.scene import ObjectAsset, SceneConfig, build_scene  # noqa: E402
-from ugt.sim.scripted_grasp import (GRASPS, ScriptedGrasp, cloud_top, draw_params, rotation_error,  # noqa: E402
-                                    scripted_scene, scripted_start)
+from ugt.sim.scripted_grasp import (GRASPS, ScriptedGrasp, cloud_top, draw_params, narrowest_direction,  # noqa: E402
+                                    rotation_error, scripted_scene, scripted_start)
 
 GOAL = np.asarray(EnvConfig().goal)
 
@@ -88,6 +88,10 @@ def test_cloud_top_and_drawn_parameters():
     pose = np.concatenate([rng.uniform(-0.1, 0.7, (6, 3)), R.random(6, random_state=3).as_quat()], 1)
     ref = [p[2] + R.from_quat(p[3:]).apply(cloud)[:, 2].max() for p in pose]
     assert np.allclose(cloud_top(pose, cloud), ref, atol=1e-12)
+    # a 10 x 4 x 2 cm box turned 30 degrees about z: 4 cm across at its narrowest, along 120 degrees
+    box = np.random.default_rng(4).uniform(-0.5, 0.5, (4000, 3)) * [0.10, 0.04, 0.02]
+    width, angle = narrowest_direction([0, 0, 0.6, 0, 0, np.sin(np.pi / 12), np.cos(np.pi / 12)], box)
+    assert width == pytest.approx(0.04, abs=1e-3) and np.degrees(angle) == pytest.approx(120.0, abs=1.0)
     drawn = draw_params(40, np.random.default_rng(0), dict(J2=[0.9, 1.5], dy=[0.06]))
     assert {d["J2"] for d in drawn} == {0.9, 1.5} and {d["dy"] for d in drawn} == {0.06}
     assert all(d["THJ4"] == 1.0 and d["THJ0"] == 0.0 for d in drawn)

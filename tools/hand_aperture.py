@@ -51,17 +51,11 @@ def widest(model, data, lo, hi, k: int, draws: int, rng) -> tuple[float, np.ndar
     return best, q
 
 
-def narrowest_widths(cloud: np.ndarray, poses: np.ndarray, directions: int = 180) -> np.ndarray:
-    """Per pose [N, 7] (xyz xyzw), the least horizontal extent [m] of the posed cloud [P, 3] over ``directions``."""
-    from scipy.spatial.transform import Rotation
+def narrowest_widths(cloud: np.ndarray, poses: np.ndarray) -> np.ndarray:
+    """Per pose [N, 7] (xyz xyzw), the least horizontal extent [m] of the posed cloud [P, 3]."""
+    from ugt.sim.scripted_grasp import narrowest_direction
 
-    a = np.linspace(0.0, np.pi, directions, endpoint=False)
-    u = np.stack([np.cos(a), np.sin(a)], 1)  # [D, 2] directions in the table plane
-    out = []
-    for q in np.asarray(poses, np.float64):
-        proj = Rotation.from_quat(q[3:]).apply(cloud)[:, :2] @ u.T  # [P, D]
-        out.append(float((proj.max(0) - proj.min(0)).min()))
-    return np.array(out)
+    return np.array([narrowest_direction(q, cloud)[0] for q in np.asarray(poses, np.float64)])
 
 
 def main(argv=None) -> None:

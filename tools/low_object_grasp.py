@@ -19,6 +19,13 @@ the table centre (its mass and pieces as the teachers see them), with the palm a
 
     python tools/low_object_grasp.py --library .devdata/slim/lib64 --objects convex_hull_000 \
         --out docs/results/logs/low_object_grasp_library_cpu.log
+
+``--narrow-along x|y`` turns each library object about z first, so that its narrowest horizontal extent lies
+along that axis (the scripted grasp cannot turn the hand to the object; a teacher can), and ``--thj4`` adds
+the thumb's abduction to the grid:
+
+    python tools/low_object_grasp.py --library .devdata/slim/lib64 --objects convex_hull_000 --narrow-along y \
+        --out docs/results/logs/low_object_grasp_narrow_y_cpu.log
 """
 
 from __future__ import annotations
@@ -44,15 +51,21 @@ def primitive(kind: str, args: tuple):
     return getattr(ObjectAsset, kind)(*args, id=kind)
 
 
-def library_case(library: Path, oid: str):
+def library_case(library: Path, oid: str, narrow_along: str | None = None):
     """(asset, pose [7], top of the posed cloud above its centre [m]) of a library object's first eval pose,
-    moved to x = y = 0 (the scripted grasp aims at the table centre)."""
+    moved to x = y = 0 (the scripted grasp aims at the table centre). ``narrow_along`` "x" or "y" also turns it
+    about z so that its narrowest horizontal extent lies along that axis: the scripted grasp cannot turn the
+    hand, a teacher can."""
     from ugt.sim.env import objects_from_library
-    from ugt.sim.scripted_grasp import cloud_top
+    from ugt.sim.scripted_grasp import _qmul, cloud_top, narrowest_direction
 
     (o,) = objects_from_library(library, [oid], "eval")
     pose = np.asarray(o.poses[0], np.float64).copy()
     pose[:2] = 0.0
+    if narrow_along:
+        _, angle = narrowest_direction(pose, o.cloud)
+        yaw = (0.0 if narrow_along == "x" else np.pi / 2) - angle
+        pose[3:] = _qmul(np.array([0.0, 0.0, np.sin(yaw / 2), np.cos(yaw / 2)]), pose[3:])
     return o.asset, pose.tolist(), float(cloud_top(pose, o.cloud)[0] - pose[2])
 
 
@@ -65,7 +78,7 @@ def try_grasps(obj, pose, top_above_centre: float, steps: int = 200, density: fl
 
     grid = grid or PARAM_GRID
     keys = list(grid)
-    params = [dict(zip(keys, v), **FIXED) for v in itertools.product(*grid.values())]
+    params = [{**FIXED, **dict(zip(keys, v))} for v in itertools.product(*grid.values())]  # the grid's win
     W = len(params)
     cfg = SceneConfig() if density is None else SceneConfig(object_density=density)
     scene = build_scene([obj], [0] * W, cfg, device="cpu")
@@ -98,7 +111,13 @@ def main() -> None:
     ap.add_argument("--dy", nargs="+", type=float, metavar="M", help="palm offsets dy to try (default: the grid's)")
     ap.add_argument("--library", type=Path, help="an object library with poses (`ugt poses`), for --objects")
     ap.add_argument("--objects", nargs="+", metavar="ID", help="library objects to grasp instead of the cases")
+    ap.add_argument("--narrow-along", choices=("x", "y"),
+                    help="with --objects: turn each object about z, its narrowest horizontal extent along x or y")
+    ap.add_argument("--thj4", nargs="+", type=float, metavar="RAD",
+                    help="thumb abductions THJ4 to try (default: the fixed 1.0)")
     a = ap.parse_args()
+    if a.narrow_along and not a.objects:
+        ap.error("--narrow-along turns library objects: pass it with --library and --objects")
     if bool(a.library) != bool(a.objects):
         ap.error("--library and --objects go together: pass both, or neither for the built-in cases")
     if a.objects and a.densities:
@@ -113,7 +132,7 @@ def main() -> None:
         ap.error("--densities must be positive [kg/m^3]")
     from ugt.sim.scripted_grasp import PARAM_GRID
 
-    grid = dict(PARAM_GRID, dy=a.dy) if a.dy else PARAM_GRID
+    grid = dict(PARAM_GRID, **({"dy": a.dy} if a.dy else {}), **({"THJ4": a.thj4} if a.thj4 else {}))
     import warp as wp
 
     from cpu_log import CpuLog
@@ -123,7 +142,7 @@ def main() -> None:
                  "(lift from step 80, 0.3 m/s)")
     for (name, case), density in itertools.product(cases.items(), a.densities or [None]):
         if a.objects:
-            obj, pose, top = library_case(a.library, case)
+            obj, pose, top = library_case(a.library, case, a.narrow_along)
         else:
             kind, args, pose, height = case
             obj, top = primitive(kind, args), height / 2

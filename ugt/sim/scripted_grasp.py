@@ -63,6 +63,19 @@ def cloud_top(pose: np.ndarray, cloud: np.ndarray) -> np.ndarray:
     return pose[:, 2] + (rz @ np.asarray(cloud, np.float64).T).max(1)
 
 
+def narrowest_direction(pose: np.ndarray, cloud: np.ndarray, directions: int = 180) -> tuple[float, float]:
+    """(width [m], angle [rad] from x in the table plane) of the least horizontal extent of a cloud [P, 3]
+    (object frame) at a pose [7] (xyz xyzw): what a top-down grasp must straddle, and along which direction."""
+    pose = np.asarray(pose, np.float64)
+    x, y, z, w = pose[3:]
+    rot = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                    [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)]])  # R's first two rows
+    a = np.linspace(0.0, np.pi, directions, endpoint=False)
+    proj = (np.asarray(cloud, np.float64) @ rot.T) @ np.stack([np.cos(a), np.sin(a)])  # [P, D]
+    ext = proj.max(0) - proj.min(0)
+    return float(ext.min()), float(a[ext.argmin()])
+
+
 def finger_actions(scene, q: dict) -> np.ndarray:
     """Actions [18] whose absolute targets are the angles in q (a joint not named: 0, the open hand)."""
     lo, hi = scene.target_lo.numpy(), scene.target_hi.numpy()
