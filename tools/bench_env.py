@@ -254,24 +254,22 @@ def _eager(env, fn, *args):
 
 
 def teacher_actions(policy: Path):
-    """(make, label): make(env) -> act(t), the teacher's mean action on the env's current observation."""
+    """make(env) -> (act, label): act(t) is the teacher's mean action on the env's current observation."""
     from tensordict import TensorDict
 
     from ugt.teachers.train import load_policy
 
-    ck_name = []
-
     def make(env):
         actor, _, ck = load_policy(policy, str(env.torch_device))
-        ck_name.append(ck.name)
         W, dev = env.num_envs, env.torch_device
-        return lambda t: actor(TensorDict({"policy": env.obs_t}, batch_size=[W], device=dev))
+        return (lambda t: actor(TensorDict({"policy": env.obs_t}, batch_size=[W], device=dev)),
+                f"teacher {policy.name} ({ck.name}): one closed-loop episode from reset, replayed open-loop")
 
-    return make, lambda: f"teacher {policy.name} ({ck_name[0]}): one closed-loop episode from reset, replayed open-loop"
+    return make
 
 
 def scripted_actions(seed: int):
-    """(make, label): make(env) -> act(t), the scripted top-down grasp (ugt.sim.scripted_grasp) with its
+    """make(env) -> (act, label): act(t) is the scripted top-down grasp (ugt.sim.scripted_grasp) with its
     parameters drawn per world from PARAM_GRID, aimed at each world's object as reset. A contact-rich action
     source that needs no trained teacher: the hand closes on the object, lifts it and holds it."""
     import torch
@@ -283,25 +281,25 @@ def scripted_actions(seed: int):
         pose = sc.object_pose()  # [W, 7] xyz + xyzw, as reset
         grasp = ScriptedGrasp(sc, draw_params(env.num_envs, np.random.default_rng(seed)), cloud_top(pose, obj.cloud),
                               pose[:, :2])
-        return lambda t: torch.from_numpy(grasp.actions(t)).to(env.torch_device)
+        return (lambda t: torch.from_numpy(grasp.actions(t)).to(env.torch_device),
+                "the scripted top-down grasp (ugt.sim.scripted_grasp), parameters drawn per world from its "
+                "PARAM_GRID: one closed-loop episode from reset, replayed open-loop")
 
-    return make, lambda: ("the scripted top-down grasp (ugt.sim.scripted_grasp), parameters drawn per world from "
-                          "its PARAM_GRID: one closed-loop episode from reset, replayed open-loop")
+    return make
 
 
-def _recorded_case(env, source, worlds: int, build_s: float, mem0, scene_overrides, profile: int = 0) -> dict:
-    """Record one closed-loop episode of ``source`` (teacher_actions or scripted_actions), then time its replay
+def _recorded_case(env, make, worlds: int, build_s: float, mem0, scene_overrides, profile: int = 0) -> dict:
+    """Record one closed-loop episode of ``make`` (teacher_actions or scripted_actions), then time its replay
     through the full env and the physics."""
     import torch
 
-    make, label = source
     W, T, dev = env.num_envs, env.max_episode_length, env.torch_device
     start = np.arange(W) % len(env.objects[0].poses)
     acts = torch.empty(T, W, env.num_actions, device=dev)
     contacts, overflow, guard, nan = [], 0, 0, 0
     env.reset_to(start)
     env.pop_episode_stats()
-    act = make(env)
+    act, label = make(env)
     with torch.inference_mode():
         for t in range(T):  # closed loop, untimed; also the warm-up (kernel loading, graph capture)
             acts[t] = act(t)
@@ -337,7 +335,7 @@ def _recorded_case(env, source, worlds: int, build_s: float, mem0, scene_overrid
     env_rate, phys_rate = W * T / env_s, W * T / phys_s
     return {
         "worlds": W, "objects": 1, "steps": T, "physics_steps": T, "build_s": round(build_s, 2),
-        "actions": label(),
+        "actions": label,
         "env_steps_per_s": round(env_rate), "physics_only_steps_per_s": round(phys_rate),
         "kernel_overhead": round(phys_rate / env_rate - 1.0, 4),
         "gpu_mem_mb": None if mem0 is None else round(mem1 - mem0, 1),

@@ -86,11 +86,13 @@ def main(argv=None) -> None:
         best, q = widest(model, data, lo, hi, k, a.draws, rng)
         log.add(f"thumb tip to {tip[2:]}: at most {best * 100:.1f} cm apart ({a.draws} draws + coordinate search); "
                 f"{rest[k] * 100:.1f} cm with every joint at 0 (clipped to its limits)")
-    for oid in a.objects or []:
+    if a.objects:
         from ugt.assets.library import load_library
         from ugt.sim.poses import load_poses
 
-        cloud = load_library(a.library)[oid].cloud().astype(np.float64)
+        lib = load_library(a.library)
+    for oid in a.objects or []:
+        cloud = lib[oid].cloud().astype(np.float64)
         parts = []
         for use in ("train", "rollout", "eval"):
             w = narrowest_widths(cloud, load_poses(a.library, oid, use)) * 100

@@ -57,7 +57,7 @@ def library_case(library: Path, oid: str, narrow_along: str | None = None):
     about z so that its narrowest horizontal extent lies along that axis: the scripted grasp cannot turn the
     hand, a teacher can."""
     from ugt.sim.env import objects_from_library
-    from ugt.sim.scripted_grasp import _qmul, cloud_top, narrowest_direction
+    from ugt.sim.scripted_grasp import cloud_top, narrowest_direction, quat_mul
 
     (o,) = objects_from_library(library, [oid], "eval")
     pose = np.asarray(o.poses[0], np.float64).copy()
@@ -65,7 +65,7 @@ def library_case(library: Path, oid: str, narrow_along: str | None = None):
     if narrow_along:
         _, angle = narrowest_direction(pose, o.cloud)
         yaw = (0.0 if narrow_along == "x" else np.pi / 2) - angle
-        pose[3:] = _qmul(np.array([0.0, 0.0, np.sin(yaw / 2), np.cos(yaw / 2)]), pose[3:])
+        pose[3:] = quat_mul(np.array([0.0, 0.0, np.sin(yaw / 2), np.cos(yaw / 2)]), pose[3:])
     return o.asset, pose.tolist(), float(cloud_top(pose, o.cloud)[0] - pose[2])
 
 

@@ -27,7 +27,7 @@ PARAM_GRID = dict(J2=[0.9, 1.2, 1.5], J1=[0.6, 1.0, 1.4], THJ3=[0.6, 1.0, 1.3], 
 FIXED = dict(THJ4=1.0, THJ1=0.3, THJ0=0.0)
 
 
-def _qmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Hamilton products of [..., 4] xyzw quaternions."""
     ax, ay, az, aw = np.moveaxis(a, -1, 0)
     bx, by, bz, bw = np.moveaxis(b, -1, 0)
@@ -37,7 +37,7 @@ def _qmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 def rotation_error(q_target: np.ndarray, q: np.ndarray) -> np.ndarray:
     """Rotation vectors [..., 3] (world, small-angle) taking each q to q_target, both xyzw."""
-    d = _qmul(np.broadcast_to(q_target, q.shape), q * np.array([-1.0, -1.0, -1.0, 1.0]))
+    d = quat_mul(np.broadcast_to(q_target, q.shape), q * np.array([-1.0, -1.0, -1.0, 1.0]))
     return 2.0 * np.where(d[..., 3:] >= 0, d[..., :3], -d[..., :3])
 
 
@@ -56,7 +56,9 @@ def draw_params(n: int, rng: np.random.Generator, grid: dict | None = None) -> l
 
 
 def cloud_top(pose: np.ndarray, cloud: np.ndarray) -> np.ndarray:
-    """The z of the highest cloud point [W] of an object cloud [P, 3] (object frame) at poses [W, 7] (xyz xyzw)."""
+    """The z of the highest cloud point [W] of an object cloud [P, 3] (object frame) at poses [W, 7] (xyz xyzw).
+    Only the rotation's third row: encoders.pairs.pose_cloud would build the whole [W, P, 3] posed cloud (400 MB
+    at 16,384 worlds of 1,024 points) for its z."""
     pose = np.asarray(pose, np.float64).reshape(-1, 7)
     x, y, z, w = (pose[:, 3 + i, None] for i in range(4))
     rz = np.concatenate([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], 1)  # R's 3rd row
@@ -66,12 +68,10 @@ def cloud_top(pose: np.ndarray, cloud: np.ndarray) -> np.ndarray:
 def narrowest_direction(pose: np.ndarray, cloud: np.ndarray, directions: int = 180) -> tuple[float, float]:
     """(width [m], angle [rad] from x in the table plane) of the least horizontal extent of a cloud [P, 3]
     (object frame) at a pose [7] (xyz xyzw): what a top-down grasp must straddle, and along which direction."""
-    pose = np.asarray(pose, np.float64)
-    x, y, z, w = pose[3:]
-    rot = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-                    [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)]])  # R's first two rows
+    from ugt.encoders.pairs import pose_cloud
+
     a = np.linspace(0.0, np.pi, directions, endpoint=False)
-    proj = (np.asarray(cloud, np.float64) @ rot.T) @ np.stack([np.cos(a), np.sin(a)])  # [P, D]
+    proj = pose_cloud(cloud, pose)[:, :2].astype(np.float64) @ np.stack([np.cos(a), np.sin(a)])  # [P, D]
     ext = proj.max(0) - proj.min(0)
     return float(ext.min()), float(a[ext.argmin()])
 
