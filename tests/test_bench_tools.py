@@ -177,17 +177,28 @@ def test_teacher_records_carry_the_objects_eval_mass_and_size(tmp_path):
         {"id": "mug_000", "category": "mug", "mass": 0.16}]}))
     (run / "teachers" / "eval.json").write_text(json.dumps({"objects": {
         "box_000": {"success_rate": 0.75, "episodes": 100, "contact_fraction": 0.4, "success_rate_before_guard": 0.8,
+                    "held_rate": 0.25,
                     "guard_object_exits": {"sideways": 3, "below": 1, "above": 0, "inside": 0}}}}))
     (run / "teachers" / "box_000" / "done.json").write_text(json.dumps(
         {"iterations": 10, "env_steps": 1000, "train_seconds": 20.0, "together": 2, "stopped_by": "iterations"}))
     (run / "teachers" / "box_000" / "config.json").write_text(json.dumps({"teach": {"worlds": 4, "together": 2}}))
+    from ugt.data import TrajectoryWriter
+
+    with TrajectoryWriter(run / "trajectories", {"kind": "teacher_rollout", "trim_after_success": 60},
+                          {"action": ((2,), "float32")}) as w:
+        for pose, n in enumerate([70, 12]):  # held 60 steps after its first hit; gone from the goal by step 11
+            w.add_episode("box_000", pose, {"action": np.zeros((n, 2), np.float32)}, "h")
     out = session_results.teachers(run, "card", "2026-12-18", None, {}, {}, 100)
     box, mug = out["objects"]
+    assert box["trajectories"] == 2 and box["trajectory_steps"] == 82
+    assert box["trajectory_lengths"] == {"min": 12, "median": 41.0, "max": 70, "left_goal_early": 1}
+    assert mug.get("trajectory_lengths") is None  # unfinished: no trajectories
     assert box["object"] == "box_000" and box["category"] == "box" and box["finished"]
     assert box["mass_g"] == 323.1 and box["max_dim_cm"] == 9.8
     assert box["success_rate"] == 0.75 and box["eval_contact_fraction"] == 0.4
     # 0.75 misses 80%, the paper's sticky flag (0.8) makes it; the unfinished mug has neither
     assert out["teachers_at_or_above_0.8"] == 0 and out["teachers_at_or_above_0.8_before_guard"] == 1
+    assert box["eval_held_rate"] == 0.25 and out["teachers_held_at_or_above_0.8"] == 0
     assert out["eval_guard_object_exits_total"] == {"sideways": 3, "below": 1, "above": 0, "inside": 0}
     assert box["gpu_minutes"] == round(20.0 / 60 / 2, 3) and box["env_steps_per_s"] == 50.0
     assert mug["finished"] is False and mug["mass_g"] == 160.0 and mug["max_dim_cm"] is None

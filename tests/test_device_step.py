@@ -95,6 +95,28 @@ def test_warpcache_harvest_lists_and_packs_only_the_modules_compiled_on_the_mach
     assert not tgz.exists()
 
 
+def test_out_within_limit_keeps_session_tar_and_drops_teacher_tars_first(tmp_path):
+    # a device call brings back at most 8 files of $OUT; session 21's 11 left session.tar.gz behind
+    out = tmp_path / "out"
+    out.mkdir()
+    sizes = {"session.tar.gz": 900, "teacher_curves.tar.gz": 50, "warpcache_new.tgz": 40, "big.log": 800}
+    sizes.update({f"teacher_obj{k}.tar": 100 + k for k in range(6)})
+    for name, size in sizes.items():
+        (out / name).write_bytes(b"\0" * size)
+    r = subprocess.run(["bash", "-c", f"source {STEP}; out_within_limit {out} 8"], capture_output=True, text=True,
+                       timeout=30, check=True)
+    left = sorted(p.name for p in out.iterdir())
+    assert len(left) == 8 and "session.tar.gz" in left and "big.log" in left
+    assert "teacher_obj0.tar" not in left and "teacher_obj1.tar" not in left  # the smallest teachers went first
+    assert r.stderr.count("dropped teacher_obj") == 2
+    # with no teacher tar left to drop, the largest other file goes, never session.tar.gz
+    for k in range(4):
+        (out / f"extra{k}.txt").write_bytes(b"\0")
+    subprocess.run(["bash", "-c", f"source {STEP}; out_within_limit {out} 3"], check=True, timeout=30,
+                   capture_output=True)
+    assert sorted(p.name for p in out.iterdir())[-1] == "session.tar.gz" and len(list(out.iterdir())) == 3
+
+
 def _detached(tmp_path, cmd: str, left: int, poll: float = 0.2):
     """One device call's detached_step, `left` seconds to its deadline."""
     if shutil.which("setsid") is None:

@@ -63,7 +63,7 @@ def test_evaluate_heterogeneous_worlds(tmp_path):
     r = evaluate(policy, objs, {"train": ["box"], "test_seen_category": ["cyl"], "test_unseen_category": []},
                  cfg, env_cfg, progress=False)
     assert list(r["splits"]) == SPLITS
-    assert r["splits"]["train"] == {"success": 1.0, "success_before_guard": 1.0, "objects": 1, "episodes": 2,
+    assert r["splits"]["train"] == {"success": 1.0, "success_before_guard": 1.0, "held": 1.0, "objects": 1, "episodes": 2,
                                     "successes": 2, "broken": 0}
     assert r["splits"]["test_unseen_category"]["success"] is None
     assert r["splits"]["test_unseen_category"]["note"] == "no objects in this split"
@@ -79,8 +79,9 @@ def test_evaluate_heterogeneous_worlds(tmp_path):
     r["diversity"], r["config"]["preset"] = d, "smoke"
     rep = write_report(r, tmp_path)
     assert rep["warnings"][0] == SMOKE_WARNING and rep["ours"]["test_unseen_category"] is None
+    assert rep["ours_held"]["train"] == 100.0 and rep["ours_held"]["test_unseen_category"] is None
     md = (tmp_path / "report.md").read_text()
-    assert "91.2" in md and "UniDexGrasp++" in md and SMOKE_WARNING in md
+    assert "91.2" in md and "UniDexGrasp++" in md and SMOKE_WARNING in md and "| ours, still at the goal at the end | 100.0 |" in md
     pytest.importorskip("matplotlib")
     assert plot_diversity(d, tmp_path / "div.png").is_file() and (tmp_path / "report.png").is_file()
 

@@ -118,7 +118,9 @@ def test_scripted_grasp_lifts_box_and_cylinder(scene):
 
 def test_episode_batch_reports_what_a_scripted_grasp_did():
     # run_batch (teacher eval and rollout) on the env: the scripted grasp succeeds, touched its box (f_c on
-    # for most of the episode) and lifted it 0.3 m; a policy that holds still does none of it.
+    # for most of the episode), lifted it 0.3 m and holds it at the goal at the end; a policy that holds still
+    # does none of it; a grasp that lets go once the box is at the goal succeeds by the sticky flag but does
+    # not hold it (what session 21's box teacher did, by throwing).
     import torch
     import trimesh
 
@@ -128,21 +130,26 @@ def test_episode_batch_reports_what_a_scripted_grasp_did():
     box = ObjectAsset.box(0.06, id="box")
     cloud = trimesh.Trimesh(*box.pieces[0]).sample(1024, seed=0).astype(np.float32)
     pose = np.array([[0, 0, 0.6 + box.half_height, 0, 0, 0, 1]], np.float32)
-    env = GraspEnv([EnvObject(box, cloud, pose)], [0, 0])
+    env = GraspEnv([EnvObject(box, cloud, pose)], [0, 0, 0])
     env.max_episode_length = 1 << 30  # run_batch ends the episodes itself, as pose_env does
     sc, top = env.scene, None
-    env.reset_to([0, 0])
+    env.reset_to([0, 0, 0])
     top = sc.object_pose()[:, 2] + 0.03
-    step, ctl = {"t": 0}, ScriptedGrasp(sc, [GRASPS["box"]] * 2, top)
+    step, ctl = {"t": 0}, ScriptedGrasp(sc, [GRASPS["box"]] * 3, top)
 
-    def scripted(td):  # world 0 grasps, world 1 holds still
+    def scripted(td):  # world 0 grasps, world 1 holds still, world 2 grasps and lets go at step 175
         a = ctl.actions(step["t"])
         a[1] = 0.0
+        if step["t"] >= 175:
+            a[2, :6], a[2, 6:] = 0.0, ctl.open[2]
         step["t"] += 1
         return torch.from_numpy(a)
 
-    r = run_batch(env, [(slice(0, 2), scripted)], 200)
-    assert r["success"].tolist() == [True, False] and not r["broken"].any() and r["guard_flags"].tolist() == [0, 0]
+    r = run_batch(env, [(slice(0, 3), scripted)], 200)
+    assert r["success"].tolist() == [True, False, True] and not r["broken"].any()
+    assert r["guard_flags"].tolist() == [0, 0, 0]
+    assert r["held"].tolist() == [True, False, False]
+    assert r["hit"][-1].tolist() == [True, False, False] and r["hit"][:175, 2].any()
     assert r["contact_steps"][0] > 100 and r["max_lift"][0] > 0.25 and r["max_lift"][1] < 0.01
 
 
@@ -178,6 +185,7 @@ def test_a_success_before_a_guard_reset_counts_only_before_guard():
     assert r["broken"].tolist() == [True, False] and r["guard_flags"][0] != 0
     assert r["success"].tolist() == [False, False]
     assert r["success_before_guard"].tolist() == [True, False]
+    assert r["held"].tolist() == [False, False]
 
 
 def test_constraint_rows_cover_a_full_contact_buffer(scene):

@@ -327,6 +327,34 @@ def test_trajectories_cli_info_and_verify(tmp_path, capsys):
     assert "manifest.json" in capsys.readouterr().err
 
 
+def test_trajectories_info_counts_trajectories_whose_object_left_the_goal_early(tmp_path, capsys):
+    """With rollout's trim of 60, a kept trajectory of fewer than 61 steps had its object at the goal at no step
+    from 60 on (a fling or a drop); ``info`` counts those per object, beside the lengths."""
+    from ugt.cli import main
+    from ugt.data.cli import summary
+
+    root = tmp_path / "store"
+    with TrajectoryWriter(root, {"kind": "teacher_rollout", "trim_after_success": 60}, {"action": ((2,), "float32")},
+                          chunk_steps=256) as w:
+        for pose, n in enumerate([70, 61, 60, 12]):  # held, held (first hit 0, trim 60), left at 59, left at 11
+            w.add_episode("box_000", pose, {"action": np.zeros((n, 2), np.float32)}, "h")
+        w.add_episode("mug_000", 0, {"action": np.zeros((69, 2), np.float32)}, "h")
+    per = summary(root)["per_object"]
+    assert per["box_000"]["lengths"] == {"min": 12, "median": 60.5, "max": 70, "left_goal_early": 2}
+    assert per["mug_000"]["lengths"] == {"min": 69, "median": 69.0, "max": 69, "left_goal_early": 0}
+    assert main(["trajectories", "info", str(root)]) == 0
+    out = capsys.readouterr().out
+    assert "box_000: 4 trajectories, 203 steps; lengths 12 / 60.5 / 70, early 2" in out
+    assert "shorter than 61 steps" in out
+    assert main(["trajectories", "info", "--json", str(root)]) == 0
+    assert json.loads(capsys.readouterr().out)["trim_after_success"] == 60
+    # a store not written by rollout (no trim in its config): lengths without the count
+    other = tmp_path / "other"
+    with TrajectoryWriter(other, {"run": "x"}, {"action": ((2,), "float32")}) as w:
+        w.add_episode("box_000", 0, {"action": np.zeros((5, 2), np.float32)}, "h")
+    assert summary(other)["per_object"]["box_000"]["lengths"]["left_goal_early"] is None
+
+
 # ------------------------------------------------------------------------- bad input: one line, nothing written
 
 NOT_A_STORE = "not a complete trajectory store"

@@ -238,6 +238,7 @@ def test_eval_writes_success_rates(trained, tmp_path):
     e = saved["objects"]["box"]
     assert 0.0 <= e["success_rate"] <= 1.0 and e["episodes"] == 3 and e["checkpoint"] == "model_1.pt"
     assert e["success_rate"] <= e["success_rate_before_guard"] <= e["success_rate"] + e["guard_resets"] / 3
+    assert 0.0 <= e["held_rate"] <= e["success_rate"]  # held at the end implies the sticky flag
     assert 0.0 <= saved["mean_success_rate"] <= 1.0
     # why the guard cut episodes short: each cut episode counts under at least one reason
     assert set(e["guard_reasons"]) == {"non_finite", "too_fast", "left_workspace"}

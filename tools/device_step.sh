@@ -126,3 +126,15 @@ warpcache_harvest() {  # warpcache_harvest CACHE LIST_TXT OUT_TGZ: the modules C
   rm -f "$now" "$now.new" "$now.dirs" "$shipped"
   return $rc
 }
+out_within_limit() {  # out_within_limit DIR N: at most N files in DIR, the most a device call brings back
+  # (session 21: 11 files in $OUT, and the 8 that came back were actors, not session.tar.gz). The extras
+  # go in this order: teacher_*.tar first, then the largest other files, never session.tar.gz; each is named.
+  local dir=$1 n=$2 f
+  while [ "$(find "$dir" -maxdepth 1 -type f | wc -l)" -gt "$n" ]; do
+    f=$(ls -S "$dir"/teacher_*.tar 2>/dev/null | tail -1)
+    [ -n "$f" ] || f=$(ls -S "$dir" | grep -vx session.tar.gz | head -1 | sed "s|^|$dir/|")
+    [ -n "$f" ] && [ "$f" != "$dir/" ] || break
+    echo "out_within_limit: $dir holds more than $n files, the most a call brings back: dropped $(basename "$f")" >&2
+    rm -f "$f"
+  done
+}

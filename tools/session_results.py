@@ -179,6 +179,8 @@ def teachers(run: Path, card: str, date: str, bench: dict | None, steps: dict, s
     tdir = run / "teachers"
     if not tdir.is_dir():
         return None
+    from ugt.data.cli import kept_lengths
+    from ugt.data.store import open_store
     from ugt.teachers.train import read_calls  # each teacher's calls.jsonl
 
     ev = (_load(tdir / "eval.json") or {}).get("objects", {})
@@ -192,6 +194,8 @@ def teachers(run: Path, card: str, date: str, bench: dict | None, steps: dict, s
                 "max_dim_cm": round(o["max_dim"] * 100, 1) if "max_dim" in o else None}
     man = _load(run / "trajectories" / "manifest.json") or {}
     stored = man.get("objects", {})
+    # per object, the kept trajectories' lengths and how many left the goal before the trim (thrown, not held)
+    lengths = kept_lengths(open_store(run / "trajectories")) if man else {}
     records = []
     cfg = None
     for d in sorted(p for p in tdir.iterdir() if p.is_dir()):
@@ -210,7 +214,7 @@ def teachers(run: Path, card: str, date: str, bench: dict | None, steps: dict, s
             "success_rate": e.get("success_rate"), "eval_episodes": e.get("episodes"),
             "eval_guard_resets": e.get("guard_resets"), "eval_guard_reasons": e.get("guard_reasons"),
             "eval_guard_object_exits": e.get("guard_object_exits"),  # which way guard-cut objects left (teach eval since session 17)
-            **{f"eval_{k}": e.get(k) for k in ("success_rate_before_guard", "contact_fraction", "lifted_fraction",
+            **{f"eval_{k}": e.get(k) for k in ("success_rate_before_guard", "held_rate", "contact_fraction", "lifted_fraction",
                                                "mean_max_lift_m") if k in e},
             "iterations": done.get("iterations"), "stopped_by": done.get("stopped_by"),
             "env_steps": done.get("env_steps"),
@@ -219,6 +223,7 @@ def teachers(run: Path, card: str, date: str, bench: dict | None, steps: dict, s
             "train_seconds": round(sec, 1), "gpu_minutes": round(sec / 60 / K, 3), "together": K,
             "trajectories": stored.get(d.name, {}).get("trajectories", 0),
             "trajectory_steps": stored.get(d.name, {}).get("steps", 0),
+            "trajectory_lengths": lengths.get(d.name),  # min / median / max and left_goal_early (ugt trajectories info)
             "loop_split_s": done.get("loop_split_s"),  # the finishing call's loop: env.step / rest / update / ...
             "lockstep_iterations": done.get("lockstep_iterations"),  # that loop's iterations (all K teachers' worlds)
             # every call that trained it (teachers/<id>/calls.jsonl, from session 16 on): iterations, loop split
@@ -245,6 +250,9 @@ def teachers(run: Path, card: str, date: str, bench: dict | None, steps: dict, s
         "teachers_at_or_above_0.8_before_guard": sum(
             1 for r in records if (r.get("eval_success_rate_before_guard") or 0.0) >= 0.8) if any(
             "eval_success_rate_before_guard" in r for r in records) else None,
+        # the stricter count: the object still at the goal after the last step (teach eval since session 21)
+        "teachers_held_at_or_above_0.8": sum(1 for r in records if (r.get("eval_held_rate") or 0.0) >= 0.8) if any(
+            "eval_held_rate" in r for r in records) else None,
         # which way the guard-cut objects left, summed over every teacher's evaluation
         "eval_guard_object_exits_total": _sum_counts(r.get("eval_guard_object_exits") for r in records),
         "teachers_per_gpu_hour": paper,

@@ -11,7 +11,8 @@ Success of an episode = the env's sticky success flag (object centre within succ
 at any step) read after T steps, T from the env config (the paper's, T = 200). An episode the env's guard
 cut short (non-finite or exploding world, reset at once) counts as a failure, reported under ``broken``;
 ``success_before_guard`` also counts those that had succeeded before the reset (the paper's sticky flag, which
-no guard clears). A split's score is the mean over its objects of the per-object success rates
+no guard clears); ``held`` counts only the episodes whose object is still at the goal after the last step (the
+sticky flag also counts one thrown through the goal or dropped after reaching it). A split's score is the mean over its objects of the per-object success rates
 (the paper's). A split without objects is reported with ``success: null`` and a note.
 
 Also recorded per world, at each step before acting: the mean over the 22 finger joints of the joint angle
@@ -103,7 +104,7 @@ def run_batch(policy, objects: Sequence, cfg: EvalConfig, env_cfg, progress=None
     curves = torch.zeros(W, T, device=dev)
     n = len(objects)
     episodes, successes, broken = np.zeros(n, np.int64), np.zeros(n, np.int64), np.zeros(n, np.int64)
-    successes_early = np.zeros(n, np.int64)
+    successes_early, held = np.zeros(n, np.int64), np.zeros(n, np.int64)
     poses: list[set] = [set() for _ in range(n)]
     kept: list[list[np.ndarray]] = [[] for _ in range(n)]
     # where a step's time goes (the vision eval ran 13x slower than the state one in session 16): env.step
@@ -131,12 +132,14 @@ def run_batch(policy, objects: Sequence, cfg: EvalConfig, env_cfg, progress=None
             if progress is not None:
                 progress.update(1)
         ok, ok_early = batch.success().cpu().numpy(), batch.success_before_guard().cpu().numpy()
+        ok_held = batch.held().cpu().numpy()
         bad = batch.broken.cpu().numpy()
         valid = episode < E  # the last round's surplus worlds are not counted
         wo = world_objects[valid]
         episodes += np.bincount(wo, minlength=n)
         successes += np.bincount(wo, weights=ok[valid], minlength=n).astype(np.int64)
         successes_early += np.bincount(wo, weights=ok_early[valid], minlength=n).astype(np.int64)
+        held += np.bincount(wo, weights=ok_held[valid], minlength=n).astype(np.int64)
         broken += np.bincount(wo, weights=bad[valid], minlength=n).astype(np.int64)
         for o, p in zip(wo, pose[valid]):
             poses[o].add(int(p))
@@ -149,7 +152,7 @@ def run_batch(policy, objects: Sequence, cfg: EvalConfig, env_cfg, progress=None
             for w, c in zip(take, curves[torch.as_tensor(take, device=dev)].cpu().numpy()):
                 kept[world_objects[w]].append(c)
     rollout_s = time.perf_counter() - t1
-    return {"episodes": episodes, "successes": successes, "successes_before_guard": successes_early,
+    return {"episodes": episodes, "successes": successes, "successes_before_guard": successes_early, "held": held,
             "broken": broken, "poses": poses, "curves": kept,
             "build_s": build_s, "rollout_s": rollout_s, "env_step_s": env_timer.read(), "policy_s": policy_timer.read(),
             "steps": steps, "worlds": W, "worlds_per_object": wpo,
@@ -195,6 +198,7 @@ def evaluate(policy, objects: Sequence, splits: dict[str, list[str]], cfg: EvalC
                 per_object[oid] = {
                     "split": split_of[oid], "category": o.category, "success": r["successes"][j] / e if e else None,
                     "success_before_guard": r["successes_before_guard"][j] / e if e else None,
+                    "held": r["held"][j] / e if e else None,  # at the goal after the last step
                     "episodes": e, "successes": int(r["successes"][j]), "broken": int(r["broken"][j]),
                     "eval_poses": int(len(o.poses)), "distinct_poses": len(r["poses"][j]),
                     "diversity_trajectories": len(r["curves"][j]),
@@ -208,8 +212,10 @@ def evaluate(policy, objects: Sequence, splits: dict[str, list[str]], cfg: EvalC
         rates = [per_object[i]["success"] for i in splits[s] if per_object[i]["success"] is not None]
         eps = sum(per_object[i]["episodes"] for i in splits[s])
         early = [per_object[i]["success_before_guard"] for i in splits[s] if per_object[i]["success"] is not None]
+        held = [per_object[i]["held"] for i in splits[s] if per_object[i]["success"] is not None]
         entry = {"success": float(np.mean(rates)) if rates else None,
                  "success_before_guard": float(np.mean(early)) if early else None,  # the paper's sticky flag
+                 "held": float(np.mean(held)) if held else None,  # still at the goal after the last step
                  "objects": len(splits[s]), "episodes": eps,
                  "successes": sum(per_object[i]["successes"] for i in splits[s]),
                  "broken": sum(per_object[i]["broken"] for i in splits[s])}

@@ -38,6 +38,9 @@ def report_dict(result: dict, setting: str = "state") -> dict:
     splits = result["splits"]
     ours = {s: (None if s not in splits or splits[s]["success"] is None else round(100 * splits[s]["success"], 2))
             for s in SPLIT_NAMES}
+    # the stricter figure beside it: the object still at the goal after the last step (not thrown through it)
+    held = {s: (None if s not in splits or splits[s].get("held") is None else round(100 * splits[s]["held"], 2))
+            for s in SPLIT_NAMES}
     preset = str(result.get("config", {}).get("preset", ""))
     warnings = [SMOKE_WARNING] if preset == "smoke" or preset.endswith("smoke.yaml") else []
     env = result.get("config", {}).get("env", {})
@@ -51,7 +54,7 @@ def report_dict(result: dict, setting: str = "state") -> dict:
         elif splits[s].get("note"):
             warnings.append(f"split {s}: {splits[s]['note']}")
     warnings += result.get("diversity", {}).get("notes", [])
-    return {"setting": setting, "ours": ours, "paper": {m: dict(zip(SPLIT_NAMES, v[setting])) for m, v in PAPER.items()},
+    return {"setting": setting, "ours": ours, "ours_held": held, "paper": {m: dict(zip(SPLIT_NAMES, v[setting])) for m, v in PAPER.items()},
             "paper_sizes": PAPER_SIZES, "sizes": result["sizes"], "device": result["device"],
             "timing": result["timing"], "policy": result.get("policy", {}), "preset": preset,
             "diversity_range_mean": result.get("diversity", {}).get("range_mean"), "warnings": warnings}
@@ -66,6 +69,9 @@ def markdown(rep: dict, result: dict) -> str:
               "|---|" + "---|" * len(SPLIT_NAMES)]
     lines.append("| **ours** | " + " | ".join("n/a" if rep["ours"][s] is None else f"**{rep['ours'][s]:.1f}**"
                                              for s in SPLIT_NAMES) + " |")
+    if any(v is not None for v in rep.get("ours_held", {}).values()):
+        lines.append("| ours, still at the goal at the end | " + " | ".join(
+            "n/a" if rep["ours_held"][s] is None else f"{rep['ours_held'][s]:.1f}" for s in SPLIT_NAMES) + " |")
     for m, row in rep["paper"].items():
         lines.append(f"| {m} (paper) | " + " | ".join(f"{row[s]:.1f}" for s in SPLIT_NAMES) + " |")
     lines += ["", "## Sizes", "",

@@ -4,7 +4,8 @@ E episodes per object (``teach.eval_episodes``, paper 1,000) in batches of world
 from evaluation pose i mod (number of poses), so every pose is used equally and a re-run gives the
 same episodes. Success = the env's sticky success flag after T steps; a world the env's guard reset
 mid-episode counts as a failure (``success_rate_before_guard`` also counts those that had succeeded before
-the reset, as the paper's sticky flag would). All teachers that share an env config run in one env, a block of
+the reset, as the paper's sticky flag would; ``held_rate`` counts only those whose object is still at the goal
+after the last step, not thrown through it or dropped). All teachers that share an env config run in one env, a block of
 worlds each, every block driven by its own teacher. Results are merged into the JSON file after every
 env, and an object whose entry names the same checkpoint hash is not evaluated again.
 """
@@ -98,7 +99,7 @@ def evaluate_teachers(library: Path | None, teachers_dir: Path, out: Path, *, ob
         e = pose_env(objs, [k for k, n in enumerate(sizes) for _ in range(n)], env_cfg)
         policies = [(slice(a, a + n), g[1]) for a, n, g in zip(starts, sizes, group)]
         successes, broken, done = [0] * len(group), [0] * len(group), [0] * len(group)
-        early = [0] * len(group)
+        early, held = [0] * len(group), [0] * len(group)
         reasons = [dict.fromkeys(GUARD_REASONS.values(), 0) for _ in group]
         exits = [dict.fromkeys(GUARD_EXITS, 0) for _ in group]
         touch, lifted, lift_sum = [0.0] * len(group), [0] * len(group), [0.0] * len(group)
@@ -108,13 +109,14 @@ def evaluate_teachers(library: Path | None, teachers_dir: Path, out: Path, *, ob
                 idx += [(done[k] + w) % len(o.poses) for w in range(n)]
             e.reset_to(idx)
             r = run_batch(e, policies, env_cfg.episode_length)
-            ok, ok_early, bad, why, steps_touched, lift, exit_pos = (r[k].cpu().numpy() for k in (
-                "success", "success_before_guard", "broken", "guard_flags", "contact_steps", "max_lift",
+            ok, ok_early, ok_held, bad, why, steps_touched, lift, exit_pos = (r[k].cpu().numpy() for k in (
+                "success", "success_before_guard", "held", "broken", "guard_flags", "contact_steps", "max_lift",
                 "guard_object_pos"))
             for k, (a, n, g) in enumerate(zip(starts, sizes, group)):
                 m = max(0, min(n, g[4] - done[k]))  # a block that has its E episodes runs on, unused
                 successes[k] += int(ok[a:a + m].sum())
                 early[k] += int(ok_early[a:a + m].sum())
+                held[k] += int(ok_held[a:a + m].sum())
                 broken[k] += int(bad[a:a + m].sum())
                 touch[k] += float(steps_touched[a:a + m].sum()) / env_cfg.episode_length
                 lifted[k] += int((lift[a:a + m] > LIFTED_M).sum())
@@ -129,6 +131,8 @@ def evaluate_teachers(library: Path | None, teachers_dir: Path, out: Path, *, ob
         for k, (oid, _, ck, h, E, _) in enumerate(group):
             results["objects"][oid] = {"success_rate": successes[k] / E, "episodes": E, "successes": successes[k],
                                        "success_rate_before_guard": early[k] / E,
+                                       # still at the goal on the last step: a hold, not a throw through it
+                                       "held_rate": held[k] / E,
                                        "guard_resets": broken[k], "guard_reasons": reasons[k],
                                        "guard_object_exits": exits[k],  # which way the object left (object_exit)
                                        # how far a failing teacher got: in contact, lifting at all
@@ -137,7 +141,8 @@ def evaluate_teachers(library: Path | None, teachers_dir: Path, out: Path, *, ob
                                        "poses": len(objs[k].poses), "checkpoint": ck.name,
                                        "teacher_hash": h, "iterations": int(ck.stem.split("_")[1]) + 1}
             done_n += 1
-            log(f"teach eval: {oid} {successes[k]}/{E} = {successes[k] / E:.3f} ({done_n}/{len(objects)})")
+            log(f"teach eval: {oid} {successes[k]}/{E} = {successes[k] / E:.3f}, held at the end {held[k]}/{E} "
+                f"({done_n}/{len(objects)})")
         rates = [v["success_rate"] for v in results["objects"].values()]
         results["mean_success_rate"] = sum(rates) / len(rates)
         write_json(out, results)

@@ -70,6 +70,7 @@ def run_batch(env, policies, steps: int, record: bool = False) -> dict:
     ``policies``: [(slice of worlds, actor)] covering all worlds. Returns on the device:
     ``success`` [W] bool (sticky flag, guard-reset worlds False), ``success_before_guard`` [W] bool (also the
     worlds that succeeded before the guard reset them: the paper's sticky flag, which no guard clears),
+    ``held`` [W] bool (the object still at the goal after the last step: held, not thrown through or dropped),
     ``broken`` [W] bool, ``guard_flags`` [W]
     int32 (the guard's reasons, OR-ed over the episode: 1 non-finite, 2 too fast, 4 left the workspace),
     ``guard_object_pos`` [W, 3] (where the object was on the step before the world's first guard reset; NaN
@@ -131,7 +132,7 @@ def run_batch(env, policies, steps: int, record: bool = False) -> dict:
             hit[t] = torch.linalg.norm(pos - goal, dim=1) < thr
             lift = torch.maximum(lift, pos[:, 2] - z0)
     broken = batch.broken
-    return {"success": batch.success(), "success_before_guard": batch.success_before_guard(),
+    return {"success": batch.success(), "success_before_guard": batch.success_before_guard(), "held": batch.held(),
             "broken": broken, "guard_flags": why, "guard_object_pos": exit_pos, "contact_steps": contact, "max_lift": lift,
             "hit": hit & ~broken[None], "arrays": arrays}
 
