@@ -12,6 +12,7 @@ import signal
 import subprocess
 import sys
 import textwrap
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -246,6 +247,26 @@ def test_eval_writes_success_rates(trained, tmp_path):
     assert set(e["guard_object_exits"]) == {"sideways", "below", "above", "inside"}
     assert sum(e["guard_object_exits"].values()) == e["guard_resets"]
     assert 0.0 <= e["contact_fraction"] <= 1.0 and 0.0 <= e["lifted_fraction"] <= 1.0 and e["mean_max_lift_m"] >= 0.0
+
+
+def test_trace_teacher_tells_a_hold_from_a_pass_through_the_goal(trained):
+    # tools/trace_teacher.py: per world, the steps at the goal and the object's height; held (at the goal after
+    # the last step) agrees with the distance it reports, and the first and last steps at the goal bound the count
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
+    import trace_teacher
+
+    out, _ = trained
+    rows = trace_teacher.trace(out / "box", _box(), 3, "cpu")
+    assert [r["world"] for r in rows] == [0, 1, 2] and [r["pose"] for r in rows] == [0, 1, 2]
+    for r in rows:
+        assert r["held"] == (r["end_distance_m"] < 0.1)  # _env_cfg's success threshold
+        assert not r["held"] or r["success"]
+        if r["steps_at_goal"]:
+            assert r["first"] <= r["last"] and r["last"] - r["first"] + 1 >= r["steps_at_goal"]
+        else:
+            assert r["first"] is None and r["last"] is None
+        assert list(r["z"]) == [0, T] and r["highest_z"] >= max(r["z"][0], 0.0)
+        assert trace_teacher.line(r).startswith(f"box (model_1.pt) world {r['world']}")
 
 
 def test_eval_runs_teachers_together_as_it_runs_them_alone(tmp_path):

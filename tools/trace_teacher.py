@@ -1,0 +1,96 @@
+"""What a trained teacher does with its object over one episode, world by world: how many steps the object is
+at the goal, the first and last of them, its height at a few steps, the highest point and the distance to the
+goal at the end. The success flag is sticky (the paper's and ours), so a teacher that throws its object
+through the goal scores as one that holds it there; this tells them apart (session 21: the box teacher at 100%
+threw the box to 0.97-1.00 m by step 22 and it was back on the table by step 40).
+
+    python tools/trace_teacher.py --library .devdata/slim/lib64 --teachers .devdata/teachers21 \\
+        --objects box_000 bowl_000 --worlds 4 --out docs/results/logs/trace_teacher_lease21_cpu.log
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+HEIGHT_STEPS = (0, 10, 20, 40, 80)
+
+
+def trace(folder: Path, obj, worlds: int, device: str) -> list[dict]:
+    """One episode per world from the EnvObject's first ``worlds`` poses (cycled), the teacher's mean action."""
+    from ugt.sim.env import pose_env
+    from ugt.teachers.rollout import run_batch
+    from ugt.teachers.train import load_policy
+
+    actor, cfg, ck = load_policy(folder, device)
+    env_cfg = cfg.env.model_copy(update={"device": device})
+    env = pose_env([obj], [0] * worlds, env_cfg)
+    poses = [w % len(obj.poses) for w in range(worlds)]
+    env.reset_to(poses)
+    r = run_batch(env, [(slice(0, worlds), actor)], env_cfg.episode_length, record=True)
+    pos = r["arrays"]["object_pose"][:, :, :3].cpu().numpy()  # [T, W, 3], the state each action is taken in
+    end = env.object_pose_t()[:, :3].cpu().numpy()  # after the last action
+    hit, T = r["hit"].cpu().numpy(), env_cfg.episode_length
+    goal = np.asarray(env_cfg.goal, np.float64)
+    rows = []
+    for w in range(worlds):
+        at = np.flatnonzero(hit[:, w])
+        z = pos[:, w, 2]
+        rows.append({"object": folder.name, "checkpoint": ck.name, "world": w, "pose": poses[w],
+                     "success": bool(r["success"][w]), "held": bool(r["held"][w]),
+                     "steps_at_goal": int(len(at)), "first": int(at[0]) if len(at) else None,
+                     "last": int(at[-1]) if len(at) else None,
+                     "z": {t: round(float(z[t]), 3) for t in HEIGHT_STEPS if t < T} | {T: round(float(end[w, 2]), 3)},
+                     "highest_z": round(float(z.max()), 3), "highest_at": int(z.argmax()),
+                     "end_distance_m": round(float(np.linalg.norm(end[w] - goal)), 3)})
+    return rows
+
+
+def line(r: dict) -> str:
+    zs = " ".join(f"{t}:{v:.3f}" for t, v in r["z"].items())
+    return (f"{r['object']} ({r['checkpoint']}) world {r['world']} (eval pose {r['pose']}): success {r['success']}, "
+            f"held {r['held']}; {r['steps_at_goal']} steps at the goal (first {r['first']}, last {r['last']}); "
+            f"object z by step {zs}; highest {r['highest_z']:.3f} at step {r['highest_at']}; "
+            f"{r['end_distance_m']:.3f} m from the goal at the end")
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--library", type=Path, required=True, help="object library with eval poses")
+    p.add_argument("--teachers", type=Path, required=True, help="the --out folder of `ugt teach` (one folder per object)")
+    p.add_argument("--objects", nargs="+", required=True, help="teacher (object) ids")
+    p.add_argument("--worlds", type=int, default=4, help="episodes per object, one per world (default 4)")
+    p.add_argument("--device", default="cpu")
+    p.add_argument("--out", type=Path, default=None, help="also write the lines to this file")
+    a = p.parse_args(argv)
+    if a.worlds < 1:
+        p.error(f"--worlds must be at least 1, got {a.worlds}")
+    missing = [o for o in a.objects if not (a.teachers / o).is_dir()]
+    if missing:
+        p.error(f"no teacher folder for {', '.join(missing)} in {a.teachers}; pass the --out of `ugt teach`")
+    from ugt import UgtError
+    from ugt.sim.env import objects_from_library
+
+    out = []
+    try:
+        for oid in a.objects:
+            obj = objects_from_library(a.library, [oid], "eval")[0]
+            for r in trace(a.teachers / oid, obj, a.worlds, a.device):
+                out.append(line(r))
+                print(out[-1], flush=True)
+    except UgtError as e:
+        print(f"trace_teacher: error: {e}", file=sys.stderr)
+        return 2
+    if a.out:
+        from ugt.io import atomic_write_text
+
+        args = sys.argv[1:] if argv is None else list(argv)
+        atomic_write_text(a.out, "\n".join([" ".join(["# python tools/trace_teacher.py", *args])] + out) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
