@@ -149,6 +149,12 @@ def test_episode_batch_reports_what_a_scripted_grasp_did():
     assert r["success"].tolist() == [True, False, True] and not r["broken"].any()
     assert r["guard_flags"].tolist() == [0, 0, 0]
     assert r["held"].tolist() == [True, False, False]
+    # what rollout keeps: the sticky successes (the paper's), or with keep="held" only the hold
+    from ugt.teachers.rollout import kept_worlds
+
+    hit = r["hit"].cpu().numpy()
+    assert kept_worlds(r, hit, "success").tolist() == [True, False, True]
+    assert kept_worlds(r, hit, "held").tolist() == [True, False, False]
     assert r["hit"][-1].tolist() == [True, False, False] and r["hit"][:175, 2].any()
     assert r["contact_steps"][0] > 100 and r["max_lift"][0] > 0.25 and r["max_lift"][1] < 0.01
 

@@ -310,6 +310,30 @@ def _rollout_cfg(**kw):
     return RolloutConfig(**base)
 
 
+def test_rollout_keep_held_is_recorded_in_the_store_and_a_resume_under_the_other_rule_is_refused(trained, tmp_path):
+    # keep="held" (also at the goal after the last step: the box rests at the goal here, so every episode is
+    # held) writes the rule into the store's config, and a store written under one rule never takes the other's
+    from ugt.data.store import open_store
+    from ugt.teachers.rollout import rollout_teachers
+
+    out, _ = trained
+    store = tmp_path / "store"
+    summary = rollout_teachers(None, out, store, _rollout_cfg(trajectories_per_object=2, keep="held"),
+                               env_objects={"box": _box()}, progress=False)
+    assert summary["box"]["trajectories"] == 2
+    assert open_store(store).config["keep"] == "held"
+    with pytest.raises(UgtError, match="different config"):
+        rollout_teachers(None, out, store, _rollout_cfg(trajectories_per_object=3), env_objects={"box": _box()},
+                         progress=False)
+    # the default rule leaves the config as stores written before the option had it
+    default = tmp_path / "default"
+    rollout_teachers(None, out, default, _rollout_cfg(trajectories_per_object=1), env_objects={"box": _box()},
+                     progress=False)
+    assert "keep" not in open_store(default).config
+    with pytest.raises(ValueError, match="keep"):
+        _rollout_cfg(keep="thrown")
+
+
 def test_rollout_trims_counts_and_resumes_after_a_kill_mid_chunk(trained, tmp_path):
     from ugt.data.store import open_store
     from ugt.teachers.rollout import rollout_teachers

@@ -10,7 +10,8 @@ With ``vision`` on, also the camera groups at t (see ``vision_store_groups``); t
 on its state observation.
 
 A world is successful when the object came within success_threshold of the goal at some step (the
-env's sticky flag); worlds the env's guard reset mid-episode are dropped. A kept trajectory is
+env's sticky flag); worlds the env's guard reset mid-episode are dropped. With ``rollout.keep: held`` the
+object must also still be at the goal after the last step (a throw through the goal is not kept). A kept trajectory is
 trimmed to steps 0..min(last success step, first success step + trim_after_success), where "success
 step" t means the state after action t is within the threshold (the reference's rule).
 
@@ -137,6 +138,17 @@ def run_batch(env, policies, steps: int, record: bool = False) -> dict:
             "hit": hit & ~broken[None], "arrays": arrays}
 
 
+def kept_worlds(r: dict, hit: np.ndarray, keep: str) -> np.ndarray:
+    """[W] bool: the worlds of a ``run_batch`` result whose episode is kept (``RolloutConfig.keep``): the sticky
+    success flag, and with "held" the object still at the goal after the last step too. ``hit``: r["hit"] on
+    the host."""
+    # The env's sticky flag also counts the reset state; a kept trajectory needs a hit at t >= 0.
+    ok = r["success"].cpu().numpy() & hit.any(0)
+    if keep == "held":
+        ok &= r["held"].cpu().numpy()
+    return ok
+
+
 def trim_length(hit_w: np.ndarray, window: int) -> int:
     """Steps kept of a successful episode: up to min(last hit, first hit + window), inclusive."""
     idx = np.flatnonzero(hit_w)
@@ -165,7 +177,9 @@ def _store_config(cfg: RolloutConfig, env_cfg) -> dict:
     e = env_cfg.model_dump(mode="json")
     e.pop("device", None)
     e.pop("seed", None)
-    return {"kind": "teacher_rollout", "trim_after_success": cfg.trim_after_success, "env": e}
+    # keep is recorded only where it is not the default, so that stores written before it resume as they were
+    held = {"keep": "held"} if cfg.keep == "held" else {}
+    return {"kind": "teacher_rollout", "trim_after_success": cfg.trim_after_success, **held, "env": e}
 
 
 def rollout_teachers(library: Path | None, teachers_dir: Path, store: Path, cfg: RolloutConfig, *,
@@ -239,8 +253,7 @@ def rollout_teachers(library: Path | None, teachers_dir: Path, store: Path, cfg:
                 r = run_batch(env, [(slice(0, W), actor)], T, record=True)
                 run += len(batch)
                 hit = r["hit"].cpu().numpy()
-                # The env's sticky flag also counts the reset state; a kept trajectory needs a hit at t >= 0.
-                ok = r["success"][:len(batch)].cpu().numpy() & hit[:, :len(batch)].any(0)
+                ok = kept_worlds(r, hit, cfg.keep)[:len(batch)]
                 if progress:
                     log(f"rollout {oid}: {have + min(int(ok.sum()), M - have)}/{M} kept after {run} episodes")
                 now_lost = {int(i) for i, good in zip(batch, ok[:len(batch)]) if not good}
