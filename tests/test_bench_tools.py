@@ -392,3 +392,30 @@ def test_bench_env_scripted_case_replays_a_contact_rich_episode(bench_env):
     for flags in (["--scripted"], ["--object", "bowl_000"], ["--scripted", "--policy", "t"]):
         with pytest.raises(SystemExit):  # one object only; one action source only
             bench_env.main(["--library", "x", *flags, "--cases", "16x1,16x2", "--out", "y.json"])
+
+
+def test_preset_set_writes_one_validated_variant_and_nothing_on_a_bad_key(tmp_path, capsys):
+    # the GPU lease's PRESET_SET: a key set on a copy of the preset, the whole file validated before it is written
+    import yaml
+
+    from ugt.config import load_section
+    from ugt.teachers.config import TeachConfig
+
+    preset_set = tool("preset_set")
+    out = tmp_path / "lc.yaml"
+    assert preset_set.main([str(ROOT / "configs" / "demo_lease.yaml"), "teach.env.reward.lift_cap=0.1",
+                            "rollout.keep=held", "--out", str(out)]) == 0
+    cfg = load_section(out, "teach", TeachConfig)
+    assert cfg.env.reward.lift_cap == 0.1 and cfg.worlds == 1024  # the set key, and the rest as the preset has it
+    assert yaml.safe_load(out.read_text())["rollout"]["keep"] == "held"
+    # smoke's teach.env is a YAML alias of its env section: the set reaches teach.env alone
+    assert preset_set.main(["smoke", "teach.env.reward.lift_cap=0.05", "--out", str(tmp_path / "s.yaml")]) == 0
+    d = yaml.safe_load((tmp_path / "s.yaml").read_text())
+    assert d["teach"]["env"]["reward"]["lift_cap"] == 0.05 and "lift_cap" not in d["env"]["reward"]
+    capsys.readouterr()
+    bad = tmp_path / "bad.yaml"
+    for args in (["teach.env.reward.lift_kap=0.1"], ["teach.worlds=-3"], ["teach.worlds"], ["teach.worlds.x=1"]):
+        assert preset_set.main(["smoke", *args, "--out", str(bad)]) == 2, args
+        err = capsys.readouterr().err.strip()
+        assert err.startswith("preset_set: error:") and "\n" not in err, err
+        assert not bad.exists() and not list(tmp_path.glob(".bad*"))

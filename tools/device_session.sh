@@ -45,6 +45,11 @@ ugt() { $PY -m ugt.cli "$@"; }
 src=$W/src
 run=$W/run
 preset=${PRESET:-$src/configs/demo_lease.yaml}
+if [ -n "${PRESET_SET:-}" ]; then  # one variant of the preset, e.g. PRESET_SET="teach.env.reward.lift_cap=0.1"
+  # shellcheck disable=SC2086  # KEY=VALUE words
+  $PY "$src/tools/preset_set.py" "$preset" $PRESET_SET --out "$W/preset_set.yaml" || exit 1
+  preset=$W/preset_set.yaml
+fi
 if [ -n "${TEACH_MINUTES:-}" ]; then  # a short lease: the same preset with less teaching time
   sed "s/^  max_minutes: [0-9.]*/  max_minutes: $TEACH_MINUTES/" "$preset" > "$W/preset_teach${TEACH_MINUTES}.yaml"
   preset=$W/preset_teach${TEACH_MINUTES}.yaml
