@@ -348,6 +348,14 @@ def test_trajectories_info_counts_trajectories_whose_object_left_the_goal_early(
     assert "shorter than 61 steps" in out
     assert main(["trajectories", "info", "--json", str(root)]) == 0
     assert json.loads(capsys.readouterr().out)["trim_after_success"] == 60
+    # an episode shorter than the trim: a trajectory as long as the episode held its object to the end
+    short = tmp_path / "short"
+    with TrajectoryWriter(short, {"kind": "teacher_rollout", "trim_after_success": 60, "env": {"episode_length": 32}},
+                          {"action": ((2,), "float32")}) as w:
+        for pose, n in enumerate([32, 31, 12]):
+            w.add_episode("box_000", pose, {"action": np.zeros((n, 2), np.float32)}, "h")
+    assert summary(short)["per_object"]["box_000"]["lengths"]["left_goal_early"] == 2
+    assert summary(short)["early_below"] == 32
     # a store not written by rollout (no trim in its config): lengths without the count
     other = tmp_path / "other"
     with TrajectoryWriter(other, {"run": "x"}, {"action": ((2,), "float32")}) as w:

@@ -19,15 +19,24 @@ def register(sub: argparse._SubParsersAction) -> None:
     v.set_defaults(func=_verify)
 
 
+def early_length(config: dict) -> int | None:
+    """Kept trajectories shorter than this left the goal early: min(trim_after_success + 1, T). Rollout keeps
+    steps up to min(last step at the goal, first step at the goal + trim), so a shorter one ended at its last
+    step at the goal, before step ``trim`` and before the episode's last step T - 1: its object was thrown
+    through the goal or dropped, not held. None where the store's config has no trim (not ``ugt rollout``'s)."""
+    trim = config.get("trim_after_success")
+    if trim is None:
+        return None
+    T = (config.get("env") or {}).get("episode_length")
+    return int(trim) + 1 if T is None else min(int(trim) + 1, int(T))
+
+
 def kept_lengths(store) -> dict[str, dict]:
     """Per object, the kept trajectories' lengths (min, median, max) and ``left_goal_early``: how many are
-    shorter than ``trim_after_success + 1`` steps. Rollout keeps steps up to min(last step at the goal, first
-    step at the goal + trim), so such a trajectory's object was at the goal at no step from ``trim`` on: it was
-    thrown through the goal or dropped, not held (the sticky success flag counts it all the same). None where
-    the store's config has no trim (not written by ``ugt rollout``)."""
+    shorter than ``early_length`` (the sticky success flag counts those all the same)."""
     import numpy as np
 
-    trim = store.config.get("trim_after_success")
+    cut = early_length(store.config)
     lengths: dict[str, list[int]] = {}
     for e in store.episodes():
         lengths.setdefault(e.object_id, []).append(e.length)
@@ -35,7 +44,7 @@ def kept_lengths(store) -> dict[str, dict]:
     for oid, v in lengths.items():
         a = np.asarray(v)
         out[oid] = {"min": int(a.min()), "median": float(np.median(a)), "max": int(a.max()),
-                    "left_goal_early": None if trim is None else int((a < int(trim) + 1).sum())}
+                    "left_goal_early": None if cut is None else int((a < cut).sum())}
     return out
 
 
@@ -48,7 +57,7 @@ def summary(root: Path) -> dict:
         per_object[oid]["lengths"] = lengths
     return {"store": str(root), "objects": len(s.objects), "trajectories": s.trajectories, "steps": s.steps,
             "chunks": len(s.chunks), "bytes": store_bytes(root), "per_object": per_object,
-            "trim_after_success": s.config.get("trim_after_success"),
+            "trim_after_success": s.config.get("trim_after_success"), "early_below": early_length(s.config),
             "groups": {k: list(v) if isinstance(v, (list, tuple)) else v for k, v in s.groups.items()},
             "orphan_chunks": list(s.orphans)}
 
@@ -60,10 +69,10 @@ def _info(args) -> int:
         return 0
     print(f"store {info['store']}: {info['objects']} objects, {info['trajectories']} trajectories, "
           f"{info['steps']} steps in {info['chunks']} chunks, {info['bytes'] / 2**20:.1f} MiB")
-    trim = info["trim_after_success"]
-    if trim is not None:
-        print(f"  lengths: min / median / max steps kept; early: trajectories shorter than {trim + 1} steps, whose "
-              f"object was at the goal at no step from {trim} on (thrown through the goal or dropped, not held)")
+    cut = info["early_below"]
+    if cut is not None:
+        print(f"  lengths: min / median / max steps kept; early: trajectories shorter than {cut} steps, whose "
+              f"object was at the goal at no step from {cut - 1} on (thrown through the goal or dropped, not held)")
     for oid, c in info["per_object"].items():
         n = c["lengths"]
         early = "" if n["left_goal_early"] is None else f", early {n['left_goal_early']}"
