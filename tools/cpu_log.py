@@ -24,3 +24,16 @@ class CpuLog:
 
         out.parent.mkdir(parents=True, exist_ok=True)
         atomic_write_text(out, "\n".join(self.lines) + "\n")
+
+    @classmethod
+    def save(cls, out: Path | None, tool: str, argv, lines: list[str]) -> None:
+        """Where ``out`` is given, the log of a tool's run: the header names ``tools/<tool>.py`` and its arguments
+        (``argv``, or the command line's where None), then ``lines`` (already printed)."""
+        if out is None:
+            return
+        import sys
+
+        log = cls(" ".join([f"python tools/{tool}.py", *(sys.argv[1:] if argv is None else argv)]))
+        for text in lines:
+            log.add(text, echo=False)
+        log.write(out)

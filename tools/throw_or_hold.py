@@ -101,11 +101,9 @@ def main(argv=None) -> int:
         print(f"throw_or_hold: error: {e}", file=sys.stderr)
         return 2
     print("\n".join(out))
-    if a.out:
-        from ugt.io import atomic_write_text
+    from cpu_log import CpuLog
 
-        args = sys.argv[1:] if argv is None else list(argv)
-        atomic_write_text(a.out, "\n".join([" ".join(["# python tools/throw_or_hold.py", *args])] + out) + "\n")
+    CpuLog.save(a.out, "throw_or_hold", argv, out)
     return 0
 
 

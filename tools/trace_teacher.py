@@ -84,11 +84,9 @@ def main(argv=None) -> int:
     except UgtError as e:
         print(f"trace_teacher: error: {e}", file=sys.stderr)
         return 2
-    if a.out:
-        from ugt.io import atomic_write_text
+    from cpu_log import CpuLog
 
-        args = sys.argv[1:] if argv is None else list(argv)
-        atomic_write_text(a.out, "\n".join([" ".join(["# python tools/trace_teacher.py", *args])] + out) + "\n")
+    CpuLog.save(a.out, "trace_teacher", argv, out)
     return 0
 
 
