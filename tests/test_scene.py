@@ -120,7 +120,7 @@ def test_episode_batch_reports_what_a_scripted_grasp_did():
     # run_batch (teacher eval and rollout) on the env: the scripted grasp succeeds, touched its box (f_c on
     # for most of the episode), lifted it 0.3 m and holds it at the goal at the end; a policy that holds still
     # does none of it; a grasp that lets go once the box is at the goal succeeds by the sticky flag but does
-    # not hold it (what session 21's box teacher did, by throwing).
+    # not hold it (as session 21's box teacher, which set the box back on the table).
     import torch
     import trimesh
 

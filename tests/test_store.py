@@ -329,7 +329,7 @@ def test_trajectories_cli_info_and_verify(tmp_path, capsys):
 
 def test_trajectories_info_counts_trajectories_whose_object_left_the_goal_early(tmp_path, capsys):
     """With rollout's trim of 60, a kept trajectory of fewer than 61 steps had its object at the goal at no step
-    from 60 on (a fling or a drop); ``info`` counts those per object, beside the lengths."""
+    from 60 on (it left the goal); ``info`` counts those per object, beside the lengths."""
     from ugt.cli import main
     from ugt.data.cli import summary
 

@@ -266,24 +266,25 @@ def test_trace_teacher_tells_a_hold_from_a_pass_through_the_goal(trained):
         else:
             assert r["first"] is None and r["last"] is None
         assert list(r["z"]) == [0, T] and r["highest_z"] >= max(r["z"][0], 0.0)
+        assert list(r["a_z"]) == [0] and -1.0 <= r["a_z"][0] <= 1.0
         assert trace_teacher.line(r).startswith(f"box (model_1.pt) world {r['world']}")
 
 
-def test_throw_or_hold_pairs_each_pose_with_a_hold_from_its_first_step_at_the_goal(trained):
-    # tools/throw_or_hold.py: worlds 0..P-1 follow the teacher, P..2P-1 hold from their first step at the goal;
+def test_hold_takeover_pairs_each_pose_with_a_hold_from_its_first_step_at_the_goal(trained):
+    # tools/hold_takeover.py: worlds 0..P-1 follow the teacher, P..2P-1 hold from their first step at the goal;
     # here the box rests at the goal (threshold 0.1), so the hold starts at step 0 and both returns agree
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
-    import throw_or_hold
+    import hold_takeover
 
     out, _ = trained
-    rows = throw_or_hold.run(out / "box", _box(), 2, "cpu")
+    rows = hold_takeover.run(out / "box", _box(), 2, "cpu")
     assert [r["policy"] for r in rows] == ["teacher"] * 2 + ["hold from the goal"] * 2
     assert [r["pose"] for r in rows] == [0, 1, 0, 1]
     for r, partner in zip(rows[:2], rows[2:]):
         assert r["switch_step"] == partner["switch_step"] == 0
         assert partner["return_from_switch"] == partner["return_from_0"]
         assert partner["held"] and partner["steps_at_goal"] == T
-    assert "hold from the goal: switch at step 0" in throw_or_hold.line("box", rows[2])
+    assert "hold from the goal: switch at step 0" in hold_takeover.line("box", rows[2])
 
 
 def test_eval_runs_teachers_together_as_it_runs_them_alone(tmp_path):

@@ -194,7 +194,7 @@ def teachers(run: Path, card: str, date: str, bench: dict | None, steps: dict, s
                 "max_dim_cm": round(o["max_dim"] * 100, 1) if "max_dim" in o else None}
     man = _load(run / "trajectories" / "manifest.json") or {}
     stored = man.get("objects", {})
-    # per object, the kept trajectories' lengths and how many left the goal before the trim (thrown, not held)
+    # per object, the kept trajectories' lengths and how many left the goal before the trim (not held)
     lengths = kept_lengths(open_store(run / "trajectories")) if man else {}
     records = []
     cfg = None

@@ -1,8 +1,9 @@
 """What a trained teacher does with its object over one episode, world by world: how many steps the object is
-at the goal, the first and last of them, its height at a few steps, the highest point and the distance to the
-goal at the end. The success flag is sticky (the paper's and ours), so a teacher that throws its object
-through the goal scores as one that holds it there; this tells them apart (session 21: the box teacher at 100%
-threw the box to 0.97-1.00 m by step 22 and it was back on the table by step 40).
+at the goal, the first and last of them, its height and the wrist's upward action a_z at a few steps, the
+highest point and the distance to the goal at the end. The success flag is sticky (the paper's and ours), so a
+teacher that only passes its object through the goal scores as one that holds it there; this tells them apart
+(session 21: the box teacher at 100% carried the box 4-10 cm above the goal and then, wrist down at a_z near
+-1, back onto the table by step 33).
 
     python tools/trace_teacher.py --library .devdata/slim/lib64 --teachers .devdata/teachers21 \\
         --objects box_000 bowl_000 --worlds 4 --out docs/results/logs/trace_teacher_lease21_cpu.log
@@ -16,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-HEIGHT_STEPS = (0, 10, 20, 40, 80)
+HEIGHT_STEPS = (0, 10, 20, 30, 40, 80)
 
 
 def trace(folder: Path, obj, worlds: int, device: str) -> list[dict]:
@@ -34,6 +35,7 @@ def trace(folder: Path, obj, worlds: int, device: str) -> list[dict]:
     pos = r["arrays"]["object_pose"][:, :, :3].cpu().numpy()  # [T, W, 3], the state each action is taken in
     end = env.object_pose_t()[:, :3].cpu().numpy()  # after the last action
     hit, T = r["hit"].cpu().numpy(), env_cfg.episode_length
+    a_z = r["arrays"]["action"][:, :, 2].cpu().numpy()  # [T, W], the wrist-force z action applied
     goal = np.asarray(env_cfg.goal, np.float64)
     rows = []
     for w in range(worlds):
@@ -44,6 +46,7 @@ def trace(folder: Path, obj, worlds: int, device: str) -> list[dict]:
                      "steps_at_goal": int(len(at)), "first": int(at[0]) if len(at) else None,
                      "last": int(at[-1]) if len(at) else None,
                      "z": {t: round(float(z[t]), 3) for t in HEIGHT_STEPS if t < T} | {T: round(float(end[w, 2]), 3)},
+                     "a_z": {t: round(float(a_z[t, w]), 2) for t in HEIGHT_STEPS if t < T},
                      "highest_z": round(float(z.max()), 3), "highest_at": int(z.argmax()),
                      "end_distance_m": round(float(np.linalg.norm(end[w] - goal)), 3)})
     return rows
@@ -51,9 +54,10 @@ def trace(folder: Path, obj, worlds: int, device: str) -> list[dict]:
 
 def line(r: dict) -> str:
     zs = " ".join(f"{t}:{v:.3f}" for t, v in r["z"].items())
+    az = " ".join(f"{t}:{v:+.2f}" for t, v in r["a_z"].items())
     return (f"{r['object']} ({r['checkpoint']}) world {r['world']} (eval pose {r['pose']}): success {r['success']}, "
             f"held {r['held']}; {r['steps_at_goal']} steps at the goal (first {r['first']}, last {r['last']}); "
-            f"object z by step {zs}; highest {r['highest_z']:.3f} at step {r['highest_at']}; "
+            f"object z by step {zs}; a_z by step {az}; highest {r['highest_z']:.3f} at step {r['highest_at']}; "
             f"{r['end_distance_m']:.3f} m from the goal at the end")
 
 

@@ -22,8 +22,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 def early_length(config: dict) -> int | None:
     """Kept trajectories shorter than this left the goal early: min(trim_after_success + 1, T). Rollout keeps
     steps up to min(last step at the goal, first step at the goal + trim), so a shorter one ended at its last
-    step at the goal, before step ``trim`` and before the episode's last step T - 1: its object was thrown
-    through the goal or dropped, not held. None where the store's config has no trim (not ``ugt rollout``'s)."""
+    step at the goal, before step ``trim`` and before the episode's last step T - 1: its object left the goal
+    (dropped, thrown or carried away), not held. None where the store's config has no trim (not ``ugt rollout``'s)."""
     trim = config.get("trim_after_success")
     if trim is None:
         return None
@@ -72,7 +72,7 @@ def _info(args) -> int:
     cut = info["early_below"]
     if cut is not None:
         print(f"  lengths: min / median / max steps kept; early: trajectories shorter than {cut} steps, whose "
-              f"object was at the goal at no step from {cut - 1} on (thrown through the goal or dropped, not held)")
+              f"object was at the goal at no step from {cut - 1} on (it left the goal: dropped, thrown or carried away)")
     for oid, c in info["per_object"].items():
         n = c["lengths"]
         early = "" if n["left_goal_early"] is None else f", early {n['left_goal_early']}"

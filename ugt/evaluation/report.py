@@ -38,7 +38,7 @@ def report_dict(result: dict, setting: str = "state") -> dict:
     splits = result["splits"]
     ours = {s: (None if s not in splits or splits[s]["success"] is None else round(100 * splits[s]["success"], 2))
             for s in SPLIT_NAMES}
-    # the stricter figure beside it: the object still at the goal after the last step (not thrown through it)
+    # the stricter figure beside it: the object still at the goal after the last step (not only passed through it)
     held = {s: (None if s not in splits or splits[s].get("held") is None else round(100 * splits[s]["held"], 2))
             for s in SPLIT_NAMES}
     preset = str(result.get("config", {}).get("preset", ""))

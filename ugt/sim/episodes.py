@@ -5,9 +5,9 @@ early, which then counts as a failure.
 ``GuardedEpisodes`` keeps the two verdicts that loop needs. ``success``: the env's sticky success flag at the
 end, for worlds the guard never reset (the headline figure). ``success_before_guard``: also the worlds that had
 reached the goal before the guard's first reset, as the paper's sticky flag would count them (it has no guard).
-``held``: the object still at the goal after the last step. The sticky flag also counts an object thrown
-through the goal or dropped after reaching it (session 21's box teacher: 100% success, every kept trajectory
-gone from the goal within 32 steps), so a grasp that holds is told apart by this one.
+``held``: the object still at the goal after the last step. The sticky flag also counts an object that reached
+the goal and left it (session 21's box teacher: 100% success, every kept trajectory gone from the goal within 32
+steps, the box set back on the table), so a grasp that holds is told apart by this one.
 """
 
 from __future__ import annotations

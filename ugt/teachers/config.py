@@ -83,8 +83,8 @@ class RolloutConfig(StrictModel):
     trim_after_success: int = Field(60, ge=0)  # keep steps up to min(last success, first success + this)
     # Which episodes count as successful: "success", the sticky flag (the paper's and its code's: the object
     # reached the goal at some step), or "held", also still at the goal after the last step (session 21: every
-    # kept trajectory of the 100% box teacher had thrown the box through the goal, and a student learns to throw
-    # from them). The default is the paper's.
+    # kept trajectory of the 100% box teacher left the goal within 32 steps, the box carried above it and back
+    # down to the table, and a student learns that from them). The default is the paper's.
     keep: Literal["success", "held"] = "success"
     chunk_steps: int = Field(8192, ge=1)  # store chunk size in steps (a chunk holds whole episodes)
     device: str = "auto"

@@ -5,7 +5,7 @@ from evaluation pose i mod (number of poses), so every pose is used equally and 
 same episodes. Success = the env's sticky success flag after T steps; a world the env's guard reset
 mid-episode counts as a failure (``success_rate_before_guard`` also counts those that had succeeded before
 the reset, as the paper's sticky flag would; ``held_rate`` counts only those whose object is still at the goal
-after the last step, not thrown through it or dropped). All teachers that share an env config run in one env, a block of
+after the last step, not one that reached the goal and left it). All teachers that share an env config run in one env, a block of
 worlds each, every block driven by its own teacher. Results are merged into the JSON file after every
 env, and an object whose entry names the same checkpoint hash is not evaluated again.
 """
@@ -131,7 +131,7 @@ def evaluate_teachers(library: Path | None, teachers_dir: Path, out: Path, *, ob
         for k, (oid, _, ck, h, E, _) in enumerate(group):
             results["objects"][oid] = {"success_rate": successes[k] / E, "episodes": E, "successes": successes[k],
                                        "success_rate_before_guard": early[k] / E,
-                                       # still at the goal on the last step: a hold, not a throw through it
+                                       # still at the goal on the last step: a hold, not a pass through it
                                        "held_rate": held[k] / E,
                                        "guard_resets": broken[k], "guard_reasons": reasons[k],
                                        "guard_object_exits": exits[k],  # which way the object left (object_exit)

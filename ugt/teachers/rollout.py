@@ -11,7 +11,7 @@ on its state observation.
 
 A world is successful when the object came within success_threshold of the goal at some step (the
 env's sticky flag); worlds the env's guard reset mid-episode are dropped. With ``rollout.keep: held`` the
-object must also still be at the goal after the last step (a throw through the goal is not kept). A kept trajectory is
+object must also still be at the goal after the last step (an object that only passed through the goal is not kept). A kept trajectory is
 trimmed to steps 0..min(last success step, first success step + trim_after_success), where "success
 step" t means the state after action t is within the threshold (the reference's rule).
 
@@ -71,7 +71,7 @@ def run_batch(env, policies, steps: int, record: bool = False) -> dict:
     ``policies``: [(slice of worlds, actor)] covering all worlds. Returns on the device:
     ``success`` [W] bool (sticky flag, guard-reset worlds False), ``success_before_guard`` [W] bool (also the
     worlds that succeeded before the guard reset them: the paper's sticky flag, which no guard clears),
-    ``held`` [W] bool (the object still at the goal after the last step: held, not thrown through or dropped),
+    ``held`` [W] bool (the object still at the goal after the last step: held, not passed through),
     ``broken`` [W] bool, ``guard_flags`` [W]
     int32 (the guard's reasons, OR-ed over the episode: 1 non-finite, 2 too fast, 4 left the workspace),
     ``guard_object_pos`` [W, 3] (where the object was on the step before the world's first guard reset; NaN
