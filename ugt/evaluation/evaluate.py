@@ -12,8 +12,8 @@ at any step) read after T steps, T from the env config (the paper's, T = 200). A
 cut short (non-finite or exploding world, reset at once) counts as a failure, reported under ``broken``;
 ``success_before_guard`` also counts those that had succeeded before the reset (the paper's sticky flag, which
 no guard clears); ``held`` counts only the episodes whose object is still at the goal after the last step (the
-sticky flag also counts one that reached the goal and left it: dropped, thrown or carried away). A split's score is the mean over its objects of the per-object success rates
-(the paper's). A split without objects is reported with ``success: null`` and a note.
+sticky flag also counts one that reached the goal and left it: dropped, thrown or carried away). A split's
+score is the mean over its objects of the per-object success rates (the paper's). A split without objects is reported with ``success: null`` and a note.
 
 Also recorded per world, at each step before acting: the mean over the 22 finger joints of the joint angle
 normalised to [0, 1] by its limits; the first ``diversity_trajectories`` successful episodes per object keep

@@ -5,8 +5,8 @@ from evaluation pose i mod (number of poses), so every pose is used equally and 
 same episodes. Success = the env's sticky success flag after T steps; a world the env's guard reset
 mid-episode counts as a failure (``success_rate_before_guard`` also counts those that had succeeded before
 the reset, as the paper's sticky flag would; ``held_rate`` counts only those whose object is still at the goal
-after the last step, not one that reached the goal and left it). All teachers that share an env config run in one env, a block of
-worlds each, every block driven by its own teacher. Results are merged into the JSON file after every
+after the last step, not one that reached the goal and left it). All teachers that share an env config run in
+one env, a block of worlds each, every block driven by its own teacher. Results are merged into the JSON file after every
 env, and an object whose entry names the same checkpoint hash is not evaluated again.
 """
 
