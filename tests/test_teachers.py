@@ -283,6 +283,11 @@ def test_hold_takeover_pairs_each_pose_with_a_hold_from_its_first_step_at_the_go
     for r, partner in zip(rows[:2], rows[2:]):
         assert r["switch_step"] == partner["switch_step"] == 0
         assert partner["return_from_switch"] == partner["return_from_0"]
+        from ugt.kernels.rewards import TERM_NAMES
+
+        assert list(partner["terms_after_switch"]) == list(TERM_NAMES)
+        # at the goal on every step, so R_s (w_s = 1 within the success threshold) is 1 on every step
+        assert partner["terms_after_switch"]["R_s"] == 1.0 and 0.0 <= partner["terms_after_switch"]["f_c"] <= 1.0
         assert partner["held"] and partner["steps_at_goal"] == T
     assert "hold from the goal: switch at step 0" in hold_takeover.line("box", rows[2])
 

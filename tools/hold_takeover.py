@@ -52,6 +52,7 @@ def run(folder: Path, obj, poses: int, device: str, at_lift: float | None = None
     grip = np.zeros((W, 18), np.float32)
     q_hold = np.zeros((W, 4))
     rewards, at_goal = np.zeros((T, W)), np.zeros((T, W), bool)
+    terms = np.zeros((T, W, len(env.term_names)))  # each reward term per step, ungated (kernels/rewards.py)
     sc = env.scene
     z0 = sc.object_pose()[:, 2].astype(np.float64)
     with torch.inference_mode():
@@ -72,7 +73,7 @@ def run(folder: Path, obj, poses: int, device: str, at_lift: float | None = None
             if h.any() and take in ("both", "fingers"):
                 a[h, 6:] = grip[h]
             _, rew, _, _ = env.step(torch.as_tensor(a, dtype=torch.float32, device=env.torch_device))
-            rewards[t] = rew.cpu().numpy()
+            rewards[t], terms[t] = rew.cpu().numpy(), env.terms_t.cpu().numpy()
             at_goal[t] = np.linalg.norm(sc.object_pose()[:, :3] - goal, axis=1) < thr  # after the step
     disc = gamma ** np.arange(T)
     rows = []
@@ -83,7 +84,10 @@ def run(folder: Path, obj, poses: int, device: str, at_lift: float | None = None
                      "switch_step": s, "steps_at_goal": int(at_goal[:, w].sum()), "held": bool(at_goal[-1, w]),
                      "reward_sum": round(float(rewards[:, w].sum()), 2),
                      "return_from_0": round(float((rewards[:, w] * disc).sum()), 2),
-                     "return_from_switch": None if from_s is None else round(from_s, 2)})
+                     "return_from_switch": None if from_s is None else round(from_s, 2),
+                     # from the switch step on (the whole episode where there is none): each term's mean a step
+                     "terms_after_switch": {n: round(float(terms[max(s, 0):, w, k].mean()), 3)
+                                            for k, n in enumerate(env.term_names)}})
     return rows
 
 
@@ -95,7 +99,8 @@ def hold_name(at_lift: float | None, take: str) -> str:
 def line(oid: str, r: dict) -> str:
     return (f"{oid} pose {r['pose']} {r['policy']:>18s}: switch at step {r['switch_step']}, {r['steps_at_goal']} "
             f"steps at the goal, held at the end {r['held']}; reward sum {r['reward_sum']}, discounted return from "
-            f"step 0 {r['return_from_0']}, from the switch step {r['return_from_switch']}")
+            f"step 0 {r['return_from_0']}, from the switch step {r['return_from_switch']}; a step's terms from the "
+            f"switch on: " + " ".join(f"{n} {v:+.3f}" for n, v in r["terms_after_switch"].items()))
 
 
 def main(argv=None) -> int:
