@@ -12,7 +12,6 @@ import signal
 import subprocess
 import sys
 import textwrap
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -252,8 +251,9 @@ def test_eval_writes_success_rates(trained, tmp_path):
 def test_trace_teacher_tells_a_hold_from_a_pass_through_the_goal(trained):
     # tools/trace_teacher.py: per world, the steps at the goal and the object's height; held (at the goal after
     # the last step) agrees with the distance it reports, and the first and last steps at the goal bound the count
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
-    import trace_teacher
+    from test_bench_tools import tool
+
+    trace_teacher = tool("trace_teacher")
 
     out, _ = trained
     rows = trace_teacher.trace(out / "box", _box(), 3, "cpu")
@@ -273,8 +273,9 @@ def test_trace_teacher_tells_a_hold_from_a_pass_through_the_goal(trained):
 def test_hold_takeover_pairs_each_pose_with_a_hold_from_its_first_step_at_the_goal(trained):
     # tools/hold_takeover.py: worlds 0..P-1 follow the teacher, P..2P-1 hold from their first step at the goal;
     # here the box rests at the goal (threshold 0.1), so the hold starts at step 0 and both returns agree
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
-    import hold_takeover
+    from test_bench_tools import tool
+
+    hold_takeover = tool("hold_takeover")
 
     out, _ = trained
     rows = hold_takeover.run(out / "box", _box(), 2, "cpu")

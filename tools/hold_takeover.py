@@ -23,7 +23,6 @@ import numpy as np
 
 HOLD_CAP = 1.0  # |wrist-force action| of the hold; the box teacher reaches the goal at about 3 m/s: brake hard
 
-
 TAKES = ("both", "palm", "fingers")
 
 
@@ -37,6 +36,7 @@ def run(folder: Path, obj, poses: int, device: str, at_lift: float | None = None
     from tensordict import TensorDict
 
     from ugt.sim.env import pose_env
+    from ugt.sim.episodes import GuardedEpisodes
     from ugt.sim.scripted_grasp import POS_GAIN, ROT_GAIN, rotation_error
     from ugt.teachers.train import load_policy
 
@@ -55,6 +55,7 @@ def run(folder: Path, obj, poses: int, device: str, at_lift: float | None = None
     terms = np.zeros((T, W, len(env.term_names)))  # each reward term per step, ungated (kernels/rewards.py)
     sc = env.scene
     z0 = sc.object_pose()[:, 2].astype(np.float64)
+    batch = GuardedEpisodes(env)  # held at the end as teach eval counts it: guard-reset worlds are not held
     with torch.inference_mode():
         for t in range(T):
             a = actor(TensorDict({"policy": env.obs_t}, batch_size=[W], device=env.torch_device)).cpu().numpy()
@@ -72,16 +73,17 @@ def run(folder: Path, obj, poses: int, device: str, at_lift: float | None = None
                 a[h, 3:6] = np.clip(ROT_GAIN * rotation_error(q_hold[h], palm[h, 3:]), -1.0, 1.0)
             if h.any() and take in ("both", "fingers"):
                 a[h, 6:] = grip[h]
-            _, rew, _, _ = env.step(torch.as_tensor(a, dtype=torch.float32, device=env.torch_device))
+            _, rew, _, _ = batch.step(torch.as_tensor(a, dtype=torch.float32, device=env.torch_device))
             rewards[t], terms[t] = rew.cpu().numpy(), env.terms_t.cpu().numpy()
             at_goal[t] = np.linalg.norm(sc.object_pose()[:, :3] - goal, axis=1) < thr  # after the step
+    held = batch.held().cpu().numpy()
     disc = gamma ** np.arange(T)
     rows = []
     for w in range(W):
         s = int(switch[w]) if switch[w] >= 0 else (int(switch[w + P]) if w < P else -1)
         from_s = float((rewards[s:, w] * disc[:T - s]).sum()) if s >= 0 else None
         rows.append({"world": w, "pose": w % P, "policy": "teacher" if w < P else hold_name(at_lift, take),
-                     "switch_step": s, "steps_at_goal": int(at_goal[:, w].sum()), "held": bool(at_goal[-1, w]),
+                     "switch_step": s, "steps_at_goal": int(at_goal[:, w].sum()), "held": bool(held[w]),
                      "reward_sum": round(float(rewards[:, w].sum()), 2),
                      "return_from_0": round(float((rewards[:, w] * disc).sum()), 2),
                      "return_from_switch": None if from_s is None else round(from_s, 2),
