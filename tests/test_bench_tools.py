@@ -419,3 +419,48 @@ def test_preset_set_writes_one_validated_variant_and_nothing_on_a_bad_key(tmp_pa
         err = capsys.readouterr().err.strip()
         assert err.startswith("preset_set: error:") and "\n" not in err, err
         assert not bad.exists() and not list(tmp_path.glob(".bad*"))
+
+
+def test_trim_hold_probe_refuses_a_missing_teacher_or_library_in_one_line(tmp_path):
+    # tools/trim_hold_probe.sh checks its inputs before it writes anything (its run is CPU-minutes; docs/gpu.md)
+    import os
+    import subprocess
+
+    work = tmp_path / "work"
+
+    def probe(teachers, **env):
+        return subprocess.run(["bash", str(ROOT / "tools" / "trim_hold_probe.sh"), str(teachers), "bowl_000", str(work)],
+                              cwd=ROOT, capture_output=True, text=True, timeout=60, env={**os.environ, **env})
+
+    r = probe(tmp_path / "no_teachers")
+    assert r.returncode == 2 and r.stderr.count("\n") == 1 and "no teacher" in r.stderr and "bowl_000" in r.stderr
+    (tmp_path / "t" / "bowl_000").mkdir(parents=True)
+    (tmp_path / "t" / "bowl_000" / "config.json").write_text("{}")
+    r = probe(tmp_path / "t", LIB64=str(tmp_path / "no_lib"))
+    assert r.returncode == 2 and r.stderr.count("\n") == 1 and "no library" in r.stderr and "device_prep" in r.stderr
+    assert not work.exists()
+
+
+def test_the_paper_trim_student_is_compared_with_the_preset_trim_student_and_held_is_kept(tmp_path):
+    # device_session's trim60 step: eval_trim60/ beside eval/, the same objects and eval poses
+    import json
+
+    session_results = tool("session_results")
+    run = tmp_path / "run"
+
+    def write_eval(folder, rates, held):
+        objects = {o: {"split": "train", "category": o, "success": r, "held": h, "episodes": 10}
+                   for (o, r), h in zip(rates.items(), held)}
+        (run / folder).mkdir(parents=True)
+        (run / folder / "eval.json").write_text(json.dumps({
+            "splits": {"train": {"success": sum(rates.values()) / len(rates), "held": sum(held) / len(held), "objects": 2}},
+            "objects": objects, "sizes": {}, "timing": {}, "device": "cpu", "policy": {"parameters": 1, "step": 2}}))
+
+    write_eval("eval", {"a": 0.9, "b": 0.5}, [0.4, 0.2])
+    write_eval("eval_trim60", {"a": 0.7, "b": 0.5}, [0.0, 0.1])
+    out = session_results.eval_demo(run, "card", "2026-12-22")
+    assert set(out["students"]) == {"K=12", "K=12 trim 60"} and "k12_vs_k0" not in out
+    t = out["trim_vs_trim60"]
+    assert t["success"]["train"] == {"objects": 2, "mean_difference": 0.1, "trim_better": 1, "trim60_better": 0, "ties": 1}
+    assert t["held"]["train"] == {"trim": pytest.approx(0.3), "trim60": pytest.approx(0.05)}
+    assert out["students"]["K=12"]["objects"]["a"]["held"] == 0.4

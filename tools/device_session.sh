@@ -69,6 +69,8 @@ pack() {
        trajectories_vision/manifest.json encoder_v/train.json encoder_v/eval.json encoder_v/log.csv \
        student_vision/train.json student_vision/distill.json student_vision/log.csv eval_vision report.md \
        student*_seed*/train.json student*_seed*/distill.json student*_seed*/log.csv eval*_seed* \
+       trajectories_trim60/manifest.json student_trim60/train.json student_trim60/distill.json student_trim60/log.csv \
+       eval_trim60 \
        ; do [ -e "$f" ] && cp -r --parents "$f" "$W/results/run"; done)
   fi
   # which modules the home-built cache lacked (compiled on this machine), and those modules, for home
@@ -212,6 +214,25 @@ if [ -f "$run/eval/eval.json" ]; then
          --device $DEVICE --objects $objs" || true
     done
   done
+  # 3d. ONLY naming trim60: the paper's trim (first success + 60) against the preset's, on the same teachers: a
+  #     second rollout of the objects the pipeline rolled out (the same rollout poses), a K = 12 student on it and
+  #     its eval (success and held), so that what the trim does to holding is measured in one run on one card
+  #     (session 22's students, on the paper's trim, held in about 1%; docs/results/logs/trim_hold_probe_cpu.log)
+  if [[ " ${ONLY:-} " == *" trim60 "* ]] && [ -f "$W/done/eval_k0" ] && [ -f "$run/trajectories/manifest.json" ]; then
+    $PY "$src/tools/preset_set.py" "$preset" rollout.trim_after_success=60 --out "$W/preset_trim60.yaml" > /dev/null
+    rolled=$($PY -c "import json; print(' '.join(sorted(json.load(open('$run/trajectories/manifest.json'))['objects'])))")
+    # an object short of M (a weak teacher) makes rollout exit 1 as in the pipeline; the step needs the store
+    ONLY="$ONLY trim60_rollout" step trim60_rollout 60 "ugt rollout --library $run/library --teachers $run/teachers \
+       --store $run/trajectories_trim60 --preset $W/preset_trim60.yaml --objects $rolled --device $DEVICE \
+       || [ -f $run/trajectories_trim60/manifest.json ]" || true
+    [ -f "$W/done/trim60_rollout" ] && ONLY="$ONLY trim60_distill" step trim60_distill 120 "ugt distill \
+       --store $run/trajectories_trim60 --library $run/library --s-encoder $run/encoder_s --out $run/student_trim60 \
+       --preset $W/preset_trim60.yaml --no-progress \$( [ -f $run/student_trim60/checkpoint.pt ] && echo --resume ) \
+       --device $DEVICE" || true
+    [ -f "$W/done/trim60_distill" ] && ONLY="$ONLY trim60_eval" step trim60_eval 60 "ugt eval --library $run/library \
+       --policy student:$run/student_trim60 --s-encoder $run/encoder_s --out $run/eval_trim60 \
+       --preset $W/preset_trim60.yaml --no-progress --device $DEVICE --objects $objs" || true
+  fi
 fi
 # 4. the PPO update of 16 teachers (paper network, 1,024 worlds each): 16 rsl-rl updates vs one batched update
 step bench_ppo 60 "$PY $src/tools/bench_ppo_update.py --k 16 --worlds 1024 --device $DEVICE \

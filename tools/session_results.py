@@ -6,8 +6,9 @@ Writes, from what the run itself recorded (nothing is typed in by hand):
   teachers.json      one record per teacher: object, category, mass and size, success_rate (ugt teach eval), training
                      env_steps_per_s, gpu_minutes, iterations, trajectories kept (M target), and the run's
                      teachers_per_gpu_hour, each call's iterations and loop split (calls.jsonl); bench_teachers' K-together vs one-by-one figures beside it
-  eval_demo.json     the student (K = 12) and the MLP-only baseline (K = 0): success per split
-                     (train, test_seen_category, test_unseen_category), sizes, timings, card
+  eval_demo.json     the student (K = 12) and the MLP-only baseline (K = 0): success (and held) per split
+                     (train, test_seen_category, test_unseen_category), sizes, timings, card; where the lease ran
+                     them, extra seeds and the K = 12 student on the paper's trim (trim_vs_trim60)
   demo/              the evaluation reports (Markdown + PNG) of both students
   bench_env.json     this run's cases appended to the file's list of runs (each run names its card)
   bench_camera.json, bench_teachers.json, bench_ppo_update.json, bench_reader_gpuhost.json,
@@ -290,7 +291,8 @@ def eval_demo(run: Path, card: str, date: str) -> dict | None:
     seeded = [(f"{k} seed {sd}", f"eval{sfx}_seed{sd}", f"student{sfx}_seed{sd}")
               for sd in seeds for k, sfx in (("K=12", ""), ("K=0", "_k0"))]
     for name, folder, student in (("K=12", "eval", "student"), ("K=0", "eval_k0", "student_k0"),
-                                  ("K=12 vision", "eval_vision", "student_vision"), *seeded):
+                                  ("K=12 vision", "eval_vision", "student_vision"),
+                                  ("K=12 trim 60", "eval_trim60", "student_trim60"), *seeded):
         e = _load(run / folder / "eval.json")
         if e is None:
             continue
@@ -300,7 +302,7 @@ def eval_demo(run: Path, card: str, date: str) -> dict | None:
             "parameters": e["policy"].get("parameters"), "student_steps": e["policy"].get("step"),
             "train": {**{k: tr.get(k) for k in ("steps", "loss", "seconds", "device", "world_size")},
                       **({"from_log_csv": True} if tr.get("from_log_csv") else {})},
-            "objects": {k: {kk: v[kk] for kk in ("split", "category", "success", "episodes")}
+            "objects": {k: {kk: v[kk] for kk in ("split", "category", "success", "held", "episodes") if kk in v}
                         for k, v in e["objects"].items()},
         }
     if "K=12 vision" in out["students"]:
@@ -308,6 +310,14 @@ def eval_demo(run: Path, card: str, date: str) -> dict | None:
     if "K=12" in out["students"] and "K=0" in out["students"]:
         out["k12_vs_k0"] = paired_comparison(out["students"]["K=12"]["objects"], out["students"]["K=0"]["objects"])
     st = out["students"]
+    if "K=12" in st and "K=12 trim 60" in st:  # device_session's trim60 step: the same teachers, the paper's trim
+        out["trim_vs_trim60"] = {
+            "what": "K = 12 on the preset's rollout.trim_after_success (K=12) against the paper's 60 (K=12 trim 60), "
+                    "same teachers, rollout poses, S-Encoder and eval poses; success object by object, held per split",
+            "success": paired_comparison(st["K=12"]["objects"], st["K=12 trim 60"]["objects"], ("trim", "trim60")),
+            "held": {sp: {"trim": st["K=12"]["splits"][sp].get("held"),
+                          "trim60": st["K=12 trim 60"]["splits"][sp].get("held")}
+                     for sp in st["K=12"]["splits"] if sp in st["K=12 trim 60"]["splits"]}}
     pairs = [("", "K=12", "K=0")] + [(f" seed {sd}", f"K=12 seed {sd}", f"K=0 seed {sd}") for sd in seeds]
     pairs = [(tag, a, b) for tag, a, b in pairs if a in st and b in st]
     if len(pairs) > 1:  # more than one training seed of both: each seed's comparison, and over the seeds
@@ -340,22 +350,23 @@ def seed_summary(pairs: list[tuple[dict, dict]]) -> dict:
     return out
 
 
-def _wins(diffs: list[float]) -> dict:
-    """Per-object differences (K = 12 minus K = 0): their count and mean, and how many objects each student wins."""
+def _wins(diffs: list[float], names: tuple[str, str] = ("k12", "k0")) -> dict:
+    """Per-object differences (A minus B: K = 12 minus K = 0 unless ``names`` says otherwise): their count and
+    mean, and how many objects each student wins."""
     return {"objects": len(diffs), "mean_difference": round(sum(diffs) / len(diffs), 4) if diffs else None,
-            "k12_better": sum(x > 0 for x in diffs), "k0_better": sum(x < 0 for x in diffs),
+            f"{names[0]}_better": sum(x > 0 for x in diffs), f"{names[1]}_better": sum(x < 0 for x in diffs),
             "ties": sum(x == 0 for x in diffs)}
 
 
-def paired_comparison(a: dict, b: dict) -> dict:
-    """K = 12 against K = 0 object by object on the same eval poses, per split: the mean of the per-object
-    differences and how many objects each wins. One training seed each, so a split's mean over a handful of
-    objects says little by itself; the win count shows whether a gap is broad or one object's."""
+def paired_comparison(a: dict, b: dict, names: tuple[str, str] = ("k12", "k0")) -> dict:
+    """Two students object by object on the same eval poses (K = 12 against K = 0 by default), per split: the
+    mean of the per-object differences and how many objects each wins. One training seed each, so a split's mean
+    over a handful of objects says little by itself; the win count shows whether a gap is broad or one object's."""
     out = {}
     for obj, r in a.items():
         if obj in b:
             out.setdefault(r["split"], []).append(r["success"] - b[obj]["success"])
-    return {split: _wins(d) for split, d in out.items()}
+    return {split: _wins(d, names) for split, d in out.items()}
 
 
 def _student_train(folder: Path) -> dict:
@@ -426,7 +437,7 @@ def main(argv=None) -> None:
         if e:
             e["pipeline_stage_seconds"] = stages
             _write(a.out / "eval_demo.json", e)
-            for folder in ("eval", "eval_k0", "eval_vision"):
+            for folder in ("eval", "eval_k0", "eval_vision", "eval_trim60"):
                 src = run / folder
                 if src.is_dir():
                     dst = a.out / "demo" / folder

@@ -24,6 +24,7 @@ teach:  # the paper's network and PPO, far fewer iterations; all 16 teachers sha
 rollout:
   trajectories_per_object: 50
   worlds: 100
+  trim_after_success: 200  # the whole episode, not the paper's first success + 60: see configs/demo_lease.yaml
 student:  # the authors' architecture; one GPU, a short run
   batch_size: 8192
   steps: 20000

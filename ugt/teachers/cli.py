@@ -49,7 +49,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     r = sub.add_parser(
         "rollout", help="teachers' mean actions from the rollout poses -> M successful trajectories per object",
         description="Writes every observation group, the action and the object pose per step into the trajectory "
-                    "store; successful episodes only, trimmed to min(last success, first success + 60). "
+                    "store; successful episodes only (rollout.keep), trimmed to min(last success, first success + "
+                    "rollout.trim_after_success). "
                     "Resumable: stored (object, pose) pairs and the poses the same teacher failed before (STORE/rollout_failed.json)"
                     " are skipped, an object stops at M.")
     r.add_argument("--library", type=Path, required=True, help="object library with poses")
