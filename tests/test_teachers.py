@@ -268,6 +268,9 @@ def test_trace_teacher_tells_a_hold_from_a_pass_through_the_goal(trained):
         assert list(r["z"]) == [0, T] and r["highest_z"] >= max(r["z"][0], 0.0)
         assert list(r["a_z"]) == [0] and -1.0 <= r["a_z"][0] <= 1.0
         assert trace_teacher.line(r).startswith(f"box (model_1.pt) world {r['world']}")
+    # --steps: the heights and a_z at the steps asked for that lie inside the episode, the end always
+    rows = trace_teacher.trace(out / "box", _box(), 1, "cpu", steps=(1, 3, 10 * T))
+    assert list(rows[0]["z"]) == [1, 3, T] and list(rows[0]["a_z"]) == [1, 3]
 
 
 def test_hold_takeover_pairs_each_pose_with_a_hold_from_its_first_step_at_the_goal(trained):

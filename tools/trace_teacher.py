@@ -20,8 +20,9 @@ import numpy as np
 HEIGHT_STEPS = (0, 10, 20, 30, 40, 80)
 
 
-def trace(folder: Path, obj, worlds: int, device: str) -> list[dict]:
-    """One episode per world from the EnvObject's first ``worlds`` poses (cycled), the teacher's mean action."""
+def trace(folder: Path, obj, worlds: int, device: str, steps=HEIGHT_STEPS) -> list[dict]:
+    """One episode per world from the EnvObject's first ``worlds`` poses (cycled), the teacher's mean action;
+    the object's height and a_z reported at ``steps`` (those inside the episode) and after the last step."""
     from ugt.sim.env import pose_env
     from ugt.teachers.rollout import run_batch
     from ugt.teachers.train import load_policy
@@ -45,8 +46,8 @@ def trace(folder: Path, obj, worlds: int, device: str) -> list[dict]:
                      "success": bool(r["success"][w]), "held": bool(r["held"][w]),
                      "steps_at_goal": int(len(at)), "first": int(at[0]) if len(at) else None,
                      "last": int(at[-1]) if len(at) else None,
-                     "z": {t: round(float(z[t]), 3) for t in HEIGHT_STEPS if t < T} | {T: round(float(end[w, 2]), 3)},
-                     "a_z": {t: round(float(a_z[t, w]), 2) for t in HEIGHT_STEPS if t < T},
+                     "z": {t: round(float(z[t]), 3) for t in steps if t < T} | {T: round(float(end[w, 2]), 3)},
+                     "a_z": {t: round(float(a_z[t, w]), 2) for t in steps if t < T},
                      "highest_z": round(float(z.max()), 3), "highest_at": int(z.argmax()),
                      "end_distance_m": round(float(np.linalg.norm(end[w] - goal)), 3)})
     return rows
@@ -67,11 +68,15 @@ def main(argv=None) -> int:
     p.add_argument("--teachers", type=Path, required=True, help="the --out folder of `ugt teach` (one folder per object)")
     p.add_argument("--objects", nargs="+", required=True, help="teacher (object) ids")
     p.add_argument("--worlds", type=int, default=4, help="episodes per object, one per world (default 4)")
+    p.add_argument("--steps", type=int, nargs="+", default=list(HEIGHT_STEPS),
+                   help=f"the steps at which to report the object's height and a_z (default {' '.join(map(str, HEIGHT_STEPS))})")
     p.add_argument("--device", default="cpu")
     p.add_argument("--out", type=Path, default=None, help="also write the lines to this file")
     a = p.parse_args(argv)
     if a.worlds < 1:
         p.error(f"--worlds must be at least 1, got {a.worlds}")
+    if min(a.steps) < 0:
+        p.error(f"--steps must be 0 or more, got {min(a.steps)}")
     missing = [o for o in a.objects if not (a.teachers / o).is_dir()]
     if missing:
         p.error(f"no teacher folder for {', '.join(missing)} in {a.teachers}; pass the --out of `ugt teach`")
@@ -82,7 +87,7 @@ def main(argv=None) -> int:
     try:
         for oid in a.objects:
             obj = objects_from_library(a.library, [oid], "eval")[0]
-            for r in trace(a.teachers / oid, obj, a.worlds, a.device):
+            for r in trace(a.teachers / oid, obj, a.worlds, a.device, sorted(set(a.steps))):
                 out.append(line(r))
                 print(out[-1], flush=True)
     except UgtError as e:
