@@ -933,3 +933,24 @@ def test_run_batch_records_where_the_object_was_before_the_guard_cut_it():
     assert bool(r["broken"][0]) and not bool(r["broken"][1]) and int(r["guard_flags"][0]) & 4
     assert 2.6 - 0.35 < pos[0, 2] <= 2.6 and np.isnan(pos[1]).all()
     assert object_exit(pos[:1], 1.0, 0.6) == ["above"]
+
+
+def test_freeze_time_holds_the_time_group_from_its_step_on_and_leaves_the_rest():
+    # tools/trace_teacher.py --freeze-time: the actor sees step F's 29 time columns from step F on
+    import torch
+    from tensordict import TensorDict
+    from test_bench_tools import tool
+
+    from ugt.kernels.observations import TEACHER_DIM, TEACHER_LAYOUT
+
+    a, n = TEACHER_LAYOUT["time"]
+    seen = []
+    frozen = tool("trace_teacher").freeze_time(lambda td: seen.append(td["policy"].clone()) or td["policy"][:, :1], 2)
+    for t in range(5):
+        obs = torch.full((3, TEACHER_DIM), float(t))
+        td = TensorDict({"policy": obs}, batch_size=[3])
+        frozen(td)
+        assert torch.equal(td["policy"], obs) and (obs == t).all()  # the caller's observation is not touched
+    for t, o in enumerate(seen):
+        assert (o[:, a:a + n] == min(t, 2)).all()  # steps 0, 1 true; 2, 3, 4 held at step 2's
+        assert (o[:, :a] == t).all() and (o[:, a + n:] == t).all()

@@ -20,14 +20,39 @@ import numpy as np
 HEIGHT_STEPS = (0, 10, 20, 30, 40, 80)
 
 
-def trace(folder: Path, obj, worlds: int, device: str, steps=HEIGHT_STEPS) -> list[dict]:
+def freeze_time(actor, at: int):
+    """The actor with its observation's time group (29-d: the step and its sin/cos embedding) held at step
+    ``at``'s values from that step on: does a teacher that lets go late in the episode act on the clock?"""
+    from ugt.kernels.observations import TEACHER_LAYOUT
+
+    a, n = TEACHER_LAYOUT["time"]
+    state = {"step": 0, "frozen": None}
+
+    def act(td):
+        if state["step"] == at:
+            state["frozen"] = td["policy"][:, a:a + n].clone()
+        if state["frozen"] is not None:
+            obs = td["policy"].clone()
+            obs[:, a:a + n] = state["frozen"]
+            td = td.clone(recurse=False)
+            td["policy"] = obs
+        state["step"] += 1
+        return actor(td)
+
+    return act
+
+
+def trace(folder: Path, obj, worlds: int, device: str, steps=HEIGHT_STEPS, freeze_at: int | None = None) -> list[dict]:
     """One episode per world from the EnvObject's first ``worlds`` poses (cycled), the teacher's mean action;
-    the object's height and a_z reported at ``steps`` (those inside the episode) and after the last step."""
+    the object's height and a_z reported at ``steps`` (those inside the episode) and after the last step.
+    ``freeze_at``: the teacher sees the time observation of that step from then on (``freeze_time``)."""
     from ugt.sim.env import pose_env
     from ugt.teachers.rollout import run_batch
     from ugt.teachers.train import load_policy
 
     actor, cfg, ck = load_policy(folder, device)
+    if freeze_at is not None:
+        actor = freeze_time(actor, freeze_at)
     env_cfg = cfg.env.model_copy(update={"device": device})
     env = pose_env([obj], [0] * worlds, env_cfg)
     poses = [w % len(obj.poses) for w in range(worlds)]
@@ -70,9 +95,13 @@ def main(argv=None) -> int:
     p.add_argument("--worlds", type=int, default=4, help="episodes per object, one per world (default 4)")
     p.add_argument("--steps", type=int, nargs="+", default=list(HEIGHT_STEPS),
                    help=f"the steps at which to report the object's height and a_z (default {' '.join(map(str, HEIGHT_STEPS))})")
+    p.add_argument("--freeze-time", type=int, default=None, metavar="STEP",
+                   help="from this step on, the teacher sees this step's time observation (default: the true clock)")
     p.add_argument("--device", default="cpu")
     p.add_argument("--out", type=Path, default=None, help="also write the lines to this file")
     a = p.parse_args(argv)
+    if a.freeze_time is not None and a.freeze_time < 0:
+        p.error(f"--freeze-time must be 0 or more, got {a.freeze_time}")
     if a.worlds < 1:
         p.error(f"--worlds must be at least 1, got {a.worlds}")
     if min(a.steps) < 0:
@@ -87,7 +116,7 @@ def main(argv=None) -> int:
     try:
         for oid in a.objects:
             obj = objects_from_library(a.library, [oid], "eval")[0]
-            for r in trace(a.teachers / oid, obj, a.worlds, a.device, sorted(set(a.steps))):
+            for r in trace(a.teachers / oid, obj, a.worlds, a.device, sorted(set(a.steps)), a.freeze_time):
                 out.append(line(r))
                 print(out[-1], flush=True)
     except UgtError as e:
