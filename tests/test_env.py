@@ -137,6 +137,22 @@ def test_bad_actions_and_broken_worlds_are_contained(env):
     assert ex["log"]["/nan_worlds"] == 0 and torch.isfinite(obs).all()
 
 
+def test_guarded_episodes_keep_why_the_guard_cut_a_world(env):
+    # ugt eval's guard_reasons: the flag bits a world showed over its episode, kept after its reset
+    from ugt.sim.episodes import GuardedEpisodes, guard_reason_counts
+
+    env.reset()
+    batch = GuardedEpisodes(env)
+    q = env.scene.state_0.joint_q.numpy()
+    q[env.scene.finger_coord[1, 0]] = np.nan
+    env.scene.state_0.joint_q.assign(q)
+    batch.step(torch.zeros(W, 24))
+    batch.step(torch.zeros(W, 24))  # world 1 runs on from its reset; the flags stay
+    assert batch.broken.tolist() == [False, True] and batch.guard_flags.tolist() == [0, 1]
+    counts = guard_reason_counts(batch.guard_flags.cpu().numpy(), np.array([0, 1]), 3)  # world w in group w
+    assert counts == {"non_finite": [0, 1, 0], "too_fast": [0, 0, 0], "left_workspace": [0, 0, 0]}
+
+
 def test_pass_after_a_reset_equals_a_full_pass(env):
     # The step recomputes only the reset worlds after a reset; a full recomputation must change nothing.
     env.reset()

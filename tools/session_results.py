@@ -302,7 +302,8 @@ def eval_demo(run: Path, card: str, date: str) -> dict | None:
             "parameters": e["policy"].get("parameters"), "student_steps": e["policy"].get("step"),
             "train": {**{k: tr.get(k) for k in ("steps", "loss", "seconds", "device", "world_size")},
                       **({"from_log_csv": True} if tr.get("from_log_csv") else {})},
-            "objects": {k: {kk: v[kk] for kk in ("split", "category", "success", "held", "episodes") if kk in v}
+            "objects": {k: {kk: v[kk] for kk in ("split", "category", "success", "held", "episodes", "broken",
+                                                 "guard_reasons") if kk in v}
                         for k, v in e["objects"].items()},
         }
     if "K=12 vision" in out["students"]:

@@ -92,7 +92,7 @@ def run_batch(policy, objects: Sequence, cfg: EvalConfig, env_cfg, progress=None
     n_poses = np.array([len(o.poses) for o in objects])[world_objects]
     t0 = time.perf_counter()
     from ugt.sim.env import pose_env
-    from ugt.sim.episodes import GuardedEpisodes
+    from ugt.sim.episodes import GUARD_REASONS, GuardedEpisodes, guard_reason_counts
 
     env = pose_env(objects, world_objects, env_cfg)
     policy.bind(env)
@@ -105,6 +105,7 @@ def run_batch(policy, objects: Sequence, cfg: EvalConfig, env_cfg, progress=None
     n = len(objects)
     episodes, successes, broken = np.zeros(n, np.int64), np.zeros(n, np.int64), np.zeros(n, np.int64)
     successes_early, held = np.zeros(n, np.int64), np.zeros(n, np.int64)
+    reasons = {name: np.zeros(n, np.int64) for name in GUARD_REASONS.values()}  # why the guard cut episodes
     poses: list[set] = [set() for _ in range(n)]
     kept: list[list[np.ndarray]] = [[] for _ in range(n)]
     # where a step's time goes (the vision eval ran 13x slower than the state one in session 16): env.step
@@ -141,6 +142,8 @@ def run_batch(policy, objects: Sequence, cfg: EvalConfig, env_cfg, progress=None
         successes_early += np.bincount(wo, weights=ok_early[valid], minlength=n).astype(np.int64)
         held += np.bincount(wo, weights=ok_held[valid], minlength=n).astype(np.int64)
         broken += np.bincount(wo, weights=bad[valid], minlength=n).astype(np.int64)
+        for name, c in guard_reason_counts(batch.guard_flags.cpu().numpy()[valid], wo, n).items():
+            reasons[name] += c
         for o, p in zip(wo, pose[valid]):
             poses[o].add(int(p))
         take = []
@@ -153,7 +156,7 @@ def run_batch(policy, objects: Sequence, cfg: EvalConfig, env_cfg, progress=None
                 kept[world_objects[w]].append(c)
     rollout_s = time.perf_counter() - t1
     return {"episodes": episodes, "successes": successes, "successes_before_guard": successes_early, "held": held,
-            "broken": broken, "poses": poses, "curves": kept,
+            "broken": broken, "guard_reasons": reasons, "poses": poses, "curves": kept,
             "build_s": build_s, "rollout_s": rollout_s, "env_step_s": env_timer.read(), "policy_s": policy_timer.read(),
             "steps": steps, "worlds": W, "worlds_per_object": wpo,
             "env_steps": steps * W, "episode_length": T, "device": dev}
@@ -164,6 +167,8 @@ def evaluate(policy, objects: Sequence, splits: dict[str, list[str]], cfg: EvalC
     """Evaluate ``policy`` on EnvObjects ``objects`` (ids = ``o.asset.id``); ``splits`` maps each split name
     to its object ids. Returns the eval.json dict plus ``curves`` (object id -> list of [T] arrays)."""
     from tqdm import tqdm
+
+    from ugt.sim.episodes import GUARD_REASONS
 
     by_id = {o.asset.id: o for o in objects}
     for s, ids in splits.items():
@@ -200,6 +205,8 @@ def evaluate(policy, objects: Sequence, splits: dict[str, list[str]], cfg: EvalC
                     "success_before_guard": r["successes_before_guard"][j] / e if e else None,
                     "held": r["held"][j] / e if e else None,  # at the goal after the last step
                     "episodes": e, "successes": int(r["successes"][j]), "broken": int(r["broken"][j]),
+                    # of the broken episodes, how many showed each guard reason (one may show several)
+                    "guard_reasons": {k: int(v[j]) for k, v in r["guard_reasons"].items()},
                     "eval_poses": int(len(o.poses)), "distinct_poses": len(r["poses"][j]),
                     "diversity_trajectories": len(r["curves"][j]),
                 }
@@ -218,7 +225,9 @@ def evaluate(policy, objects: Sequence, splits: dict[str, list[str]], cfg: EvalC
                  "held": float(np.mean(held)) if held else None,  # still at the goal after the last step
                  "objects": len(splits[s]), "episodes": eps,
                  "successes": sum(per_object[i]["successes"] for i in splits[s]),
-                 "broken": sum(per_object[i]["broken"] for i in splits[s])}
+                 "broken": sum(per_object[i]["broken"] for i in splits[s]),
+                 "guard_reasons": {k: sum(per_object[i]["guard_reasons"][k] for i in splits[s])
+                                   for k in GUARD_REASONS.values()}}
         if not splits[s]:
             entry["note"] = "no objects in this split"
         out_splits[s] = entry

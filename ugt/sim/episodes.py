@@ -12,6 +12,20 @@ steps, the box set back on the table), so a grasp that holds is told apart by th
 
 from __future__ import annotations
 
+from ugt.sim.physics import FLAG_FAR, FLAG_NONFINITE, FLAG_SPEED
+
+# The guard's flag bits by name: an episode cut short counts under every reason it showed.
+GUARD_REASONS = {FLAG_NONFINITE: "non_finite", FLAG_SPEED: "too_fast", FLAG_FAR: "left_workspace"}
+
+
+def guard_reason_counts(flags, groups, n: int) -> dict[str, list[int]]:
+    """Per reason, how many worlds of each group (``groups`` [W] ints in [0, n)) showed it: ``flags`` [W] the
+    guard's flag bits a world collected over its episode (``GuardedEpisodes.guard_flags``), as numpy arrays."""
+    import numpy as np
+
+    return {name: np.bincount(groups, weights=(flags & bit) != 0, minlength=n).astype(np.int64).tolist()
+            for bit, name in GUARD_REASONS.items()}
+
 
 class GuardedEpisodes:
     """Made after the batch's reset; call ``step(actions)`` in place of ``env.step`` for its T steps."""
@@ -22,14 +36,18 @@ class GuardedEpisodes:
         self.env = env
         self.broken = torch.zeros(env.num_envs, dtype=torch.bool, device=env.torch_device)  # guard reset it
         self.early = torch.zeros_like(self.broken)  # succeeded before its episode's first guard reset
+        self.guard_flags = torch.zeros(env.num_envs, dtype=torch.int32, device=env.torch_device)  # why (GUARD_REASONS)
 
     def step(self, actions):
         """``env.step(actions)``, noting which worlds the guard cut and which had succeeded before it did."""
+        import torch
+
         pre = self.env.success_t.bool()  # read before the step: a guard reset clears the flag with its world
         out = self.env.step(actions)
         cut = out[2].bool()
         self.early |= cut & ~self.broken & pre
         self.broken |= cut
+        self.guard_flags |= out[3]["guard_flags"].to(torch.int32)
         return out
 
     def success(self):

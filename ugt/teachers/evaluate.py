@@ -18,13 +18,11 @@ from typing import Sequence
 from ugt import UgtError
 from ugt.io import read_json
 from ugt.sim.env import pose_env
-from ugt.sim.physics import FLAG_FAR, FLAG_NONFINITE, FLAG_SPEED
+from ugt.sim.episodes import GUARD_REASONS
 from ugt.teachers.rollout import run_batch
 from ugt.teachers.train import file_sha256, load_policy, teacher_device, write_json
 
 
-# The guard's flag bits: an episode cut short counts under every reason it showed.
-GUARD_REASONS = {FLAG_NONFINITE: "non_finite", FLAG_SPEED: "too_fast", FLAG_FAR: "left_workspace"}
 GUARD_EXITS = ("sideways", "below", "above", "inside")
 LIFTED_M = 0.02  # an episode "lifted" its object when it rose this far above its start at some step
 
