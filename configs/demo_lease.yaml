@@ -42,9 +42,9 @@ rollout:  # M = 100 from up to 500 poses: a teacher needs 20% success to fill it
   worlds: 500
   # The whole episode up to its last step at the goal, not the paper's first success + 60 (configs/presets/paper.yaml):
   # students trained on the paper's cut never saw what follows step ~70 and held their object at the end in 0.3-1.1%
-  # of episodes (session 22, docs/gpu.md); on the CPU, 60 -> 200 took a small student's success from 50 and 66% to
-  # 81 and 78% (two seeds) and its held episodes from 0 to 6 of 64 (docs/results/logs/trim_hold_probe_cpu.log).
-  # About 2.8x the stored steps.
+  # of episodes (session 22, docs/gpu.md); on the CPU, 60 -> 200 took a small student's held episodes from 0 to 9
+  # of 96 over three runs on two bowl teachers, and its success from 50 / 66 / 100% to 81 / 78 / 100%
+  # (docs/results/logs/trim_hold_probe_cpu.log). About 2.8x the stored steps.
   trim_after_success: 200
 student:
   batch_size: 2048  # 8,192 left the 4 loader workers without a full batch (17,159 steps in session 4)
