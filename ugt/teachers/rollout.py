@@ -88,8 +88,7 @@ def run_batch(env, policies, steps: int, record: bool = False) -> dict:
     W, T, dev = env.num_envs, int(steps), env.torch_device
     goal = wp.to_torch(env.goal)
     thr = float(env.cfg.reward.success_threshold)
-    batch = GuardedEpisodes(env)
-    why = torch.zeros(W, dtype=torch.int32, device=dev)
+    batch = GuardedEpisodes(env)  # also ORs each world's guard flags over the episode (batch.guard_flags)
     contact = torch.zeros(W, device=dev)
     pose = env.object_pose_t()  # [W, 7], a copy (gathered from state_0); re-read once per step below
     z0 = pose[:, 2]
@@ -120,11 +119,11 @@ def run_batch(env, policies, steps: int, record: bool = False) -> dict:
                 if env.sensor is not None:  # the clouds rendered from the state the action is taken in
                     for name in VISION_STORE_NAMES:
                         arrays[name][t] = env.obs_group(name)
+            clean = batch.guard_flags == 0  # no guard reset yet
             _, _, _, ex = batch.step(actions)
-            first = (ex["guard_flags"] != 0) & (why == 0)
+            first = (ex["guard_flags"] != 0) & clean
             # the pose before this step: a guard reset has already moved the object back to a stored pose
             exit_pos = torch.where(first[:, None], pose[:, :3], exit_pos)
-            why |= ex["guard_flags"]
             contact += env.terms_t[:, f_c]
             if record:
                 arrays["action"][t] = env.actions_t
@@ -134,7 +133,7 @@ def run_batch(env, policies, steps: int, record: bool = False) -> dict:
             lift = torch.maximum(lift, pos[:, 2] - z0)
     broken = batch.broken
     return {"success": batch.success(), "success_before_guard": batch.success_before_guard(), "held": batch.held(),
-            "broken": broken, "guard_flags": why, "guard_object_pos": exit_pos, "contact_steps": contact, "max_lift": lift,
+            "broken": broken, "guard_flags": batch.guard_flags, "guard_object_pos": exit_pos, "contact_steps": contact, "max_lift": lift,
             "hit": hit & ~broken[None], "arrays": arrays}
 
 
