@@ -177,7 +177,7 @@ def test_teacher_records_carry_the_objects_eval_mass_and_size(tmp_path):
         {"id": "mug_000", "category": "mug", "mass": 0.16}]}))
     (run / "teachers" / "eval.json").write_text(json.dumps({"objects": {
         "box_000": {"success_rate": 0.75, "episodes": 100, "contact_fraction": 0.4, "success_rate_before_guard": 0.8,
-                    "held_rate": 0.25,
+                    "held_rate": 0.25, "mean_steps_at_goal": 41.5, "left_goal": 50, "left_goal_last_step_median": 33.0,
                     "guard_object_exits": {"sideways": 3, "below": 1, "above": 0, "inside": 0}}}}))
     (run / "teachers" / "box_000" / "done.json").write_text(json.dumps(
         {"iterations": 10, "env_steps": 1000, "train_seconds": 20.0, "together": 2, "stopped_by": "iterations"}))
@@ -199,6 +199,7 @@ def test_teacher_records_carry_the_objects_eval_mass_and_size(tmp_path):
     # 0.75 misses 80%, the paper's sticky flag (0.8) makes it; the unfinished mug has neither
     assert out["teachers_at_or_above_0.8"] == 0 and out["teachers_at_or_above_0.8_before_guard"] == 1
     assert box["eval_held_rate"] == 0.25 and out["teachers_held_at_or_above_0.8"] == 0
+    assert (box["eval_mean_steps_at_goal"], box["eval_left_goal"], box["eval_left_goal_last_step_median"]) == (41.5, 50, 33.0)
     assert out["eval_guard_object_exits_total"] == {"sideways": 3, "below": 1, "above": 0, "inside": 0}
     assert box["gpu_minutes"] == round(20.0 / 60 / 2, 3) and box["env_steps_per_s"] == 50.0
     assert mug["finished"] is False and mug["mass_g"] == 160.0 and mug["max_dim_cm"] is None
@@ -449,7 +450,8 @@ def test_the_paper_trim_student_is_compared_with_the_preset_trim_student_and_hel
     run = tmp_path / "run"
 
     def write_eval(folder, rates, held):
-        objects = {o: {"split": "train", "category": o, "success": r, "held": h, "episodes": 10}
+        objects = {o: {"split": "train", "category": o, "success": r, "held": h, "episodes": 10,
+                       "mean_steps_at_goal": 20.0 * h, "left_goal": 1, "left_goal_last_step_median": 9.0}
                    for (o, r), h in zip(rates.items(), held)}
         (run / folder).mkdir(parents=True)
         (run / folder / "eval.json").write_text(json.dumps({
@@ -464,3 +466,5 @@ def test_the_paper_trim_student_is_compared_with_the_preset_trim_student_and_hel
     assert t["success"]["train"] == {"objects": 2, "mean_difference": 0.1, "trim_better": 1, "trim60_better": 0, "ties": 1}
     assert t["held"]["train"] == {"trim": pytest.approx(0.3), "trim60": pytest.approx(0.05)}
     assert out["students"]["K=12"]["objects"]["a"]["held"] == 0.4
+    a = out["students"]["K=12"]["objects"]["a"]  # how long it stayed at the goal, kept beside held
+    assert (a["mean_steps_at_goal"], a["left_goal"], a["left_goal_last_step_median"]) == (8.0, 1, 9.0)

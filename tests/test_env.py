@@ -153,6 +153,58 @@ def test_guarded_episodes_keep_why_the_guard_cut_a_world(env):
     assert counts == {"non_finite": [0, 1, 0], "too_fast": [0, 0, 0], "left_workspace": [0, 0, 0]}
 
 
+def test_guarded_episodes_count_the_steps_at_the_goal(env):
+    # ugt eval's mean_steps_at_goal / left_goal: a world whose goal is put at its resting object counts every step
+    # there; one whose goal is far away counts none (last_at_goal stays -1); the goal is restored after
+    import warp as wp
+
+    from ugt.sim.episodes import GuardedEpisodes
+
+    env.reset()
+    saved = env.goal.numpy().copy()
+    g = saved.copy()
+    g[0] = env.object_pose_t()[0, :3].cpu().numpy()  # world 0: the goal where its object rests
+    env.goal.assign(g)
+    try:
+        batch = GuardedEpisodes(env)
+        for _ in range(3):
+            batch.step(torch.zeros(W, 24))
+        assert batch.steps_at_goal.tolist() == [3, 0] and batch.last_at_goal.tolist() == [2, -1]
+        assert batch.held().tolist() == [True, False] and batch.at_goal().tolist() == [True, False]
+    finally:
+        env.goal.assign(wp.array(saved, dtype=wp.vec3, device=env.goal.device))
+
+
+def test_hold_summary_matches_a_plain_count():
+    # per group: steps at the goal summed, and of those that reached the goal but ended away from it, when they
+    # were last there; tallies of two batches add up to those of the whole
+    from ugt.sim.episodes import add_tallies, hold_fields, hold_summary
+
+    rng = np.random.default_rng(0)
+    n, Wn = 3, 40
+    groups = rng.integers(0, n, Wn)
+    at = rng.integers(0, 200, Wn)
+    last = rng.integers(-1, 200, Wn)
+    success = rng.random(Wn) < 0.7
+    held = success & (rng.random(Wn) < 0.5)
+    whole = hold_summary(at, last, success, held, groups, n)
+    for g in range(n):
+        m = groups == g
+        left = m & success & ~held
+        assert whole[g]["episodes"] == m.sum() and whole[g]["steps_at_goal"] == at[m].sum()
+        assert whole[g]["left_goal"] == left.sum() and whole[g]["left_goal_last_steps"] == last[left].tolist()
+        f = hold_fields(whole[g])
+        assert f["mean_steps_at_goal"] == round(at[m].sum() / m.sum(), 2)
+        assert f["left_goal_last_step_median"] == (float(np.median(last[left])) if left.any() else None)
+    half = Wn // 2
+    parts = [hold_summary(at[s], last[s], success[s], held[s], groups[s], n) for s in (slice(0, half), slice(half, None))]
+    for g in range(n):
+        merged = add_tallies(add_tallies(None, parts[0][g]), parts[1][g])
+        assert merged == whole[g]
+    assert hold_fields({"episodes": 0, "steps_at_goal": 0, "left_goal": 0, "left_goal_last_steps": []}) == \
+        {"mean_steps_at_goal": None, "left_goal": 0, "left_goal_last_step_median": None}
+
+
 def test_pass_after_a_reset_equals_a_full_pass(env):
     # The step recomputes only the reset worlds after a reset; a full recomputation must change nothing.
     env.reset()

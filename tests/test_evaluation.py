@@ -64,9 +64,12 @@ def test_evaluate_heterogeneous_worlds(tmp_path):
                  cfg, env_cfg, progress=False)
     assert list(r["splits"]) == SPLITS
     assert r["splits"]["train"] == {"success": 1.0, "success_before_guard": 1.0, "held": 1.0, "objects": 1, "episodes": 2,
-                                    "successes": 2, "broken": 0,
+                                    "successes": 2, "broken": 0, "left_goal": 0,
                                     "guard_reasons": {"non_finite": 0, "too_fast": 0, "left_workspace": 0}}
     assert r["objects"]["box"]["guard_reasons"] == {"non_finite": 0, "too_fast": 0, "left_workspace": 0}
+    # at the goal (1 m wide) after every one of the 5 steps, so none left it
+    assert {k: r["objects"]["box"][k] for k in ("mean_steps_at_goal", "left_goal", "left_goal_last_step_median")} == \
+        {"mean_steps_at_goal": 5.0, "left_goal": 0, "left_goal_last_step_median": None}
     assert r["splits"]["test_unseen_category"]["success"] is None
     assert r["splits"]["test_unseen_category"]["note"] == "no objects in this split"
     assert r["objects"]["cyl"]["distinct_poses"] == 2  # episode i on pose i

@@ -246,6 +246,10 @@ def test_eval_writes_success_rates(trained, tmp_path):
     assert set(e["guard_object_exits"]) == {"sideways", "below", "above", "inside"}
     assert sum(e["guard_object_exits"].values()) == e["guard_resets"]
     assert 0.0 <= e["contact_fraction"] <= 1.0 and 0.0 <= e["lifted_fraction"] <= 1.0 and e["mean_max_lift_m"] >= 0.0
+    # how long at the goal: the episodes that reached it and left it are the successes not held
+    assert e["mean_steps_at_goal"] >= 0.0
+    assert e["left_goal"] == e["successes"] - round(e["held_rate"] * e["episodes"])
+    assert (e["left_goal_last_step_median"] is None) == (e["left_goal"] == 0)
 
 
 def test_trace_teacher_tells_a_hold_from_a_pass_through_the_goal(trained):

@@ -34,6 +34,8 @@ from pathlib import Path
 
 
 PAPER_ITERATIONS = 10_000  # reference.md: 10K PPO iterations per teacher
+# how long an episode kept its object at the goal (ugt.sim.episodes.hold_fields; ugt eval and teach eval since session 23)
+HOLD_FIELDS = ("mean_steps_at_goal", "left_goal", "left_goal_last_step_median")
 
 
 def _load(path: Path):
@@ -216,7 +218,7 @@ def teachers(run: Path, card: str, date: str, bench: dict | None, steps: dict, s
             "eval_guard_resets": e.get("guard_resets"), "eval_guard_reasons": e.get("guard_reasons"),
             "eval_guard_object_exits": e.get("guard_object_exits"),  # which way guard-cut objects left (teach eval since session 17)
             **{f"eval_{k}": e.get(k) for k in ("success_rate_before_guard", "held_rate", "contact_fraction", "lifted_fraction",
-                                               "mean_max_lift_m") if k in e},
+                                               "mean_max_lift_m", *HOLD_FIELDS) if k in e},
             "iterations": done.get("iterations"), "stopped_by": done.get("stopped_by"),
             "env_steps": done.get("env_steps"),
             "env_steps_per_s": _teacher_rate(done),
@@ -302,8 +304,8 @@ def eval_demo(run: Path, card: str, date: str) -> dict | None:
             "parameters": e["policy"].get("parameters"), "student_steps": e["policy"].get("step"),
             "train": {**{k: tr.get(k) for k in ("steps", "loss", "seconds", "device", "world_size")},
                       **({"from_log_csv": True} if tr.get("from_log_csv") else {})},
-            "objects": {k: {kk: v[kk] for kk in ("split", "category", "success", "held", "episodes", "broken",
-                                                 "guard_reasons") if kk in v}
+            "objects": {k: {kk: v[kk] for kk in ("split", "category", "success", "held", *HOLD_FIELDS, "episodes",
+                                                 "broken", "guard_reasons") if kk in v}
                         for k, v in e["objects"].items()},
         }
     if "K=12 vision" in out["students"]:

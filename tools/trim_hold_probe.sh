@@ -42,6 +42,9 @@ base=(poses.train=16 poses.rollout=64 poses.eval=32 poses.worlds=112 poses.devic
       student.batch_size=$BATCH student.steps=$STEPS student.checkpoint_every=500 student.compile=false
       student.device=cpu student.seed=$SEED
       eval.episodes_per_object=32 eval.worlds=32 eval.device=cpu eval.diversity_trajectories=2)
+# EXTRA: more preset keys, e.g. EXTRA="env.scene.multiccd=false" to evaluate in the scene a multiccd-off teacher trained in
+read -r -a extra <<< "${EXTRA:-}"
+base+=("${extra[@]}")
 
 $PY tools/preset_set.py configs/demo_lease.yaml "${base[@]}" --out "$WORK/base.yaml" > /dev/null
 echo "== poses ($OBJECT: 16 train, 64 rollout, 32 eval)"
@@ -50,6 +53,8 @@ echo "== S-Encoder"
 [ -f "$WORK/encoder_s/checkpoint.pt" ] && [ -f "$WORK/encoder_s/train.json" ] || \
   $UGT encoder train --kind s --library "$WORK/lib" --out "$WORK/encoder_s" --preset "$WORK/base.yaml" --device cpu
 
+# each student and eval folder is named by trim, seed and (where not the default 600) steps
+tag="_s$SEED"; [ "$STEPS" = 600 ] || tag="${tag}_n$STEPS"
 rows=()
 for trim in $TRIMS; do
   $PY tools/preset_set.py "$WORK/base.yaml" rollout.trim_after_success="$trim" --out "$WORK/trim$trim.yaml" > /dev/null
@@ -58,13 +63,13 @@ for trim in $TRIMS; do
     --objects "$OBJECT" --device cpu || true  # fewer than 64 kept is reported, not fatal: the student trains on what is there
   $UGT trajectories info "$WORK/store$trim"
   echo "== trim_after_success $trim: student ($STEPS steps of batch $BATCH, seed $SEED)"
-  [ -f "$WORK/student${trim}_s$SEED/train.json" ] || \
-    $UGT distill --store "$WORK/store$trim" --library "$WORK/lib" --s-encoder "$WORK/encoder_s" --out "$WORK/student${trim}_s$SEED" \
+  [ -f "$WORK/student${trim}$tag/train.json" ] || \
+    $UGT distill --store "$WORK/store$trim" --library "$WORK/lib" --s-encoder "$WORK/encoder_s" --out "$WORK/student${trim}$tag" \
       --preset "$WORK/trim$trim.yaml" --no-progress
   echo "== trim_after_success $trim: eval"
-  $UGT eval --library "$WORK/lib" --policy "student:$WORK/student${trim}_s$SEED" --out "$WORK/eval${trim}_s$SEED" --preset "$WORK/trim$trim.yaml" \
+  $UGT eval --library "$WORK/lib" --policy "student:$WORK/student${trim}$tag" --out "$WORK/eval${trim}$tag" --preset "$WORK/trim$trim.yaml" \
     --objects "$OBJECT" --splits train --no-progress
-  rows+=("$($PY - "$WORK/eval${trim}_s$SEED/eval.json" "$WORK/store$trim" "$trim" <<'EOF'
+  rows+=("$($PY - "$WORK/eval${trim}$tag/eval.json" "$WORK/store$trim" "$trim" <<'EOF'
 import json, sys
 from pathlib import Path
 e = json.loads(Path(sys.argv[1]).read_text())

@@ -12,7 +12,9 @@ at any step) read after T steps, T from the env config (the paper's, T = 200). A
 cut short (non-finite or exploding world, reset at once) counts as a failure, reported under ``broken``;
 ``success_before_guard`` also counts those that had succeeded before the reset (the paper's sticky flag, which
 no guard clears); ``held`` counts only the episodes whose object is still at the goal after the last step (the
-sticky flag also counts one that reached the goal and left it: dropped, thrown or carried away). A split's
+sticky flag also counts one that reached the goal and left it: dropped, thrown or carried away), and per object
+``mean_steps_at_goal``, ``left_goal`` (reached it, not held) and ``left_goal_last_step_median`` say how long a
+hold lasted and when it gave way (``ugt.sim.episodes.hold_summary``). A split's
 score is the mean over its objects of the per-object success rates (the paper's). A split without objects is reported with ``success: null`` and a note.
 
 Also recorded per world, at each step before acting: the mean over the 22 finger joints of the joint angle
@@ -92,7 +94,7 @@ def run_batch(policy, objects: Sequence, cfg: EvalConfig, env_cfg, progress=None
     n_poses = np.array([len(o.poses) for o in objects])[world_objects]
     t0 = time.perf_counter()
     from ugt.sim.env import pose_env
-    from ugt.sim.episodes import GUARD_REASONS, GuardedEpisodes, guard_reason_counts
+    from ugt.sim.episodes import GUARD_REASONS, GuardedEpisodes, add_tallies, guard_reason_counts, hold_summary
 
     env = pose_env(objects, world_objects, env_cfg)
     policy.bind(env)
@@ -106,6 +108,7 @@ def run_batch(policy, objects: Sequence, cfg: EvalConfig, env_cfg, progress=None
     episodes, successes, broken = np.zeros(n, np.int64), np.zeros(n, np.int64), np.zeros(n, np.int64)
     successes_early, held = np.zeros(n, np.int64), np.zeros(n, np.int64)
     reasons = {name: np.zeros(n, np.int64) for name in GUARD_REASONS.values()}  # why the guard cut episodes
+    holds: list[dict | None] = [None] * n  # how long each object stayed at the goal (hold_summary)
     poses: list[set] = [set() for _ in range(n)]
     kept: list[list[np.ndarray]] = [[] for _ in range(n)]
     # where a step's time goes (the vision eval ran 13x slower than the state one in session 16): env.step
@@ -144,6 +147,9 @@ def run_batch(policy, objects: Sequence, cfg: EvalConfig, env_cfg, progress=None
         broken += np.bincount(wo, weights=bad[valid], minlength=n).astype(np.int64)
         for name, c in guard_reason_counts(batch.guard_flags.cpu().numpy()[valid], wo, n).items():
             reasons[name] += c
+        at, last = batch.steps_at_goal.cpu().numpy()[valid], batch.last_at_goal.cpu().numpy()[valid]
+        for o, h in enumerate(hold_summary(at, last, ok[valid], ok_held[valid], wo, n)):
+            holds[o] = add_tallies(holds[o], h)
         for o, p in zip(wo, pose[valid]):
             poses[o].add(int(p))
         take = []
@@ -156,7 +162,7 @@ def run_batch(policy, objects: Sequence, cfg: EvalConfig, env_cfg, progress=None
                 kept[world_objects[w]].append(c)
     rollout_s = time.perf_counter() - t1
     return {"episodes": episodes, "successes": successes, "successes_before_guard": successes_early, "held": held,
-            "broken": broken, "guard_reasons": reasons, "poses": poses, "curves": kept,
+            "broken": broken, "guard_reasons": reasons, "holds": holds, "poses": poses, "curves": kept,
             "build_s": build_s, "rollout_s": rollout_s, "env_step_s": env_timer.read(), "policy_s": policy_timer.read(),
             "steps": steps, "worlds": W, "worlds_per_object": wpo,
             "env_steps": steps * W, "episode_length": T, "device": dev}
@@ -168,7 +174,7 @@ def evaluate(policy, objects: Sequence, splits: dict[str, list[str]], cfg: EvalC
     to its object ids. Returns the eval.json dict plus ``curves`` (object id -> list of [T] arrays)."""
     from tqdm import tqdm
 
-    from ugt.sim.episodes import GUARD_REASONS
+    from ugt.sim.episodes import GUARD_REASONS, hold_fields
 
     by_id = {o.asset.id: o for o in objects}
     for s, ids in splits.items():
@@ -204,6 +210,8 @@ def evaluate(policy, objects: Sequence, splits: dict[str, list[str]], cfg: EvalC
                     "split": split_of[oid], "category": o.category, "success": r["successes"][j] / e if e else None,
                     "success_before_guard": r["successes_before_guard"][j] / e if e else None,
                     "held": r["held"][j] / e if e else None,  # at the goal after the last step
+                    # how long at the goal, and when those that reached it and let go were last there
+                    **hold_fields(r["holds"][j]),
                     "episodes": e, "successes": int(r["successes"][j]), "broken": int(r["broken"][j]),
                     # of the broken episodes, how many showed each guard reason (one may show several)
                     "guard_reasons": {k: int(v[j]) for k, v in r["guard_reasons"].items()},
@@ -226,6 +234,7 @@ def evaluate(policy, objects: Sequence, splits: dict[str, list[str]], cfg: EvalC
                  "objects": len(splits[s]), "episodes": eps,
                  "successes": sum(per_object[i]["successes"] for i in splits[s]),
                  "broken": sum(per_object[i]["broken"] for i in splits[s]),
+                 "left_goal": sum(per_object[i]["left_goal"] for i in splits[s]),
                  "guard_reasons": {k: sum(per_object[i]["guard_reasons"][k] for i in splits[s])
                                    for k in GUARD_REASONS.values()}}
         if not splits[s]:

@@ -15,10 +15,12 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Sequence
 
+import numpy as np
+
 from ugt import UgtError
 from ugt.io import read_json
 from ugt.sim.env import pose_env
-from ugt.sim.episodes import GUARD_REASONS
+from ugt.sim.episodes import GUARD_REASONS, add_tallies, guard_reason_counts, hold_fields, hold_summary
 from ugt.teachers.rollout import run_batch
 from ugt.teachers.train import file_sha256, load_policy, teacher_device, write_json
 
@@ -101,15 +103,16 @@ def evaluate_teachers(library: Path | None, teachers_dir: Path, out: Path, *, ob
         reasons = [dict.fromkeys(GUARD_REASONS.values(), 0) for _ in group]
         exits = [dict.fromkeys(GUARD_EXITS, 0) for _ in group]
         touch, lifted, lift_sum = [0.0] * len(group), [0] * len(group), [0.0] * len(group)
+        holds = [None] * len(group)  # how long at the goal (hold_summary)
         while any(d < g[4] for d, g in zip(done, group)):
             idx = []
             for k, (o, n) in enumerate(zip(objs, sizes)):  # episode i starts from pose i mod P
                 idx += [(done[k] + w) % len(o.poses) for w in range(n)]
             e.reset_to(idx)
             r = run_batch(e, policies, env_cfg.episode_length)
-            ok, ok_early, ok_held, bad, why, steps_touched, lift, exit_pos = (r[k].cpu().numpy() for k in (
+            ok, ok_early, ok_held, bad, why, steps_touched, lift, exit_pos, at, last = (r[k].cpu().numpy() for k in (
                 "success", "success_before_guard", "held", "broken", "guard_flags", "contact_steps", "max_lift",
-                "guard_object_pos"))
+                "guard_object_pos", "steps_at_goal", "last_at_goal"))
             for k, (a, n, g) in enumerate(zip(starts, sizes, group)):
                 m = max(0, min(n, g[4] - done[k]))  # a block that has its E episodes runs on, unused
                 successes[k] += int(ok[a:a + m].sum())
@@ -119,8 +122,11 @@ def evaluate_teachers(library: Path | None, teachers_dir: Path, out: Path, *, ob
                 touch[k] += float(steps_touched[a:a + m].sum()) / env_cfg.episode_length
                 lifted[k] += int((lift[a:a + m] > LIFTED_M).sum())
                 lift_sum[k] += float(lift[a:a + m].sum())
-                for bit, name in GUARD_REASONS.items():
-                    reasons[k][name] += int(((why[a:a + m] & bit) != 0).sum())
+                block = np.zeros(m, np.int64)  # one group: this teacher's worlds
+                for name, (c,) in guard_reason_counts(why[a:a + m], block, 1).items():
+                    reasons[k][name] += c
+                holds[k] = add_tallies(holds[k], hold_summary(at[a:a + m], last[a:a + m], ok[a:a + m],
+                                                              ok_held[a:a + m], block, 1)[0])
                 hit = why[a:a + m] != 0
                 for name in object_exit(exit_pos[a:a + m][hit], env_cfg.scene.max_dist, env_cfg.scene.table_top):
                     exits[k][name] += 1
@@ -131,6 +137,8 @@ def evaluate_teachers(library: Path | None, teachers_dir: Path, out: Path, *, ob
                                        "success_rate_before_guard": early[k] / E,
                                        # still at the goal on the last step: a hold, not a pass through it
                                        "held_rate": held[k] / E,
+                                       # how long at the goal, when those that left it were last there
+                                       **hold_fields(holds[k]),
                                        "guard_resets": broken[k], "guard_reasons": reasons[k],
                                        "guard_object_exits": exits[k],  # which way the object left (object_exit)
                                        # how far a failing teacher got: in contact, lifting at all

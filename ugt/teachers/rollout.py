@@ -77,7 +77,8 @@ def run_batch(env, policies, steps: int, record: bool = False) -> dict:
     ``guard_object_pos`` [W, 3] (where the object was on the step before the world's first guard reset; NaN
     where there was none: which way a flung object left the workspace),
     ``contact_steps`` [W] (steps with the contact flag f_c on) and ``max_lift`` [W] (the object's highest
-    rise above its start [m]): what a failing policy did get to,
+    rise above its start [m]): what a failing policy did get to, ``steps_at_goal`` and ``last_at_goal`` [W] int32
+    (``GuardedEpisodes``: how long at the goal, the last step there or -1),
     ``hit`` [T, W] bool (state after action t within the success threshold) and, with ``record``,
     ``arrays`` {group: [T, W, ...]} as described in the module doc.
     """
@@ -134,6 +135,7 @@ def run_batch(env, policies, steps: int, record: bool = False) -> dict:
     broken = batch.broken
     return {"success": batch.success(), "success_before_guard": batch.success_before_guard(), "held": batch.held(),
             "broken": broken, "guard_flags": batch.guard_flags, "guard_object_pos": exit_pos, "contact_steps": contact, "max_lift": lift,
+            "steps_at_goal": batch.steps_at_goal, "last_at_goal": batch.last_at_goal,
             "hit": hit & ~broken[None], "arrays": arrays}
 
 
