@@ -25,13 +25,14 @@ def random_steps(rng, length, groups=GROUPS):
     return arr
 
 
-def make_store(root, ids, episodes=3, length=10, seed=0, extra=None, chunk_steps=64):
-    """A shape-correct store of random steps (unit quaternions in object_pose)."""
+def make_store(root, ids, episodes=3, length=10, seed=0, extra=None, chunk_steps=64, config=None):
+    """A shape-correct store of random steps (unit quaternions in object_pose); ``config`` joins its manifest's
+    config (e.g. the ``env`` that `ugt rollout` records)."""
     from ugt.data.store import TrajectoryWriter
 
     groups = {**GROUPS, **(extra or {})}
     rng = np.random.default_rng(seed)
-    with TrajectoryWriter(root, {"test": True}, {k: ((d,), "float32") for k, d in groups.items()},
+    with TrajectoryWriter(root, {"test": True, **(config or {})}, {k: ((d,), "float32") for k, d in groups.items()},
                           chunk_steps=chunk_steps, durable=False) as w:
         for oid in ids:
             for e in range(episodes):

@@ -175,6 +175,19 @@ def test_guarded_episodes_count_the_steps_at_the_goal(env):
         env.goal.assign(wp.array(saved, dtype=wp.vec3, device=env.goal.device))
 
 
+def test_env_differences_name_each_setting_that_differs():
+    from ugt.sim.env import EnvConfig, env_differences
+
+    a = EnvConfig(scene={"multiccd": False}, device="cpu", seed=3).model_dump(mode="json")
+    b = EnvConfig(episode_length=100, device="cuda:0", reward={"success_threshold": 0.04}).model_dump(mode="json")
+    # device and seed are where and how it runs, not what the policy meets: left out
+    assert env_differences(a, b) == ["episode_length: 200 -> 100", "reward.success_threshold: 0.05 -> 0.04",
+                                     "scene.multiccd: False -> True"]
+    assert env_differences(a, a) == []
+    old = {k: v for k, v in a.items() if k != "obs"}  # an older config without a section: not a difference
+    assert env_differences(old, b) == env_differences(a, b)
+
+
 def test_hold_summary_matches_a_plain_count():
     # per group: steps at the goal summed, and of those that reached the goal but ended away from it, when they
     # were last there; tallies of two batches add up to those of the whole

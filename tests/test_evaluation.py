@@ -91,8 +91,9 @@ def test_evaluate_heterogeneous_worlds(tmp_path):
     assert plot_diversity(d, tmp_path / "div.png").is_file() and (tmp_path / "report.png").is_file()
 
 
-def _build_tiny_run(root: Path) -> dict:
-    """A 2-object library with poses, a store of its ids, an S-Encoder and a student distilled by the CLI."""
+def _build_tiny_run(root: Path, store_config: dict | None = None) -> dict:
+    """A 2-object library with poses, a store of its ids (``store_config`` joins its manifest's config), an
+    S-Encoder and a student distilled by the CLI."""
     from ugt.cli import main
 
     lib = root / "lib"
@@ -105,7 +106,7 @@ def _build_tiny_run(root: Path) -> dict:
                    "eval:\n  episodes_per_object: 2\n  worlds: 4\n  episode_length: 5\n  device: cpu\n")
     assert main(["poses", "--library", str(lib), "--preset", str(cfg)]) == 0
     ids = sorted(json.loads((lib / "poses.json").read_text())["objects"])
-    st = make_store(root / "st", ids)
+    st = make_store(root / "st", ids, config=store_config)
     enc = make_encoder(root / "enc.pt")
     run = root / "run"
     assert main(["distill", "--store", str(st), "--library", str(lib), "--s-encoder", str(enc), "--out", str(run),
@@ -116,12 +117,22 @@ def _build_tiny_run(root: Path) -> dict:
 def test_distill_and_eval_cli_on_tiny_library(tmp_path, capsys):
     from ugt.cli import main
 
-    r = _build_tiny_run(tmp_path)
+    from ugt.sim.env import EnvConfig
+
+    # the trajectories were recorded with multiccd off (as session 23's teachers were); eval runs the default
+    recorded = EnvConfig(scene={"multiccd": False}).model_dump(mode="json")
+    r = _build_tiny_run(tmp_path, {"env": recorded})
     lib, cfg, ids, st, enc, run = (r[k] for k in ("lib", "cfg", "ids", "st", "enc", "run"))
+    assert json.loads((run / "distill.json").read_text())["store_env"] == recorded
     out = tmp_path / "eval"
+    capsys.readouterr()
     assert main(["eval", "--library", str(lib), "--policy", f"student:{run / 'checkpoint.pt'}", "--s-encoder",
                  str(enc), "--out", str(out), "--preset", str(cfg), "--no-progress"]) == 0
+    note = [x for x in capsys.readouterr().err.splitlines() if x.startswith("eval: note:")]
+    # eval.episode_length 5 (cfg) and multiccd on: both named, in one line
+    assert len(note) == 1 and "episode_length: 200 -> 5" in note[0] and "scene.multiccd: False -> True" in note[0]
     r = json.loads((out / "eval.json").read_text())
+    assert r["env_vs_trajectories"] == ["episode_length: 200 -> 5", "scene.multiccd: False -> True"]
     assert list(r["splits"]) == SPLITS and r["sizes"]["objects"] == 2 and r["sizes"]["episodes"] == 4
     assert r["splits"]["test_unseen_category"]["note"] == "no objects in this split"  # --limit 2: train only
     assert 0.0 <= r["splits"]["train"]["success"] <= 1.0 and r["device"]["type"] == "cpu"

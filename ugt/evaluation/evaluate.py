@@ -27,6 +27,7 @@ from __future__ import annotations
 import math
 import os
 import platform
+import sys
 import time
 from pathlib import Path
 from typing import Sequence
@@ -325,7 +326,7 @@ def run_eval(library, policy_spec: str, out, preset="smoke", splits: Sequence[st
     from ugt.evaluation.diversity import diversity, plot_diversity
     from ugt.evaluation.policies import make_policy
     from ugt.evaluation.report import write_report
-    from ugt.sim.env import objects_from_library
+    from ugt.sim.env import env_differences, objects_from_library
 
     cfg = cfg or load_section(preset, "eval", EvalConfig)
     env_cfg = env_config(preset, cfg)
@@ -345,7 +346,16 @@ def run_eval(library, policy_spec: str, out, preset="smoke", splits: Sequence[st
     if adapt is not None:
         env_cfg = adapt(env_cfg)
     objects = objects_from_library(Path(library), ids, "eval")  # their poses: checked before any output
+    # A student evaluated in another scene than its teachers acted in (session 23: teachers trained and rolled
+    # out with multiccd off, the students evaluated with it on) is told so, and eval.json keeps the list.
+    recorded = getattr(policy, "store_env", None)
+    differs = env_differences(recorded, env_cfg.model_dump(mode="json")) if recorded else None
+    if differs:
+        print(f"eval: note: this env differs from the one the student's trajectories were recorded in "
+              f"({'; '.join(differs)}); give the preset an env section that matches if that was not meant",
+              file=sys.stderr)
     result = evaluate(policy, objects, chosen, cfg, env_cfg, progress)
+    result["env_vs_trajectories"] = differs  # None: the policy records no trajectory env
     make_out_folder(out)  # only now, with results to write: a run that failed on its inputs leaves no empty --out
     curves = result.pop("curves")
     result["config"]["preset"] = str(preset)

@@ -117,6 +117,7 @@ class StudentPolicy:
                 raise UgtError(f"{self.file}: the student reads group {g!r}, which distill.json's sources do "
                                f"not map to an env group; re-run `ugt distill`")
         self.cameras = record.get("cameras") if vision else None
+        self.store_env = record.get("store_env")  # the env its trajectories were recorded in (None: not recorded)
         self.encoder_path = str(enc_file)
         self.name = f"student:{self.file}"
         self._featurizer = None

@@ -79,6 +79,27 @@ class EnvConfig(StrictModel):
     cameras: CameraConfig = Field(default_factory=CameraConfig)
 
 
+# Where two env configs may differ without changing what a policy meets: where it runs, the reset seed, and the
+# cameras (a vision student's are set from its stores; a state policy renders none).
+RUN_ONLY_KEYS = ("device", "seed", "vision", "cameras")
+
+
+def env_differences(recorded: dict, used: dict, prefix: str = "") -> list[str]:
+    """The settings (dotted keys, "scene.multiccd: False -> True") where env config ``used`` differs from
+    ``recorded``, both as ``EnvConfig.model_dump(mode="json")``, ``RUN_ONLY_KEYS`` left out at the top; a key one
+    of them lacks (an older config) is not reported."""
+    out = []
+    for k in sorted(set(recorded) & set(used)):
+        if not prefix and k in RUN_ONLY_KEYS:
+            continue
+        a, b = recorded[k], used[k]
+        if isinstance(a, dict) and isinstance(b, dict):
+            out += env_differences(a, b, f"{prefix}{k}.")
+        elif a != b:
+            out.append(f"{prefix}{k}: {a} -> {b}")
+    return out
+
+
 @dataclass
 class EnvObject:
     """One object as the env needs it: physics asset, canonical cloud [P,3] (object frame), poses [N,7]."""

@@ -248,7 +248,9 @@ def distill(stores, library, s_encoder, out, student_cfg=None, distill_cfg: Dist
                           "sha256": file_sha256(enc_file)},
               "stores": [str(s.root.resolve()) for s in opened], "library": None if isinstance(library, dict) else str(Path(library).resolve()),
               "objects": ds.objects, "steps": ds.steps, "trajectories": sum(s.trajectories for s in opened),
-              "batches_per_epoch": per_epoch, "distill": dcfg.model_dump(mode="json")}
+              "batches_per_epoch": per_epoch, "distill": dcfg.model_dump(mode="json"),
+              # the env the trajectories were recorded in, so that `ugt eval` can say where its env differs
+              "store_env": _store_env(opened)}
     _check_record(out, record, resume)
     if rank == 0:
         out.mkdir(parents=True, exist_ok=True)
@@ -281,6 +283,16 @@ def _store_cameras(stores) -> dict | None:
         raise UgtError(f"the vision stores {a} and {b} were rendered with different cameras (rollout.cameras); "
                        f"distil from stores of one camera setting")
     return next(iter(found.values()))[0] if found else None
+
+
+def _store_env(stores) -> dict | None:
+    """The env config the first store that records one was rolled out in (``ugt rollout`` writes it into the
+    manifest), or None."""
+    for s in stores:
+        env = s.config.get("env") if isinstance(s.config, dict) else None
+        if isinstance(env, dict):
+            return env
+    return None
 
 
 def encoder_file(path) -> Path:
