@@ -277,6 +277,34 @@ def test_trace_teacher_tells_a_hold_from_a_pass_through_the_goal(trained):
     assert list(rows[0]["z"]) == [1, 3, T] and list(rows[0]["a_z"]) == [1, 3]
 
 
+def test_student_handover_runs_the_teacher_then_the_student(trained, tmp_path):
+    # tools/student_handover.py: block k is the teacher's up to step handovers[k], the student's after; the block
+    # handed over at T is the teacher alone, so it must match the teacher traced alone on the same poses
+    from test_bench_tools import tool
+    from test_distill import TINY, make_encoder, make_store
+    from ugt.student.distill import distill
+    from ugt.student.train import StudentConfig
+
+    handover, trace_teacher = tool("student_handover"), tool("trace_teacher")
+    out, _ = trained
+    box = _box()
+    make_store(tmp_path / "st", ["box"])
+    distill([tmp_path / "st"], {"box": box.cloud}, make_encoder(tmp_path / "enc.pt"), tmp_path / "student",
+            StudentConfig(**TINY, steps=2), progress=False)
+    rows = handover.run(out / "box", tmp_path / "student", box, 3, [0, 2, T])
+    assert [r["handover"] for r in rows] == [0, 2, T] and all(r["worlds"] == 3 for r in rows)
+    alone = trace_teacher.trace(out / "box", box, 3, "cpu")
+    assert rows[2]["held"] == sum(r["held"] for r in alone) and rows[2]["success"] == sum(r["success"] for r in alone)
+    assert rows[2]["mean_steps_at_goal"] == round(np.mean([r["steps_at_goal"] for r in alone]), 2)
+    for r in rows:
+        assert 0 <= r["held"] <= r["success"] <= 3 and 0.0 <= r["mean_steps_at_goal"] <= T
+        assert r["left_goal"] == r["success"] - r["held"]
+    # the goal is where the box rests (threshold 0.1): every world is at the goal when handed over at step 2
+    assert rows[1]["at_goal_at_handover"] == 3 and rows[2]["at_goal_at_handover"] is None
+    assert handover.line(rows[0], T).startswith("handover   0: the student alone: success")
+    assert "then the student (3 of 3 at the goal when handed over)" in handover.line(rows[1], T)
+
+
 def test_hold_takeover_pairs_each_pose_with_a_hold_from_its_first_step_at_the_goal(trained):
     # tools/hold_takeover.py: worlds 0..P-1 follow the teacher, P..2P-1 hold from their first step at the goal;
     # here the box rests at the goal (threshold 0.1), so the hold starts at step 0 and both returns agree
