@@ -393,6 +393,42 @@ def test_rollout_keep_held_is_recorded_in_the_store_and_a_resume_under_the_other
         _rollout_cfg(keep="thrown")
 
 
+def test_rollout_action_noise_applies_noise_and_stores_the_teachers_own_action(trained, tmp_path):
+    # rollout.action_noise (DART): the env gets the mean action plus noise, the store the mean action; the next
+    # step's previous_action observation shows what was applied
+    import torch
+    from tensordict import TensorDict
+
+    from ugt.data.store import open_store
+    from ugt.sim.env import pose_env
+    from ugt.teachers.rollout import rollout_teachers, run_batch
+    from ugt.teachers.train import load_policy
+
+    out, _ = trained
+    actor, cfg, _ = load_policy(out / "box", "cpu")
+    env = pose_env([_box()], [0, 0], cfg.env.model_copy(update={"device": "cpu"}))
+    runs = {}
+    for noise in (0.0, 0.3):
+        env.reset_to([0, 1])
+        first = actor(TensorDict({"policy": env.obs_t}, batch_size=[2])).clamp(-1, 1)
+        g = torch.Generator().manual_seed(0)
+        runs[noise] = run_batch(env, [(slice(0, 2), actor)], 3, record=True, action_noise=noise, generator=g)["arrays"]
+        torch.testing.assert_close(runs[noise]["action"][0], first)  # the label is the teacher's own action
+    a, b = runs[0.0], runs[0.3]
+    torch.testing.assert_close(a["previous_action"][1], a["action"][0])  # no noise: applied = stored
+    assert (b["previous_action"][1] - b["action"][0]).abs().max() > 0.05  # noise: applied != stored
+    # the store records the noise, and a resume under another noise is refused
+    store = tmp_path / "store"
+    rollout_teachers(None, out, store, _rollout_cfg(trajectories_per_object=1, action_noise=0.2),
+                     env_objects={"box": _box()}, progress=False)
+    assert open_store(store).config["action_noise"] == 0.2
+    with pytest.raises(UgtError, match="different config"):
+        rollout_teachers(None, out, store, _rollout_cfg(trajectories_per_object=2), env_objects={"box": _box()},
+                         progress=False)
+    with pytest.raises(ValueError, match="action_noise"):
+        _rollout_cfg(action_noise=-0.1)
+
+
 def test_rollout_trims_counts_and_resumes_after_a_kill_mid_chunk(trained, tmp_path):
     from ugt.data.store import open_store
     from ugt.teachers.rollout import rollout_teachers

@@ -86,6 +86,11 @@ class RolloutConfig(StrictModel):
     # kept trajectory of the 100% box teacher left the goal within 32 steps, the box carried above it and back
     # down to the table, and a student learns that from them). The default is the paper's.
     keep: Literal["success", "held"] = "success"
+    # Gaussian noise (std, in action units) added to the teacher's mean action before it is applied; the clean
+    # mean action is what is stored (DART, Laskey et al. 2017). A student trained on the teacher's own path only
+    # never sees how to come back from a small error of its own: session 23's students kept a hold the teacher
+    # handed them for ~100 steps and lost it (tools/student_handover.py). 0, the paper's: no noise.
+    action_noise: float = Field(0.0, ge=0.0, le=1.0)
     chunk_steps: int = Field(8192, ge=1)  # store chunk size in steps (a chunk holds whole episodes)
     device: str = "auto"
     seed: int = 0

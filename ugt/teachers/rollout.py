@@ -65,8 +65,11 @@ def store_groups(vision: bool = False, num_points: int = 1024) -> dict:
     return g
 
 
-def run_batch(env, policies, steps: int, record: bool = False) -> dict:
+def run_batch(env, policies, steps: int, record: bool = False, action_noise: float = 0.0, generator=None) -> dict:
     """Run one synchronous episode batch from the current reset state.
+
+    ``action_noise`` > 0: the applied action is the policies' plus Gaussian noise of that std (``generator``
+    draws it), clamped to [-1, 1]; the recorded ``action`` is the policies' own, clamped (``RolloutConfig``).
 
     ``policies``: [(slice of worlds, actor)] covering all worlds. Returns on the device:
     ``success`` [W] bool (sticky flag, guard-reset worlds False), ``success_before_guard`` [W] bool (also the
@@ -121,13 +124,17 @@ def run_batch(env, policies, steps: int, record: bool = False) -> dict:
                     for name in VISION_STORE_NAMES:
                         arrays[name][t] = env.obs_group(name)
             clean = batch.guard_flags == 0  # no guard reset yet
-            _, _, _, ex = batch.step(actions)
+            applied = actions
+            if action_noise > 0:
+                noise = torch.randn(actions.shape, generator=generator, device=dev)
+                applied = (actions + action_noise * noise).clamp_(-1.0, 1.0)
+            _, _, _, ex = batch.step(applied)
             first = (ex["guard_flags"] != 0) & clean
             # the pose before this step: a guard reset has already moved the object back to a stored pose
             exit_pos = torch.where(first[:, None], pose[:, :3], exit_pos)
             contact += env.terms_t[:, f_c]
-            if record:
-                arrays["action"][t] = env.actions_t
+            if record:  # the label: what the policies asked for (as the env sanitises it), not the noise
+                arrays["action"][t] = env.actions_t if action_noise <= 0 else actions.nan_to_num(0.0).clamp(-1.0, 1.0)
             pose = env.object_pose_t()  # state_0 re-read: the scene may swap its state buffers while stepping
             pos = pose[:, :3]
             hit[t] = torch.linalg.norm(pos - goal, dim=1) < thr
@@ -180,7 +187,8 @@ def _store_config(cfg: RolloutConfig, env_cfg) -> dict:
     e.pop("seed", None)
     # keep is recorded only where it is not the default, so that stores written before it resume as they were
     held = {"keep": "held"} if cfg.keep == "held" else {}
-    return {"kind": "teacher_rollout", "trim_after_success": cfg.trim_after_success, **held, "env": e}
+    noise = {"action_noise": cfg.action_noise} if cfg.action_noise else {}  # likewise
+    return {"kind": "teacher_rollout", "trim_after_success": cfg.trim_after_success, **held, **noise, "env": e}
 
 
 def rollout_teachers(library: Path | None, teachers_dir: Path, store: Path, cfg: RolloutConfig, *,
@@ -247,11 +255,18 @@ def rollout_teachers(library: Path | None, teachers_dir: Path, store: Path, cfg:
             pending = [i for i in range(len(obj.poses)) if i not in stored and i not in lost]
             new = run = 0
             T = env_cfg.episode_length
+            gen = None
+            if cfg.action_noise > 0:  # one stream per object, seeded by rollout.seed
+                import torch
+
+                gen = torch.Generator(device=env.torch_device)
+                gen.manual_seed(cfg.seed)
             while have < M and pending:
                 batch, pending = pending[:W], pending[W:]
                 idx = batch + [batch[-1]] * (W - len(batch))  # pad; the padding worlds are ignored
                 env.reset_to(idx)
-                r = run_batch(env, [(slice(0, W), actor)], T, record=True)
+                r = run_batch(env, [(slice(0, W), actor)], T, record=True, action_noise=cfg.action_noise,
+                              generator=gen)
                 run += len(batch)
                 hit = r["hit"].cpu().numpy()
                 ok = kept_worlds(r, hit, cfg.keep)[:len(batch)]
