@@ -468,3 +468,11 @@ def test_the_paper_trim_student_is_compared_with_the_preset_trim_student_and_hel
     assert out["students"]["K=12"]["objects"]["a"]["held"] == 0.4
     a = out["students"]["K=12"]["objects"]["a"]  # how long it stayed at the goal, kept beside held
     assert (a["mean_steps_at_goal"], a["left_goal"], a["left_goal_last_step_median"]) == (8.0, 1, 9.0)
+    assert t["mean_steps_at_goal"]["train"] == {"trim": 6.0, "trim60": 1.0}  # 20 x held, over the two objects
+    assert "noise_vs_none" not in out
+    # the action-noise variant (device_session's noise step) is compared the same way
+    write_eval("eval_noise", {"a": 0.9, "b": 0.8}, [0.5, 0.5])
+    out = session_results.eval_demo(run, "card", "2026-12-22")
+    n = out["noise_vs_none"]
+    assert n["success"]["train"]["noise_better"] == 1 and n["held"]["train"] == {"none": pytest.approx(0.3), "noise": 0.5}
+    assert n["mean_steps_at_goal"]["train"] == {"none": 6.0, "noise": 10.0}

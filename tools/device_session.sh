@@ -70,7 +70,8 @@ pack() {
        student_vision/train.json student_vision/distill.json student_vision/log.csv eval_vision report.md \
        student*_seed*/train.json student*_seed*/distill.json student*_seed*/log.csv eval*_seed* \
        trajectories_trim60/manifest.json student_trim60/train.json student_trim60/distill.json student_trim60/log.csv \
-       eval_trim60 \
+       eval_trim60 trajectories_noise/manifest.json student_noise/train.json student_noise/distill.json \
+       student_noise/log.csv eval_noise \
        ; do [ -e "$f" ] && cp -r --parents "$f" "$W/results/run"; done)
   fi
   # which modules the home-built cache lacked (compiled on this machine), and those modules, for home
@@ -214,24 +215,31 @@ if [ -f "$run/eval/eval.json" ]; then
          --device $DEVICE --objects $objs" || true
     done
   done
-  # 3d. ONLY naming trim60: the paper's trim (first success + 60) against the preset's, on the same teachers: a
-  #     second rollout of the objects the pipeline rolled out (the same rollout poses), a K = 12 student on it and
-  #     its eval (success and held), so that what the trim does to holding is measured in one run on one card
-  #     (session 22's students, on the paper's trim, held in about 1%; docs/results/logs/trim_hold_probe_cpu.log)
-  if [[ " ${ONLY:-} " == *" trim60 "* ]] && [ -f "$W/done/eval_k0" ] && [ -f "$run/trajectories/manifest.json" ]; then
-    $PY "$src/tools/preset_set.py" "$preset" rollout.trim_after_success=60 --out "$W/preset_trim60.yaml" > /dev/null
+  # 3d. A rollout variant: the objects the pipeline rolled out (the same rollout poses) rolled out again under
+  #     other rollout keys, a K = 12 student on that store and its eval, so that the setting is measured against
+  #     the preset's in one run on one card. ONLY naming trim60: the paper's trim (first success + 60; session
+  #     22's students, on it, held in about 1%); naming noise: rollout.action_noise=$NOISE (default 0.1; DART,
+  #     session 23's handover probe: docs/results/logs/student_handover_bowl_lease23_cpu.log).
+  rollout_variant() {  # rollout_variant NAME KEY=VALUE...
+    local name=$1; shift
+    $PY "$src/tools/preset_set.py" "$preset" "$@" --out "$W/preset_$name.yaml" > /dev/null || return 0
+    local rolled
     rolled=$($PY -c "import json; print(' '.join(sorted(json.load(open('$run/trajectories/manifest.json'))['objects'])))")
     # an object short of M (a weak teacher) makes rollout exit 1 as in the pipeline; the step needs the store
-    ONLY="$ONLY trim60_rollout" step trim60_rollout 60 "ugt rollout --library $run/library --teachers $run/teachers \
-       --store $run/trajectories_trim60 --preset $W/preset_trim60.yaml --objects $rolled --device $DEVICE \
-       || [ -f $run/trajectories_trim60/manifest.json ]" || true
-    [ -f "$W/done/trim60_rollout" ] && ONLY="$ONLY trim60_distill" step trim60_distill 120 "ugt distill \
-       --store $run/trajectories_trim60 --library $run/library --s-encoder $run/encoder_s --out $run/student_trim60 \
-       --preset $W/preset_trim60.yaml --no-progress \$( [ -f $run/student_trim60/checkpoint.pt ] && echo --resume ) \
+    ONLY="$ONLY ${name}_rollout" step ${name}_rollout 60 "ugt rollout --library $run/library --teachers $run/teachers \
+       --store $run/trajectories_$name --preset $W/preset_$name.yaml --objects $rolled --device $DEVICE \
+       || [ -f $run/trajectories_$name/manifest.json ]" || true
+    [ -f "$W/done/${name}_rollout" ] && ONLY="$ONLY ${name}_distill" step ${name}_distill 120 "ugt distill \
+       --store $run/trajectories_$name --library $run/library --s-encoder $run/encoder_s --out $run/student_$name \
+       --preset $W/preset_$name.yaml --no-progress \$( [ -f $run/student_$name/checkpoint.pt ] && echo --resume ) \
        --device $DEVICE" || true
-    [ -f "$W/done/trim60_distill" ] && ONLY="$ONLY trim60_eval" step trim60_eval 60 "ugt eval --library $run/library \
-       --policy student:$run/student_trim60 --s-encoder $run/encoder_s --out $run/eval_trim60 \
-       --preset $W/preset_trim60.yaml --no-progress --device $DEVICE --objects $objs" || true
+    [ -f "$W/done/${name}_distill" ] && ONLY="$ONLY ${name}_eval" step ${name}_eval 60 "ugt eval --library $run/library \
+       --policy student:$run/student_$name --s-encoder $run/encoder_s --out $run/eval_$name \
+       --preset $W/preset_$name.yaml --no-progress --device $DEVICE --objects $objs" || true
+  }
+  if [ -f "$W/done/eval_k0" ] && [ -f "$run/trajectories/manifest.json" ]; then
+    [[ " ${ONLY:-} " == *" trim60 "* ]] && rollout_variant trim60 rollout.trim_after_success=60
+    [[ " ${ONLY:-} " == *" noise "* ]] && rollout_variant noise rollout.action_noise="${NOISE:-0.1}"
   fi
 fi
 # 4. the PPO update of 16 teachers (paper network, 1,024 worlds each): 16 rsl-rl updates vs one batched update

@@ -8,7 +8,8 @@ Writes, from what the run itself recorded (nothing is typed in by hand):
                      teachers_per_gpu_hour, each call's iterations and loop split (calls.jsonl); bench_teachers' K-together vs one-by-one figures beside it
   eval_demo.json     the student (K = 12) and the MLP-only baseline (K = 0): success (and held) per split
                      (train, test_seen_category, test_unseen_category), sizes, timings, card; where the lease ran
-                     them, extra seeds and the K = 12 student on the paper's trim (trim_vs_trim60)
+                     them, extra seeds and the K = 12 students of the rollout variants: the paper's trim (trim_vs_trim60),
+                     rollout.action_noise (noise_vs_none)
   demo/              the evaluation reports (Markdown + PNG) of both students
   bench_env.json     this run's cases appended to the file's list of runs (each run names its card)
   bench_camera.json, bench_teachers.json, bench_ppo_update.json, bench_reader_gpuhost.json,
@@ -287,6 +288,12 @@ def _seeds(run: Path) -> list[int]:
     return sorted({int(m.group(1)) for p in run.glob("eval*_seed*") if (m := re.fullmatch(r"eval(?:_k0)?_seed(\d+)", p.name))})
 
 
+def _split_mean(objects: dict, split: str, field: str) -> float | None:
+    """The mean over a split's objects of a per-object figure (None where no object records it)."""
+    v = [o[field] for o in objects.values() if o.get("split") == split and o.get(field) is not None]
+    return round(sum(v) / len(v), 2) if v else None
+
+
 def eval_demo(run: Path, card: str, date: str) -> dict | None:
     out = {"card": card, "date": date, "setting": "state", "students": {}}
     seeds = _seeds(run)
@@ -294,7 +301,8 @@ def eval_demo(run: Path, card: str, date: str) -> dict | None:
               for sd in seeds for k, sfx in (("K=12", ""), ("K=0", "_k0"))]
     for name, folder, student in (("K=12", "eval", "student"), ("K=0", "eval_k0", "student_k0"),
                                   ("K=12 vision", "eval_vision", "student_vision"),
-                                  ("K=12 trim 60", "eval_trim60", "student_trim60"), *seeded):
+                                  ("K=12 trim 60", "eval_trim60", "student_trim60"),
+                                  ("K=12 noise", "eval_noise", "student_noise"), *seeded):
         e = _load(run / folder / "eval.json")
         if e is None:
             continue
@@ -313,14 +321,22 @@ def eval_demo(run: Path, card: str, date: str) -> dict | None:
     if "K=12" in out["students"] and "K=0" in out["students"]:
         out["k12_vs_k0"] = paired_comparison(out["students"]["K=12"]["objects"], out["students"]["K=0"]["objects"])
     st = out["students"]
-    if "K=12" in st and "K=12 trim 60" in st:  # device_session's trim60 step: the same teachers, the paper's trim
-        out["trim_vs_trim60"] = {
-            "what": "K = 12 on the preset's rollout.trim_after_success (K=12) against the paper's 60 (K=12 trim 60), "
-                    "same teachers, rollout poses, S-Encoder and eval poses; success object by object, held per split",
-            "success": paired_comparison(st["K=12"]["objects"], st["K=12 trim 60"]["objects"], ("trim", "trim60")),
-            "held": {sp: {"trim": st["K=12"]["splits"][sp].get("held"),
-                          "trim60": st["K=12 trim 60"]["splits"][sp].get("held")}
-                     for sp in st["K=12"]["splits"] if sp in st["K=12 trim 60"]["splits"]}}
+    # device_session's rollout variants: the same teachers rolled out again under other rollout keys
+    for key, other, names, what in (
+            ("trim_vs_trim60", "K=12 trim 60", ("trim", "trim60"),
+             "K = 12 on the preset's rollout.trim_after_success (K=12) against the paper's 60 (K=12 trim 60)"),
+            ("noise_vs_none", "K=12 noise", ("none", "noise"),
+             "K = 12 on the preset's rollout (K=12) against one with rollout.action_noise (K=12 noise)")):
+        if "K=12" in st and other in st:
+            out[key] = {"what": what + ", same teachers, rollout poses, S-Encoder and eval poses; success object by "
+                                       "object, held and mean steps at the goal per split",
+                        "success": paired_comparison(st["K=12"]["objects"], st[other]["objects"], names),
+                        "held": {sp: {names[0]: st["K=12"]["splits"][sp].get("held"),
+                                      names[1]: st[other]["splits"][sp].get("held")}
+                                 for sp in st["K=12"]["splits"] if sp in st[other]["splits"]},
+                        "mean_steps_at_goal": {sp: {n: _split_mean(st[who]["objects"], sp, "mean_steps_at_goal")
+                                                    for n, who in zip(names, ("K=12", other))}
+                                               for sp in st["K=12"]["splits"] if sp in st[other]["splits"]}}
     pairs = [("", "K=12", "K=0")] + [(f" seed {sd}", f"K=12 seed {sd}", f"K=0 seed {sd}") for sd in seeds]
     pairs = [(tag, a, b) for tag, a, b in pairs if a in st and b in st]
     if len(pairs) > 1:  # more than one training seed of both: each seed's comparison, and over the seeds
@@ -440,7 +456,7 @@ def main(argv=None) -> None:
         if e:
             e["pipeline_stage_seconds"] = stages
             _write(a.out / "eval_demo.json", e)
-            for folder in ("eval", "eval_k0", "eval_vision", "eval_trim60"):
+            for folder in ("eval", "eval_k0", "eval_vision", "eval_trim60", "eval_noise"):
                 src = run / folder
                 if src.is_dir():
                     dst = a.out / "demo" / folder

@@ -95,9 +95,11 @@ def main(argv=None) -> int:
     if not (a.teachers / a.object / "config.json").is_file():
         p.error(f"no teacher {a.teachers / a.object} (config.json); pass the --out of `ugt teach` holding {a.object}")
     from ugt import UgtError
+    from ugt.cli import _quiet_warp
     from ugt.sim.env import objects_from_library
     from ugt.teachers.train import load_teacher_config
 
+    _quiet_warp()
     try:
         obj = objects_from_library(a.library, [a.object], "eval")[0]
         T = load_teacher_config(a.teachers / a.object).env.episode_length
