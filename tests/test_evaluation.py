@@ -64,7 +64,7 @@ def test_evaluate_heterogeneous_worlds(tmp_path):
                  cfg, env_cfg, progress=False)
     assert list(r["splits"]) == SPLITS
     assert r["splits"]["train"] == {"success": 1.0, "success_before_guard": 1.0, "held": 1.0, "objects": 1, "episodes": 2,
-                                    "successes": 2, "broken": 0, "left_goal": 0,
+                                    "successes": 2, "broken": 0, "left_goal": 0, "mean_steps_at_goal": 5.0,
                                     "guard_reasons": {"non_finite": 0, "too_fast": 0, "left_workspace": 0}}
     assert r["objects"]["box"]["guard_reasons"] == {"non_finite": 0, "too_fast": 0, "left_workspace": 0}
     # at the goal (1 m wide) after every one of the 5 steps, so none left it
@@ -87,6 +87,7 @@ def test_evaluate_heterogeneous_worlds(tmp_path):
     assert rep["ours_held"]["train"] == 100.0 and rep["ours_held"]["test_unseen_category"] is None
     md = (tmp_path / "report.md").read_text()
     assert "91.2" in md and "UniDexGrasp++" in md and SMOKE_WARNING in md and "| ours, still at the goal at the end | 100.0 |" in md
+    assert "| mean_steps_at_goal | 5.0 | 5.0 | None |" in md  # the unseen split has no objects
     pytest.importorskip("matplotlib")
     assert plot_diversity(d, tmp_path / "div.png").is_file() and (tmp_path / "report.png").is_file()
 
@@ -133,6 +134,7 @@ def test_distill_and_eval_cli_on_tiny_library(tmp_path, capsys):
     assert len(note) == 1 and "episode_length: 200 -> 5" in note[0] and "scene.multiccd: False -> True" in note[0]
     r = json.loads((out / "eval.json").read_text())
     assert r["env_vs_trajectories"] == ["episode_length: 200 -> 5", "scene.multiccd: False -> True"]
+    assert "recorded in: episode_length: 200 -> 5; scene.multiccd: False -> True" in (out / "report.md").read_text()
     assert list(r["splits"]) == SPLITS and r["sizes"]["objects"] == 2 and r["sizes"]["episodes"] == 4
     assert r["splits"]["test_unseen_category"]["note"] == "no objects in this split"  # --limit 2: train only
     assert 0.0 <= r["splits"]["train"]["success"] <= 1.0 and r["device"]["type"] == "cpu"

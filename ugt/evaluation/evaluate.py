@@ -169,6 +169,11 @@ def run_batch(policy, objects: Sequence, cfg: EvalConfig, env_cfg, progress=None
             "env_steps": steps * W, "episode_length": T, "device": dev}
 
 
+def _mean_of(values) -> float | None:
+    v = [x for x in values if x is not None]
+    return round(float(np.mean(v)), 2) if v else None
+
+
 def evaluate(policy, objects: Sequence, splits: dict[str, list[str]], cfg: EvalConfig, env_cfg,
              progress: bool = True) -> dict:
     """Evaluate ``policy`` on EnvObjects ``objects`` (ids = ``o.asset.id``); ``splits`` maps each split name
@@ -236,6 +241,7 @@ def evaluate(policy, objects: Sequence, splits: dict[str, list[str]], cfg: EvalC
                  "successes": sum(per_object[i]["successes"] for i in splits[s]),
                  "broken": sum(per_object[i]["broken"] for i in splits[s]),
                  "left_goal": sum(per_object[i]["left_goal"] for i in splits[s]),
+                 "mean_steps_at_goal": _mean_of(per_object[i]["mean_steps_at_goal"] for i in splits[s]),
                  "guard_reasons": {k: sum(per_object[i]["guard_reasons"][k] for i in splits[s])
                                    for k in GUARD_REASONS.values()}}
         if not splits[s]:

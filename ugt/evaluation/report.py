@@ -54,6 +54,9 @@ def report_dict(result: dict, setting: str = "state") -> dict:
         elif splits[s].get("note"):
             warnings.append(f"split {s}: {splits[s]['note']}")
     warnings += result.get("diversity", {}).get("notes", [])
+    if result.get("env_vs_trajectories"):
+        warnings.append("the env differs from the one the student's trajectories were recorded in: "
+                        + "; ".join(result["env_vs_trajectories"]))
     return {"setting": setting, "ours": ours, "ours_held": held, "paper": {m: dict(zip(SPLIT_NAMES, v[setting])) for m, v in PAPER.items()},
             "paper_sizes": PAPER_SIZES, "sizes": result["sizes"], "device": result["device"],
             "timing": result["timing"], "policy": result.get("policy", {}), "preset": preset,
@@ -77,8 +80,8 @@ def markdown(rep: dict, result: dict) -> str:
     lines += ["", "## Sizes", "",
               "| | " + " | ".join(SPLIT_NAMES) + " |", "|---|" + "---|" * len(SPLIT_NAMES)]
     sp = result["splits"]
-    for key in ("objects", "episodes", "successes", "broken"):
-        lines.append(f"| {key} | " + " | ".join(str(sp[s][key]) if s in sp else "-" for s in SPLIT_NAMES) + " |")
+    for key in ("objects", "episodes", "successes", "broken", "left_goal", "mean_steps_at_goal"):
+        lines.append(f"| {key} | " + " | ".join(str(sp[s].get(key, "-")) if s in sp else "-" for s in SPLIT_NAMES) + " |")
     dev = f"{d['type']} ({d.get('name') or '?'})"
     lines += ["", f"- ours: {z['objects']} objects, {z['episodes']} episodes ({z['episodes_per_object']} per object, "
               f"T = {z['episode_length']} steps), {z['eval_poses']} eval poses stored, {z['distinct_poses']} distinct "
