@@ -442,8 +442,8 @@ def test_trim_hold_probe_refuses_a_missing_teacher_or_library_in_one_line(tmp_pa
     assert not work.exists()
 
 
-def test_the_paper_trim_student_is_compared_with_the_preset_trim_student_and_held_is_kept(tmp_path):
-    # device_session's trim60 step: eval_trim60/ beside eval/, the same objects and eval poses
+def test_variant_students_are_compared_with_the_preset_student_and_held_is_kept(tmp_path):
+    # device_session's variant steps (trim60, noise, long): eval_<name>/ beside eval/, the same objects and eval poses
     import json
 
     session_results = tool("session_results")
@@ -476,3 +476,7 @@ def test_the_paper_trim_student_is_compared_with_the_preset_trim_student_and_hel
     n = out["noise_vs_none"]
     assert n["success"]["train"]["noise_better"] == 1 and n["held"]["train"] == {"none": pytest.approx(0.3), "noise": 0.5}
     assert n["mean_steps_at_goal"]["train"] == {"none": 6.0, "noise": 10.0}
+    write_eval("eval_long", {"a": 0.9, "b": 0.6}, [0.9, 0.5])  # device_session's long step: the same store, more steps
+    out = session_results.eval_demo(run, "card", "2026-12-22")
+    assert out["long_vs_default"]["held"]["train"] == {"default": pytest.approx(0.3), "long": pytest.approx(0.7)}
+    assert out["long_vs_default"]["success"]["train"]["long_better"] == 1

@@ -71,7 +71,8 @@ pack() {
        student*_seed*/train.json student*_seed*/distill.json student*_seed*/log.csv eval*_seed* \
        trajectories_trim60/manifest.json student_trim60/train.json student_trim60/distill.json student_trim60/log.csv \
        eval_trim60 trajectories_noise/manifest.json student_noise/train.json student_noise/distill.json \
-       student_noise/log.csv eval_noise \
+       student_noise/log.csv eval_noise student_long/train.json student_long/distill.json student_long/log.csv \
+       eval_long \
        ; do [ -e "$f" ] && cp -r --parents "$f" "$W/results/run"; done)
   fi
   # which modules the home-built cache lacked (compiled on this machine), and those modules, for home
@@ -215,7 +216,20 @@ if [ -f "$run/eval/eval.json" ]; then
          --device $DEVICE --objects $objs" || true
     done
   done
-  # 3d. A rollout variant: the objects the pipeline rolled out (the same rollout poses) rolled out again under
+  # 3d. ONLY naming long: a K = 12 trained LONG_STEPS (default 6,000, 4x demo_lease's 1,500) on the pipeline's own
+  #     store, S-Encoder and eval poses: does a student trained longer hold? (session 23 on the CPU: a small bowl
+  #     student held 1 of 32 at 600 steps and 18 of 32 at 3,000; docs/results/logs/dart_hold_probe_cpu.log.)
+  #     About 400 s for the student at demo_lease size (session 23: 1,500 steps in 100 s) and 40 s for its eval.
+  if [[ " ${ONLY:-} " == *" long "* ]] && \
+     $PY "$src/tools/preset_set.py" "$preset" student.steps="${LONG_STEPS:-6000}" --out "$W/preset_long.yaml" > /dev/null; then
+    ONLY="$ONLY long_distill" step long_distill 300 "ugt distill --store $run/trajectories --library $run/library \
+       --s-encoder $run/encoder_s --out $run/student_long --preset $W/preset_long.yaml --no-progress \
+       \$( [ -f $run/student_long/checkpoint.pt ] && echo --resume ) --device $DEVICE" || true
+    [ -f "$W/done/long_distill" ] && ONLY="$ONLY long_eval" step long_eval 60 "ugt eval --library $run/library \
+       --policy student:$run/student_long --s-encoder $run/encoder_s --out $run/eval_long --preset $W/preset_long.yaml \
+       --no-progress --device $DEVICE --objects $objs" || true
+  fi
+  # 3e. A rollout variant: the objects the pipeline rolled out (the same rollout poses) rolled out again under
   #     other rollout keys, a K = 12 student on that store and its eval, so that the setting is measured against
   #     the preset's in one run on one card. ONLY naming trim60: the paper's trim (first success + 60; session
   #     22's students, on it, held in about 1%); naming noise: rollout.action_noise=$NOISE (default 0.1; DART,
@@ -237,7 +251,8 @@ if [ -f "$run/eval/eval.json" ]; then
        --policy student:$run/student_$name --s-encoder $run/encoder_s --out $run/eval_$name \
        --preset $W/preset_$name.yaml --no-progress --device $DEVICE --objects $objs" || true
   }
-  if [ -f "$W/done/eval_k0" ] && [ -f "$run/trajectories/manifest.json" ]; then
+  # after the K = 0 pair where this call runs it (ONLY naming eval_k0)
+  if { [ -f "$W/done/eval_k0" ] || [[ " ${ONLY:-} " != *" eval_k0 "* ]]; } && [ -f "$run/trajectories/manifest.json" ]; then
     [[ " ${ONLY:-} " == *" trim60 "* ]] && rollout_variant trim60 rollout.trim_after_success=60
     [[ " ${ONLY:-} " == *" noise "* ]] && rollout_variant noise rollout.action_noise="${NOISE:-0.1}"
   fi

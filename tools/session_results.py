@@ -9,7 +9,7 @@ Writes, from what the run itself recorded (nothing is typed in by hand):
   eval_demo.json     the student (K = 12) and the MLP-only baseline (K = 0): success (and held) per split
                      (train, test_seen_category, test_unseen_category), sizes, timings, card; where the lease ran
                      them, extra seeds and the K = 12 students of the rollout variants: the paper's trim (trim_vs_trim60),
-                     rollout.action_noise (noise_vs_none)
+                     rollout.action_noise (noise_vs_none), and one trained longer on the same store (long_vs_default)
   demo/              the evaluation reports (Markdown + PNG) of both students
   bench_env.json     this run's cases appended to the file's list of runs (each run names its card)
   bench_camera.json, bench_teachers.json, bench_ppo_update.json, bench_reader_gpuhost.json,
@@ -302,7 +302,8 @@ def eval_demo(run: Path, card: str, date: str) -> dict | None:
     for name, folder, student in (("K=12", "eval", "student"), ("K=0", "eval_k0", "student_k0"),
                                   ("K=12 vision", "eval_vision", "student_vision"),
                                   ("K=12 trim 60", "eval_trim60", "student_trim60"),
-                                  ("K=12 noise", "eval_noise", "student_noise"), *seeded):
+                                  ("K=12 noise", "eval_noise", "student_noise"),
+                                  ("K=12 long", "eval_long", "student_long"), *seeded):
         e = _load(run / folder / "eval.json")
         if e is None:
             continue
@@ -321,12 +322,15 @@ def eval_demo(run: Path, card: str, date: str) -> dict | None:
     if "K=12" in out["students"] and "K=0" in out["students"]:
         out["k12_vs_k0"] = paired_comparison(out["students"]["K=12"]["objects"], out["students"]["K=0"]["objects"])
     st = out["students"]
-    # device_session's rollout variants: the same teachers rolled out again under other rollout keys
+    # device_session's variants: the same teachers rolled out again under other rollout keys, or the same store
+    # learnt for longer
     for key, other, names, what in (
             ("trim_vs_trim60", "K=12 trim 60", ("trim", "trim60"),
              "K = 12 on the preset's rollout.trim_after_success (K=12) against the paper's 60 (K=12 trim 60)"),
             ("noise_vs_none", "K=12 noise", ("none", "noise"),
-             "K = 12 on the preset's rollout (K=12) against one with rollout.action_noise (K=12 noise)")):
+             "K = 12 on the preset's rollout (K=12) against one with rollout.action_noise (K=12 noise)"),
+            ("long_vs_default", "K=12 long", ("default", "long"),
+             "K = 12 trained the preset's student.steps (K=12) against one trained longer on the same store (K=12 long)")):
         if "K=12" in st and other in st:
             out[key] = {"what": what + ", same teachers, rollout poses, S-Encoder and eval poses; success object by "
                                        "object, held and mean steps at the goal per split",
@@ -456,7 +460,7 @@ def main(argv=None) -> None:
         if e:
             e["pipeline_stage_seconds"] = stages
             _write(a.out / "eval_demo.json", e)
-            for folder in ("eval", "eval_k0", "eval_vision", "eval_trim60", "eval_noise"):
+            for folder in ("eval", "eval_k0", "eval_vision", "eval_trim60", "eval_noise", "eval_long"):
                 src = run / folder
                 if src.is_dir():
                     dst = a.out / "demo" / folder
