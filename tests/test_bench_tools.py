@@ -455,7 +455,8 @@ def test_variant_students_are_compared_with_the_preset_student_and_held_is_kept(
                    for (o, r), h in zip(rates.items(), held)}
         (run / folder).mkdir(parents=True)
         (run / folder / "eval.json").write_text(json.dumps({
-            "splits": {"train": {"success": sum(rates.values()) / len(rates), "held": sum(held) / len(held), "objects": 2}},
+            "splits": {"train": {"success": sum(rates.values()) / len(rates), "held": sum(held) / len(held), "objects": 2,
+                                 "mean_steps_at_goal": round(sum(20.0 * h for h in held) / len(held), 2)}},
             "objects": objects, "sizes": {}, "timing": {}, "device": "cpu", "policy": {"parameters": 1, "step": 2}}))
 
     write_eval("eval", {"a": 0.9, "b": 0.5}, [0.4, 0.2])

@@ -288,12 +288,6 @@ def _seeds(run: Path) -> list[int]:
     return sorted({int(m.group(1)) for p in run.glob("eval*_seed*") if (m := re.fullmatch(r"eval(?:_k0)?_seed(\d+)", p.name))})
 
 
-def _split_mean(objects: dict, split: str, field: str) -> float | None:
-    """The mean over a split's objects of a per-object figure (None where no object records it)."""
-    v = [o[field] for o in objects.values() if o.get("split") == split and o.get(field) is not None]
-    return round(sum(v) / len(v), 2) if v else None
-
-
 def eval_demo(run: Path, card: str, date: str) -> dict | None:
     out = {"card": card, "date": date, "setting": "state", "students": {}}
     seeds = _seeds(run)
@@ -335,12 +329,10 @@ def eval_demo(run: Path, card: str, date: str) -> dict | None:
             out[key] = {"what": what + ", same teachers, rollout poses, S-Encoder and eval poses; success object by "
                                        "object, held and mean steps at the goal per split",
                         "success": paired_comparison(st["K=12"]["objects"], st[other]["objects"], names),
-                        "held": {sp: {names[0]: st["K=12"]["splits"][sp].get("held"),
-                                      names[1]: st[other]["splits"][sp].get("held")}
-                                 for sp in st["K=12"]["splits"] if sp in st[other]["splits"]},
-                        "mean_steps_at_goal": {sp: {n: _split_mean(st[who]["objects"], sp, "mean_steps_at_goal")
-                                                    for n, who in zip(names, ("K=12", other))}
-                                               for sp in st["K=12"]["splits"] if sp in st[other]["splits"]}}
+                        # per split, as eval.json has them (mean_steps_at_goal since session 23)
+                        **{f: {sp: {n: st[who]["splits"][sp].get(f) for n, who in zip(names, ("K=12", other))}
+                               for sp in st["K=12"]["splits"] if sp in st[other]["splits"]}
+                           for f in ("held", "mean_steps_at_goal")}}
     pairs = [("", "K=12", "K=0")] + [(f" seed {sd}", f"K=12 seed {sd}", f"K=0 seed {sd}") for sd in seeds]
     pairs = [(tag, a, b) for tag, a, b in pairs if a in st and b in st]
     if len(pairs) > 1:  # more than one training seed of both: each seed's comparison, and over the seeds

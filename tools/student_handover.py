@@ -30,7 +30,7 @@ def run(teacher: Path, student: Path, obj, worlds: int, handovers, device: str =
 
     from ugt.evaluation.policies import StudentPolicy
     from ugt.sim.env import pose_env
-    from ugt.sim.episodes import GuardedEpisodes
+    from ugt.sim.episodes import GuardedEpisodes, hold_fields, hold_summary
     from ugt.teachers.train import load_policy
 
     actor, cfg, ck = load_policy(teacher, device)
@@ -54,15 +54,13 @@ def run(teacher: Path, student: Path, obj, worlds: int, handovers, device: str =
     ok, held = batch.success().cpu().numpy(), batch.held().cpu().numpy()
     at, last = batch.steps_at_goal.cpu().numpy(), batch.last_at_goal.cpu().numpy()
     handed = at_handover.cpu().numpy()
+    blocks = hold_summary(at, last, ok, held, np.repeat(np.arange(K), W), K)  # block k: handed over at handovers[k]
     rows = []
     for k, h in enumerate(handovers):
         s = slice(k * W, (k + 1) * W)
-        left = ok[s] & ~held[s]
         rows.append({"handover": int(h), "worlds": W, "teacher": f"{teacher.name} ({ck.name})",
                      "student": str(pupil.file), "success": int(ok[s].sum()), "held": int(held[s].sum()),
-                     "at_goal_at_handover": int(handed[s].sum()) if h < T else None,
-                     "mean_steps_at_goal": round(float(at[s].mean()), 2), "left_goal": int(left.sum()),
-                     "left_goal_last_step_median": float(np.median(last[s][left])) if left.any() else None})
+                     "at_goal_at_handover": int(handed[s].sum()) if h < T else None, **hold_fields(blocks[k])})
     return rows
 
 

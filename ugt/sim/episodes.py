@@ -77,6 +77,7 @@ class GuardedEpisodes:
         self.guard_flags = torch.zeros(env.num_envs, dtype=torch.int32, device=env.torch_device)  # why (GUARD_REASONS)
         self.steps_at_goal = torch.zeros(env.num_envs, dtype=torch.int32, device=env.torch_device)
         self.last_at_goal = torch.full((env.num_envs,), -1, dtype=torch.int32, device=env.torch_device)  # step index
+        self.at_goal_now = torch.zeros_like(self.broken)  # set by each step
         self._t = 0
 
     def step(self, actions):
@@ -89,7 +90,8 @@ class GuardedEpisodes:
         self.early |= cut & ~self.broken & pre
         self.broken |= cut
         self.guard_flags |= out[3]["guard_flags"].to(torch.int32)
-        at = self.at_goal() & ~self.broken  # a guard-reset world's later steps start a new episode: not counted
+        self.at_goal_now = self.at_goal()  # [W] after this step (a loop that needs it per step reads it here)
+        at = self.at_goal_now & ~self.broken  # a guard-reset world's later steps start a new episode: not counted
         self.steps_at_goal += at.to(torch.int32)
         self.last_at_goal = torch.where(at, torch.full_like(self.last_at_goal, self._t), self.last_at_goal)
         self._t += 1

@@ -86,12 +86,9 @@ def run_batch(env, policies, steps: int, record: bool = False, action_noise: flo
     ``arrays`` {group: [T, W, ...]} as described in the module doc.
     """
     import torch
-    import warp as wp
     from tensordict import TensorDict
 
     W, T, dev = env.num_envs, int(steps), env.torch_device
-    goal = wp.to_torch(env.goal)
-    thr = float(env.cfg.reward.success_threshold)
     batch = GuardedEpisodes(env)  # also ORs each world's guard flags over the episode (batch.guard_flags)
     contact = torch.zeros(W, device=dev)
     pose = env.object_pose_t()  # [W, 7], a copy (gathered from state_0); re-read once per step below
@@ -137,7 +134,7 @@ def run_batch(env, policies, steps: int, record: bool = False, action_noise: flo
                 arrays["action"][t] = env.actions_t if action_noise <= 0 else actions.nan_to_num(0.0).clamp(-1.0, 1.0)
             pose = env.object_pose_t()  # state_0 re-read: the scene may swap its state buffers while stepping
             pos = pose[:, :3]
-            hit[t] = torch.linalg.norm(pos - goal, dim=1) < thr
+            hit[t] = batch.at_goal_now  # the step's at-goal test, done once (GuardedEpisodes)
             lift = torch.maximum(lift, pos[:, 2] - z0)
     broken = batch.broken
     return {"success": batch.success(), "success_before_guard": batch.success_before_guard(), "held": batch.held(),
