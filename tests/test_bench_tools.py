@@ -311,6 +311,32 @@ def test_extra_student_seeds_are_compared_seed_by_seed_and_over_the_seeds(tmp_pa
     assert "k12_vs_k0_over_seeds" not in session_results.eval_demo(run, "card", "2026-12-22")
 
 
+def test_a_lease_eval_without_teachers_is_set_beside_the_lease_teach_eval(tmp_path):
+    # leases before session 24 ran `ugt eval` without --teachers: session_results computes the comparison from
+    # the packed teachers/eval.json and the manifest of the store named in the student's distill.json
+    import json
+
+    session_results = tool("session_results")
+    run = tmp_path / "run"
+    for d in ("eval", "student", "teachers", "trajectories"):
+        (run / d).mkdir(parents=True)
+    objects = {"a": {"split": "train", "success": 1.0, "held": 0.2, "mean_steps_at_goal": 50.0},
+               "b": {"split": "train", "success": 0.5, "held": 0.0, "mean_steps_at_goal": 5.0},
+               "c": {"split": "test_seen_category", "success": 0.3, "held": 0.0, "mean_steps_at_goal": 1.0}}
+    (run / "eval" / "eval.json").write_text(json.dumps({"splits": {}, "objects": objects, "sizes": {}, "timing": {},
+                                                        "device": "cpu", "policy": {}}))
+    (run / "teachers" / "eval.json").write_text(json.dumps({"objects": {
+        "a": {"success_rate": 1.0, "held_rate": 0.8, "mean_steps_at_goal": 150.0, "teacher_hash": "ha"},
+        "b": {"success_rate": 1.0, "held_rate": 0.0, "mean_steps_at_goal": 10.0, "teacher_hash": "hb"}}}))
+    (run / "student" / "distill.json").write_text(json.dumps({"stores": ["/tmp/ugtw/run/trajectories"]}))
+    (run / "trajectories" / "manifest.json").write_text(json.dumps({"objects": {"a": {"teachers": ["ha"]},
+                                                                                "b": {"teachers": ["old"]}}}))
+    vs = session_results.eval_demo(run, "card", "2026-12-24")["students"]["K=12"]["against_teachers"]
+    assert vs["objects"] == 2 and vs["other_checkpoint"] == ["b"] and vs["computed_by"] == "tools/session_results.py"
+    assert vs["means"]["held"] == {"teacher": 0.4, "student": 0.1, "student_share": 0.25}
+    assert vs["means"]["success"]["student_share"] == 0.75
+
+
 def test_constraint_rows_counts_each_worlds_contacts_and_rows():
     # a box resting on the table in each of two worlds (it touches the table) under random actions
     import torch

@@ -126,9 +126,16 @@ def test_distill_and_eval_cli_on_tiny_library(tmp_path, capsys):
     lib, cfg, ids, st, enc, run = (r[k] for k in ("lib", "cfg", "ids", "st", "enc", "run"))
     assert json.loads((run / "distill.json").read_text())["store_env"] == recorded
     out = tmp_path / "eval"
+    # the teachers' own evaluation (as `ugt teach eval` writes it): the first object's teacher is the one its
+    # trajectories came from (make_store's "teacher0"), the second's another checkpoint
+    teachers = tmp_path / "teachers"
+    teachers.mkdir()
+    t_rec = {ids[0]: {"success_rate": 1.0, "held_rate": 0.5, "mean_steps_at_goal": 100.0, "teacher_hash": "teacher0"},
+             ids[1]: {"success_rate": 0.5, "held_rate": 0.0, "mean_steps_at_goal": 20.0, "teacher_hash": "other"}}
+    (teachers / "eval.json").write_text(json.dumps({"mean_success_rate": 0.75, "objects": t_rec}))
     capsys.readouterr()
     assert main(["eval", "--library", str(lib), "--policy", f"student:{run / 'checkpoint.pt'}", "--s-encoder",
-                 str(enc), "--out", str(out), "--preset", str(cfg), "--no-progress"]) == 0
+                 str(enc), "--out", str(out), "--preset", str(cfg), "--no-progress", "--teachers", str(teachers)]) == 0
     note = [x for x in capsys.readouterr().err.splitlines() if x.startswith("eval: note:")]
     # eval.episode_length 5 (cfg) and multiccd on: both named, in one line
     assert len(note) == 1 and "episode_length: 200 -> 5" in note[0] and "scene.multiccd: False -> True" in note[0]
@@ -138,6 +145,14 @@ def test_distill_and_eval_cli_on_tiny_library(tmp_path, capsys):
     assert list(r["splits"]) == SPLITS and r["sizes"]["objects"] == 2 and r["sizes"]["episodes"] == 4
     assert r["splits"]["test_unseen_category"]["note"] == "no objects in this split"  # --limit 2: train only
     assert 0.0 <= r["splits"]["train"]["success"] <= 1.0 and r["device"]["type"] == "cpu"
+    vs = r["against_teachers"]
+    assert vs["objects"] == 2 and vs["other_checkpoint"] == [ids[1]] and vs["without_teacher_eval"] == []
+    assert vs["means"]["success"]["teacher"] == 0.75 and vs["means"]["held"]["teacher"] == 0.25
+    for o in ids:  # the student's side is its own eval.json's per-object figures
+        assert vs["per_object"][o]["student_held"] == r["objects"][o]["held"]
+        assert vs["per_object"][o]["teacher_mean_steps_at_goal"] == t_rec[o]["mean_steps_at_goal"]
+    md = (out / "report.md").read_text()
+    assert "## Against the teachers (seen objects)" in md and f"other checkpoints than the student's trajectories came from, for {ids[1]}" in md
     for f in ("report.md", "report.json", "diversity.json"):
         assert (out / f).is_file()
     if __import__("importlib").util.find_spec("matplotlib"):
@@ -157,6 +172,8 @@ def test_distill_and_eval_cli_on_tiny_library(tmp_path, capsys):
     assert "unknown split" in err(["--policy", f"student:{run}", "--splits", "train,val"])
     other = make_encoder(tmp_path / "enc2.pt", seed=3)
     assert "not the encoder" in err(["--policy", f"student:{run}", "--s-encoder", str(other)])
+    e = err(["--policy", f"student:{run}", "--teachers", str(tmp_path)])  # no eval.json there: before any work
+    assert f"{tmp_path / 'eval.json'}: missing teacher evaluation" in e and "ugt teach eval" in e
     cfg.write_text("eval:\n  episodes: 2\n")
     assert "unknown key 'episodes'" in err(["--policy", f"student:{run}"])
 

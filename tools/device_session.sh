@@ -199,7 +199,7 @@ if [ -f "$run/eval/eval.json" ]; then
   objs=$($PY -c "from pathlib import Path; from ugt.config import load_section; from ugt.pipeline import PipelineConfig, evaluated_objects, select_objects; c = load_section('$preset', 'pipeline', PipelineConfig); print(' '.join(evaluated_objects(select_objects(Path('$run/library'), c), Path('$run/trajectories'))[0]))")
   step distill_k0 90 "ugt distill --store $run/trajectories --library $run/library --s-encoder $run/encoder_s \
      --out $run/student_k0 --preset $preset --blocks 0 --no-progress \$( [ -f $run/student_k0/checkpoint.pt ] && echo --resume ) --device $DEVICE" || true
-  [ -f "$W/done/distill_k0" ] && step eval_k0 60 "ugt eval --library $run/library --policy student:$run/student_k0 \
+  [ -f "$W/done/distill_k0" ] && step eval_k0 60 "ugt eval --library $run/library --teachers $run/teachers --policy student:$run/student_k0 \
      --s-encoder $run/encoder_s --out $run/eval_k0 --preset $preset --no-progress --device $DEVICE --objects $objs" || true
   # 3c. STUDENT_SEEDS="1 2": both students again per seed (`ugt distill --seed`: another initialisation and data
   #     order; the same trajectories, S-Encoder and eval poses), so that K = 12 against K = 0 is not one seed's
@@ -211,7 +211,7 @@ if [ -f "$run/eval/eval.json" ]; then
       ONLY="${ONLY:+$ONLY ${name}_distill}" step ${name}_distill 90 "ugt distill --store $run/trajectories --library $run/library \
          --s-encoder $run/encoder_s --out $run/$folder --preset $preset ${sfx:+--blocks 0} --seed $sd --no-progress \
          \$( [ -f $run/$folder/checkpoint.pt ] && echo --resume ) --device $DEVICE" || true
-      [ -f "$W/done/${name}_distill" ] && ONLY="${ONLY:+$ONLY ${name}_eval}" step ${name}_eval 60 "ugt eval --library $run/library \
+      [ -f "$W/done/${name}_distill" ] && ONLY="${ONLY:+$ONLY ${name}_eval}" step ${name}_eval 60 "ugt eval --library $run/library --teachers $run/teachers \
          --policy student:$run/$folder --s-encoder $run/encoder_s --out $run/eval${sfx}_seed$sd --preset $preset --no-progress \
          --device $DEVICE --objects $objs" || true
     done
@@ -225,7 +225,7 @@ if [ -f "$run/eval/eval.json" ]; then
     ONLY="$ONLY long_distill" step long_distill 300 "ugt distill --store $run/trajectories --library $run/library \
        --s-encoder $run/encoder_s --out $run/student_long --preset $W/preset_long.yaml --no-progress \
        \$( [ -f $run/student_long/checkpoint.pt ] && echo --resume ) --device $DEVICE" || true
-    [ -f "$W/done/long_distill" ] && ONLY="$ONLY long_eval" step long_eval 60 "ugt eval --library $run/library \
+    [ -f "$W/done/long_distill" ] && ONLY="$ONLY long_eval" step long_eval 60 "ugt eval --library $run/library --teachers $run/teachers \
        --policy student:$run/student_long --s-encoder $run/encoder_s --out $run/eval_long --preset $W/preset_long.yaml \
        --no-progress --device $DEVICE --objects $objs" || true
   fi
@@ -247,7 +247,7 @@ if [ -f "$run/eval/eval.json" ]; then
        --store $run/trajectories_$name --library $run/library --s-encoder $run/encoder_s --out $run/student_$name \
        --preset $W/preset_$name.yaml --no-progress \$( [ -f $run/student_$name/checkpoint.pt ] && echo --resume ) \
        --device $DEVICE" || true
-    [ -f "$W/done/${name}_distill" ] && ONLY="$ONLY ${name}_eval" step ${name}_eval 60 "ugt eval --library $run/library \
+    [ -f "$W/done/${name}_distill" ] && ONLY="$ONLY ${name}_eval" step ${name}_eval 60 "ugt eval --library $run/library --teachers $run/teachers \
        --policy student:$run/student_$name --s-encoder $run/encoder_s --out $run/eval_$name \
        --preset $W/preset_$name.yaml --no-progress --device $DEVICE --objects $objs" || true
   }

@@ -288,6 +288,20 @@ def _seeds(run: Path) -> list[int]:
     return sorted({int(m.group(1)) for p in run.glob("eval*_seed*") if (m := re.fullmatch(r"eval(?:_k0)?_seed(\d+)", p.name))})
 
 
+def _against_teachers(run: Path, e: dict, student: str) -> dict | None:
+    """The student beside its teachers (ugt.evaluation.teachers) where its eval ran without ``--teachers``
+    (leases before session 24): from the lease's teach eval and the manifests of the student's stores."""
+    from ugt.evaluation.teachers import compare_with_teachers, store_teachers
+
+    teach = _load(run / "teachers" / "eval.json")
+    if not teach or not isinstance(teach.get("objects"), dict):
+        return None
+    rec = _load(run / student / "distill.json") or {}
+    stores = [run / Path(st).name for st in rec.get("stores") or []]  # the device's paths, packed under run/
+    return {**compare_with_teachers(e["objects"], teach["objects"], store_teachers(stores)),
+            "teacher_eval": "teachers/eval.json", "computed_by": "tools/session_results.py"}
+
+
 def eval_demo(run: Path, card: str, date: str) -> dict | None:
     out = {"card": card, "date": date, "setting": "state", "students": {}}
     seeds = _seeds(run)
@@ -310,6 +324,7 @@ def eval_demo(run: Path, card: str, date: str) -> dict | None:
             "objects": {k: {kk: v[kk] for kk in ("split", "category", "success", "held", *HOLD_FIELDS, "episodes",
                                                  "broken", "guard_reasons") if kk in v}
                         for k, v in e["objects"].items()},
+            "against_teachers": e.get("against_teachers") or _against_teachers(run, e, student),
         }
     if "K=12 vision" in out["students"]:
         out["setting"] = "state and vision"

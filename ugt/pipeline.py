@@ -116,7 +116,8 @@ def run_pipeline(preset: str, out: Path, device: str | None = None, vision: bool
         print(f"pipeline: {len(dropped)} train objects have no trajectories and are left out of the evaluation: "
               + " ".join(dropped), flush=True)
     stage("eval", ["eval", "--library", str(lib), "--policy", f"student:{student}", "--s-encoder", str(encoder),
-                   "--out", str(evaluation), "--preset", preset, "--no-progress", "--objects", *every] + dev)
+                   "--teachers", str(teachers), "--out", str(evaluation), "--preset", preset, "--no-progress",
+                   "--objects", *every] + dev)
     report = evaluation / "report.md"
     if cfg.vision:
         report = _vision_branch(stage, cfg, preset, out, lib, teachers, encoder, every, dev, evaluation, rolled)
@@ -173,7 +174,8 @@ def _vision_branch(stage, cfg: PipelineConfig, preset: str, out: Path, lib: Path
                              "--v-encoder", str(encoder), "--out", str(student), "--preset", preset,
                              "--no-progress"] + resume + dev)
     stage("eval vision", ["eval", "--library", str(lib), "--policy", f"student:{student}", "--v-encoder", str(encoder),
-                          "--out", str(evaluation), "--preset", preset, "--no-progress", "--objects", *every] + dev)
+                          "--teachers", str(teachers), "--out", str(evaluation), "--preset", preset, "--no-progress",
+                          "--objects", *every] + dev)
     write_combined_report({"state": state_eval / "eval.json", "vision": evaluation / "eval.json"}, out)
     return out / "report.md"
 

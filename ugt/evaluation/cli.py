@@ -19,6 +19,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--v-encoder", type=Path, default=None,
                    help="vision-setting student: V-Encoder checkpoint (default: the one in its distill.json); "
                         "the env then renders the cameras its stores were rendered with")
+    p.add_argument("--teachers", type=Path, default=None,
+                   help="teachers folder with `ugt teach eval`'s eval.json: the report sets the student beside "
+                        "them on the train objects (success, held, steps at the goal)")
     p.add_argument("--splits", default="train,test_seen_category,test_unseen_category",
                    help="comma-separated splits (default all three)")
     p.add_argument("--out", type=Path, required=True, help="output folder")
@@ -38,7 +41,8 @@ def _eval(args) -> int:
     cfg = load_section(args.preset, "eval", EvalConfig, over)
     splits = [s.strip() for s in args.splits.split(",") if s.strip()]
     r = run_eval(args.library, args.policy, args.out, args.preset, splits, args.s_encoder, cfg,
-                 progress=not args.no_progress, objects=args.objects, v_encoder=args.v_encoder)
+                 progress=not args.no_progress, objects=args.objects, v_encoder=args.v_encoder,
+                 teachers=args.teachers)
     parts = []
     for name, v in r["splits"].items():
         rate = "n/a" if v["success"] is None else f"{100 * v['success']:.1f}%"

@@ -320,13 +320,14 @@ def check_out_dir(out: Path) -> None:
 
 def run_eval(library, policy_spec: str, out, preset="smoke", splits: Sequence[str] = SPLIT_NAMES,
              s_encoder=None, cfg: EvalConfig | None = None, progress: bool = True,
-             objects: Sequence[str] | None = None, v_encoder=None) -> dict:
+             objects: Sequence[str] | None = None, v_encoder=None, teachers=None) -> dict:
     """``ugt eval``: load the library's objects with their eval poses, evaluate, write eval.json, the
     diversity curves/plot and the report into ``out``. Returns the eval.json dict.
 
     The env is the config's ``env`` section with eval's overrides, then adapted by the policy's
     ``adapt_env_config`` when it has one (a vision-setting student turns the cameras on, rendered as its
-    stores were: see StudentPolicy)."""
+    stores were: see StudentPolicy). ``teachers``: a folder ``ugt teach eval`` wrote into; its per-object
+    results go beside the student's on the train objects (``against_teachers``, ugt.evaluation.teachers)."""
     from ugt.assets.library import load_library
     from ugt.config import load_section, read_yaml
     from ugt.evaluation.diversity import diversity, plot_diversity
@@ -347,6 +348,11 @@ def run_eval(library, policy_spec: str, out, preset="smoke", splits: Sequence[st
     from ugt.devices import resolve_device
 
     device = torch.device(resolve_device(env_cfg.device))  # "cpu" or "cuda:N", as the env will use
+    teacher_eval = None
+    if teachers is not None:  # read before any work: a missing or broken file fails here, not after the rollouts
+        from ugt.evaluation.teachers import load_teacher_eval
+
+        teacher_eval = load_teacher_eval(teachers)
     policy = make_policy(policy_spec, s_encoder, device, v_encoder)
     adapt = getattr(policy, "adapt_env_config", None)
     if adapt is not None:
@@ -362,6 +368,12 @@ def run_eval(library, policy_spec: str, out, preset="smoke", splits: Sequence[st
               file=sys.stderr)
     result = evaluate(policy, objects, chosen, cfg, env_cfg, progress)
     result["env_vs_trajectories"] = differs  # None: the policy records no trajectory env
+    if teacher_eval is not None:
+        from ugt.evaluation.teachers import compare_with_teachers, store_teachers
+
+        result["against_teachers"] = compare_with_teachers(result["objects"], teacher_eval,
+                                                           store_teachers(getattr(policy, "stores", None)))
+        result["against_teachers"]["teacher_eval"] = str(Path(teachers).resolve())
     make_out_folder(out)  # only now, with results to write: a run that failed on its inputs leaves no empty --out
     curves = result.pop("curves")
     result["config"]["preset"] = str(preset)

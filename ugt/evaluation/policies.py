@@ -118,6 +118,7 @@ class StudentPolicy:
                                f"not map to an env group; re-run `ugt distill`")
         self.cameras = record.get("cameras") if vision else None
         self.store_env = record.get("store_env")  # the env its trajectories were recorded in (None: not recorded)
+        self.stores = list(record.get("stores") or [])  # its trajectory stores (whose teachers ugt eval can name)
         self.encoder_path = str(enc_file)
         self.name = f"student:{self.file}"
         self._featurizer = None

@@ -12,6 +12,7 @@ from pathlib import Path
 
 from ugt import UgtError
 from ugt.evaluation.evaluate import SPLIT_NAMES, write_json
+from ugt.evaluation.teachers import markdown_section
 from ugt.io import atomic_save_figure, atomic_write_text, read_json, require_keys
 
 SPLIT_TITLES = {"train": "seen objects (train)", "test_seen_category": "unseen objects, seen category",
@@ -57,10 +58,17 @@ def report_dict(result: dict, setting: str = "state") -> dict:
     if result.get("env_vs_trajectories"):
         warnings.append("the env differs from the one the student's trajectories were recorded in: "
                         + "; ".join(result["env_vs_trajectories"]))
+    vs = result.get("against_teachers") or {}
+    if vs.get("other_checkpoint"):
+        warnings.append("the teacher evaluation is of other checkpoints than the student's trajectories came from, for "
+                        + ", ".join(vs["other_checkpoint"]))
+    if vs.get("without_teacher_eval"):
+        warnings.append("no teacher evaluation for the train objects " + ", ".join(vs["without_teacher_eval"]))
     return {"setting": setting, "ours": ours, "ours_held": held, "paper": {m: dict(zip(SPLIT_NAMES, v[setting])) for m, v in PAPER.items()},
             "paper_sizes": PAPER_SIZES, "sizes": result["sizes"], "device": result["device"],
             "timing": result["timing"], "policy": result.get("policy", {}), "preset": preset,
-            "diversity_range_mean": result.get("diversity", {}).get("range_mean"), "warnings": warnings}
+            "diversity_range_mean": result.get("diversity", {}).get("range_mean"), "warnings": warnings,
+            "against_teachers": {k: vs[k] for k in ("objects", "means")} if vs else None}
 
 
 def markdown(rep: dict, result: dict) -> str:
@@ -90,6 +98,7 @@ def markdown(rep: dict, result: dict) -> str:
               f"- device: {dev}; wall {t['wall_s']:.1f} s (env build {t['build_s']:.1f} s, rollout {t['rollout_s']:.1f} s, "
               f"{t['env_steps']:,} env-steps, {t['env_steps_per_s'] or 0:,.0f} env-steps/s)",
               f"- policy: {json.dumps({k: v for k, v in rep['policy'].items() if k != 'groups'})}"]
+    lines += markdown_section(result.get("against_teachers"))
     r = rep["diversity_range_mean"]
     lines += ["", "## Diversity", "",
               f"Mean over steps of the range across objects of the mean normalised finger angle: "
