@@ -66,6 +66,13 @@ def test_teacher_eval_and_store_manifests_are_read_or_named(tmp_path):
         load_teacher_eval(tmp_path / "eval.json")
     (tmp_path / "eval.json").write_text(json.dumps({"objects": {"a": {"success_rate": 1.0}}}))
     assert load_teacher_eval(tmp_path) == {"a": {"success_rate": 1.0}}
+    # `ugt eval --policy teachers:DIR` writes the student's keys; a student's own eval.json is refused
+    rec = {"split": "train", "success": 0.75, "held": 0.5, "mean_steps_at_goal": 120.0, "episodes": 4}
+    (tmp_path / "eval.json").write_text(json.dumps({"objects": {"a": rec}, "policy": {"kind": "teachers"}}))
+    assert load_teacher_eval(tmp_path) == {"a": {"success_rate": 0.75, "held_rate": 0.5, "mean_steps_at_goal": 120.0}}
+    (tmp_path / "eval.json").write_text(json.dumps({"objects": {"a": rec}, "policy": {"kind": "student"}}))
+    with pytest.raises(UgtError, match="evaluation of a 'student' policy, not of the teachers"):
+        load_teacher_eval(tmp_path)
     st = tmp_path / "st"
     st.mkdir()
     (st / "manifest.json").write_text(json.dumps({"objects": {"a": {"teachers": ["h1", "h2"]}, "b": {}}}))

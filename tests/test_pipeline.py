@@ -31,6 +31,9 @@ def test_smoke_pipeline_runs_every_stage_and_resumes(tmp_path, capsys):
         assert (out / name).is_file(), name
     report = (out / "eval" / "report.md").read_text()
     assert "mean nothing" in report and "task differs" in report
+    # the student beside its own teachers (the run's teach eval), the store's checkpoints: none named as other
+    vs = result["against_teachers"]
+    assert vs["objects"] == 2 and vs["other_checkpoint"] == [] and "## Against the teachers" in report
     # the vision branch: a vision rollout of the same teachers, V-Encoder pairs and training, the vision
     # student, its evaluation, and one report with both settings
     for name in ("trajectories_vision/manifest.json", "pairs_vision.npz", "encoder_v/checkpoint.pt",
@@ -40,6 +43,7 @@ def test_smoke_pipeline_runs_every_stage_and_resumes(tmp_path, capsys):
     assert vision["policy"]["setting"] == "vision" and vision["config"]["env"]["vision"] is True
     assert vision["config"]["env"]["cameras"]["resolution"] == 32  # the vision store's cameras
     assert vision["splits"]["train"]["objects"] == 2 and 0 <= vision["splits"]["train"]["success"] <= 1
+    assert vision["against_teachers"]["objects"] == 2
     rec = json.loads((out / "student_vision" / "distill.json").read_text())
     assert rec["setting"] == "vision" and rec["encoder"]["kind"] == "v"
     both = (out / "report.md").read_text()

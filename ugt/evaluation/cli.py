@@ -20,8 +20,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="vision-setting student: V-Encoder checkpoint (default: the one in its distill.json); "
                         "the env then renders the cameras its stores were rendered with")
     p.add_argument("--teachers", type=Path, default=None,
-                   help="teachers folder with `ugt teach eval`'s eval.json: the report sets the student beside "
-                        "them on the train objects (success, held, steps at the goal)")
+                   help="teachers folder with `ugt teach eval`'s eval.json (or the eval.json of `ugt eval --policy "
+                        "teachers:DIR`): the report sets the student beside them on the train objects (success, "
+                        "held, steps at the goal)")
     p.add_argument("--splits", default="train,test_seen_category,test_unseen_category",
                    help="comma-separated splits (default all three)")
     p.add_argument("--out", type=Path, required=True, help="output folder")

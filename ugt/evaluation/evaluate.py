@@ -373,7 +373,8 @@ def run_eval(library, policy_spec: str, out, preset="smoke", splits: Sequence[st
 
         result["against_teachers"] = compare_with_teachers(result["objects"], teacher_eval,
                                                            store_teachers(getattr(policy, "stores", None)))
-        result["against_teachers"]["teacher_eval"] = str(Path(teachers).resolve())
+        source = Path(teachers) if Path(teachers).suffix == ".json" else Path(teachers) / "eval.json"
+        result["against_teachers"]["teacher_eval"] = str(source.resolve())
     make_out_folder(out)  # only now, with results to write: a run that failed on its inputs leaves no empty --out
     curves = result.pop("curves")
     result["config"]["preset"] = str(preset)

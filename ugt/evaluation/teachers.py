@@ -3,7 +3,8 @@
 The paper sets its student's 91.2% beside its teachers' 94.1%. Our leases need the same reading for the
 stricter figures too: session 24's students held their object at the end in 3% of episodes, where the
 teachers of those objects held in 14% (docs/gpu.md): a student cannot be asked to hold what its teachers do
-not. ``ugt eval --teachers DIR`` reads the ``eval.json`` that ``ugt teach eval`` wrote into DIR and puts, per
+not. ``ugt eval --teachers DIR`` reads the ``eval.json`` that ``ugt teach eval`` wrote into DIR (or an
+``eval.json`` of ``ugt eval --policy teachers:DIR``, on the same eval poses as the student's) and puts, per
 object and over the objects compared, the teachers' success, held and mean steps at the goal beside the
 student's, and the student's share of each (student mean / teacher mean).
 """
@@ -31,6 +32,12 @@ def load_teacher_eval(folder: str | Path) -> dict[str, dict]:
     objects = data["objects"]
     if not isinstance(objects, dict):
         raise _bad(path, "'objects' is not a mapping", fix)
+    policy = data.get("policy") if isinstance(data.get("policy"), dict) else {}
+    if policy.get("kind") not in (None, "teachers"):
+        raise _bad(path, f"this is an evaluation of a {policy.get('kind')!r} policy, not of the teachers", fix)
+    if policy.get("kind") == "teachers":  # `ugt eval --policy teachers:DIR`'s eval.json: the student's own keys
+        objects = {o: {tkey: r.get(name) for tkey, name in FIELDS.items()} if isinstance(r, dict) else r
+                   for o, r in objects.items()}
     for oid, rec in objects.items():
         if not isinstance(rec, dict) or "success_rate" not in rec:
             raise _bad(path, f"object {oid!r} has no success_rate", fix)
@@ -112,8 +119,9 @@ def markdown_section(cmp: dict) -> list[str]:
         return "n/a" if x is None else f"{100 * x:.0f}%"
 
     lines = ["", "## Against the teachers (seen objects)", "",
-             f"On the {cmp['objects']} train objects with a teacher evaluation (`ugt teach eval`, the teachers' "
-             "own evaluation poses): the student's share is its mean over these objects divided by the teachers'.",
+             f"On the {cmp['objects']} train object{'' if cmp['objects'] == 1 else 's'} with a teacher evaluation "
+             f"({cmp.get('teacher_eval') or 'ugt teach eval'}): the student's share is its mean over these objects "
+             "divided by the teachers'.",
              "", "| | success % | held at the end % | steps at the goal |", "|---|---|---|---|",
              f"| teachers | {pct(m['success']['teacher'])} | {pct(m['held']['teacher'])} | "
              f"{steps(m['mean_steps_at_goal']['teacher'])} |",
