@@ -337,6 +337,31 @@ def test_a_lease_eval_without_teachers_is_set_beside_the_lease_teach_eval(tmp_pa
     assert vs["means"]["success"]["student_share"] == 0.75
 
 
+def test_the_dagger_baseline_is_a_student_of_eval_demo_and_compared_with_k12(tmp_path):
+    # device_session's dagger step: eval_dagger/ beside eval/, and dagger/dagger.json's record of the training call
+    import json
+
+    session_results = tool("session_results")
+    run = tmp_path / "run"
+    for folder, rates in (("eval", {"a": 0.9, "b": 0.5}), ("eval_dagger", {"a": 0.6, "b": 0.5})):
+        (run / folder).mkdir(parents=True)
+        objects = {o: {"split": "train", "success": r, "held": 0.0, "episodes": 10} for o, r in rates.items()}
+        (run / folder / "eval.json").write_text(json.dumps({
+            "splits": {"train": {"success": sum(rates.values()) / 2, "held": 0.0, "objects": 2}}, "objects": objects,
+            "sizes": {}, "timing": {}, "device": "cpu", "policy": {"kind": folder}}))
+    (run / "dagger").mkdir()
+    (run / "dagger" / "dagger.json").write_text(json.dumps({"config": {}, "last_run": {
+        "iterations": 300, "behavior": 0.02, "seconds": 150.0, "device": "cuda:0", "env_steps": 22118400,
+        "worlds": 3072}}))
+    out = session_results.eval_demo(run, "card", "2026-12-24")
+    assert out["students"]["DAgger"]["train"] == {"steps": 300, "loss": 0.02, "seconds": 150.0, "device": "cuda:0",
+                                                  "world_size": 1, "env_steps": 22118400, "worlds": 3072}
+    cmp = out["dagger_vs_k12"]
+    assert cmp["success"]["train"] == {"objects": 2, "mean_difference": 0.15, "k12_better": 1, "dagger_better": 0,
+                                       "ties": 1}
+    assert cmp["held"]["train"] == {"k12": 0.0, "dagger": 0.0} and "online" in cmp["what"]
+
+
 def test_constraint_rows_counts_each_worlds_contacts_and_rows():
     # a box resting on the table in each of two worlds (it touches the table) under random actions
     import torch

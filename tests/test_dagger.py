@@ -4,6 +4,8 @@ Checks that rsl-rl's Distillation runs with the multi-teacher (finite behaviour 
 and that the multi-teacher answers every world with exactly its own object's teacher.
 """
 
+import json
+
 import numpy as np
 import pytest
 import torch
@@ -64,9 +66,13 @@ def test_dagger_runs_rsl_rl_distillation(teachers, tmp_path):
     t0 = torch.load(next((teachers / "box").glob("model_*.pt")), weights_only=False)["actor_state_dict"]
     for k, v in t0.items():
         assert torch.equal(state["teacher_state_dict"][f"actors.0.{k}"], v)
-    # a second call is a no-op resume at the target
+    # the run record keeps what the call trained (a lease's session_results reads it), the losses aside
+    last = json.loads((tmp_path / "dagger" / "dagger.json").read_text())["last_run"]
+    assert last == {k: v for k, v in s.items() if k != "losses"}
+    # a second call is a no-op resume at the target, and leaves the record of the call that trained
     again = train_dagger(None, teachers, IDS, DAGGER, tmp_path / "dagger", env_objects=_objects())
     assert again["iterations"] == 2 and again["iterations_this_run"] == 0
+    assert json.loads((tmp_path / "dagger" / "dagger.json").read_text())["last_run"] == last
     # the trained student is an evaluation policy: its mean action from the saved student weights
     from ugt.evaluation.policies import make_policy
     from ugt.sim.env import EnvConfig, GraspEnv

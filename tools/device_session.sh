@@ -72,7 +72,7 @@ pack() {
        trajectories_trim60/manifest.json student_trim60/train.json student_trim60/distill.json student_trim60/log.csv \
        eval_trim60 trajectories_noise/manifest.json student_noise/train.json student_noise/distill.json \
        student_noise/log.csv eval_noise student_long/train.json student_long/distill.json student_long/log.csv \
-       eval_long \
+       eval_long dagger/dagger.json eval_dagger \
        ; do [ -e "$f" ] && cp -r --parents "$f" "$W/results/run"; done)
   fi
   # which modules the home-built cache lacked (compiled on this machine), and those modules, for home
@@ -228,6 +228,20 @@ if [ -f "$run/eval/eval.json" ]; then
     [ -f "$W/done/long_distill" ] && ONLY="$ONLY long_eval" step long_eval 60 "ugt eval --library $run/library --teachers $run/teachers \
        --policy student:$run/student_long --s-encoder $run/encoder_s --out $run/eval_long --preset $W/preset_long.yaml \
        --no-progress --device $DEVICE --objects $objs" || true
+  fi
+  # 3d'. ONLY naming dagger: the paper's DAgger baseline (online distillation of the same teachers into one MLP
+  #     student through rsl-rl's DistillationRunner, with the S-Encoder feature as the transformer gets it) on
+  #     the objects the pipeline rolled out, DAGGER_WORLDS (default 256) worlds each for DAGGER_ITERATIONS
+  #     (default 300) updates, then the same eval as the students; session_results writes dagger_vs_k12 (the
+  #     paper, 400 objects: DAgger 88.2% against the offline transformer's 92.5%). Never run on a GPU before.
+  if [[ " ${ONLY:-} " == *" dagger "* ]] && [ -f "$run/trajectories/manifest.json" ]; then
+    dagger_objs=$($PY -c "import json; print(' '.join(sorted(json.load(open('$run/trajectories/manifest.json'))['objects'])))")
+    ONLY="$ONLY dagger_train" step dagger_train 240 "ugt dagger --library $run/library --teachers $run/teachers \
+       --objects $dagger_objs --out $run/dagger --s-encoder $run/encoder_s --iterations ${DAGGER_ITERATIONS:-300} \
+       --worlds ${DAGGER_WORLDS:-256} --device $DEVICE" || true
+    [ -f "$W/done/dagger_train" ] && ONLY="$ONLY dagger_eval" step dagger_eval 60 "ugt eval --library $run/library \
+       --teachers $run/teachers --policy dagger:$run/dagger --out $run/eval_dagger --preset $preset --no-progress \
+       --device $DEVICE --objects $objs" || true
   fi
   # 3e. A rollout variant: the objects the pipeline rolled out (the same rollout poses) rolled out again under
   #     other rollout keys, a K = 12 student on that store and its eval, so that the setting is measured against

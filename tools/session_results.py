@@ -9,7 +9,8 @@ Writes, from what the run itself recorded (nothing is typed in by hand):
   eval_demo.json     the student (K = 12) and the MLP-only baseline (K = 0): success (and held) per split
                      (train, test_seen_category, test_unseen_category), sizes, timings, card; where the lease ran
                      them, extra seeds and the K = 12 students of the rollout variants: the paper's trim (trim_vs_trim60),
-                     rollout.action_noise (noise_vs_none), and one trained longer on the same store (long_vs_default)
+                     rollout.action_noise (noise_vs_none), and one trained longer on the same store (long_vs_default);
+                     the DAgger baseline (dagger_vs_k12); each student beside its teachers (against_teachers)
   demo/              the evaluation reports (Markdown + PNG) of both students
   bench_env.json     this run's cases appended to the file's list of runs (each run names its card)
   bench_camera.json, bench_teachers.json, bench_ppo_update.json, bench_reader_gpuhost.json,
@@ -311,15 +312,17 @@ def eval_demo(run: Path, card: str, date: str) -> dict | None:
                                   ("K=12 vision", "eval_vision", "student_vision"),
                                   ("K=12 trim 60", "eval_trim60", "student_trim60"),
                                   ("K=12 noise", "eval_noise", "student_noise"),
-                                  ("K=12 long", "eval_long", "student_long"), *seeded):
+                                  ("K=12 long", "eval_long", "student_long"), ("DAgger", "eval_dagger", "dagger"),
+                                  *seeded):
         e = _load(run / folder / "eval.json")
         if e is None:
             continue
-        tr = _student_train(run / student)
+        tr = _student_train(run / student) if student != "dagger" else _dagger_train(run / student)
         out["students"][name] = {
             "splits": e["splits"], "sizes": e["sizes"], "timing": e["timing"], "device": e["device"],
             "parameters": e["policy"].get("parameters"), "student_steps": e["policy"].get("step"),
             "train": {**{k: tr.get(k) for k in ("steps", "loss", "seconds", "device", "world_size")},
+                      **{k: tr[k] for k in ("env_steps", "worlds") if k in tr},  # DAgger's online samples
                       **({"from_log_csv": True} if tr.get("from_log_csv") else {})},
             "objects": {k: {kk: v[kk] for kk in ("split", "category", "success", "held", *HOLD_FIELDS, "episodes",
                                                  "broken", "guard_reasons") if kk in v}
@@ -333,16 +336,20 @@ def eval_demo(run: Path, card: str, date: str) -> dict | None:
     st = out["students"]
     # device_session's variants: the same teachers rolled out again under other rollout keys, or the same store
     # learnt for longer
+    same = ", same teachers, rollout poses, S-Encoder and eval poses"
     for key, other, names, what in (
             ("trim_vs_trim60", "K=12 trim 60", ("trim", "trim60"),
-             "K = 12 on the preset's rollout.trim_after_success (K=12) against the paper's 60 (K=12 trim 60)"),
+             "K = 12 on the preset's rollout.trim_after_success (K=12) against the paper's 60 (K=12 trim 60)" + same),
             ("noise_vs_none", "K=12 noise", ("none", "noise"),
-             "K = 12 on the preset's rollout (K=12) against one with rollout.action_noise (K=12 noise)"),
+             "K = 12 on the preset's rollout (K=12) against one with rollout.action_noise (K=12 noise)" + same),
             ("long_vs_default", "K=12 long", ("default", "long"),
-             "K = 12 trained the preset's student.steps (K=12) against one trained longer on the same store (K=12 long)")):
+             "K = 12 trained the preset's student.steps (K=12) against one trained longer on the same store (K=12 long)"
+             + same),
+            ("dagger_vs_k12", "DAgger", ("k12", "dagger"),
+             "K = 12 distilled offline from the store (K=12) against the paper's DAgger baseline, an MLP distilled "
+             "online from the same teachers on their train poses (DAgger), same S-Encoder and eval poses")):
         if "K=12" in st and other in st:
-            out[key] = {"what": what + ", same teachers, rollout poses, S-Encoder and eval poses; success object by "
-                                       "object, held and mean steps at the goal per split",
+            out[key] = {"what": what + "; success object by object, held and mean steps at the goal per split",
                         "success": paired_comparison(st["K=12"]["objects"], st[other]["objects"], names),
                         # per split, as eval.json has them (mean_steps_at_goal since session 23)
                         **{f: {sp: {n: st[who]["splits"][sp].get(f) for n, who in zip(names, ("K=12", other))}
@@ -412,6 +419,15 @@ def _student_train(folder: Path) -> dict:
     return tr
 
 
+def _dagger_train(folder: Path) -> dict:
+    """The DAgger run's last training call as ``ugt dagger`` recorded it in dagger.json (since session 24), in the
+    students' keys (steps = Distillation updates, loss = the last behaviour loss)."""
+    last = (_load(folder / "dagger.json") or {}).get("last_run") or {}
+    return {"steps": last.get("iterations"), "loss": last.get("behavior"), "seconds": last.get("seconds"),
+            "device": last.get("device"), "world_size": 1, "env_steps": last.get("env_steps"),
+            "worlds": last.get("worlds")} if last else {}
+
+
 def _log_rows(path: Path) -> list[dict]:
     import csv
 
@@ -467,7 +483,7 @@ def main(argv=None) -> None:
         if e:
             e["pipeline_stage_seconds"] = stages
             _write(a.out / "eval_demo.json", e)
-            for folder in ("eval", "eval_k0", "eval_vision", "eval_trim60", "eval_noise", "eval_long"):
+            for folder in ("eval", "eval_k0", "eval_vision", "eval_trim60", "eval_noise", "eval_long", "eval_dagger"):
                 src = run / folder
                 if src.is_dir():
                     dst = a.out / "demo" / folder

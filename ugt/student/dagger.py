@@ -336,6 +336,8 @@ def train_dagger(library: Path | None, teachers_dir: Path, object_ids: Sequence[
                 or prev_cfg.get("s_encoder") != cfg.s_encoder:
             raise UgtError(f"{out} holds a DAgger run over other objects, another student size or another "
                            f"S-Encoder; {fix}")
+        if isinstance(prev.get("last_run"), dict):  # kept until a call trains again (a no-op resume keeps it)
+            info["last_run"] = prev["last_run"]
     saved = None
     if ck is not None:  # read before anything is built: a damaged checkpoint is named, not a traceback
         ck_fix = "delete it to resume from the run's previous checkpoint, or pass another --out"
@@ -376,7 +378,7 @@ def train_dagger(library: Path | None, teachers_dir: Path, object_ids: Sequence[
     seconds = time.perf_counter() - t0
     completed += todo
     last = newest_checkpoint(out)
-    return {
+    summary = {
         "iterations": completed, "iterations_this_run": todo, "resumed_from": completed - todo,
         "losses": losses, "behavior": losses[-1]["behavior"] if losses else float("nan"),
         "losses_finite": all(math.isfinite(v) for d in losses for v in d.values()),
@@ -384,6 +386,10 @@ def train_dagger(library: Path | None, teachers_dir: Path, object_ids: Sequence[
         "env_steps": todo * cfg.num_steps_per_env * len(world_objects), "device": str(runner.device),
         "objects": len(object_ids), "worlds": len(world_objects),
     }
+    if todo:  # the run record keeps what this call trained (a lease's results read it; the losses stay in TensorBoard)
+        info["last_run"] = {k: v for k, v in summary.items() if k != "losses"}
+        atomic_write_json(out / RUN_INFO, info, sort_keys=True)
+    return summary
 
 
 # ------------------------------------------------------------------------------------------------ cli
