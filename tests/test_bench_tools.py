@@ -351,11 +351,16 @@ def test_the_dagger_baseline_is_a_student_of_eval_demo_and_compared_with_k12(tmp
             "sizes": {}, "timing": {}, "device": "cpu", "policy": {"kind": folder}}))
     (run / "dagger").mkdir()
     (run / "dagger" / "dagger.json").write_text(json.dumps({"config": {}, "last_run": {
-        "iterations": 300, "behavior": 0.02, "seconds": 150.0, "device": "cuda:0", "env_steps": 22118400,
-        "worlds": 3072}}))
+        "iterations": 300, "resumed_from": 0, "behavior": 0.02, "seconds": 150.0, "device": "cuda:0",
+        "env_steps": 22118400, "worlds": 3072}}))
     out = session_results.eval_demo(run, "card", "2026-12-24")
     assert out["students"]["DAgger"]["train"] == {"steps": 300, "loss": 0.02, "seconds": 150.0, "device": "cuda:0",
                                                   "world_size": 1, "env_steps": 22118400, "worlds": 3072}
+    last = json.loads((run / "dagger" / "dagger.json").read_text())
+    last["last_run"]["resumed_from"] = 200  # a resumed last call: its seconds are not the run's
+    (run / "dagger" / "dagger.json").write_text(json.dumps(last))
+    tr = session_results.eval_demo(run, "card", "2026-12-24")["students"]["DAgger"]["train"]
+    assert tr["steps"] == 300 and tr["seconds"] is None and tr["env_steps"] is None
     cmp = out["dagger_vs_k12"]
     assert cmp["success"]["train"] == {"objects": 2, "mean_difference": 0.15, "k12_better": 1, "dagger_better": 0,
                                        "ties": 1}

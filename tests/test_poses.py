@@ -72,6 +72,9 @@ def test_cli_poses_resume_and_errors(tmp_path, capsys):
     before = (lib / "objects" / oid / "poses.npy").stat().st_mtime_ns
     assert main(["poses", "--library", str(lib), "--preset", str(cfg)]) == 0  # resumes: nothing to do
     assert (lib / "objects" / oid / "poses.npy").stat().st_mtime_ns == before
+    # ... under other worlds (as a lease runs over poses settled at home): the record keeps the run that made them
+    assert main(["poses", "--library", str(lib), "--preset", str(cfg), "--worlds", "16"]) == 0
+    assert __import__("json").loads((lib / "poses.json").read_text())["config"]["worlds"] == 8
     capsys.readouterr()
     # A wrong key and a missing library are one-line errors naming the input.
     cfg.write_text("poses:\n  trian: 3\n")

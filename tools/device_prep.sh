@@ -2,13 +2,14 @@
 # Everything a GPU lease carries, rebuilt at home on a fresh checkout (all of it git-ignored), before the
 # first device call: a lease cannot wait for it (the machine goes back after 30 s idle).
 #
-#   bash tools/device_prep.sh          # after tools/setup.sh; ~20 minutes on 2 cores from nothing
+#   bash tools/device_prep.sh          # after tools/setup.sh; ~27 minutes on 2 cores from nothing
 #
 # Each part is skipped where its output exists (delete it to rebuild); .devsrc is always re-archived, because
 # it must be HEAD. What it makes, and what docs/gpu.md's plans carry:
 #   .devwhl/c0..c5           the wheels the device lacks, in parts under the 64 MiB a call carries
 #   .devsrc/ugt.tar          the project at HEAD (`git archive`, so uncommitted edits stay home)
-#   .devdata/libdefault.tgz  the default library (device_session unpacks it instead of building it there)
+#   .devdata/libdefault.tgz  the default library (device_session unpacks it instead of building it there), with
+#                            the demo_lease poses of the pipeline's 32 objects settled here (stamped)
 #   .devdata/slim/lib64      the 64-object benchmark library with its smoke poses
 #   .devdata/warpcache.tgz   sm_90 CUBINs of every Warp module the benchmark and the smoke pipeline load,
 #                            rebuilt when .devdata/warpcache.stamp no longer matches the kernel sources
@@ -35,6 +36,27 @@ if [ ! -f .devdata/libdefault.tgz ]; then
   part "building the default library"
   ugt assets build --preset default --out .devdata/libdefault
   tar -czf .devdata/libdefault.tgz.tmp -C .devdata libdefault && mv .devdata/libdefault.tgz.tmp .devdata/libdefault.tgz
+fi
+# The demo_lease pipeline's 32 objects with that preset's poses (512 train, 500 rollout, 100 eval each), settled
+# here on the CPU (about 15 minutes) and shipped inside libdefault.tgz: the lease's poses stage then finds every
+# object complete and skips (81 s of session 24's GPU time, 1.4 minutes more teaching), and every lease evaluates
+# on the same poses. Stamped with the code and settings they follow from; settled again where those change.
+poses_stamp() {
+  { sha256sum ugt/sim/poses.py ugt/sim/scene.py .devdata/libdefault/library.json
+    "$PY" -c "import json, yaml; print(json.dumps(yaml.safe_load(open('configs/demo_lease.yaml'))['poses'], sort_keys=True))"
+    "$PY" -c "import importlib.metadata as m; print(*(m.version(p) for p in ('warp-lang', 'newton', 'mujoco-warp')))"
+  } | sha256sum | cut -c1-16
+}
+[ -d .devdata/libdefault ] || tar -xzf .devdata/libdefault.tgz -C .devdata  # the folder the tarball was packed from
+pstamp=$(poses_stamp)
+if [ "$(cat .devdata/libdefault.poses.stamp 2>/dev/null)" != "$pstamp" ]; then
+  part "settling the demo_lease poses of the pipeline's objects on the CPU (stamp $pstamp)"
+  rm -f .devdata/libdefault/poses.json .devdata/libdefault/objects/*/poses.npy
+  ids=$("$PY" -c "from pathlib import Path; from ugt.config import load_section; from ugt.pipeline import PipelineConfig, select_objects; c = load_section('configs/demo_lease.yaml', 'pipeline', PipelineConfig); print(' '.join(i for v in select_objects(Path('.devdata/libdefault'), c).values() for i in v))")
+  # shellcheck disable=SC2086  # object ids
+  ugt poses --library .devdata/libdefault --preset configs/demo_lease.yaml --objects $ids --device cpu --worlds 1112
+  tar -czf .devdata/libdefault.tgz.tmp -C .devdata libdefault && mv .devdata/libdefault.tgz.tmp .devdata/libdefault.tgz
+  echo "$pstamp" > .devdata/libdefault.poses.stamp
 fi
 if [ ! -f .devdata/slim/lib64/library.json ]; then
   part "building the 64-object benchmark library"

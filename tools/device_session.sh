@@ -112,8 +112,9 @@ trap pack EXIT
 # killed from outside (the call's limit): stop the running step too, or it runs on into the next call
 trap '[ -n "$step_pid" ] && { kill -TERM -- -"$step_pid" 2>/dev/null; end_group "$step_pid"; }; exit 143' TERM INT
 
-# A library built at home (.devdata/libdefault.tgz: `ugt assets build --preset default`, poses removed) saves
-# the lease the CPU-bound build; the pipeline's library stage then finds every object built and skips it.
+# A library built at home (.devdata/libdefault.tgz: `ugt assets build --preset default`, and since session 24 the
+# demo_lease poses of the pipeline's objects settled on the CPU, tools/device_prep.sh) saves the lease the
+# CPU-bound build and the poses stage (81 s in session 24); the pipeline finds both complete and skips them.
 if [ ! -d "$run/library" ] && [ -f "$repo/.devdata/libdefault.tgz" ]; then
   mkdir -p "$run" && tar -xzf "$repo/.devdata/libdefault.tgz" -C "$run" && mv "$run/libdefault" "$run/library"
 fi
@@ -146,6 +147,7 @@ fi
 if [[ " ${ONLY:-} " == *" smoke_gpu "* ]]; then
   if [ ! -d "$W/smoke/library" ] && [ -f "$repo/.devdata/libdefault.tgz" ]; then
     mkdir -p "$W/smoke" && tar -xzf "$repo/.devdata/libdefault.tgz" -C "$W/smoke" && mv "$W/smoke/libdefault" "$W/smoke/library"
+    rm -f "$W/smoke/library/poses.json" "$W/smoke/library"/objects/*/poses.npy  # demo_lease's counts, not smoke's
   fi
   step smoke_gpu 120 "ugt pipeline --preset smoke --vision --out $W/smoke --device $DEVICE" || true
   # the teachers' resume path on the GPU (checkpoints load onto the CPU first, then move): 2 iterations, then

@@ -423,9 +423,10 @@ def _dagger_train(folder: Path) -> dict:
     """The DAgger run's last training call as ``ugt dagger`` recorded it in dagger.json (since session 24), in the
     students' keys (steps = Distillation updates, loss = the last behaviour loss)."""
     last = (_load(folder / "dagger.json") or {}).get("last_run") or {}
-    return {"steps": last.get("iterations"), "loss": last.get("behavior"), "seconds": last.get("seconds"),
-            "device": last.get("device"), "world_size": 1, "env_steps": last.get("env_steps"),
-            "worlds": last.get("worlds")} if last else {}
+    whole = last.get("resumed_from") == 0  # one call trained it all: its seconds and samples are the run's
+    return {"steps": last.get("iterations"), "loss": last.get("behavior"),
+            "seconds": last.get("seconds") if whole else None, "device": last.get("device"), "world_size": 1,
+            "env_steps": last.get("env_steps") if whole else None, "worlds": last.get("worlds")} if last else {}
 
 
 def _log_rows(path: Path) -> list[dict]:

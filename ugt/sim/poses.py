@@ -231,6 +231,7 @@ def generate_poses(library_dir: Path, cfg: PosesConfig, ids: list[str] | None = 
     if manifest and manifest.get("count") != cfg.count:
         raise UgtError(f"{manifest_path}: poses were made with count {manifest.get('count')}, not {cfg.count}; "
                        "delete poses.json and objects/*/poses.npy to regenerate, or use the same counts")
+    made_with = manifest.get("config")
     manifest.update({"version": 1, "count": cfg.count, "splits": cfg.split_ranges(),
                      "config": cfg.model_dump(), "format": "float32 [count, 7] = x, y, z, qx, qy, qz, qw (world)"})
     manifest.setdefault("objects", {})
@@ -239,6 +240,8 @@ def generate_poses(library_dir: Path, cfg: PosesConfig, ids: list[str] | None = 
     manifest["failed"] = {}
     objects = load_pose_objects(library_dir, ids)
     todo = [o for o in objects if not _complete(library_dir, o.id, cfg.count)]
+    if not todo and made_with is not None:  # nothing settled by this run: keep the config of the run that did
+        manifest["config"] = made_with          # (the demo_lease poses settled at home on the CPU, then a lease)
     # A batch holds as many objects as leave each at least ``count`` worlds, so one round usually suffices.
     batch = batch_objects or max(1, cfg.worlds // cfg.count)
     bar = tqdm(total=len(todo) * cfg.count, desc="settling poses", unit="pose", disable=not todo)
