@@ -2,7 +2,7 @@
 # Everything a GPU lease carries, rebuilt at home on a fresh checkout (all of it git-ignored), before the
 # first device call: a lease cannot wait for it (the machine goes back after 30 s idle).
 #
-#   bash tools/device_prep.sh          # after tools/setup.sh; ~27 minutes on 2 cores from nothing
+#   bash tools/device_prep.sh          # after tools/setup.sh; ~30 minutes on 2 cores from nothing
 #
 # Each part is skipped where its output exists (delete it to rebuild); .devsrc is always re-archived, because
 # it must be HEAD. What it makes, and what docs/gpu.md's plans carry:
@@ -38,7 +38,7 @@ if [ ! -f .devdata/libdefault.tgz ]; then
   tar -czf .devdata/libdefault.tgz.tmp -C .devdata libdefault && mv .devdata/libdefault.tgz.tmp .devdata/libdefault.tgz
 fi
 # The demo_lease pipeline's 32 objects with that preset's poses (512 train, 500 rollout, 100 eval each), settled
-# here on the CPU (about 15 minutes) and shipped inside libdefault.tgz: the lease's poses stage then finds every
+# here on the CPU (10 minutes in session 24) and shipped inside libdefault.tgz: the lease's poses stage then finds every
 # object complete and skips (81 s of session 24's GPU time, 1.4 minutes more teaching), and every lease evaluates
 # on the same poses. Stamped with the code and settings they follow from; settled again where those change.
 poses_stamp() {
