@@ -30,8 +30,10 @@ teach:
   max_minutes: 9  # session 4 ran 11 (teachers.json); 9 from session 6, whose lease runs bench_env first and the vision branch last
   # Since session 16 a call's deadline sends TERM 30 s early and every teacher saves on it, so periodic checkpoints
   # only guard against a KILL. At 20, log + checkpoint took 37 s of each 424-s call in session 17 (16 teachers
-  # x ~50 MB (actor, critic, Adam) every 20 iterations, beside the per-iteration logging; teachers.json calls[].loop_split_s)
-  checkpoint_every: 50
+  # x ~50 MB (actor, critic, Adam) every 20 iterations, beside the per-iteration logging; teachers.json calls[].loop_split_s);
+  # at 50, 18.2 s of session 24's 603-s loop (2.6 s a save). Since session 19 the pipeline runs detached across a
+  # lease's calls, so only a machine taken back mid-lease kills it, and that loses the run either way: 200.
+  checkpoint_every: 200
   tf32: true  # TF32 matmuls in the teachers' networks (tools/bench_ppo_update.py times both)
   model:  # half the paper's 0.8: a lease gives each teacher ~300 updates, and on the CPU the 0.4 box teacher held the
     init_std: 0.4  # box sooner (return 59.5 against 17 at update 224; docs/results/logs/lift_gate_probe_cpu.log)
