@@ -34,6 +34,26 @@ def test_demo_lease_fits_one_lease():
     assert t.max_minutes is not None and t.max_minutes <= 12 and t.together * t.worlds <= 16384
 
 
+def test_demo_fits_an_hour_at_the_measured_stage_rates():
+    # configs/presets/demo.yaml's estimate, from seconds measured on H100s (docs/gpu.md, sessions 16 and 24):
+    # the stages that scale with the preset's sizes at their measured rates, the others at their measured seconds
+    from ugt.encoders.train import EncoderConfig
+    from ugt.student.train import StudentConfig
+    from ugt.teachers.config import TeachConfig
+
+    demo = CONFIGS / "presets" / "demo.yaml"
+    t = load_section(demo, "teach", TeachConfig)
+    enc = load_section(demo, "encoder", EncoderConfig)
+    st = load_section(demo, "student", StudentConfig)
+    samples = st.steps * st.batch_size
+    seconds = {
+        "library build (CPU)": 120, "hand and poses": 84, "teach": 60 * t.max_minutes + 54, "teach eval, rollout": 47,
+        "S-Encoder": enc.iterations * enc.batch_size / 8625, "student": 109 * samples / (1500 * 2048), "eval": 24,
+        "vision rollout": 142 * 1400 / 872, "V-Encoder": 33 * enc.iterations / 4000,
+        "vision student": samples / 18_700, "vision eval": 136 * 28 / 25}
+    assert sum(seconds.values()) / 60 < 55, seconds  # an hour, with room for what these rates leave out
+
+
 def test_a_config_that_is_not_text_or_has_a_bad_section_is_one_line(tmp_path):
     from ugt import UgtError
 

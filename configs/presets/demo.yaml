@@ -1,35 +1,52 @@
-# demo: one GPU, under an hour.
+# demo: one GPU, under an hour. The demo_lease settings (configs/demo_lease.yaml: every stage of them measured on
+# H100s, sessions 16-24, docs/gpu.md) with 30 minutes of teaching instead of 9 and 10,000 encoder iterations
+# instead of 4,000. Session 24 showed where an hour is best spent: a student trained 3x longer did no better,
+# and the students' hold is bounded by their teachers' (docs/gpu.md, `against_teachers`), so the teachers get
+# the time. The old demo (25 minutes of teaching, students of 20,000 steps at batch 8,192 in both settings)
+# would have spent on its vision student alone about 2.4 hours at the measured vision-distill rate (18.7K
+# samples/s with compilation, session 16), and over an hour even at twice that rate.
+#
+# Estimated H100 time from the stages' measured seconds (not run end to end: a lease is 30 minutes):
+#   library build ~2 min (CPU; 201 s on 2 cores, bench_assets.json) + hand and poses 1.4 (81 s, session 24)
+#   + teach 30.9 (30 + 54 s setup and saves, session 24) + teach eval, rollout 0.8 (10 + 37 s, session 24)
+#   + S-Encoder 1.9 (10,000 x 100 at 8,625 samples/s, session 24's slowest) + student 1.8 (109 s, session 24)
+#   + eval 0.4 (24 s) + vision rollout ~3.8 (142 s for 872 trajectories, session 16; ~1,400 here)
+#   + V-Encoder 1.4 (33 s for 4,000, session 16) + vision student 2.7 (164 s) + vision eval ~2.8 (136 s for
+#   25 objects) = about 50 minutes.
+#   ugt pipeline --preset demo --out runs/demo
 poses:
-  train: 1000
-  rollout: 100
+  train: 512
+  rollout: 500
   eval: 100
   worlds: 16384
 encoder:
   batch_size: 100
   lr: 5.0e-4
-  iterations: 20000
+  iterations: 10000
   checkpoint_every: 2000
   log_every: 100
 teach:  # the paper's network and PPO, far fewer iterations; all 16 teachers share one env
   worlds: 1024
-  iterations: 10000  # the budget below ends training first
-  # 16 together with the batched update and TF32 ran 316 iterations in 11 minutes on an H100 (session 4,
-  # docs/results/teachers.json; 2 of 16 teachers at 78-81% success); 25 minutes give about 700.
-  max_minutes: 25
-  checkpoint_every: 50
   together: 16
+  iterations: 10000  # the paper's; the time budget ends training first
+  # 16 x 1,024 worlds ran 356 iterations in 10 minutes on an H100 (session 24) and 677 in 19 (session 22): 30
+  # minutes give about 1,060, a tenth of the paper's
+  max_minutes: 30
+  checkpoint_every: 200  # the teachers also save when stopped (TERM); see configs/demo_lease.yaml
   tf32: true
+  model:
+    init_std: 0.4  # as demo_lease, which trained every GPU teacher since session 16 (the paper's 0.8 is the default)
   eval_episodes: 100
   eval_worlds: 100
-rollout:
-  trajectories_per_object: 50
-  worlds: 100
+rollout:  # M = 100 from up to 500 poses: a teacher needs 20% success to fill its quota
+  trajectories_per_object: 100
+  worlds: 500
   trim_after_success: 200  # the whole episode, not the paper's first success + 60: see configs/demo_lease.yaml
-student:  # the authors' architecture; one GPU, a short run
-  batch_size: 8192
-  steps: 20000
-  checkpoint_every: 2000
-  log_every: 100
+student:  # the authors' architecture; 1,500 steps as demo_lease (session 24: 4,500 did no better)
+  batch_size: 2048
+  steps: 1500
+  checkpoint_every: 500
+  log_every: 50
   compile: true
 distill:
   # No loader workers. Measured when the loader still started its workers anew each epoch (a store this
