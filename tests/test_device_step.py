@@ -18,6 +18,7 @@ SAVER = """import signal, sys, time
 def stop(*_):
     time.sleep(float(sys.argv[2])); open(sys.argv[1], "w").write("saved"); sys.exit(2)
 signal.signal(signal.SIGTERM, stop)
+open(sys.argv[1] + ".ready", "w").write("ready")  # the handler is in place: a TERM from now on is saved
 time.sleep(60)
 """
 
@@ -159,6 +160,14 @@ def test_stop_detached_lets_the_step_save_and_the_next_call_start_it_again(tmp_p
     marker = tmp_path / "saved.txt"
     started = _detached(tmp_path, f"python3 {tmp_path}/saver.py {marker} 1", left=6)
     assert "rc=75" in started.stdout, started.stdout
+    # the call may return before python3 has started (a loaded machine: CI beside other work): stop it once its
+    # TERM handler is in place, as a lease stops teachers that have long been training
+    ready = Path(f"{marker}.ready")
+    for _ in range(200):
+        if ready.exists():
+            break
+        time.sleep(0.05)
+    assert ready.exists(), "the detached saver never started"
     stopped = _call(tmp_path, "STOP_GRACE=5", 30, "stop_detached demo")
     assert "stopping the detached demo" in stopped.stdout and marker.read_text() == "saved"
     assert "killed" not in stopped.stderr
