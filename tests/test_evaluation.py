@@ -136,7 +136,9 @@ def test_distill_and_eval_cli_on_tiny_library(tmp_path, capsys):
     capsys.readouterr()
     assert main(["eval", "--library", str(lib), "--policy", f"student:{run / 'checkpoint.pt'}", "--s-encoder",
                  str(enc), "--out", str(out), "--preset", str(cfg), "--no-progress", "--teachers", str(teachers)]) == 0
-    note = [x for x in capsys.readouterr().err.splitlines() if x.startswith("eval: note:")]
+    printed = capsys.readouterr()
+    note = [x for x in printed.err.splitlines() if x.startswith("eval: note:")]
+    assert "eval: beside the teachers on 2 train objects, the student's share of their success" in printed.out
     # eval.episode_length 5 (cfg) and multiccd on: both named, in one line
     assert len(note) == 1 and "episode_length: 200 -> 5" in note[0] and "scene.multiccd: False -> True" in note[0]
     r = json.loads((out / "eval.json").read_text())
