@@ -329,8 +329,10 @@ def test_a_lease_eval_without_teachers_is_set_beside_the_lease_teach_eval(tmp_pa
         "a": {"success_rate": 1.0, "held_rate": 0.8, "mean_steps_at_goal": 150.0, "teacher_hash": "ha"},
         "b": {"success_rate": 1.0, "held_rate": 0.0, "mean_steps_at_goal": 10.0, "teacher_hash": "hb"}}}))
     (run / "student" / "distill.json").write_text(json.dumps({"stores": ["/tmp/ugtw/run/trajectories"]}))
-    (run / "trajectories" / "manifest.json").write_text(json.dumps({"objects": {"a": {"teachers": ["ha"]},
-                                                                                "b": {"teachers": ["old"]}}}))
+    from test_distill import make_store
+
+    (run / "trajectories").rmdir()
+    make_store(run / "trajectories", ["a", "b"], teachers={"a": "ha", "b": "old"})
     vs = session_results.eval_demo(run, "card", "2026-12-24")["students"]["K=12"]["against_teachers"]
     assert vs["objects"] == 2 and vs["other_checkpoint"] == ["b"] and vs["computed_by"] == "tools/session_results.py"
     assert vs["means"]["held"] == {"teacher": 0.4, "student": 0.1, "student_share": 0.25}

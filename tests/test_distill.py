@@ -25,9 +25,10 @@ def random_steps(rng, length, groups=GROUPS):
     return arr
 
 
-def make_store(root, ids, episodes=3, length=10, seed=0, extra=None, chunk_steps=64, config=None):
+def make_store(root, ids, episodes=3, length=10, seed=0, extra=None, chunk_steps=64, config=None, teachers=None):
     """A shape-correct store of random steps (unit quaternions in object_pose); ``config`` joins its manifest's
-    config (e.g. the ``env`` that `ugt rollout` records)."""
+    config (e.g. the ``env`` that `ugt rollout` records); ``teachers``: object -> its teacher hash (default
+    "teacher0")."""
     from ugt.data.store import TrajectoryWriter
 
     groups = {**GROUPS, **(extra or {})}
@@ -36,7 +37,7 @@ def make_store(root, ids, episodes=3, length=10, seed=0, extra=None, chunk_steps
                           chunk_steps=chunk_steps, durable=False) as w:
         for oid in ids:
             for e in range(episodes):
-                w.add_episode(oid, e, random_steps(rng, length, groups), "teacher0")
+                w.add_episode(oid, e, random_steps(rng, length, groups), (teachers or {}).get(oid, "teacher0"))
     return root
 
 

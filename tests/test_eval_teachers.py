@@ -73,7 +73,17 @@ def test_teacher_eval_and_store_manifests_are_read_or_named(tmp_path):
     (tmp_path / "eval.json").write_text(json.dumps({"objects": {"a": rec}, "policy": {"kind": "student"}}))
     with pytest.raises(UgtError, match="evaluation of a 'student' policy, not of the teachers"):
         load_teacher_eval(tmp_path)
-    st = tmp_path / "st"
-    st.mkdir()
-    (st / "manifest.json").write_text(json.dumps({"objects": {"a": {"teachers": ["h1", "h2"]}, "b": {}}}))
-    assert store_teachers([st, tmp_path / "gone"]) == {"a": {"h1", "h2"}, "b": set()}
+    # the stores' manifests (read by the store module), their hashes joined over stores; a gone or damaged store
+    # gives nothing
+    from test_distill import make_store
+
+    one = make_store(tmp_path / "st1", ["a"], teachers={"a": "h1"})
+    two = make_store(tmp_path / "st2", ["a", "b"], teachers={"a": "h2", "b": "h3"})
+    broken = tmp_path / "broken"
+    broken.mkdir()
+    (broken / "manifest.json").write_text("{not json")
+    assert store_teachers([one, two, tmp_path / "gone", broken]) == {"a": {"h1", "h2"}, "b": {"h3"}}
+    # an object whose stores name no hash is not called another checkpoint
+    student = {"a": {"split": "train", "success": 1.0}}
+    assert compare_with_teachers(student, {"a": {"success_rate": 1.0, "teacher_hash": "x"}},
+                                 {"a": set()})["other_checkpoint"] == []

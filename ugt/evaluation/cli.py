@@ -51,15 +51,9 @@ def _eval(args) -> int:
     tag = " (vision)" if r["policy"].get("setting") == "vision" else ""
     print(f"eval{tag}: {'; '.join(parts)}; {r['sizes']['episodes']} episodes in {r['timing']['wall_s']:.0f} s on "
           f"{r['device']['type']}; {args.out / 'eval.json'}, {args.out / 'report.md'}")
-    vs = r.get("against_teachers")
-    if vs and vs["objects"]:
-        m = vs["means"]
+    from ugt.evaluation.teachers import summary_line
 
-        def share(name):
-            x = m[name]["student_share"]
-            return "n/a" if x is None else f"{100 * x:.0f}%"
-
-        print(f"eval{tag}: beside the teachers on {vs['objects']} train objects, the student's share of their "
-              f"success {share('success')}, of their held {share('held')}, of their steps at the goal "
-              f"{share('mean_steps_at_goal')}")
+    line = summary_line(r.get("against_teachers"))
+    if line:
+        print(f"eval{tag}: {line}")
     return 0

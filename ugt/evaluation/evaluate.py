@@ -369,12 +369,11 @@ def run_eval(library, policy_spec: str, out, preset="smoke", splits: Sequence[st
     result = evaluate(policy, objects, chosen, cfg, env_cfg, progress)
     result["env_vs_trajectories"] = differs  # None: the policy records no trajectory env
     if teacher_eval is not None:
-        from ugt.evaluation.teachers import compare_with_teachers, store_teachers
+        from ugt.evaluation.teachers import compare_with_teachers, store_teachers, teacher_eval_file
 
         result["against_teachers"] = compare_with_teachers(result["objects"], teacher_eval,
                                                            store_teachers(getattr(policy, "stores", None)))
-        source = Path(teachers) if Path(teachers).suffix == ".json" else Path(teachers) / "eval.json"
-        result["against_teachers"]["teacher_eval"] = str(source.resolve())
+        result["against_teachers"]["teacher_eval"] = str(teacher_eval_file(teachers).resolve())
     make_out_folder(out)  # only now, with results to write: a run that failed on its inputs leaves no empty --out
     curves = result.pop("curves")
     result["config"]["preset"] = str(preset)

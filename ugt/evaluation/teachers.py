@@ -22,11 +22,16 @@ TEACH_EVAL = "eval.json"
 FIELDS = {"success_rate": "success", "held_rate": "held", "mean_steps_at_goal": "mean_steps_at_goal"}
 
 
+def teacher_eval_file(folder: str | Path) -> Path:
+    """The teacher evaluation ``--teachers`` names: an eval.json itself, or the one in a teachers folder."""
+    path = Path(folder)
+    return path if path.suffix == ".json" else path / TEACH_EVAL
+
+
 def load_teacher_eval(folder: str | Path) -> dict[str, dict]:
     """Per object, the record ``ugt teach eval`` wrote into ``folder``/eval.json (or a one-line error naming
     the file and the fix)."""
-    path = Path(folder)
-    path = path if path.suffix == ".json" else path / TEACH_EVAL
+    path = teacher_eval_file(folder)
     fix = f"run `ugt teach eval --teachers {path.parent} ...` first, or pass the teachers folder it wrote into"
     data = require_keys(read_json(path, "teacher evaluation", fix), ["objects"], path, "teacher evaluation", fix)
     objects = data["objects"]
@@ -53,16 +58,17 @@ def _bad(path: Path, what: str, fix: str):
 def store_teachers(stores) -> dict[str, set[str]]:
     """Object -> the teacher checkpoint hashes its trajectories came from, read from the manifests of the
     stores a student was distilled on (those that are still there; an absent store gives nothing)."""
-    import json
+    from ugt import UgtError
+    from ugt.data.store import open_store
 
     out: dict[str, set[str]] = {}
     for store in stores or []:
         try:
-            manifest = json.loads((Path(store) / "manifest.json").read_text())
-        except (OSError, ValueError):
-            continue  # moved or deleted since distillation: nothing to check against
-        for oid, rec in (manifest.get("objects") or {}).items():
-            out.setdefault(oid, set()).update(rec.get("teachers") or [])
+            objects = open_store(store).manifest["objects"]
+        except UgtError:
+            continue  # moved, deleted or damaged since distillation: nothing to check against
+        for oid, rec in objects.items():
+            out.setdefault(oid, set()).update(rec["teachers"])
     return out
 
 
@@ -103,6 +109,20 @@ def compare_with_teachers(objects: dict[str, dict], teachers: dict[str, dict],
             "other_checkpoint": other, "means": summary, "per_object": per_object}
 
 
+def _share_text(x: float | None) -> str:
+    return "n/a" if x is None else f"{100 * x:.0f}%"
+
+
+def summary_line(cmp: dict) -> str | None:
+    """One line for the CLI: the student's share of its teachers' success, held and steps at the goal."""
+    if not cmp or not cmp.get("objects"):
+        return None
+    m = cmp["means"]
+    return (f"beside the teachers on {cmp['objects']} train objects, the student's share of their success "
+            f"{_share_text(m['success']['student_share'])}, of their held {_share_text(m['held']['student_share'])}, "
+            f"of their steps at the goal {_share_text(m['mean_steps_at_goal']['student_share'])}")
+
+
 def markdown_section(cmp: dict) -> list[str]:
     """The report's section: the means, then one row per object."""
     if not cmp or not cmp.get("objects"):
@@ -115,9 +135,7 @@ def markdown_section(cmp: dict) -> list[str]:
     def steps(x):
         return "n/a" if x is None else f"{x:.1f}"
 
-    def share(x):
-        return "n/a" if x is None else f"{100 * x:.0f}%"
-
+    share = _share_text
     lines = ["", "## Against the teachers (seen objects)", "",
              f"On the {cmp['objects']} train object{'' if cmp['objects'] == 1 else 's'} with a teacher evaluation "
              f"({cmp.get('teacher_eval') or 'ugt teach eval'}): the student's share is its mean over these objects "
@@ -138,4 +156,5 @@ def markdown_section(cmp: dict) -> list[str]:
     return lines
 
 
-__all__ = ["load_teacher_eval", "store_teachers", "compare_with_teachers", "markdown_section"]
+__all__ = ["teacher_eval_file", "load_teacher_eval", "store_teachers", "compare_with_teachers", "summary_line",
+           "markdown_section"]
