@@ -18,8 +18,9 @@ class LibraryConfig(StrictModel):
     train_per_family: int = Field(ge=1)
     test_seen_per_family: int = Field(ge=0)
     test_unseen_per_family: int = Field(ge=0)
-    # Largest dimension of each object, metres (the paper's scales 0.06-0.15 of a unit mesh ~ 4-15 cm).
-    min_size: float = Field(0.04, gt=0.005, le=0.5)
+    # Largest dimension of each object, metres. The paper's scales 0.06-0.15 of a unit mesh are ~11.6-29 cm
+    # across; the default takes 11.6-15 cm (configs/libraries/default.yaml says why not the larger ones).
+    min_size: float = Field(0.116, gt=0.005, le=0.5)
     max_size: float = Field(0.15, gt=0.005, le=0.5)
     cloud_points: int = Field(1024, ge=16, le=65536)
     density: float = Field(500.0, gt=0)
