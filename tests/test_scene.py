@@ -224,6 +224,20 @@ def test_convex_collision_knobs_reach_mujoco_warp(scene):
         SceneConfig(ccd_iterations=0)
 
 
+def test_finger_force_scale_scales_every_finger_drives_forcerange(scene):
+    # scene.finger_force_scale multiplies the MJCF forcerange that each of the 18 finger drives arrives with in
+    # MuJoCo Warp; the default (1) leaves the MJCF's 0.7-2.4 N m
+    from pydantic import ValidationError
+
+    base = scene.solver.mjw_model.actuator_forcerange.numpy().reshape(-1, 18, 2)[0]
+    assert np.all(base[:, 1] > 0.5) and np.all(base[:, 1] < 2.5) and np.allclose(base[:, 0], -base[:, 1])
+    s = build_scene([ObjectAsset.box(0.06, id="box")], [0], SceneConfig(finger_force_scale=2.5), device="cpu")
+    scaled = s.solver.mjw_model.actuator_forcerange.numpy().reshape(-1, 18, 2)[0]
+    np.testing.assert_allclose(scaled, 2.5 * base, rtol=1e-6)
+    with pytest.raises(ValidationError, match="finger_force_scale"):
+        SceneConfig(finger_force_scale=0)
+
+
 def test_the_jacobian_layout_reaches_mujoco_warp(scene):
     # 34 dofs: MuJoCo Warp's auto picks sparse (above 32); scene.jacobian "dense" (a bench_env variant) must arrive
     from pydantic import ValidationError

@@ -38,7 +38,7 @@ if [ ! -f .devdata/libdefault.tgz ]; then
   tar -czf .devdata/libdefault.tgz.tmp -C .devdata libdefault && mv .devdata/libdefault.tgz.tmp .devdata/libdefault.tgz
 fi
 # The demo_lease pipeline's 32 objects with that preset's poses (512 train, 500 rollout, 100 eval each), settled
-# here on the CPU (10 minutes in session 24) and shipped inside libdefault.tgz: the lease's poses stage then finds every
+# here on the CPU (10 minutes in session 24, 16 in session 25 on the 11.6-15 cm objects) and shipped inside libdefault.tgz: the lease's poses stage then finds every
 # object complete and skips (81 s of session 24's GPU time, 1.4 minutes more teaching), and every lease evaluates
 # on the same poses. Stamped with the code and settings they follow from; settled again where those change.
 poses_stamp() {

@@ -20,6 +20,12 @@ the table centre (its mass and pieces as the teachers see them), with the palm a
     python tools/low_object_grasp.py --library .devdata/slim/lib64 --objects convex_hull_000 \
         --out docs/results/logs/low_object_grasp_library_cpu.log
 
+``--finger-force-scale X ...`` repeats each case with the finger drives' force limits (the MJCF forcerange)
+times X: is a heavy object's slip a grip-strength limit?
+
+    python tools/low_object_grasp.py --library LIB --objects box_000 --finger-force-scale 2 3 \
+        --out docs/results/logs/finger_force_grasp_cpu.log
+
 ``--narrow-along x|y`` turns each library object about z first, so that its narrowest horizontal extent lies
 along that axis (the scripted grasp cannot turn the hand to the object; a teacher can), and ``--thj4`` adds
 the thumb's abduction to the grid:
@@ -70,7 +76,7 @@ def library_case(library: Path, oid: str, narrow_along: str | None = None):
 
 
 def try_grasps(obj, pose, top_above_centre: float, steps: int = 200, density: float | None = None,
-               grid: dict | None = None) -> dict:
+               grid: dict | None = None, finger_force_scale: float = 1.0) -> dict:
     from ugt.sim.env import EnvConfig
     from ugt.sim.scripted_grasp import FIXED, PARAM_GRID, ScriptedGrasp  # the scene test's scripted grasp
 
@@ -80,7 +86,7 @@ def try_grasps(obj, pose, top_above_centre: float, steps: int = 200, density: fl
     keys = list(grid)
     params = [{**FIXED, **dict(zip(keys, v))} for v in itertools.product(*grid.values())]  # the grid's win
     W = len(params)
-    cfg = SceneConfig() if density is None else SceneConfig(object_density=density)
+    cfg = SceneConfig(finger_force_scale=finger_force_scale, **({} if density is None else {"object_density": density}))
     scene = build_scene([obj], [0] * W, cfg, device="cpu")
     scene.reset_worlds(object_poses=np.repeat(np.asarray(pose, np.float32)[None], W, 0))
     z0 = scene.object_pose()[:, 2].copy()
@@ -115,6 +121,8 @@ def main() -> None:
                     help="with --objects: turn each object about z, its narrowest horizontal extent along x or y")
     ap.add_argument("--thj4", nargs="+", type=float, metavar="RAD",
                     help="thumb abductions THJ4 to try (default: the fixed 1.0)")
+    ap.add_argument("--finger-force-scale", nargs="+", type=float, metavar="X", default=[1.0],
+                    help="repeat each case with the finger drives' MJCF force limits times X (scene.finger_force_scale)")
     a = ap.parse_args()
     if a.narrow_along and not a.objects:
         ap.error("--narrow-along turns library objects: pass it with --library and --objects")
@@ -130,6 +138,8 @@ def main() -> None:
             ap.error(f"--cases {' '.join(a.cases)} names none of: {'; '.join(CASES)}")
     if any(d <= 0 for d in a.densities or []):
         ap.error("--densities must be positive [kg/m^3]")
+    if any(x <= 0 for x in a.finger_force_scale):
+        ap.error("--finger-force-scale must be positive (1 = the MJCF's force limits)")
     from ugt.sim.scripted_grasp import PARAM_GRID
 
     grid = dict(PARAM_GRID, **({"dy": a.dy} if a.dy else {}), **({"THJ4": a.thj4} if a.thj4 else {}))
@@ -140,14 +150,14 @@ def main() -> None:
     wp.config.quiet = True
     log = CpuLog(f"python tools/low_object_grasp.py {' '.join(sys.argv[1:])}; grid {grid}; {200} steps "
                  "(lift from step 80, 0.3 m/s)")
-    for (name, case), density in itertools.product(cases.items(), a.densities or [None]):
+    for (name, case), density, force in itertools.product(cases.items(), a.densities or [None], a.finger_force_scale):
         if a.objects:
             obj, pose, top = library_case(a.library, case, a.narrow_along)
         else:
             kind, args, pose, height = case
             obj, top = primitive(kind, args), height / 2
-        r = try_grasps(obj, pose, top, density=density, grid=grid)
-        at = "" if density is None else f" at {density:g} kg/m^3"
+        r = try_grasps(obj, pose, top, density=density, grid=grid, finger_force_scale=force)
+        at = ("" if density is None else f" at {density:g} kg/m^3") + ("" if force == 1 else f" with finger force x{force:g}")
         log.add(f"{name}{at}: {r['mass_g']} g, {r['worlds']} grasps, {r['lifted_5cm']} lift it 5 cm, "
                 f"{r['at_goal_at_the_end']} hold it at the goal at the end; highest lift {r['best_lift_m']} m with "
                 f"{r['best']}; guard-flagged {r['flagged']}; at the goal with e.g. {r['at_goal'][:3]}")

@@ -89,6 +89,11 @@ class SceneConfig(StrictModel):
     # 0.18 s with x4, which overshoots to 1.34 at 0.25 s); what x4 buys is grip: a finger blocked 0.22 rad
     # short of its target already presses with the full MJCF force range (0.9 N m) instead of 0.22 N m.
     finger_kp_scale: float = Field(4.0, gt=0)
+    # x the MJCF actuator forcerange (0.7-2.4 N m), the most any finger drive presses with however far it is
+    # from its target. 1 is the MJCF's. It bounds the grip: tools/low_object_grasp.py --finger-force-scale
+    # measures what larger limits lift: of 675 scripted grasps on the 824 g box_000, 0 / 3 / 3 hold it at the goal
+    # at 1 / 2 / 3 (docs/results/logs/finger_force_grasp_cpu.log).
+    finger_force_scale: float = Field(1.0, gt=0)
     finger_kd: float = Field(0.0, ge=0)  # extra actuator damping on top of the MJCF's joint damping 0.1
     gravity_compensation: bool = True  # hand bodies float (the reference disables gravity on the hand)
     force_scale: float = Field(1.0 / 60.0 * 0.5e5, ge=0)  # N per unit action (reference: dt * 0.5e5)
@@ -476,6 +481,7 @@ class Scene:
         arm = m.joint_armature.numpy()
         ke = m.joint_target_ke.numpy()
         kd = m.joint_target_kd.numpy()
+        effort = m.joint_effort_limit.numpy()  # SolverMuJoCo makes each drive's forcerange from it
         for w in range(W):
             d0 = jqd_start[hand_joint[w]]
             damp[d0:d0 + 3] = cfg.palm_damping_rate * self.hand_mass
@@ -483,10 +489,18 @@ class Scene:
         arm[self.finger_dof.ravel()] = cfg.finger_armature
         ke[act_dof.ravel()] *= cfg.finger_kp_scale
         kd[act_dof.ravel()] += cfg.finger_kd
+        effort[act_dof.ravel()] *= cfg.finger_force_scale
         m.joint_damping.assign(damp)
         m.joint_armature.assign(arm)
         m.joint_target_ke.assign(ke)
         m.joint_target_kd.assign(kd)
+        m.joint_effort_limit.assign(effort)
+        # A hand from the MJCF brings its drives' forcerange as MuJoCo actuator attributes, which SolverMuJoCo
+        # takes instead of joint_effort_limit (from USD it has only the latter): scale both. Every actuator of
+        # the scene is a finger drive.
+        fr = getattr(getattr(m, "mujoco", None), "actuator_forcerange", None)
+        if fr is not None:
+            fr.assign(fr.numpy() * cfg.finger_force_scale)
         if cfg.gravity_compensation:
             gc = m.mujoco.gravcomp.numpy()
             for w in range(W):
