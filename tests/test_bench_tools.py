@@ -540,3 +540,65 @@ def test_variant_students_are_compared_with_the_preset_student_and_held_is_kept(
     out = session_results.eval_demo(run, "card", "2026-12-22")
     assert out["long_vs_default"]["held"]["train"] == {"default": pytest.approx(0.3), "long": pytest.approx(0.7)}
     assert out["long_vs_default"]["success"]["train"]["long_better"] == 1
+
+
+def _teachers_folder(root: Path, success: dict, without_done=()):
+    """A `ugt teach` output folder: per object config.json, done.json (unless listed) and two checkpoints holding
+    actor, critic and optimizer state; eval.json with the given success rates."""
+    import json
+
+    import torch
+
+    for oid, rate in success.items():
+        d = root / oid
+        d.mkdir(parents=True)
+        (d / "config.json").write_text(json.dumps({"object": oid}))
+        if oid not in without_done:
+            (d / "done.json").write_text(json.dumps({"iterations": 10}))
+        for it in (5, 10):  # the latest (10) is what travels; 5 sorts after 10 as text
+            torch.save({"actor_state_dict": {"w": torch.full((4,), float(it))}, "critic_state_dict": {"v": torch.zeros(64)},
+                        "optimizer_state_dict": {"s": torch.zeros(256)}, "iter": it}, d / f"model_{it}.pt")
+    (root / "eval.json").write_text(json.dumps({"objects": {k: {"success_rate": v} for k, v in success.items()}}))
+
+
+def test_pack_actors_brings_the_teachers_home_across_calls_best_first(tmp_path, monkeypatch, capsys):
+    import tarfile
+
+    import torch
+
+    pack = tool("pack_actors")
+    teachers = tmp_path / "teachers"
+    _teachers_folder(teachers, {"a_000": 0.5, "b_000": 1.0, "c_000": 0.0, "d_000": 0.9, "e_000": 0.7},
+                     without_done=("e_000",))  # unfinished: never packed
+    sent = tmp_path / "w" / "actors_sent.txt"
+    sent.parent.mkdir()
+
+    def call(out, *extra):
+        monkeypatch.setattr(sys, "argv", ["pack_actors.py", "--teachers", str(teachers), "--out", str(out),
+                                          "--sent", str(sent), *extra])
+        pack.main()
+        return sorted(p.name for p in out.iterdir())
+
+    out1 = tmp_path / "out1"
+    out1.mkdir()
+    for k in range(6):  # session.tar.gz and the rest already take 6 of the 8 files
+        (out1 / f"other{k}").write_bytes(b"x")
+    assert call(out1, "--which", "all") == [f"other{k}" for k in range(6)] + ["teacher_b_000.tar", "teacher_d_000.tar"]
+    assert "2 left for the next call" in capsys.readouterr().out
+    assert call(tmp_path / "out2", "--which", "all") == ["teacher_a_000.tar", "teacher_c_000.tar"]
+    assert sent.read_text().split() == ["b_000", "d_000", "a_000", "c_000"]
+    assert call(tmp_path / "out3", "--which", "all") == []  # all home: nothing more
+
+    with tarfile.open(tmp_path / "out2" / "teacher_a_000.tar") as tar:
+        assert sorted(tar.getnames()) == ["a_000/config.json", "a_000/done.json", "a_000/model_10.pt"]
+        tar.extractall(tmp_path / "home", filter="data")
+    state = torch.load(tmp_path / "home" / "a_000" / "model_10.pt", weights_only=False)
+    assert set(state) == {"actor_state_dict", "iter", "object_id"} and state["iter"] == 10
+    assert torch.equal(state["actor_state_dict"]["w"], torch.full((4,), 10.0))
+
+    # the default: only the best and the worst finished teacher, once; a tar over the byte budget stays behind
+    sent.unlink()
+    assert call(tmp_path / "out4") == ["teacher_b_000.tar", "teacher_c_000.tar"]
+    sent.unlink()
+    assert call(tmp_path / "out5", "--max-mib", "0.001") == []
+    assert not sent.exists() or sent.read_text() == ""

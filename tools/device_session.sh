@@ -89,20 +89,16 @@ pack() {
     (cd "$run" && find teachers -maxdepth 2 -name "events.out.tfevents*" -print0 \
        | tar -czf "$OUT/teacher_curves.tar.gz" --null -T -)
   fi
-  # the best and the worst teacher, each one file teacher_<id>.tar (its config.json and an actor-only
-  # model_<it>.pt: a teacher folder that load_policy reads; ~8 MB at paper size), for studying at home what a
-  # grasp does (tools/bench_env.py --policy, tools/constraint_rows.py) and what a failing teacher does instead.
-  # A call brings back at most 8 files of $OUT: session 21's four actors and their configs beside the three
-  # archives made 11, and session.tar.gz stayed behind.
+  # teachers as actor-only folders, one file teacher_<id>.tar each (config.json, done.json, model_<it>.pt with the
+  # actor alone: a teachers folder that teach eval, rollout and dagger read; ~8.5 MB at paper size):
+  # TEACHERS_HOME=ends (default) the best and the worst, for studying at home what a grasp does
+  # (tools/bench_env.py --policy, tools/constraint_rows.py) and what a failing teacher does instead;
+  # TEACHERS_HOME=all every finished teacher, best first, as many as this call's $OUT can still bring back
+  # (8 files, 64 MiB), the rest in the next calls (`ONLY=pack` calls run no step). Session 21's four actors and
+  # their configs beside the three archives made 11 files, and session.tar.gz stayed behind: hence the count.
   if [ -f "$run/teachers/eval.json" ]; then
-    for oid in $($PY -c "import json; d = json.load(open('$run/teachers/eval.json'))['objects']; s = sorted(d, key=lambda k: (-d[k]['success_rate'], k)); print(' '.join(dict.fromkeys(s[:1] + s[-1:])))"); do
-      ck=$(ls -t "$run/teachers/$oid"/model_*.pt 2>/dev/null | head -1)
-      [ -n "$ck" ] || continue
-      pk="$W/actors/$oid" && rm -rf "$pk" && mkdir -p "$pk" && cp "$run/teachers/$oid/config.json" "$pk/" \
-        && $PY -c "import torch, sys; s = torch.load(sys.argv[1], map_location='cpu', weights_only=False); torch.save({'actor_state_dict': s['actor_state_dict'], 'iter': s.get('iter'), 'object_id': sys.argv[3]}, sys.argv[2])" \
-          "$ck" "$pk/$(basename "$ck")" "$oid" \
-        && tar -cf "$OUT/teacher_$oid.tar" -C "$W/actors" "$oid"
-    done
+    $PY "$src/tools/pack_actors.py" --teachers "$run/teachers" --out "$OUT" --sent "$W/actors_sent.txt" \
+      --which "${TEACHERS_HOME:-ends}" --scratch "$W/actors" || echo "device_session: packing the teachers failed"
   fi
   out_within_limit "$OUT" 8
   ls -la "$OUT"
