@@ -114,6 +114,15 @@ trap '[ -n "$step_pid" ] && { kill -TERM -- -"$step_pid" 2>/dev/null; end_group 
 if [ ! -d "$run/library" ] && [ -f "$repo/.devdata/libdefault.tgz" ]; then
   mkdir -p "$run" && tar -xzf "$repo/.devdata/libdefault.tgz" -C "$run" && mv "$run/libdefault" "$run/library"
 fi
+# TEACHERS_FROM=DIR: teachers trained in an earlier lease and brought home (TEACHERS_HOME=all), carried back in
+# as teacher_<id>.tar files (tools/stage_teachers.sh: .devteach/c0..cN, one call each, into DIR): unpacked as the
+# run's teachers, which the pipeline's teach stage finds finished (done.json) and skips, so the lease's minutes go
+# to rollouts and students. Only into a run without teachers: a run's own are never overwritten.
+if [ -n "${TEACHERS_FROM:-}" ] && [ ! -d "$run/teachers" ]; then
+  mkdir -p "$run/teachers.in" && for t in "$TEACHERS_FROM"/teacher_*.tar; do
+    tar -xf "$t" -C "$run/teachers.in" || { echo "device_session: $t does not unpack; re-stage the teachers"; exit 1; }
+  done && mv "$run/teachers.in" "$run/teachers" && echo "TEACHERS_FROM: $(ls "$run/teachers" | wc -l) teachers from $TEACHERS_FROM"
+fi
 # 1. the environment at 16,384 worlds under random actions, each case with its kernel profile: the default, then
 #    variants that each test one reason why the physics is slow: half-sized contact and row buffers (kernels that
 #    launch a thread per allocated row; below what grasps need, logs/constraint_rows_cpu.log: a cost, not a
