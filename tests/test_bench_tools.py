@@ -602,3 +602,30 @@ def test_pack_actors_brings_the_teachers_home_across_calls_best_first(tmp_path, 
     sent.unlink()
     assert call(tmp_path / "out5", "--max-mib", "0.001") == []
     assert not sent.exists() or sent.read_text() == ""
+
+
+def test_stage_teachers_splits_finished_teachers_into_carry_parts(tmp_path):
+    import subprocess
+    import tarfile
+
+    teachers = tmp_path / "teachers"
+    _teachers_folder(teachers, {"a_000": 0.5, "b_000": 1.0, "c_000": 0.0, "e_000": 0.7}, without_done=("e_000",))
+    root = Path(__file__).resolve().parents[1]
+    out = tmp_path / "devteach"
+
+    def stage(part_kib):
+        return subprocess.run(["bash", str(root / "tools" / "stage_teachers.sh"), str(teachers)], capture_output=True,
+                              text=True, env={"PATH": "/usr/bin:/bin", "DEVTEACH": str(out), "PART_KIB": str(part_kib)})
+
+    r = stage(10_000)
+    assert r.returncode == 0 and "3 teachers in 1 part(s)" in r.stdout and "e_000" in r.stderr  # unfinished: skipped
+    assert sorted(p.name for p in (out / "c0").iterdir()) == ["teacher_a_000.tar", "teacher_b_000.tar", "teacher_c_000.tar"]
+    with tarfile.open(out / "c0" / "teacher_a_000.tar") as tar:  # the latest checkpoint only
+        assert sorted(tar.getnames()) == ["a_000/config.json", "a_000/done.json", "a_000/model_10.pt"]
+    size = (out / "c0" / "teacher_a_000.tar").stat().st_size
+    r = stage(size * 2 // 1024)  # room for two a part
+    assert r.returncode == 0 and "3 teachers in 2 part(s)" in r.stdout
+    assert sorted(len(list(c.iterdir())) for c in out.iterdir()) == [1, 2]
+    r = subprocess.run(["bash", str(root / "tools" / "stage_teachers.sh"), str(tmp_path / "none")], capture_output=True,
+                       text=True, env={"PATH": "/usr/bin:/bin", "DEVTEACH": str(out)})
+    assert r.returncode == 2 and "is not a folder" in r.stderr
