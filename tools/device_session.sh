@@ -120,6 +120,7 @@ fi
 # to rollouts and students. Only into a run without teachers: a run's own are never overwritten.
 if [ -n "${TEACHERS_FROM:-}" ] && [ ! -d "$run/teachers" ]; then
   mkdir -p "$run/teachers.in" && for t in "$TEACHERS_FROM"/teacher_*.tar; do
+    [ -f "$t" ] || { echo "device_session: no teacher_*.tar in TEACHERS_FROM=$TEACHERS_FROM; copy the staged parts there"; exit 1; }
     tar -xf "$t" -C "$run/teachers.in" || { echo "device_session: $t does not unpack; re-stage the teachers"; exit 1; }
   done && mv "$run/teachers.in" "$run/teachers" && echo "TEACHERS_FROM: $(ls "$run/teachers" | wc -l) teachers from $TEACHERS_FROM"
 fi
