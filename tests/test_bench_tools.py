@@ -613,9 +613,9 @@ def test_stage_teachers_splits_finished_teachers_into_carry_parts(tmp_path):
     root = Path(__file__).resolve().parents[1]
     out = tmp_path / "devteach"
 
-    def stage(part_kib):
-        return subprocess.run(["bash", str(root / "tools" / "stage_teachers.sh"), str(teachers)], capture_output=True,
-                              text=True, env={"PATH": "/usr/bin:/bin", "DEVTEACH": str(out), "PART_KIB": str(part_kib)})
+    def stage(part_kib, folder=teachers):
+        return subprocess.run([sys.executable, str(root / "tools" / "stage_teachers.py"), str(folder), "--dest", str(out),
+                               "--part-kib", str(part_kib)], capture_output=True, text=True)
 
     r = stage(10_000)
     assert r.returncode == 0 and "3 teachers in 1 part(s)" in r.stdout and "e_000" in r.stderr  # unfinished: skipped
@@ -626,6 +626,5 @@ def test_stage_teachers_splits_finished_teachers_into_carry_parts(tmp_path):
     r = stage(size * 2 // 1024)  # room for two a part
     assert r.returncode == 0 and "3 teachers in 2 part(s)" in r.stdout
     assert sorted(len(list(c.iterdir())) for c in out.iterdir()) == [1, 2]
-    r = subprocess.run(["bash", str(root / "tools" / "stage_teachers.sh"), str(tmp_path / "none")], capture_output=True,
-                       text=True, env={"PATH": "/usr/bin:/bin", "DEVTEACH": str(out)})
+    r = stage(10_000, tmp_path / "none")
     assert r.returncode == 2 and "is not a folder" in r.stderr

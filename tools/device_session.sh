@@ -115,7 +115,7 @@ if [ ! -d "$run/library" ] && [ -f "$repo/.devdata/libdefault.tgz" ]; then
   mkdir -p "$run" && tar -xzf "$repo/.devdata/libdefault.tgz" -C "$run" && mv "$run/libdefault" "$run/library"
 fi
 # TEACHERS_FROM=DIR: teachers trained in an earlier lease and brought home (TEACHERS_HOME=all), carried back in
-# as teacher_<id>.tar files (tools/stage_teachers.sh: .devteach/c0..cN, one call each, into DIR): unpacked as the
+# as teacher_<id>.tar files (tools/stage_teachers.py: .devteach/c0..cN, one call each, into DIR): unpacked as the
 # run's teachers, which the pipeline's teach stage finds finished (done.json) and skips, so the lease's minutes go
 # to rollouts and students. Only into a run without teachers: a run's own are never overwritten.
 if [ -n "${TEACHERS_FROM:-}" ] && [ ! -d "$run/teachers" ]; then

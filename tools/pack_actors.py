@@ -24,36 +24,41 @@ from pathlib import Path
 MIB = 1 << 20
 
 
+def finished(folder: Path) -> bool:
+    """A teacher folder that can travel: done.json and a checkpoint (ugt.teachers.train's names and order)."""
+    from ugt.teachers.train import DONE, newest_checkpoint
+
+    return (folder / DONE).is_file() and newest_checkpoint(folder) is not None
+
+
 def order(teachers: Path, which: str) -> list[str]:
-    """Teacher ids to bring home, best first by eval success (then id); only folders with done.json and a model."""
+    """Teacher ids to bring home, best first by eval success (then id); only finished folders."""
     evals = json.loads((teachers / "eval.json").read_text())["objects"]
     ids = sorted(evals, key=lambda k: (-float(evals[k]["success_rate"]), k))
     if which == "ends":
         ids = list(dict.fromkeys(ids[:1] + ids[-1:]))
-    return [i for i in ids if (teachers / i / "done.json").is_file() and latest_model(teachers / i)]
-
-
-def latest_model(folder: Path) -> Path | None:
-    models = sorted(folder.glob("model_*.pt"), key=lambda p: int(p.stem.split("_")[1]))
-    return models[-1] if models else None
+    return [i for i in ids if finished(teachers / i)]
 
 
 def actor_tar(teachers: Path, oid: str, scratch: Path, out: Path) -> Path:
-    """out/teacher_<oid>.tar with config.json, done.json and an actor-only copy of the latest checkpoint."""
+    """out/teacher_<oid>.tar with config.json, done.json and an actor-only copy of the newest checkpoint."""
     import torch
 
+    from ugt.teachers.train import CONFIG, DONE, load_checkpoint, newest_checkpoint
+
     src = teachers / oid
-    ck = latest_model(src)
-    state = torch.load(ck, map_location="cpu", weights_only=False)
+    ck = newest_checkpoint(src)
+    state = load_checkpoint(ck)  # a damaged checkpoint is named; an actor-only one (from home) loads as well
     folder = scratch / oid
     folder.mkdir(parents=True, exist_ok=True)
     torch.save({"actor_state_dict": state["actor_state_dict"], "iter": state.get("iter"), "object_id": oid},
                folder / ck.name)
-    tmp = scratch / f"teacher_{oid}.tar"  # built beside, moved in whole: $OUT never holds a torn tar
+    tmp = scratch / f"teacher_{oid}.tar"  # built beside, moved in whole: the destination never holds a torn tar
     with tarfile.open(tmp, "w") as tar:
-        for name in ("config.json", "done.json"):
+        for name in (CONFIG, DONE):
             tar.add(src / name, arcname=f"{oid}/{name}")
         tar.add(folder / ck.name, arcname=f"{oid}/{ck.name}")
+    out.mkdir(parents=True, exist_ok=True)
     return Path(shutil.move(tmp, out / tmp.name))
 
 
