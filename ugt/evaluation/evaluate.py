@@ -169,9 +169,13 @@ def run_batch(policy, objects: Sequence, cfg: EvalConfig, env_cfg, progress=None
             "env_steps": steps * W, "episode_length": T, "device": dev}
 
 
-def _mean_of(values) -> float | None:
+def mean_present(values, digits: int | None = None) -> float | None:
+    """The mean of the values that are not None (rounded to ``digits`` where given); None where none are."""
     v = [x for x in values if x is not None]
-    return round(float(np.mean(v)), 2) if v else None
+    if not v:
+        return None
+    m = float(np.mean(v))
+    return m if digits is None else round(m, digits)
 
 
 def evaluate(policy, objects: Sequence, splits: dict[str, list[str]], cfg: EvalConfig, env_cfg,
@@ -241,7 +245,7 @@ def evaluate(policy, objects: Sequence, splits: dict[str, list[str]], cfg: EvalC
                  "successes": sum(per_object[i]["successes"] for i in splits[s]),
                  "broken": sum(per_object[i]["broken"] for i in splits[s]),
                  "left_goal": sum(per_object[i]["left_goal"] for i in splits[s]),
-                 "mean_steps_at_goal": _mean_of(per_object[i]["mean_steps_at_goal"] for i in splits[s]),
+                 "mean_steps_at_goal": mean_present((per_object[i]["mean_steps_at_goal"] for i in splits[s]), 2),
                  "guard_reasons": {k: sum(per_object[i]["guard_reasons"][k] for i in splits[s])
                                    for k in GUARD_REASONS.values()}}
         if not splits[s]:

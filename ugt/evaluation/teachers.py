@@ -13,8 +13,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import numpy as np
-
+from ugt.evaluation.evaluate import mean_present
 from ugt.io import read_json, require_keys
 
 TEACH_EVAL = "eval.json"
@@ -72,11 +71,6 @@ def store_teachers(stores) -> dict[str, set[str]]:
     return out
 
 
-def _mean(values) -> float | None:
-    vals = [v for v in values if v is not None]
-    return float(np.mean(vals)) if vals else None
-
-
 def _share(student: float | None, teacher: float | None) -> float | None:
     return None if student is None or not teacher else round(student / teacher, 4)
 
@@ -101,8 +95,8 @@ def compare_with_teachers(objects: dict[str, dict], teachers: dict[str, dict],
             other.append(o)
     summary = {}
     for name in FIELDS.values():
-        tm = _mean(per_object[o][f"teacher_{name}"] for o in both)
-        sm = _mean(per_object[o][f"student_{name}"] for o in both)
+        tm = mean_present(per_object[o][f"teacher_{name}"] for o in both)
+        sm = mean_present(per_object[o][f"student_{name}"] for o in both)
         summary[name] = {"teacher": None if tm is None else round(tm, 4),
                          "student": None if sm is None else round(sm, 4), "student_share": _share(sm, tm)}
     return {"objects": len(both), "without_teacher_eval": [o for o in train if o not in teachers],
