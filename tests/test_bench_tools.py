@@ -1,5 +1,5 @@
 """The benchmark tools' own logic that runs without a GPU: bench_env's kernel-by-module attribution and memory
-reading, session_results' teacher rate."""
+reading, session_results' teacher and student rates."""
 
 from __future__ import annotations
 
@@ -628,3 +628,19 @@ def test_stage_teachers_splits_finished_teachers_into_carry_parts(tmp_path):
     assert sorted(len(list(c.iterdir())) for c in out.iterdir()) == [1, 2]
     r = stage(10_000, tmp_path / "none")
     assert r.returncode == 2 and "is not a folder" in r.stderr
+
+
+def test_student_rate_reads_the_log_windows_after_the_first(tmp_path):
+    """session_results' student speed: the median samples/s of log.csv's windows after the first (compile and
+    warm-up), the first window's seconds, and the median share of a window spent waiting for data."""
+    rows = ["step,loss,l2,lr,grad_norm,samples_per_s,elapsed_s,data_s",
+            "50,1,1,1e-4,1,1000.0,40.00,1.0",    # torch.compile's window
+            "100,1,1,1e-4,1,9000.0,42.00,0.5",   # 2 s, a quarter waiting
+            "150,1,1,1e-4,1,8000.0,44.50,1.25",  # 2.5 s, half
+            "200,1,1,1e-4,1,10000.0,46.50,0.2"]  # 2 s, a tenth
+    (tmp_path / "log.csv").write_text("\n".join(rows) + "\n")
+    r = tool("session_results")._student_rate(tmp_path)
+    assert r == {"samples_per_s_median": 9000.0, "first_window_step": 50, "first_window_s": 40.0,
+                 "data_wait_share_median": 0.25}
+    (tmp_path / "log.csv").write_text("\n".join(rows[:2]) + "\n")  # one window: no rate after warm-up
+    assert tool("session_results")._student_rate(tmp_path) == {}

@@ -85,6 +85,27 @@ def test_config_rejects_unknown_key_in_one_line():
         validate(StudentConfig, {"d_model": 30, "heads": 4}, "cfg.yaml [student]")
 
 
+def test_log_rows_count_the_seconds_spent_waiting_for_batches(tmp_path):
+    """data_s is the host's wait for the batch stream per log window: a stream that sleeps 20 ms a batch shows
+    at least 10 x 20 ms in each 10-step window, and never more than the window lasted."""
+    import time
+
+    cfg = StudentConfig(**SMALL, batch_size=8, steps=20, log_every=10, checkpoint_every=1000, device="cpu")
+
+    def slow():
+        for b in synthetic_batches(cfg.groups, cfg.batch_size, seed=1):
+            time.sleep(0.02)
+            yield b
+
+    train_student(build_model(cfg), slow(), cfg, tmp_path, progress=False)
+    with open(tmp_path / "log.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert [int(r["step"]) for r in rows] == [10, 20]
+    ends = [0.0] + [float(r["elapsed_s"]) for r in rows]
+    for r, start, end in zip(rows, ends, ends[1:]):
+        assert 0.2 <= float(r["data_s"]) <= end - start + 0.05, (r, start, end)
+
+
 def test_training_lowers_the_loss(tmp_path, capsys):
     cfg = StudentConfig(**SMALL, dropout=0.0, lr=3e-3, batch_size=64, steps=60, log_every=10,
                         checkpoint_every=1000, warmup=5, schedule="cosine", device="cpu")

@@ -323,7 +323,8 @@ def eval_demo(run: Path, card: str, date: str) -> dict | None:
             "parameters": e["policy"].get("parameters"), "student_steps": e["policy"].get("step"),
             "train": {**{k: tr.get(k) for k in ("steps", "loss", "seconds", "device", "world_size")},
                       **{k: tr[k] for k in ("env_steps", "worlds") if k in tr},  # DAgger's online samples
-                      **({"from_log_csv": True} if tr.get("from_log_csv") else {})},
+                      **({"from_log_csv": True} if tr.get("from_log_csv") else {}),
+                      **(_student_rate(run / student) if student != "dagger" else {})},
             "objects": {k: {kk: v[kk] for kk in ("split", "category", "success", "held", *HOLD_FIELDS, "episodes",
                                                  "broken", "guard_reasons") if kk in v}
                         for k, v in e["objects"].items()},
@@ -417,6 +418,23 @@ def _student_train(folder: Path) -> dict:
             tr["loss"], tr["seconds"] = float(rows[-1]["loss"]), float(rows[-1]["elapsed_s"])
             tr["from_log_csv"] = True
     return tr
+
+
+def _student_rate(folder: Path) -> dict:
+    """The student's training speed from its log.csv: the median samples/s of the log windows after the first
+    (which holds torch.compile and the first batches), and the seconds to the end of that first window."""
+    rows = [r for r in _log_rows(folder / "log.csv") if r.get("samples_per_s")]
+    if len(rows) < 2:
+        return {}
+    rates = sorted(float(r["samples_per_s"]) for r in rows[1:])
+    out = {"samples_per_s_median": round(rates[len(rates) // 2], 1), "first_window_step": int(rows[0]["step"]),
+           "first_window_s": round(float(rows[0]["elapsed_s"]), 2)}
+    # since session 26 the log has data_s, the host's seconds waiting for batches in each window
+    shares = sorted(float(b["data_s"]) / (float(b["elapsed_s"]) - float(a["elapsed_s"]))
+                    for a, b in zip(rows, rows[1:]) if b.get("data_s") and float(b["elapsed_s"]) > float(a["elapsed_s"]))
+    if shares:
+        out["data_wait_share_median"] = round(shares[len(shares) // 2], 3)
+    return out
 
 
 def _dagger_train(folder: Path) -> dict:

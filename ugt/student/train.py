@@ -14,7 +14,9 @@ Choices and why:
   data it has already seen; training stops at ``cfg.steps`` or when the data runs out.
 - Checkpoints hold model, optimiser, scheduler, step, config and every RNG state; with a stream that
   starts where it stopped, a resumed run matches an uninterrupted one bit for bit (tested on the CPU).
-- No host syncs in the step loop except at log steps (losses stay on the device until then).
+- No host syncs in the step loop except at log steps (losses stay on the device until then). Each log row
+  also has ``data_s``, the host's seconds inside the batch stream in that window: near the window's length,
+  the data (reading, host-to-device copies, the object feature's launches) bounds the step, not the model.
 """
 
 from __future__ import annotations
@@ -249,7 +251,7 @@ def train_student(
                 rows = [r for r in list(csv.reader(f))[1:] if r and int(r[0]) <= step]
         log_file = open(out / LOG, "w", newline="")
         writer = csv.writer(log_file)
-        writer.writerows([["step", "loss", "l2", "lr", "grad_norm", "samples_per_s", "elapsed_s"], *rows])
+        writer.writerows([["step", "loss", "l2", "lr", "grad_norm", "samples_per_s", "elapsed_s", "data_s"], *rows])
     bar = tqdm(total=cfg.steps, initial=step, desc="student", disable=not (main and progress), dynamic_ncols=True)
     stream = batches(step) if callable(batches) else batches
     zero = torch.zeros((), device=device)
@@ -263,9 +265,14 @@ def train_student(
         if main:
             save_checkpoint(ckpt_path, model, optimizer, scheduler, step, cfg)
 
+    batch_iter = iter(stream)
+    data_s = 0.0  # host seconds spent waiting for batches in this log window (reading, converting, features)
     try:
-        for batch in stream:
-            if step >= cfg.steps:
+        while True:
+            t_data = time.perf_counter()
+            batch = next(batch_iter, None)
+            data_s += time.perf_counter() - t_data
+            if batch is None or step >= cfg.steps:
                 break
             missing = [k for k in names + ["action"] if k not in batch]
             if missing:
@@ -300,14 +307,14 @@ def train_student(
                 if main:
                     try:
                         writer.writerow([step, f"{loss_v:.6g}", f"{l2_v:.6g}", f"{scheduler.get_last_lr()[0]:.6g}",
-                                         f"{gn_v:.4g}", f"{rate:.1f}", f"{now - t0:.2f}"])
+                                         f"{gn_v:.4g}", f"{rate:.1f}", f"{now - t0:.2f}", f"{data_s:.3f}"])
                         log_file.flush()
                     except OSError as exc:  # a full disk: named, so the CLI says which file in one line
                         raise named_os_error(exc, out / LOG) from exc
                     bar.set_postfix(loss=f"{loss_v:.4g}", l2=f"{l2_v:.4g}", sps=f"{rate:,.0f}")
                 loss_sum.zero_()
                 l2_sum.zero_()
-                seen, window, t_win = 0, 0, now
+                seen, window, t_win, data_s = 0, 0, now, 0.0
             bar.update(1)
             if step % cfg.checkpoint_every == 0 and step < cfg.steps:
                 checkpoint()
