@@ -6,7 +6,7 @@
 #
 # Each part is skipped where its output exists (delete it to rebuild); .devsrc is always re-archived, because
 # it must be HEAD. What it makes, and what docs/gpu.md's plans carry:
-#   .devwhl/c0..c5           the wheels the device lacks, in parts under the 64 MiB a call carries
+#   .devwhl/c0..c5           the wheels the device lacks, in parts that fit beside the tracked tree in one call
 #   .devsrc/ugt.tar          the project at HEAD (`git archive`, so uncommitted edits stay home)
 #   .devdata/libdefault.tgz  the default library (device_session unpacks it instead of building it there), with
 #                            the demo_lease poses of the pipeline's 32 objects settled here (stamped)
@@ -22,12 +22,35 @@ mkdir -p .git/info .devdata
 grep -qx "/.devdata/" .git/info/exclude 2>/dev/null || echo "/.devdata/" >> .git/info/exclude
 part() { echo "[device_prep] $* ($(date +%T))"; }
 
-if [ ! -f .devwhl/c5/recv.sh ]; then
+# A call carries the tracked tree beside what it names, 64 MiB in all. stage.sh cuts 50 MB parts; with the
+# tracked tree at 14.4 MiB (session 26: the teacher curves of ten leases) a part no longer fit beside it, so the
+# bundle is cut again into parts of 64 MiB less the tracked tree and 1 MiB. The last, short part goes alone in
+# its own call (it installs), and the session's first call carries no wheels.
+resplit_wheels() {
+  local tracked mib n sum i p
+  tracked=$(git ls-files -z | xargs -0 du -cb | tail -1 | cut -f1)
+  mib=$(( (64 * 1048576 - tracked) / 1048576 - 1 ))
+  read -r n sum < .devwhl/c0/manifest
+  (cd .devwhl && cat $(ls c*/part* | sort -V) > bundle.tar && echo "$sum  bundle.tar" | sha256sum -c --quiet \
+    && rm -rf c[0-9]* && split -b "${mib}M" -d -a 1 bundle.tar part && rm bundle.tar)
+  n=$(ls .devwhl/part* | wc -l) i=0
+  for p in $(ls .devwhl/part* | sort -V); do
+    mkdir -p ".devwhl/c$i" && mv "$p" ".devwhl/c$i/part$i" && cp ../shared/device/recv.sh ".devwhl/c$i/"
+    printf '%s %s\n' "$n" "$sum" > ".devwhl/c$i/manifest"
+    i=$((i + 1))
+  done
+  echo "$mib" > .devwhl/part_mib
+  part "wheels cut into $n parts of $mib MiB (the tracked tree is $((tracked / 1048576)) MiB)"
+}
+if [ ! -f .devwhl/c0/recv.sh ]; then
   part "staging the device wheels"
   rm -rf .devwhl  # stage.sh adds to wheels already there: two versions of one package make pip refuse all
   bash ../shared/device/stage.sh pydantic==2.14.4 pydantic-core==2.50.5 annotated-types typing-inspection \
     typing-extensions newton-usd-schemas zarr==3.1.6 numcodecs==0.16.6 donfig google-crc32c manifold3d==3.5.5 \
     rtree coacd==1.0.14 fpsample gymnasium-robotics PyYAML packaging
+  resplit_wheels
+elif [ ! -f .devwhl/part_mib ]; then
+  resplit_wheels  # staged before session 26, in 50 MB parts
 fi
 part "archiving HEAD into .devsrc/ugt.tar"
 mkdir -p .devsrc && git archive HEAD -o .devsrc/ugt.tar.tmp && mv .devsrc/ugt.tar.tmp .devsrc/ugt.tar
@@ -115,4 +138,4 @@ if [ -n "$new" ] && [ -f .devdata/warpcache.tgz ]; then
   for t in $new; do tar -xzf "$t" -C .devdata/warpcache && mv "$t" "$t.merged"; done
   pack_cache
 fi
-part "ready: $(du -ch .devwhl/c5 .devsrc .devdata/slim .devdata/libdefault.tgz .devdata/warpcache.tgz | tail -1 | cut -f1) in the last call's carry"
+part "ready: wheel calls .devwhl/c0..c$(( $(ls -d .devwhl/c[0-9]* | wc -l) - 1 )), then $(du -ch .devsrc .devdata/slim .devdata/libdefault.tgz .devdata/warpcache.tgz | tail -1 | cut -f1) in the session's first call, beside the tracked tree"
