@@ -268,6 +268,20 @@ def test_compare_teacher_curves_counts_teachers_higher_and_lower_within_a_window
     assert r["higher_in_a"] == [] and r["lower_in_a"] == [] and sorted(r["level"]) == ["box", "cone", "mug"]
 
 
+def test_compare_teacher_curves_reads_gzipped_curves(tmp_path):
+    """A run's curves kept as .json.gz (session 26's cut run) compare as the plain file does."""
+    import gzip
+    import json
+
+    run = {"card": "c", "date": "d", "teachers": {"box": {"/success": {"iteration": [0, 10], "value": [0.1, 0.5]}}}}
+    (tmp_path / "a.json.gz").write_bytes(gzip.compress(json.dumps(run).encode()))
+    (tmp_path / "b.json").write_text(json.dumps(run))
+    tool("compare_teacher_curves").main([str(tmp_path / "a.json.gz"), str(tmp_path / "b.json"), "--out",
+                                         str(tmp_path / "t.log")])
+    text = (tmp_path / "t.log").read_text()
+    assert "box" in text and "level (within 0.0005): 1" in text
+
+
 def test_extra_student_seeds_are_compared_seed_by_seed_and_over_the_seeds(tmp_path):
     # device_session's STUDENT_SEEDS: eval_seed<N>/ and eval_k0_seed<N>/ beside eval/ and eval_k0/
     import json

@@ -10,6 +10,7 @@ teachers are higher in A. One seed per run, so this says whether a change shows 
 from __future__ import annotations
 
 import argparse
+import gzip
 import json
 from pathlib import Path
 
@@ -38,7 +39,7 @@ def compare(a: dict, b: dict, lo: int, hi: int, tol: float = 0.0005) -> dict:
 
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("a", type=Path, help="teacher_curves.json of run A (tools/session_results.py)")
+    ap.add_argument("a", type=Path, help="teacher_curves.json (or .json.gz) of run A (tools/session_results.py)")
     ap.add_argument("b", type=Path, help="teacher_curves.json of run B")
     ap.add_argument("--window", type=int, nargs=2, action="append", metavar=("FROM", "TO"),
                     help="iterations FROM <= it < TO (repeatable; default 0 to the end)")
@@ -49,8 +50,9 @@ def main(argv=None) -> None:
     runs = []
     for p in (args.a, args.b):
         try:
-            runs.append(json.loads(p.read_text()))
-        except (OSError, ValueError) as exc:
+            raw = gzip.decompress(p.read_bytes()) if p.suffix == ".gz" else p.read_bytes()  # .json.gz: kept small
+            runs.append(json.loads(raw))
+        except (OSError, ValueError, EOFError) as exc:
             raise UgtError(f"cannot read teacher curves {p}: {exc}; pass a teacher_curves.json that "
                            "tools/session_results.py wrote") from None
     a, b = runs
