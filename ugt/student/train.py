@@ -16,7 +16,8 @@ Choices and why:
   starts where it stopped, a resumed run matches an uninterrupted one bit for bit (tested on the CPU).
 - No host syncs in the step loop except at log steps (losses stay on the device until then). Each log row
   also has ``data_s``, the host's seconds inside the batch stream in that window: near the window's length,
-  the data (reading, host-to-device copies, the object feature's launches) bounds the step, not the model.
+  the data (reading, host-to-device copies, the object feature's launches) bounds the step, not the model
+  (an upper bound: with CUDA's launch queue full, the feature's launches wait there for the GPU too).
 """
 
 from __future__ import annotations
