@@ -163,7 +163,102 @@ def test_batch_larger_than_every_loader_shard_is_named(tmp_path):
     with pytest.raises(UgtError, match=r"no loader shard gets a full batch: the stores hold 60 steps in \d+ chunks, "
                                        r"dealt over 4 shards .*lower student.batch_size"):
         distill([tmp_path / "st"], clouds, enc, tmp_path / "run", StudentConfig(**dict(TINY, batch_size=40), steps=1),
-                DistillConfig(num_workers=4), progress=False)
+                DistillConfig(num_workers=4, resident="never"), progress=False)
+
+
+def test_resident_steps_serve_every_step_once_an_epoch_and_resume_where_they_stopped(tmp_path):
+    # ResidentSteps (distill.resident): prepare runs once per stored row; an epoch is a permutation of all rows,
+    # cut into full batches; ranks take disjoint rows; batches(start) continues the stream from global step start
+    from ugt.data.reader import ResidentSteps, TrajectoryDataset
+
+    make_store(tmp_path / "st", ["a", "b", "c"], chunk_steps=20)  # 90 steps in chunks of 20, 20, 20, 20, 10
+    ds = TrajectoryDataset([tmp_path / "st"], groups=["action", "object_index"], batch_size=8, drop_last=True)
+    seen_rows = []
+
+    def prepare(rows):  # as distill's convert: the stored rows in, the consumer's tensors out
+        seen_rows.append(len(rows["action"]))
+        return {"action": rows["action"] * 2.0, "object_index": rows["object_index"]}
+
+    data = ResidentSteps(ds, prepare, batch_size=8, seed=3, chunk=25)
+    assert sum(seen_rows) == 90 and max(seen_rows) < 25 + 20  # chunk by chunk, under chunk + one store chunk
+    assert data.steps == 90 and data.batches_per_epoch == 11 and data.nbytes() == 90 * (24 * 4 + 8)
+    stored = torch.cat([b["action"] for b in _all_rows(tmp_path / "st")]) * 2.0
+    full = [b for _, b in zip(range(30), data.batches(0))]  # crosses into epoch 2
+    assert all(len(b["action"]) == 8 for b in full)
+    epoch0 = torch.cat([b["action"] for b in full[:11]])
+    # every row of epoch 0 is a stored row, and none comes twice
+    match = (epoch0[:, None, :] == stored[None, :, :]).all(-1)
+    assert (match.sum(1) >= 1).all() and len(set(match.float().argmax(1).tolist())) == 88
+    assert not torch.equal(full[0]["action"], full[11]["action"])  # epoch 1 is shuffled anew
+    for start in (3, 11, 12, 25):
+        again = [b for _, b in zip(range(30 - start), data.batches(start))]
+        for x, y in zip(full[start:], again):
+            torch.testing.assert_close(x["action"], y["action"])
+    # two ranks: disjoint rows, the same number of batches each
+    r0 = ResidentSteps(ds, prepare, batch_size=8, seed=3, rank=0, world_size=2)
+    r1 = ResidentSteps(ds, prepare, batch_size=8, seed=3, rank=1, world_size=2)
+    assert r0.batches_per_epoch == r1.batches_per_epoch == 5
+    a0 = torch.cat([b["action"] for _, b in zip(range(5), r0.batches())])
+    a1 = torch.cat([b["action"] for _, b in zip(range(5), r1.batches())])
+    assert not (a0[:, None, :] == a1[None, :, :]).all(-1).any()
+    with pytest.raises(UgtError, match="no full batch of 100"):
+        next(ResidentSteps(ds, prepare, batch_size=100).batches())
+
+
+def _all_rows(store):
+    from ugt.data.reader import TrajectoryDataset
+
+    ds = TrajectoryDataset([store], groups=["action"], batch_size=1000, shuffle=False)
+    ds.set_epoch(0)
+    return list(ds)
+
+
+def test_resident_and_streamed_distillation_feed_the_same_inputs(tmp_path, monkeypatch):
+    # The resident table holds, for each stored step, what the streamed path converts per batch: the groups,
+    # the action and the object feature of the step's posed cloud. Both runs record which they used.
+    from ugt.student import distill as d
+
+    make_store(tmp_path / "st", ["a", "b"])
+    enc = make_encoder(tmp_path / "enc.pt")
+    clouds = {"a": np.random.rand(64, 3).astype(np.float32), "b": np.random.rand(50, 3).astype(np.float32)}
+    got = {}
+
+    def capture(name):
+        def fake_train(model, batches, cfg, out, resume=False, progress=True):
+            rows = [b for _, b in zip(range(7), batches(0))]  # one epoch: 60 steps -> 7 batches of 8
+            got[name] = {k: torch.cat([b[k] for b in rows]) for k in rows[0]}
+            return {"step": 0, "resumed_from": 0, "loss": float("nan")}
+        return fake_train
+
+    for mode in ("always", "never"):
+        monkeypatch.setattr("ugt.student.train.train_student", capture(mode))
+        s = d.distill([tmp_path / "st"], clouds, enc, tmp_path / mode, StudentConfig(**TINY, steps=1),
+                      d.DistillConfig(resident=mode), progress=False)
+        assert s["resident"] is (mode == "always")
+        assert json.loads((tmp_path / mode / "distill.json").read_text())["resident"] is (mode == "always")
+    a, b = got["always"], got["never"]
+    assert sorted(a) == sorted(b) and a["object_feature"].shape == b["object_feature"].shape == (56, 128)
+    # the same steps in other orders (each epoch drops 4 of the 60, not the same 4): pair the rows by their
+    # random proprioception, then every input and the feature must agree
+    same = (a["proprioception"][:, None, :] == b["proprioception"][None, :, :]).all(-1)
+    ia, ib = same.nonzero(as_tuple=True)
+    assert len(ia) >= 52 and len(set(ia.tolist())) == len(ia)
+    for k in a:
+        torch.testing.assert_close(a[k][ia], b[k][ib], atol=1e-5, rtol=1e-5)
+
+
+def test_resident_auto_streams_stores_over_the_limit_and_always_refuses(tmp_path):
+    from ugt.student.distill import DistillConfig, _use_resident, resident_bytes
+
+    groups = {"proprioception": 167, "previous_action": 24, "object_state": 16, "hand_object_distance": 36,
+              "time": 29}
+    assert resident_bytes(1000, {**groups, "object_feature": 128}) == 1000 * 4 * (400 + 24)
+    steps = int(0.5 * 2 ** 30 / (4 * 424)) + 1  # just over 0.5 GiB
+    assert _use_resident(DistillConfig(resident_max_gib=0.5), steps - 2, groups, 128)
+    assert not _use_resident(DistillConfig(resident_max_gib=0.5), steps, groups, 128)
+    assert not _use_resident(DistillConfig(resident="never"), 10, groups, 128)
+    with pytest.raises(UgtError, match="resident is always.*resident_max_gib 0.5"):
+        _use_resident(DistillConfig(resident="always", resident_max_gib=0.5), steps, groups, 128)
 
 
 def test_stream_resumes_where_it_stopped(tmp_path):

@@ -75,7 +75,7 @@ def env_build(objects, worlds: int, hand: str | None) -> dict:
         for key, name in parts.items():
             want = "solver_mujoco.py" if key == "solver_mujoco_init" else "builder.py"
             if func == name and file.endswith(want):
-                found[key] = round(max(found.get(key, 0.0), cum), 2)
+                found[key] = round(max(found.get(key, 0.0), cum), 4)  # 2 worlds replicate in ms
     return {"build_s": round(env_s, 2), "tendons_per_world": tendons, "cprofile_cumulative_s": found}
 
 

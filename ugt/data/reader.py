@@ -246,6 +246,73 @@ class EpisodeDataset(Dataset):
         return out
 
 
+class ResidentSteps:
+    """Every step a ``TrajectoryDataset`` selects, held in memory as tensors, served as shuffled full batches.
+
+    ``prepare(rows) -> dict[name -> Tensor]`` turns ``chunk`` stored rows at a time (the dataset's keys, CPU
+    tensors) into what the consumer wants, on its device; it runs once per row, at construction (distillation
+    moves the groups to the GPU and computes the object feature there). After that a batch is one
+    ``index_select`` per tensor: no chunk decoding, no host copies, no per-batch feature.
+
+    Epoch e is one permutation of all N steps (from ``seed`` and e: a full shuffle, where the streaming
+    reader mixes ``buffer_chunks`` chunks); rank r of ``world_size`` takes every world_size-th of it, starting
+    at r, and yields ``batches_per_epoch = N // (batch_size * world_size)`` full batches, the same on every
+    rank. ``batches(start)`` yields from global step ``start`` on, epoch after epoch, for a resume.
+    For stores that fit in memory (demo_lease's 246,456 steps become 0.4 GB of float32 student inputs)."""
+
+    def __init__(self, ds: TrajectoryDataset, prepare, batch_size: int, seed: int = 0, rank: int = 0,
+                 world_size: int = 1, chunk: int = 65536):
+        if not 0 <= rank < world_size:
+            raise UgtError(f"rank {rank} must be in [0, world_size={world_size})")
+        self.batch_size, self.seed, self.rank, self.world_size = int(batch_size), int(seed), int(rank), int(world_size)
+        parts: dict[str, list] = {}
+        rows: dict[str, list] = {k: [] for k in ds.keys}
+        held = 0
+
+        def flush():
+            nonlocal rows, held
+            if held:
+                out = prepare({k: torch.from_numpy(np.concatenate(v)) for k, v in rows.items()})
+                for k, t in out.items():
+                    parts.setdefault(k, []).append(t)
+            rows, held = {k: [] for k in ds.keys}, 0
+
+        for unit in ds._units:  # chunk by chunk, so that the raw rows in memory stay under ``chunk`` + one chunk
+            data = ds._load(unit)
+            for k in ds.keys:
+                rows[k].append(data[k])
+            held += len(data[ds.keys[0]])
+            if held >= chunk:
+                flush()
+        flush()
+        self.tensors = {k: torch.cat(v) for k, v in parts.items()}
+        self.steps = len(next(iter(self.tensors.values())))
+        self.device = next(iter(self.tensors.values())).device
+        self.batches_per_epoch = self.steps // (self.batch_size * self.world_size)
+
+    def nbytes(self) -> int:
+        return sum(t.element_size() * t.numel() for t in self.tensors.values())
+
+    def _order(self, epoch: int) -> torch.Tensor:
+        perm = np.random.default_rng([self.seed, epoch, 2]).permutation(self.steps)
+        return torch.from_numpy(perm[self.rank::self.world_size]).to(self.device)
+
+    def batches(self, start: int = 0):
+        if self.batches_per_epoch == 0:
+            raise UgtError(f"{self.steps} steps over {self.world_size} rank(s) give no full batch of "
+                           f"{self.batch_size}; lower student.batch_size")
+        epoch, skip = divmod(int(start), self.batches_per_epoch)
+        B = self.batch_size
+        while True:
+            mine = self._order(epoch)
+            for b in range(skip, self.batches_per_epoch):
+                idx = mine[b * B:(b + 1) * B]
+                yield {k: t.index_select(0, idx) for k, t in self.tensors.items()}
+            skip, epoch = 0, epoch + 1
+
+    __call__ = batches
+
+
 def make_loader(dataset: TrajectoryDataset, num_workers: int = 0, pin_memory: bool = False,
                 persistent_workers: bool = False, prefetch_factor: int = 2) -> DataLoader:
     """A DataLoader over ready batches (``batch_size=None``).
@@ -260,4 +327,4 @@ def make_loader(dataset: TrajectoryDataset, num_workers: int = 0, pin_memory: bo
     return DataLoader(dataset, batch_size=None, num_workers=num_workers, pin_memory=pin_memory, **kw)
 
 
-__all__ = ["TrajectoryDataset", "EpisodeDataset", "make_loader"]
+__all__ = ["TrajectoryDataset", "EpisodeDataset", "ResidentSteps", "make_loader"]

@@ -4,6 +4,12 @@
            --ObjectFeaturizer (S-Encoder of the posed cloud, on the device, no grad)--> object_feature
            --train_student (L2 loss, AdamW, checkpoints, DDP)--> out/checkpoint.pt
 
+Resident (``distill.resident``, since session 26): where every stored step's student inputs fit in
+``resident_max_gib`` (the default ``auto``), the same conversion (groups to the device, the object feature of
+the stored pose) runs once per stored step, and ``ugt.data.reader.ResidentSteps`` serves the batches by index
+from the device: a full shuffle each epoch, and no per-batch reading, copying or feature (the S-Encoder is
+frozen and each step's pose fixed, so the feature of a step never changes). Larger stores stream as above.
+
 The student is fed exactly what evaluation feeds it (``ugt.evaluation.policies.StudentPolicy``): the five
 env observation groups by name and the 128-d object feature of the current posed cloud, computed by the same
 function from the stored ``object_pose`` here and from the env's object pose there.
@@ -54,6 +60,12 @@ class DistillConfig(StrictModel):
     num_workers: int = Field(0, ge=0)  # DataLoader workers per rank
     feature_chunk: int = Field(1024, ge=1)  # samples per encoder call (activation memory ~ chunk x 1 MiB)
     seed: int = 0  # data order
+    # Resident: every stored step's student inputs, the object feature included, computed once and kept on the
+    # training device; a batch is then an index gather (ugt.data.reader.ResidentSteps). "auto" takes it where
+    # they need at most resident_max_gib (246,456 steps: 0.4 GiB); "never" streams chunks (TrajectoryDataset)
+    # and computes each batch's feature, as before session 26; "always" refuses to stream.
+    resident: Literal["auto", "always", "never"] = "auto"
+    resident_max_gib: float = Field(8.0, gt=0)
 
 
 def file_sha256(path: str | Path) -> str:
@@ -216,7 +228,8 @@ def distill(stores, library, s_encoder, out, student_cfg=None, distill_cfg: Dist
     clouds = stack_clouds([lib[o] if isinstance(lib, dict) else lib[o].cloud() for o in ds.objects])
     featurize = ObjectFeaturizer.from_checkpoint(enc_file, clouds, device, kind=enc_kind, chunk=dcfg.feature_chunk)
     _check_groups(groups, dcfg.setting, opened[0], featurize.feature_dim)
-    per_epoch = _per_epoch(ds, rank, world, dcfg.num_workers)
+    resident = _use_resident(dcfg, ds.steps, groups, featurize.feature_dim)
+    per_epoch = None if resident else _per_epoch(ds, rank, world, dcfg.num_workers)
     if per_epoch == 0:
         # Batches are cut from whole chunks within each loader shard (rank x worker), so a shard needs a
         # batch's worth of steps in its own chunks: few chunks can leave every shard short (demo_lease's
@@ -241,14 +254,26 @@ def distill(stores, library, s_encoder, out, student_cfg=None, distill_cfg: Dist
             batch["object_feature"] = featurize(b["object_index"], b["object_pose"])
         return batch
 
-    _first_batch(ds, convert)
+    if resident:
+        from ugt.data.reader import ResidentSteps
+
+        # the feature of every stored step once, in feature_chunk pieces inside convert; then batches by index
+        data = ResidentSteps(ds, convert, scfg.batch_size, seed=dcfg.seed, rank=rank, world_size=world)
+        per_epoch = data.batches_per_epoch
+        if per_epoch == 0:
+            raise UgtError(f"the stores hold {ds.steps} steps, fewer than one batch of {scfg.batch_size} per rank "
+                           f"over {world} rank(s); lower student.batch_size")
+        batches = data.batches
+    else:
+        _first_batch(ds, convert)
+        batches = make_batches(ds, convert, dcfg.num_workers, non_blocking)
     cameras = _store_cameras(opened) if vision else None
     record = {"setting": dcfg.setting, "groups": groups, "sources": src, "cameras": cameras,
               "encoder": {"kind": enc_kind, "path": str(Path(enc_path).resolve()),
                           "sha256": file_sha256(enc_file)},
               "stores": [str(s.root.resolve()) for s in opened], "library": None if isinstance(library, dict) else str(Path(library).resolve()),
               "objects": ds.objects, "steps": ds.steps, "trajectories": sum(s.trajectories for s in opened),
-              "batches_per_epoch": per_epoch, "distill": dcfg.model_dump(mode="json"),
+              "batches_per_epoch": per_epoch, "resident": resident, "distill": dcfg.model_dump(mode="json"),
               # the env the trajectories were recorded in, so that `ugt eval` can say where its env differs
               "store_env": _store_env(opened)}
     _check_record(out, record, resume)
@@ -260,11 +285,31 @@ def distill(stores, library, s_encoder, out, student_cfg=None, distill_cfg: Dist
 
     torch.manual_seed(scfg.seed)  # the initial weights follow student.seed (`ugt distill --seed`), as dropout does
     model = build_model(scfg)
-    summary = train_student(model, make_batches(ds, convert, dcfg.num_workers, non_blocking), scfg, out,
-                            resume=resume, progress=progress)
+    summary = train_student(model, batches, scfg, out, resume=resume, progress=progress)
     summary.update({"setting": dcfg.setting, "objects": len(ds.objects), "store_steps": ds.steps,
-                    "epochs": round(summary["step"] * scfg.batch_size * world / max(1, ds.steps), 4)})
+                    "epochs": round(summary["step"] * scfg.batch_size * world / max(1, ds.steps), 4),
+                    "resident": resident})
     return summary
+
+
+def resident_bytes(steps: int, groups: dict[str, int]) -> int:
+    """The float32 bytes ResidentSteps holds for ``steps`` stored steps: every student group (the object
+    feature included) and the 24-d action."""
+    from ugt.student.model import ACTION_DIM
+
+    return 4 * int(steps) * (sum(groups.values()) + ACTION_DIM)
+
+
+def _use_resident(dcfg: DistillConfig, steps: int, groups: dict[str, int], feature_dim: int) -> bool:
+    need = resident_bytes(steps, {**groups, "object_feature": feature_dim}) / 2 ** 30
+    if dcfg.resident == "never":
+        return False
+    if need <= dcfg.resident_max_gib:
+        return True
+    if dcfg.resident == "always":
+        raise UgtError(f"distill.resident is always, but the stores' {steps} steps need {need:.1f} GiB resident, "
+                       f"over distill.resident_max_gib {dcfg.resident_max_gib}; raise it or set resident: auto")
+    return False
 
 
 def _store_cameras(stores) -> dict | None:

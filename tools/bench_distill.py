@@ -1,0 +1,154 @@
+"""Benchmark distillation's two data paths in one run on one device: `ugt distill`'s own ``distill()`` on one
+synthetic store, resident (``distill.resident: always``: every stored step's inputs and object feature computed
+once and kept on the device, a batch is an index gather) against streamed (``never``: chunks decoded, copied to
+the device and featurised batch by batch, as before session 26).
+
+    python tools/bench_distill.py --device cuda --out docs/results/bench_distill.json
+    python tools/bench_distill.py --objects 2 --trajectories 4 --train-steps 20 --no-compile --device cpu \
+        --out /tmp/bench_distill.json        # a quick look on the CPU
+
+By default the store has the demo_lease pipeline's size (16 objects x 88 trajectories x 175 steps = 246,400
+steps; session 25's store held 246,456) and the student is demo_lease's (K = 12, batch 2,048, bf16 autocast,
+torch.compile). The data are random and the S-Encoder untrained: neither changes the speed. Per mode: the
+seconds before the first step (reading, the resident table, compile: the first log window), the median
+samples/s of the log windows after the first, the median share of a window the host spent waiting for batches
+(log.csv's ``data_s``), and the whole call's seconds.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as dt
+import json
+import platform
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_reader import STATE_GROUPS, time_embedding  # noqa: E402  (tools/ is not a package)
+
+
+def write_store(root: Path, objects: int, trajectories: int, steps: int) -> list[str]:
+    from ugt.data import TrajectoryWriter
+
+    rng = np.random.default_rng(0)
+    temb = time_embedding(steps)
+    pool = []
+    for _ in range(23):  # a pool of random episodes, reused; unit quaternions in the object pose
+        ep = {k: rng.standard_normal((steps, *s), dtype=np.float32) for k, (s, _) in STATE_GROUPS.items()}
+        q = ep["object_pose"][:, 3:]
+        ep["object_pose"][:, 3:] = q / np.linalg.norm(q, axis=1, keepdims=True)
+        ep["action"] = np.tanh(ep["action"])
+        pool.append(dict(ep, time=temb))
+    ids = [f"obj{o:03d}" for o in range(objects)]
+    with TrajectoryWriter(root, {"bench": True}, STATE_GROUPS, chunk_steps=8192, durable=False) as w:
+        for o, oid in enumerate(ids):
+            for p in range(trajectories):
+                w.add_episode(oid, p, pool[(o * trajectories + p) % len(pool)], teacher_hash=f"{o:064x}")
+    return ids
+
+
+def write_encoder(path: Path, points: int) -> Path:
+    """An untrained S-Encoder checkpoint in the format `ugt encoder train` writes."""
+    from ugt.encoders.model import make_model
+    from ugt.encoders.train import CHECKPOINT_FORMAT, EncoderConfig
+
+    torch.manual_seed(0)
+    m = make_model("s", 128, points).eval()
+    torch.save({"format": CHECKPOINT_FORMAT, "kind": "s", "model_args": m.model_args(), "model": m.state_dict(),
+                "config": EncoderConfig().model_dump()}, path)
+    return path
+
+
+def log_figures(log: Path) -> dict:
+    import csv
+
+    with open(log, newline="") as f:
+        rows = list(csv.DictReader(f))
+    after = rows[1:]
+    rates = sorted(float(r["samples_per_s"]) for r in after)
+    shares = sorted(float(b["data_s"]) / (float(b["elapsed_s"]) - float(a["elapsed_s"]))
+                    for a, b in zip(rows, after) if float(b["elapsed_s"]) > float(a["elapsed_s"]))
+    return {"first_window_step": int(rows[0]["step"]), "first_window_s": round(float(rows[0]["elapsed_s"]), 2),
+            "samples_per_s_median": round(rates[len(rates) // 2], 1) if rates else None,
+            "data_wait_share_median": round(shares[len(shares) // 2], 3) if shares else None,
+            "windows": len(rows), "final_loss": float(rows[-1]["loss"])}
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--objects", type=int, default=16)
+    ap.add_argument("--trajectories", type=int, default=88)
+    ap.add_argument("--steps", type=int, default=175, help="steps per stored trajectory")
+    ap.add_argument("--points", type=int, default=1024, help="points of each object's cloud")
+    ap.add_argument("--preset", type=Path, default=ROOT / "configs/demo_lease.yaml", help="its student section")
+    ap.add_argument("--train-steps", type=int, default=400)
+    ap.add_argument("--log-every", type=int, default=50)
+    ap.add_argument("--batch", type=int, help="student.batch_size (default: the preset's)")
+    ap.add_argument("--no-compile", action="store_true", help="student.compile off")
+    ap.add_argument("--modes", default="resident,streamed")
+    ap.add_argument("--device", default="cuda")
+    ap.add_argument("--out", type=Path, required=True)
+    a = ap.parse_args(argv)
+
+    from ugt.config import load_section
+    from ugt.student.distill import DistillConfig, distill
+    from ugt.student.train import StudentConfig
+
+    scfg = load_section(a.preset, "student", StudentConfig)
+    over = {"steps": a.train_steps, "log_every": a.log_every, "checkpoint_every": 10 ** 9, "device": a.device}
+    if a.batch:
+        over["batch_size"] = a.batch
+    if a.no_compile:
+        over["compile"] = False
+    scfg = scfg.model_copy(update=over)
+    dcfg = load_section(a.preset, "distill", DistillConfig)
+    tmp = tempfile.TemporaryDirectory(prefix="ugt-bench-distill-")
+    work = Path(tmp.name)
+    t0 = time.perf_counter()
+    ids = write_store(work / "store", a.objects, a.trajectories, a.steps)
+    write_s = time.perf_counter() - t0
+    rng = np.random.default_rng(1)
+    clouds = {o: rng.uniform(-0.06, 0.06, (a.points, 3)).astype(np.float32) for o in ids}
+    enc = write_encoder(work / "encoder.pt", a.points)
+    steps = a.objects * a.trajectories * a.steps
+    print(f"store: {steps} steps ({a.objects} objects x {a.trajectories} x {a.steps}) written in {write_s:.1f} s",
+          flush=True)
+    cases = {}
+    for mode in a.modes.split(","):
+        resident = {"resident": "always", "streamed": "never"}[mode]
+        t0 = time.perf_counter()
+        s = distill([work / "store"], clouds, enc, work / f"student_{mode}", scfg,
+                    dcfg.model_copy(update={"resident": resident}), progress=False)
+        wall = time.perf_counter() - t0
+        cases[mode] = {"wall_s": round(wall, 2), "train_seconds": s.get("seconds"), "resident": s["resident"],
+                       **log_figures(work / f"student_{mode}" / "log.csv")}
+        print(f"{mode}: {json.dumps(cases[mode])}", flush=True)
+    res = {"benchmark": "tools/bench_distill.py", "card": torch.cuda.get_device_name(0) if a.device.startswith("cuda")
+           else platform.processor() or platform.machine(), "device": a.device,
+           "date": dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds"), "torch": torch.__version__,
+           "config": {"objects": a.objects, "trajectories": a.trajectories, "steps_per_trajectory": a.steps,
+                      "store_steps": steps, "points": a.points, "preset": str(a.preset.relative_to(ROOT))
+                      if a.preset.is_relative_to(ROOT) else str(a.preset), "student": scfg.model_dump(mode="json"),
+                      "distill": dcfg.model_dump(mode="json")},
+           "cases": cases}
+    if "resident" in cases and "streamed" in cases and cases["streamed"]["samples_per_s_median"]:
+        res["resident_over_streamed"] = round(cases["resident"]["samples_per_s_median"]
+                                              / cases["streamed"]["samples_per_s_median"], 3)
+    a.out.parent.mkdir(parents=True, exist_ok=True)
+    a.out.write_text(json.dumps(res, indent=1))
+    print(f"{'mode':<10} {'samples/s':>11} {'data wait':>10} {'first window s':>15} {'wall s':>8}")
+    for m, c in cases.items():
+        print(f"{m:<10} {c['samples_per_s_median'] or 0:>11,.0f} {c['data_wait_share_median'] or 0:>10.3f} "
+              f"{c['first_window_s']:>15.1f} {c['wall_s']:>8.1f}")
+    print(f"wrote {a.out}")
+
+
+if __name__ == "__main__":
+    main()
