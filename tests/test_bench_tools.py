@@ -658,3 +658,22 @@ def test_student_rate_reads_the_log_windows_after_the_first(tmp_path):
                  "data_wait_share_median": 0.25}
     (tmp_path / "log.csv").write_text("\n".join(rows[:2]) + "\n")  # one window: no rate after warm-up
     assert tool("session_results")._student_rate(tmp_path) == {}
+
+
+def test_bench_distill_times_both_data_paths_on_one_store(tmp_path):
+    """tools/bench_distill.py on a tiny store: the resident and the streamed run each record their rate, their
+    data-wait share and which path they took, and the ratio between them."""
+    import json
+
+    out = tmp_path / "bench_distill.json"
+    tool("bench_distill").main(["--objects", "2", "--trajectories", "3", "--steps", "20", "--points", "64",
+                                "--preset", str(ROOT / "configs/presets/smoke.yaml"), "--batch", "8",
+                                "--train-steps", "6", "--log-every", "2", "--no-compile", "--device", "cpu",
+                                "--out", str(out)])
+    r = json.loads(out.read_text())
+    assert r["config"]["store_steps"] == 120 and r["card"].startswith("CPU: ")
+    res, st = r["cases"]["resident"], r["cases"]["streamed"]
+    assert res["resident"] is True and st["resident"] is False
+    for c in (res, st):
+        assert c["windows"] == 3 and c["samples_per_s_median"] > 0 and 0 <= c["data_wait_share_median"] <= 1
+    assert r["resident_over_streamed"] == round(res["samples_per_s_median"] / st["samples_per_s_median"], 3)

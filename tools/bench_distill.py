@@ -20,6 +20,7 @@ from __future__ import annotations
 import argparse
 import datetime as dt
 import json
+import os
 import platform
 import sys
 import tempfile
@@ -32,6 +33,7 @@ import torch
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_reader import STATE_GROUPS, time_embedding  # noqa: E402  (tools/ is not a package)
+from provenance import cpu_model, git_commit  # noqa: E402
 
 
 def write_store(root: Path, objects: int, trajectories: int, steps: int) -> list[str]:
@@ -131,8 +133,9 @@ def main(argv=None) -> None:
                        **log_figures(work / f"student_{mode}" / "log.csv")}
         print(f"{mode}: {json.dumps(cases[mode])}", flush=True)
     res = {"benchmark": "tools/bench_distill.py", "card": torch.cuda.get_device_name(0) if a.device.startswith("cuda")
-           else platform.processor() or platform.machine(), "device": a.device,
+           else f"CPU: {cpu_model()}, {os.cpu_count()} cores", "device": a.device,
            "date": dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds"), "torch": torch.__version__,
+           "python": platform.python_version(), "commit": git_commit(short=True),
            "config": {"objects": a.objects, "trajectories": a.trajectories, "steps_per_trajectory": a.steps,
                       "store_steps": steps, "points": a.points, "preset": str(a.preset.relative_to(ROOT))
                       if a.preset.is_relative_to(ROOT) else str(a.preset), "student": scfg.model_dump(mode="json"),
