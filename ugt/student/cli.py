@@ -45,5 +45,5 @@ def _distill(args) -> int:
                 resume=args.resume, progress=not args.no_progress, setting=args.setting)
     how = f", resumed at {s['resumed_from']}" if s["resumed_from"] else ""
     print(f"distill ({s['setting']}): {s['step']} steps{how} on {s['device']}, {s['objects']} objects, "
-          f"{s['epochs']} epochs of {s['store_steps']} stored steps, loss {'n/a' if s['loss'] != s['loss'] else format(s['loss'], '.4g')}; {args.out / 'checkpoint.pt'}")
+          f"{s['epochs']} epochs of {s['store_steps']} stored steps{' (resident)' if s.get('resident') else ''}, loss {'n/a' if s['loss'] != s['loss'] else format(s['loss'], '.4g')}; {args.out / 'checkpoint.pt'}")
     return 0
