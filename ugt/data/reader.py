@@ -258,7 +258,7 @@ class ResidentSteps:
     reader mixes ``buffer_chunks`` chunks); rank r of ``world_size`` takes every world_size-th of it, starting
     at r, and yields ``batches_per_epoch = N // (batch_size * world_size)`` full batches, the same on every
     rank. ``batches(start)`` yields from global step ``start`` on, epoch after epoch, for a resume.
-    For stores that fit in memory (demo_lease's 246,456 steps become 0.4 GB of float32 student inputs)."""
+    For stores that fit in memory (demo_lease's 246,456 steps become 0.4 GiB of float32 student inputs)."""
 
     def __init__(self, ds: TrajectoryDataset, prepare, batch_size: int, seed: int = 0, rank: int = 0,
                  world_size: int = 1, chunk: int = 65536):

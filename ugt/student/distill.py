@@ -38,7 +38,7 @@ from pydantic import Field
 from ugt import UgtError
 from ugt.io import atomic_write_json, read_json
 from ugt.config import StrictModel
-from ugt.student.model import STATE_GROUPS, VISION_GROUPS
+from ugt.student.model import ACTION_DIM, STATE_GROUPS, VISION_GROUPS
 
 DISTILL_JSON = "distill.json"
 # student group -> stored group, per setting; "object_feature" is computed, never read.
@@ -295,8 +295,6 @@ def distill(stores, library, s_encoder, out, student_cfg=None, distill_cfg: Dist
 def resident_bytes(steps: int, groups: dict[str, int]) -> int:
     """The float32 bytes ResidentSteps holds for ``steps`` stored steps: every student group (the object
     feature included) and the 24-d action."""
-    from ugt.student.model import ACTION_DIM
-
     return 4 * int(steps) * (sum(groups.values()) + ACTION_DIM)
 
 
