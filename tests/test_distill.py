@@ -379,3 +379,37 @@ def test_resume_on_a_damaged_checkpoint_names_it_and_the_out_flag(tmp_path):
     (out / "distill.json").write_bytes(b"\x00\xc7garbage")
     with pytest.raises(UgtError, match=rf"{out / 'distill.json'}: not a readable distill record"):
         distill([st], clouds, enc, out, StudentConfig(**TINY, steps=2), resume=True, progress=False)
+
+
+def test_student_epochs_set_the_steps_from_the_store(tmp_path, monkeypatch):
+    # student.epochs (the paper preset: 100) becomes steps = ceil(epochs x stored steps / batch) for the store read;
+    # with student.steps as well it is refused; `ugt distill --steps` wins over a preset's epochs
+    from ugt.cli import main
+    from ugt.config import validate
+    from ugt.student.distill import distill
+
+    make_store(tmp_path / "st", ["a", "b"])  # 60 steps
+    enc = make_encoder(tmp_path / "enc.pt")
+    clouds = {"a": np.random.rand(64, 3).astype(np.float32), "b": np.random.rand(50, 3).astype(np.float32)}
+    s = distill([tmp_path / "st"], clouds, enc, tmp_path / "run", StudentConfig(**TINY, epochs=1.5), progress=False)
+    assert s["step"] == 12 and s["epochs"] == pytest.approx(1.6)  # ceil(1.5 x 60 / 8) = 12 batches of 8
+    rec = json.loads((tmp_path / "run" / "distill.json").read_text())
+    assert rec["student_steps"] == 12 and rec["student_epochs"] == 1.5
+    with pytest.raises(UgtError, match="student.steps or student.epochs, not both"):
+        validate(StudentConfig, {"steps": 10, "epochs": 2}, "cfg.yaml [student]")
+    import ugt.student.distill as d
+
+    seen = {}
+
+    def fake(stores, library, s_encoder, out, scfg, dcfg, **kw):  # the parsed student config is what matters
+        seen.update(steps=scfg.steps, epochs=scfg.epochs)
+        return {"setting": "state", "step": 0, "resumed_from": 0, "device": "cpu", "objects": 0, "epochs": 0,
+                "store_steps": 0, "loss": float("nan")}
+
+    monkeypatch.setattr(d, "distill", fake)
+    cfg = tmp_path / "cfg.yaml"
+    cfg.write_text("student: {blocks: 1, d_model: 16, heads: 2, ffn: 32, head_dims: [32], batch_size: 8, epochs: 3}\n")
+    args = ["distill", "--store", str(tmp_path / "st"), "--library", str(tmp_path), "--out", str(tmp_path / "cli"),
+            "--preset", str(cfg)]
+    assert main(args) == 0 and seen == {"steps": 100_000, "epochs": 3.0}  # steps: the default, replaced in distill
+    assert main(args + ["--steps", "2"]) == 0 and seen == {"steps": 2, "epochs": None}

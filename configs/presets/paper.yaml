@@ -25,7 +25,7 @@ rollout:  # M = 1000 successful trajectories per object, trimmed to first succes
   trim_after_success: 60
 student:  # the authors' model; batch 800 trajectories x 200 steps = 160K samples over 8 ranks
   batch_size: 20000  # per rank
-  steps: 200000  # ~100 epochs if the stored trajectories average ~100 steps (train.json reports epochs)
+  epochs: 100  # the paper's; distill sets the steps from the store (train.json reports both)
   checkpoint_every: 5000
   log_every: 100
   compile: true

@@ -21,7 +21,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", type=Path, required=True, help="run folder (checkpoint.pt, log.csv, train.json, distill.json)")
     p.add_argument("--preset", default="paper", help="smoke | demo | paper | a YAML file (default paper)")
     p.add_argument("--resume", action="store_true", help="continue the checkpoint in --out")
-    p.add_argument("--steps", type=int, default=None, help="override student.steps")
+    p.add_argument("--steps", type=int, default=None, help="override student.steps (and student.epochs, if set)")
     p.add_argument("--blocks", type=int, default=None, help="override student.blocks (K; 0 = the MLP-only baseline)")
     p.add_argument("--seed", type=int, default=None,
                    help="override student.seed (initial weights, dropout) and distill.seed (data order): another "
@@ -39,6 +39,8 @@ def _distill(args) -> int:
 
     over = {k: v for k, v in (("steps", args.steps), ("blocks", args.blocks), ("device", args.device),
                               ("seed", args.seed)) if v is not None}
+    if args.steps is not None:
+        over["epochs"] = None  # --steps wins over a preset's student.epochs
     scfg = load_section(args.preset, "student", StudentConfig, over)
     dcfg = load_section(args.preset, "distill", DistillConfig, {"seed": args.seed} if args.seed is not None else None)
     s = distill(args.store, args.library, args.s_encoder, args.out, scfg, dcfg, v_encoder=args.v_encoder,

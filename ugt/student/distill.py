@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 from pathlib import Path
 from typing import Literal
 
@@ -267,13 +268,18 @@ def distill(stores, library, s_encoder, out, student_cfg=None, distill_cfg: Dist
     else:
         _first_batch(ds, convert)
         batches = make_batches(ds, convert, dcfg.num_workers, non_blocking)
+    epochs_asked = scfg.epochs
+    if epochs_asked is not None:  # the passes the config asks for, as steps over this store
+        scfg = scfg.model_copy(update={"steps": max(1, math.ceil(epochs_asked * ds.steps / (scfg.batch_size * world))),
+                                       "epochs": None})
     cameras = _store_cameras(opened) if vision else None
     record = {"setting": dcfg.setting, "groups": groups, "sources": src, "cameras": cameras,
               "encoder": {"kind": enc_kind, "path": str(Path(enc_path).resolve()),
                           "sha256": file_sha256(enc_file)},
               "stores": [str(s.root.resolve()) for s in opened], "library": None if isinstance(library, dict) else str(Path(library).resolve()),
               "objects": ds.objects, "steps": ds.steps, "trajectories": sum(s.trajectories for s in opened),
-              "batches_per_epoch": per_epoch, "resident": resident, "distill": dcfg.model_dump(mode="json"),
+              "batches_per_epoch": per_epoch, "resident": resident, "student_steps": scfg.steps,
+              "student_epochs": epochs_asked, "distill": dcfg.model_dump(mode="json"),
               # the env the trajectories were recorded in, so that `ugt eval` can say where its env differs
               "store_env": _store_env(opened)}
     _check_record(out, record, resume)

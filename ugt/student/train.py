@@ -75,6 +75,9 @@ class StudentConfig(StrictModel):
     grad_clip: float = Field(1.0, ge=0.0)  # max global grad norm; 0 = off
     batch_size: int = Field(32768, ge=1)  # per rank
     steps: int = Field(100_000, ge=1)
+    # Passes over the stored steps, in place of steps: distillation sets steps = ceil(epochs x stored steps /
+    # (batch_size x ranks)) from the store it reads, so the passes stay put when a store grows (the paper: 100).
+    epochs: float | None = Field(None, gt=0)
     checkpoint_every: int = Field(1000, ge=1)
     log_every: int = Field(50, ge=1)
     bf16: bool = True  # autocast on CUDA; ignored on the CPU
@@ -90,6 +93,8 @@ class StudentConfig(StrictModel):
             raise ValueError("groups must map each observation group to a positive size")
         if any(d < 1 for d in self.head_dims):
             raise ValueError("head_dims must be positive")
+        if self.epochs is not None and "steps" in self.model_fields_set:
+            raise ValueError("set student.steps or student.epochs, not both (epochs sets the steps from the store)")
         if self.device not in ("auto", "cpu", "cuda") and not self.device.startswith("cuda:"):
             raise ValueError(f"device must be auto, cpu, cuda or cuda:N, got {self.device!r}")
         return self
