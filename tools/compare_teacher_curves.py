@@ -3,7 +3,7 @@ the fraction of finished episodes at the goal) over a window of iterations, in r
 teachers are higher in A. One seed per run, so this says whether a change shows on every teacher, not by how much.
 
     python tools/compare_teacher_curves.py docs/results/teacher_curves.json \\
-        docs/results/teacher_curves_h100_session17.json --window 400 500 --window 0 225 \\
+        docs/results/teacher_curves_h100_session17.json.gz --window 400 500 --window 0 225 \\
         --out docs/results/logs/teacher_curves_s18_vs_s17.log
 """
 
