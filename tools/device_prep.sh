@@ -26,10 +26,14 @@ part() { echo "[device_prep] $* ($(date +%T))"; }
 # tracked tree at 14.4 MiB (session 26: the teacher curves of ten leases) a part no longer fit beside it, so the
 # bundle is cut again into parts of 64 MiB less the tracked tree and 1 MiB. The last, short part goes alone in
 # its own call (it installs), and the session's first call carries no wheels.
+part_mib_allowed() {  # 64 MiB less the tracked tree less 1 MiB
+  local tracked
+  tracked=$(git ls-files -z | xargs -0 du -cb 2>/dev/null | tail -1 | cut -f1)
+  echo $(( (64 * 1048576 - tracked) / 1048576 - 1 ))
+}
 resplit_wheels() {
-  local tracked mib n sum i p
-  tracked=$(git ls-files -z | xargs -0 du -cb | tail -1 | cut -f1)
-  mib=$(( (64 * 1048576 - tracked) / 1048576 - 1 ))
+  local mib n sum i p
+  mib=$(part_mib_allowed)
   read -r n sum < .devwhl/c0/manifest
   (cd .devwhl && cat $(ls c*/part* | sort -V) > bundle.tar && echo "$sum  bundle.tar" | sha256sum -c --quiet \
     && rm -rf c[0-9]* && split -b "${mib}M" -d -a 1 bundle.tar part && rm bundle.tar)
@@ -40,7 +44,7 @@ resplit_wheels() {
     i=$((i + 1))
   done
   echo "$mib" > .devwhl/part_mib
-  part "wheels cut into $n parts of $mib MiB (the tracked tree is $((tracked / 1048576)) MiB)"
+  part "wheels cut into $n parts of $mib MiB (beside the tracked tree, under 64 MiB a call)"
 }
 if [ ! -f .devwhl/c0/recv.sh ]; then
   part "staging the device wheels"
@@ -49,8 +53,8 @@ if [ ! -f .devwhl/c0/recv.sh ]; then
     typing-extensions newton-usd-schemas zarr==3.1.6 numcodecs==0.16.6 donfig google-crc32c manifold3d==3.5.5 \
     rtree coacd==1.0.14 fpsample gymnasium-robotics PyYAML packaging
   resplit_wheels
-elif [ ! -f .devwhl/part_mib ]; then
-  resplit_wheels  # staged before session 26, in 50 MB parts
+elif [ ! -f .devwhl/part_mib ] || [ "$(cat .devwhl/part_mib)" -gt "$(part_mib_allowed)" ]; then
+  resplit_wheels  # staged before session 26 (50 MB parts), or the tracked tree has grown past the parts
 fi
 part "archiving HEAD into .devsrc/ugt.tar"
 mkdir -p .devsrc && git archive HEAD -o .devsrc/ugt.tar.tmp && mv .devsrc/ugt.tar.tmp .devsrc/ugt.tar
