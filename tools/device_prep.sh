@@ -6,7 +6,7 @@
 #
 # Each part is skipped where its output exists (delete it to rebuild); .devsrc is always re-archived, because
 # it must be HEAD. What it makes, and what docs/gpu.md's plans carry:
-#   .devwhl/c0..c5           the wheels the device lacks, in parts that fit beside the tracked tree in one call
+#   .devwhl/c0..cN           the wheels the device lacks, in parts that fit beside the tracked tree in one call
 #   .devsrc/ugt.tar          the project at HEAD (`git archive`, so uncommitted edits stay home)
 #   .devdata/libdefault.tgz  the default library (device_session unpacks it instead of building it there), with
 #                            the demo_lease poses of the pipeline's 32 objects settled here (stamped)
@@ -23,7 +23,7 @@ grep -qx "/.devdata/" .git/info/exclude 2>/dev/null || echo "/.devdata/" >> .git
 part() { echo "[device_prep] $* ($(date +%T))"; }
 
 # A call carries the tracked tree beside what it names, 64 MiB in all. stage.sh cuts 50 MB parts; with the
-# tracked tree at 14.4 MiB (session 26: the teacher curves of ten leases) a part no longer fit beside it, so the
+# tracked tree at 14.4 MiB (session 26, before its archived teacher curves were gzipped) a part no longer fit, so the
 # bundle is cut again into parts of 64 MiB less the tracked tree and 1 MiB. The last, short part goes alone in
 # its own call (it installs), and the session's first call carries no wheels.
 part_mib_allowed() {  # 64 MiB less the tracked tree less 1 MiB
@@ -142,4 +142,5 @@ if [ -n "$new" ] && [ -f .devdata/warpcache.tgz ]; then
   for t in $new; do tar -xzf "$t" -C .devdata/warpcache && mv "$t" "$t.merged"; done
   pack_cache
 fi
-part "ready: wheel calls .devwhl/c0..c$(( $(ls -d .devwhl/c[0-9]* | wc -l) - 1 )), then $(du -ch .devsrc .devdata/slim .devdata/libdefault.tgz .devdata/warpcache.tgz | tail -1 | cut -f1) in the session's first call, beside the tracked tree"
+last=$(( $(ls -d .devwhl/c[0-9]* | wc -l) - 1 ))
+part "ready: wheel calls .devwhl/c0..c$last (c$last with .devdata/warpcache.tgz), then $(du -ch .devsrc .devdata/slim .devdata/libdefault.tgz | tail -1 | cut -f1) in the session's first call, beside the tracked tree"
