@@ -666,12 +666,13 @@ def test_bench_distill_times_both_data_paths_on_one_store(tmp_path):
     import json
 
     out = tmp_path / "bench_distill.json"
-    tool("bench_distill").main(["--objects", "2", "--trajectories", "3", "--steps", "20", "--points", "64",
-                                "--preset", str(ROOT / "configs/presets/smoke.yaml"), "--batch", "8",
-                                "--train-steps", "6", "--log-every", "2", "--no-compile", "--device", "cpu",
+    # windows of 4 steps at batch 32: long enough for log.csv's millisecond clock to tell them apart
+    tool("bench_distill").main(["--objects", "2", "--trajectories", "4", "--steps", "40", "--points", "64",
+                                "--preset", str(ROOT / "configs/presets/smoke.yaml"), "--batch", "32",
+                                "--train-steps", "12", "--log-every", "4", "--no-compile", "--device", "cpu",
                                 "--out", str(out)])
     r = json.loads(out.read_text())
-    assert r["config"]["store_steps"] == 120 and r["card"].startswith("CPU: ")
+    assert r["config"]["store_steps"] == 320 and r["card"].startswith("CPU: ")
     res, st = r["cases"]["resident"], r["cases"]["streamed"]
     assert res["resident"] is True and st["resident"] is False
     for c in (res, st):

@@ -313,7 +313,7 @@ def train_student(
                 if main:
                     try:
                         writer.writerow([step, f"{loss_v:.6g}", f"{l2_v:.6g}", f"{scheduler.get_last_lr()[0]:.6g}",
-                                         f"{gn_v:.4g}", f"{rate:.1f}", f"{now - t0:.2f}", f"{data_s:.3f}"])
+                                         f"{gn_v:.4g}", f"{rate:.1f}", f"{now - t0:.3f}", f"{data_s:.4f}"])
                         log_file.flush()
                     except OSError as exc:  # a full disk: named, so the CLI says which file in one line
                         raise named_os_error(exc, out / LOG) from exc
