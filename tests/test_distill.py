@@ -413,3 +413,24 @@ def test_student_epochs_set_the_steps_from_the_store(tmp_path, monkeypatch):
             "--preset", str(cfg)]
     assert main(args) == 0 and seen == {"steps": 100_000, "epochs": 3.0}  # steps: the default, replaced in distill
     assert main(args + ["--steps", "2"]) == 0 and seen == {"steps": 2, "epochs": None}
+
+
+def test_a_resident_table_that_runs_out_of_device_memory_streams_instead(tmp_path, monkeypatch, capsys):
+    # auto: the table is estimated to fit, but building it runs out of GPU memory -> stream, and say so;
+    # always: a one-line error instead
+    import ugt.data.reader as reader
+    from ugt.student.distill import DistillConfig, distill
+
+    def oom(*a, **kw):
+        raise torch.cuda.OutOfMemoryError("CUDA out of memory (simulated)")
+
+    monkeypatch.setattr(reader, "ResidentSteps", oom)
+    make_store(tmp_path / "st", ["a", "b"])
+    enc = make_encoder(tmp_path / "enc.pt")
+    clouds = {"a": np.random.rand(64, 3).astype(np.float32), "b": np.random.rand(50, 3).astype(np.float32)}
+    s = distill([tmp_path / "st"], clouds, enc, tmp_path / "auto", StudentConfig(**TINY, steps=2), progress=False)
+    assert s["resident"] is False and s["step"] == 2 and "streaming them instead" in capsys.readouterr().out
+    with pytest.raises(UgtError, match="resident is always, but the stores' 60 steps do not fit"):
+        distill([tmp_path / "st"], clouds, enc, tmp_path / "always", StudentConfig(**TINY, steps=2),
+                DistillConfig(resident="always"), progress=False)
+    assert not (tmp_path / "always").exists()

@@ -63,8 +63,9 @@ class DistillConfig(StrictModel):
     seed: int = 0  # data order
     # Resident: every stored step's student inputs, the object feature included, computed once and kept on the
     # training device; a batch is then an index gather (ugt.data.reader.ResidentSteps). "auto" takes it where
-    # they need at most resident_max_gib (246,456 steps: 0.4 GiB); "never" streams chunks (TrajectoryDataset)
-    # and computes each batch's feature, as before session 26; "always" refuses to stream.
+    # they need at most resident_max_gib (246,456 steps: 0.4 GiB) and, on a GPU, half its free memory, and streams
+    # where building the table still runs out of memory; "never" streams chunks (TrajectoryDataset) and computes
+    # each batch's feature, as before session 26; "always" refuses to stream.
     resident: Literal["auto", "always", "never"] = "auto"
     resident_max_gib: float = Field(8.0, gt=0)
 
@@ -229,18 +230,7 @@ def distill(stores, library, s_encoder, out, student_cfg=None, distill_cfg: Dist
     clouds = stack_clouds([lib[o] if isinstance(lib, dict) else lib[o].cloud() for o in ds.objects])
     featurize = ObjectFeaturizer.from_checkpoint(enc_file, clouds, device, kind=enc_kind, chunk=dcfg.feature_chunk)
     _check_groups(groups, dcfg.setting, opened[0], featurize.feature_dim)
-    resident = _use_resident(dcfg, ds.steps, groups, featurize.feature_dim)
-    per_epoch = None if resident else _per_epoch(ds, rank, world, dcfg.num_workers)
-    if per_epoch == 0:
-        # Batches are cut from whole chunks within each loader shard (rank x worker), so a shard needs a
-        # batch's worth of steps in its own chunks: few chunks can leave every shard short (demo_lease's
-        # H100 run: 17,159 steps in 3 chunks over 4 workers at batch 8,192).
-        shards = world * max(1, dcfg.num_workers)
-        raise UgtError(f"no loader shard gets a full batch: the stores hold {ds.steps} steps in {len(ds._units)} "
-                       f"chunks, dealt over {shards} shards ({world} ranks x {max(1, dcfg.num_workers)} workers), "
-                       f"and student.batch_size is {scfg.batch_size}; lower student.batch_size (below a shard's "
-                       f"steps) or distill.num_workers")
-
+    resident = _use_resident(dcfg, ds.steps, groups, featurize.feature_dim, device)
     non_blocking = device.type == "cuda"
 
     def convert(b: dict) -> dict:
@@ -256,16 +246,37 @@ def distill(stores, library, s_encoder, out, student_cfg=None, distill_cfg: Dist
         return batch
 
     if resident:
+        import torch
+
         from ugt.data.reader import ResidentSteps
 
-        # the feature of every stored step once, in feature_chunk pieces inside convert; then batches by index
-        data = ResidentSteps(ds, convert, scfg.batch_size, seed=dcfg.seed, rank=rank, world_size=world)
+        try:  # the feature of every stored step once, in feature_chunk pieces inside convert; then batches by index
+            data = ResidentSteps(ds, convert, scfg.batch_size, seed=dcfg.seed, rank=rank, world_size=world)
+        except torch.cuda.OutOfMemoryError:
+            if dcfg.resident == "always":
+                raise UgtError(f"distill.resident is always, but the stores' {ds.steps} steps do not fit in {device}'s "
+                               f"memory; set distill.resident to auto or never") from None
+            print(f"distill: the stores' {ds.steps} steps did not fit in {device}'s memory; streaming them instead",
+                  flush=True)
+            data, resident = None, False
+            torch.cuda.empty_cache()
+    if resident:
         per_epoch = data.batches_per_epoch
         if per_epoch == 0:
             raise UgtError(f"the stores hold {ds.steps} steps, fewer than one batch of {scfg.batch_size} per rank "
                            f"over {world} rank(s); lower student.batch_size")
         batches = data.batches
     else:
+        per_epoch = _per_epoch(ds, rank, world, dcfg.num_workers)
+        if per_epoch == 0:
+            # Batches are cut from whole chunks within each loader shard (rank x worker), so a shard needs a
+            # batch's worth of steps in its own chunks: few chunks can leave every shard short (demo_lease's
+            # H100 run: 17,159 steps in 3 chunks over 4 workers at batch 8,192).
+            shards = world * max(1, dcfg.num_workers)
+            raise UgtError(f"no loader shard gets a full batch: the stores hold {ds.steps} steps in {len(ds._units)} "
+                           f"chunks, dealt over {shards} shards ({world} ranks x {max(1, dcfg.num_workers)} workers), "
+                           f"and student.batch_size is {scfg.batch_size}; lower student.batch_size (below a shard's "
+                           f"steps) or distill.num_workers")
         _first_batch(ds, convert)
         batches = make_batches(ds, convert, dcfg.num_workers, non_blocking)
     epochs_asked = scfg.epochs
@@ -304,16 +315,24 @@ def resident_bytes(steps: int, groups: dict[str, int]) -> int:
     return 4 * int(steps) * (sum(groups.values()) + ACTION_DIM)
 
 
-def _use_resident(dcfg: DistillConfig, steps: int, groups: dict[str, int], feature_dim: int) -> bool:
+def _use_resident(dcfg: DistillConfig, steps: int, groups: dict[str, int], feature_dim: int, device=None) -> bool:
+    """Whether to train resident: "never" no; "always" where the table fits resident_max_gib (else an error);
+    "auto" where it fits that and, on a CUDA device, half the memory free now (the model and its activations
+    need the rest). A table that still does not fit falls back to streaming (distill)."""
     need = resident_bytes(steps, {**groups, "object_feature": feature_dim}) / 2 ** 30
     if dcfg.resident == "never":
         return False
-    if need <= dcfg.resident_max_gib:
-        return True
-    if dcfg.resident == "always":
-        raise UgtError(f"distill.resident is always, but the stores' {steps} steps need {need:.1f} GiB resident, "
-                       f"over distill.resident_max_gib {dcfg.resident_max_gib}; raise it or set resident: auto")
-    return False
+    if need > dcfg.resident_max_gib:
+        if dcfg.resident == "always":
+            raise UgtError(f"distill.resident is always, but the stores' {steps} steps need {need:.1f} GiB resident, "
+                           f"over distill.resident_max_gib {dcfg.resident_max_gib}; raise it or set resident: auto")
+        return False
+    if dcfg.resident == "auto" and device is not None and getattr(device, "type", str(device)) == "cuda":
+        import torch
+
+        free, _ = torch.cuda.mem_get_info(device)
+        return need <= 0.5 * free / 2 ** 30
+    return True
 
 
 def _store_cameras(stores) -> dict | None:
