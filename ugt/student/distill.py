@@ -260,6 +260,14 @@ def distill(stores, library, s_encoder, out, student_cfg=None, distill_cfg: Dist
                   flush=True)
             data, resident = None, False
             torch.cuda.empty_cache()
+    if world > 1:  # every rank must read the same way (free memory differs per GPU): stream if any rank does
+        import torch
+        import torch.distributed as tdist
+
+        flag = torch.tensor([int(resident)], device=device)
+        tdist.all_reduce(flag, op=tdist.ReduceOp.MIN)
+        if resident and not flag.item():
+            data, resident = None, False
     if resident:
         per_epoch = data.batches_per_epoch
         if per_epoch == 0:
