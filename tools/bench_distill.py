@@ -69,18 +69,14 @@ def write_encoder(path: Path, points: int) -> Path:
 
 
 def log_figures(log: Path) -> dict:
+    """log.csv's speed (ugt.student.train.log_speed), its number of windows and its last loss."""
     import csv
+
+    from ugt.student.train import log_speed
 
     with open(log, newline="") as f:
         rows = list(csv.DictReader(f))
-    after = rows[1:]
-    rates = sorted(float(r["samples_per_s"]) for r in after)
-    shares = sorted(float(b["data_s"]) / (float(b["elapsed_s"]) - float(a["elapsed_s"]))
-                    for a, b in zip(rows, after) if float(b["elapsed_s"]) > float(a["elapsed_s"]))
-    return {"first_window_step": int(rows[0]["step"]), "first_window_s": round(float(rows[0]["elapsed_s"]), 2),
-            "samples_per_s_median": round(rates[len(rates) // 2], 1) if rates else None,
-            "data_wait_share_median": round(shares[len(shares) // 2], 3) if shares else None,
-            "windows": len(rows), "final_loss": float(rows[-1]["loss"])}
+    return {**log_speed(rows), "windows": len(rows), "final_loss": float(rows[-1]["loss"])}
 
 
 def main(argv=None) -> None:
@@ -141,15 +137,15 @@ def main(argv=None) -> None:
                       if a.preset.is_relative_to(ROOT) else str(a.preset), "student": scfg.model_dump(mode="json"),
                       "distill": dcfg.model_dump(mode="json")},
            "cases": cases}
-    if "resident" in cases and "streamed" in cases and cases["streamed"]["samples_per_s_median"]:
+    if "resident" in cases and "streamed" in cases and cases["streamed"].get("samples_per_s_median"):
         res["resident_over_streamed"] = round(cases["resident"]["samples_per_s_median"]
                                               / cases["streamed"]["samples_per_s_median"], 3)
     a.out.parent.mkdir(parents=True, exist_ok=True)
     a.out.write_text(json.dumps(res, indent=1))
     print(f"{'mode':<10} {'samples/s':>11} {'data wait':>10} {'first window s':>15} {'wall s':>8}")
     for m, c in cases.items():
-        print(f"{m:<10} {c['samples_per_s_median'] or 0:>11,.0f} {c['data_wait_share_median'] or 0:>10.3f} "
-              f"{c['first_window_s']:>15.1f} {c['wall_s']:>8.1f}")
+        print(f"{m:<10} {c.get('samples_per_s_median', 0):>11,.0f} {c.get('data_wait_share_median', 0):>10.3f} "
+              f"{c.get('first_window_s', 0):>15.1f} {c['wall_s']:>8.1f}")
     print(f"wrote {a.out}")
 
 

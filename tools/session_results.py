@@ -421,20 +421,10 @@ def _student_train(folder: Path) -> dict:
 
 
 def _student_rate(folder: Path) -> dict:
-    """The student's training speed from its log.csv: the median samples/s of the log windows after the first
-    (which holds torch.compile and the first batches), and the seconds to the end of that first window."""
-    rows = [r for r in _log_rows(folder / "log.csv") if r.get("samples_per_s")]
-    if len(rows) < 2:
-        return {}
-    rates = sorted(float(r["samples_per_s"]) for r in rows[1:])
-    out = {"samples_per_s_median": round(rates[len(rates) // 2], 1), "first_window_step": int(rows[0]["step"]),
-           "first_window_s": round(float(rows[0]["elapsed_s"]), 2)}
-    # since session 26 the log has data_s, the host's seconds waiting for batches in each window
-    shares = sorted(float(b["data_s"]) / (float(b["elapsed_s"]) - float(a["elapsed_s"]))
-                    for a, b in zip(rows, rows[1:]) if b.get("data_s") and float(b["elapsed_s"]) > float(a["elapsed_s"]))
-    if shares:
-        out["data_wait_share_median"] = round(shares[len(shares) // 2], 3)
-    return out
+    """The student's training speed from its log.csv (ugt.student.train.log_speed)."""
+    from ugt.student.train import log_speed
+
+    return log_speed(_log_rows(folder / "log.csv"))
 
 
 def _dagger_train(folder: Path) -> dict:

@@ -310,8 +310,6 @@ class ResidentSteps:
                 yield {k: t.index_select(0, idx) for k, t in self.tensors.items()}
             skip, epoch = 0, epoch + 1
 
-    __call__ = batches
-
 
 def make_loader(dataset: TrajectoryDataset, num_workers: int = 0, pin_memory: bool = False,
                 persistent_workers: bool = False, prefetch_factor: int = 2) -> DataLoader:

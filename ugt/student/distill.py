@@ -245,9 +245,9 @@ def distill(stores, library, s_encoder, out, student_cfg=None, distill_cfg: Dist
             batch["object_feature"] = featurize(b["object_index"], b["object_pose"])
         return batch
 
-    if resident:
-        import torch
+    import torch
 
+    if resident:
         from ugt.data.reader import ResidentSteps
 
         try:  # the feature of every stored step once, in feature_chunk pieces inside convert; then batches by index
@@ -258,16 +258,14 @@ def distill(stores, library, s_encoder, out, student_cfg=None, distill_cfg: Dist
                                f"memory; set distill.resident to auto or never") from None
             print(f"distill: the stores' {ds.steps} steps did not fit in {device}'s memory; streaming them instead",
                   flush=True)
-            data, resident = None, False
+            resident = False
             torch.cuda.empty_cache()
     if world > 1:  # every rank must read the same way (free memory differs per GPU): stream if any rank does
-        import torch
         import torch.distributed as tdist
 
         flag = torch.tensor([int(resident)], device=device)
         tdist.all_reduce(flag, op=tdist.ReduceOp.MIN)
-        if resident and not flag.item():
-            data, resident = None, False
+        resident = bool(flag.item())
     if resident:
         per_epoch = data.batches_per_epoch
         if per_epoch == 0:
@@ -305,8 +303,6 @@ def distill(stores, library, s_encoder, out, student_cfg=None, distill_cfg: Dist
     if rank == 0:
         out.mkdir(parents=True, exist_ok=True)
         atomic_write_json(out / DISTILL_JSON, record)
-
-    import torch
 
     torch.manual_seed(scfg.seed)  # the initial weights follow student.seed (`ugt distill --seed`), as dropout does
     model = build_model(scfg)

@@ -176,6 +176,23 @@ def load_checkpoint(path: Path, map_location="cpu", fix: str = RESUME_FIX, keys:
     return load_torch(path, "student checkpoint", fix, keys, map_location=map_location, weights_only=False)
 
 
+def log_speed(rows: list[dict]) -> dict:
+    """Training speed from the rows of a student's log.csv (``csv.DictReader``): the median samples/s of the
+    windows after the first (which holds torch.compile and the first batches), the first window's end, and the
+    median share of a window spent waiting for batches (``data_s``; logs since session 26). {} under two rows."""
+    rows = [r for r in rows if r.get("samples_per_s")]
+    if len(rows) < 2:
+        return {}
+    rates = sorted(float(r["samples_per_s"]) for r in rows[1:])
+    out = {"samples_per_s_median": round(rates[len(rates) // 2], 1), "first_window_step": int(rows[0]["step"]),
+           "first_window_s": round(float(rows[0]["elapsed_s"]), 2)}
+    shares = sorted(float(b["data_s"]) / (float(b["elapsed_s"]) - float(a["elapsed_s"]))
+                    for a, b in zip(rows, rows[1:]) if b.get("data_s") and float(b["elapsed_s"]) > float(a["elapsed_s"]))
+    if shares:
+        out["data_wait_share_median"] = round(shares[len(shares) // 2], 3)
+    return out
+
+
 def _check_resume(saved: dict, cfg: StudentConfig, path: Path) -> None:
     now = cfg.model_dump(mode="json")
     for key, value in saved.items():
