@@ -32,28 +32,8 @@ import torch
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_reader import STATE_GROUPS, time_embedding  # noqa: E402  (tools/ is not a package)
+from bench_reader import episode_pool, write_store  # noqa: E402  (tools/ is not a package)
 from provenance import cpu_model, git_commit  # noqa: E402
-
-
-def write_store(root: Path, objects: int, trajectories: int, steps: int) -> list[str]:
-    from ugt.data import TrajectoryWriter
-
-    rng = np.random.default_rng(0)
-    temb = time_embedding(steps)
-    pool = []
-    for _ in range(23):  # a pool of random episodes, reused; unit quaternions in the object pose
-        ep = {k: rng.standard_normal((steps, *s), dtype=np.float32) for k, (s, _) in STATE_GROUPS.items()}
-        q = ep["object_pose"][:, 3:]
-        ep["object_pose"][:, 3:] = q / np.linalg.norm(q, axis=1, keepdims=True)
-        ep["action"] = np.tanh(ep["action"])
-        pool.append(dict(ep, time=temb))
-    ids = [f"obj{o:03d}" for o in range(objects)]
-    with TrajectoryWriter(root, {"bench": True}, STATE_GROUPS, chunk_steps=8192, durable=False) as w:
-        for o, oid in enumerate(ids):
-            for p in range(trajectories):
-                w.add_episode(oid, p, pool[(o * trajectories + p) % len(pool)], teacher_hash=f"{o:064x}")
-    return ids
 
 
 def write_encoder(path: Path, points: int) -> Path:
@@ -110,7 +90,9 @@ def main(argv=None) -> None:
     tmp = tempfile.TemporaryDirectory(prefix="ugt-bench-distill-")
     work = Path(tmp.name)
     t0 = time.perf_counter()
-    ids = write_store(work / "store", a.objects, a.trajectories, a.steps)
+    # random episodes (the feature's quaternions are normalised where they are used), as bench_reader writes
+    ids = write_store(work / "store", episode_pool(np.random.default_rng(0), a.steps, size=23), a.objects,
+                      a.trajectories, durable=False)
     write_s = time.perf_counter() - t0
     rng = np.random.default_rng(1)
     clouds = {o: rng.uniform(-0.06, 0.06, (a.points, 3)).astype(np.float32) for o in ids}

@@ -37,6 +37,25 @@ def time_embedding(steps: int) -> np.ndarray:
     return np.concatenate([t, emb], 1).astype(np.float32)
 
 
+def episode_pool(rng, steps: int, size: int = 41) -> list[dict]:
+    """Random episodes of STATE_GROUPS (the time group the real embedding), reused so that a write's timing
+    excludes generating them; repeats lie megabytes apart, beyond what the compressor can match."""
+    temb = time_embedding(steps)
+    return [dict({k: rng.standard_normal((steps, *s), dtype=np.float32) for k, (s, _) in STATE_GROUPS.items()},
+                 time=temb) for _ in range(size)]
+
+
+def write_store(root: Path, pool: list[dict], objects: int, trajectories: int, chunk_steps: int = 8192,
+                durable: bool = True) -> list[str]:
+    """``objects`` x ``trajectories`` episodes from ``pool`` into a store at ``root``; the object ids."""
+    ids = [f"obj{o:04d}" for o in range(objects)]
+    with TrajectoryWriter(root, {"bench": True}, STATE_GROUPS, chunk_steps=chunk_steps, durable=durable) as w:
+        for o, oid in enumerate(ids):
+            for p in range(trajectories):
+                w.add_episode(oid, p, pool[(o * trajectories + p) % len(pool)], teacher_hash=f"{o:064x}")
+    return ids
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--objects", type=int, default=50)
@@ -53,16 +72,9 @@ def main() -> None:
     rng = np.random.default_rng(0)
     tmp = tempfile.TemporaryDirectory(prefix="ugt-bench-reader-")
     root = Path(tmp.name) / "store"
-    temb = time_embedding(args.steps)
-    # A pool of random episodes, reused so that the write timing excludes generating them; repeats lie
-    # megabytes apart, beyond what the compressor can match.
-    pool = [dict({k: rng.standard_normal((args.steps, *s), dtype=np.float32) for k, (s, _) in STATE_GROUPS.items()},
-                 time=temb) for _ in range(41)]
+    pool = episode_pool(rng, args.steps)
     t0 = time.perf_counter()
-    with TrajectoryWriter(root, {"bench": True}, STATE_GROUPS, chunk_steps=args.chunk_steps) as w:
-        for o in range(args.objects):
-            for p in range(args.trajectories):
-                w.add_episode(f"obj{o:04d}", p, pool[(o * args.trajectories + p) % len(pool)], teacher_hash=f"{o:064x}")
+    write_store(root, pool, args.objects, args.trajectories, args.chunk_steps)
     write_s = time.perf_counter() - t0
     store = open_store(root)
     t0 = time.perf_counter()
