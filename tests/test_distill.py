@@ -43,14 +43,9 @@ def make_store(root, ids, episodes=3, length=10, seed=0, extra=None, chunk_steps
 
 def make_encoder(path, points=64, seed=0):
     """An untrained S-Encoder checkpoint in the format `ugt encoder train` writes."""
-    from ugt.encoders.model import make_model
-    from ugt.encoders.train import CHECKPOINT_FORMAT, EncoderConfig
+    from ugt.encoders.train import save_untrained
 
-    torch.manual_seed(seed)
-    m = make_model("s", 128, points).eval()
-    torch.save({"format": CHECKPOINT_FORMAT, "kind": "s", "model_args": m.model_args(), "model": m.state_dict(),
-                "config": EncoderConfig().model_dump()}, path)
-    return path
+    return save_untrained(path, "s", points, seed)
 
 
 def test_feature_matches_direct_encoder_call(tmp_path):

@@ -36,18 +36,6 @@ from bench_reader import episode_pool, write_store  # noqa: E402  (tools/ is not
 from provenance import cpu_model, git_commit  # noqa: E402
 
 
-def write_encoder(path: Path, points: int) -> Path:
-    """An untrained S-Encoder checkpoint in the format `ugt encoder train` writes."""
-    from ugt.encoders.model import make_model
-    from ugt.encoders.train import CHECKPOINT_FORMAT, EncoderConfig
-
-    torch.manual_seed(0)
-    m = make_model("s", 128, points).eval()
-    torch.save({"format": CHECKPOINT_FORMAT, "kind": "s", "model_args": m.model_args(), "model": m.state_dict(),
-                "config": EncoderConfig().model_dump()}, path)
-    return path
-
-
 def log_figures(log: Path) -> dict:
     """log.csv's speed (ugt.student.train.log_speed), its number of windows and its last loss."""
     import csv
@@ -76,6 +64,7 @@ def main(argv=None) -> None:
     a = ap.parse_args(argv)
 
     from ugt.config import load_section
+    from ugt.encoders.train import save_untrained
     from ugt.student.distill import DistillConfig, distill
     from ugt.student.train import StudentConfig
 
@@ -96,7 +85,7 @@ def main(argv=None) -> None:
     write_s = time.perf_counter() - t0
     rng = np.random.default_rng(1)
     clouds = {o: rng.uniform(-0.06, 0.06, (a.points, 3)).astype(np.float32) for o in ids}
-    enc = write_encoder(work / "encoder.pt", a.points)
+    enc = save_untrained(work / "encoder.pt", "s", a.points)
     steps = a.objects * a.trajectories * a.steps
     print(f"store: {steps} steps ({a.objects} objects x {a.trajectories} x {a.steps}) written in {write_s:.1f} s",
           flush=True)

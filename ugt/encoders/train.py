@@ -241,6 +241,15 @@ def _save_checkpoint(path: Path, state: dict[str, Any]) -> None:
     atomic_torch_save(path, state)
 
 
+def save_untrained(path: str | Path, kind: str = "s", points: int = 1024, seed: int = 0) -> Path:
+    """An untrained encoder checkpoint in the format `train` writes: for benchmarks and tests of later stages."""
+    torch.manual_seed(seed)
+    m = make_model(kind, EncoderConfig().feature_dim, points).eval()
+    _save_checkpoint(Path(path), {"format": CHECKPOINT_FORMAT, "kind": kind, "model_args": m.model_args(),
+                                  "model": m.state_dict(), "config": EncoderConfig().model_dump()})
+    return Path(path)
+
+
 # --------------------------------------------------------------------------------------------------- log
 
 
