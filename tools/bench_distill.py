@@ -65,6 +65,7 @@ def main(argv=None) -> None:
 
     from ugt.config import load_section
     from ugt.encoders.train import save_untrained
+    from ugt.io import atomic_write_text
     from ugt.student.distill import DistillConfig, distill
     from ugt.student.train import StudentConfig
 
@@ -90,15 +91,6 @@ def main(argv=None) -> None:
     print(f"store: {steps} steps ({a.objects} objects x {a.trajectories} x {a.steps}) written in {write_s:.1f} s",
           flush=True)
     cases = {}
-    for mode in a.modes.split(","):
-        resident = {"resident": "always", "streamed": "never"}[mode]
-        t0 = time.perf_counter()
-        s = distill([work / "store"], clouds, enc, work / f"student_{mode}", scfg,
-                    dcfg.model_copy(update={"resident": resident}), progress=False)
-        wall = time.perf_counter() - t0
-        cases[mode] = {"wall_s": round(wall, 2), "train_seconds": s.get("seconds"), "resident": s["resident"],
-                       **log_figures(work / f"student_{mode}" / "log.csv")}
-        print(f"{mode}: {json.dumps(cases[mode])}", flush=True)
     res = {"benchmark": "tools/bench_distill.py", "card": torch.cuda.get_device_name(0) if a.device.startswith("cuda")
            else f"CPU: {cpu_model()}, {os.cpu_count()} cores", "device": a.device,
            "date": dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds"), "torch": torch.__version__,
@@ -108,11 +100,21 @@ def main(argv=None) -> None:
                       if a.preset.is_relative_to(ROOT) else str(a.preset), "student": scfg.model_dump(mode="json"),
                       "distill": dcfg.model_dump(mode="json")},
            "cases": cases}
-    if "resident" in cases and "streamed" in cases and cases["streamed"].get("samples_per_s_median"):
-        res["resident_over_streamed"] = round(cases["resident"]["samples_per_s_median"]
-                                              / cases["streamed"]["samples_per_s_median"], 3)
     a.out.parent.mkdir(parents=True, exist_ok=True)
-    a.out.write_text(json.dumps(res, indent=1))
+    for mode in a.modes.split(","):
+        resident = {"resident": "always", "streamed": "never"}[mode]
+        t0 = time.perf_counter()
+        s = distill([work / "store"], clouds, enc, work / f"student_{mode}", scfg,
+                    dcfg.model_copy(update={"resident": resident}), progress=False)
+        wall = time.perf_counter() - t0
+        cases[mode] = {"wall_s": round(wall, 2), "train_seconds": s.get("seconds"), "resident": s["resident"],
+                       **log_figures(work / f"student_{mode}" / "log.csv")}
+        print(f"{mode}: {json.dumps(cases[mode])}", flush=True)
+        if "resident" in cases and "streamed" in cases and cases["streamed"].get("samples_per_s_median"):
+            res["resident_over_streamed"] = round(cases["resident"]["samples_per_s_median"]
+                                                  / cases["streamed"]["samples_per_s_median"], 3)
+        # after each mode: a call cut during the second keeps the first's figures
+        atomic_write_text(a.out, json.dumps(res, indent=1))
     print(f"{'mode':<10} {'samples/s':>11} {'data wait':>10} {'first window s':>15} {'wall s':>8}")
     for m, c in cases.items():
         print(f"{m:<10} {c.get('samples_per_s_median', 0):>11,.0f} {c.get('data_wait_share_median', 0):>10.3f} "
