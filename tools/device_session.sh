@@ -281,8 +281,9 @@ if [ -f "$run/eval/eval.json" ]; then
 fi
 # 3e. the student's two data paths on one synthetic store of the demo pipeline's size (tools/bench_distill.py):
 #     resident (session 26's default where a store fits) against streamed, K = 12 at demo_lease's batch,
-#     compiled, 400 steps each; no teachers needed. About 120 s (an estimate: not yet run on a GPU)
-step bench_distill 150 "$PY $src/tools/bench_distill.py --device $DEVICE --out $W/results/bench_distill.json" || true
+#     compiled, 400 steps each; no teachers needed. About 120 s (an estimate: not yet run on a GPU).
+#     BENCH_DISTILL_ARGS (e.g. "--train-steps 200") shortens it for a lease's last minutes
+step bench_distill 150 "$PY $src/tools/bench_distill.py --device $DEVICE ${BENCH_DISTILL_ARGS:-} --out $W/results/bench_distill.json" || true
 # 4. the PPO update of 16 teachers (paper network, 1,024 worlds each): 16 rsl-rl updates vs one batched update
 step bench_ppo 60 "$PY $src/tools/bench_ppo_update.py --k 16 --worlds 1024 --device $DEVICE \
    --out $W/results/bench_ppo_update.json" || true
