@@ -265,6 +265,10 @@ def distill(stores, library, s_encoder, out, student_cfg=None, distill_cfg: Dist
 
         flag = torch.tensor([int(resident)], device=device)
         tdist.all_reduce(flag, op=tdist.ReduceOp.MIN)
+        if int(resident) > flag.item():  # this rank built a table that it will not read: free its memory
+            data = None
+            if device.type == "cuda":
+                torch.cuda.empty_cache()
         resident = bool(flag.item())
     if resident:
         per_epoch = data.batches_per_epoch
