@@ -50,7 +50,12 @@ rollout:  # M = 100 from up to 500 poses: a teacher needs 20% success to fill it
   trim_after_success: 200
 student:
   batch_size: 2048  # 8,192 left the 4 loader workers without a full batch (17,159 steps in session 4)
-  steps: 1500
+  # Passes over the store, not a step count (until session 28: 1,500 steps). Students fell short of their teachers
+  # at 12.5 and 16 passes (sessions 25 and 28: 67% and 95% of their success, 13% and 12% of their hold); at 49
+  # passes session 28's had 101% and 44%, and session 24's gained nothing from 92 over 30 (docs/gpu.md).
+  # 50 passes over session 28's 187,792 stored steps are 4,585 steps: 135 s for 4,500 on its H200, plus about
+  # 50 s where torch.compile's cache is cold (the first 50 steps took 58.6 s in its first student, 5.5 s in its second).
+  epochs: 50
   checkpoint_every: 500
   log_every: 50
   compile: true

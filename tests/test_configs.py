@@ -35,22 +35,26 @@ def test_demo_lease_fits_one_lease():
 
 
 def test_demo_fits_an_hour_at_the_measured_stage_rates():
-    # configs/presets/demo.yaml's estimate, from seconds measured on H100s (docs/gpu.md, sessions 16 and 24):
-    # the stages that scale with the preset's sizes at their measured rates, the others at their measured seconds
+    # configs/presets/demo.yaml's estimate, from seconds measured on H100s and H200s (docs/gpu.md, sessions 16, 24
+    # and 28): the stages that scale with the preset's sizes at their measured rates, the others at their seconds
     from ugt.encoders.train import EncoderConfig
+    from ugt.pipeline import PipelineConfig
     from ugt.student.train import StudentConfig
-    from ugt.teachers.config import TeachConfig
+    from ugt.teachers.config import RolloutConfig, TeachConfig
 
     demo = CONFIGS / "presets" / "demo.yaml"
     t = load_section(demo, "teach", TeachConfig)
     enc = load_section(demo, "encoder", EncoderConfig)
     st = load_section(demo, "student", StudentConfig)
-    samples = st.steps * st.batch_size
+    m = load_section(demo, "rollout", RolloutConfig).trajectories_per_object
+    stored = load_section(demo, "pipeline", PipelineConfig).train_objects * m * 175  # session 25's mean length
+    samples = st.epochs * stored if st.epochs is not None else st.steps * st.batch_size
+    student_rate = 54_476  # samples/s, session 28's slower H200 student (resident, batch 2,048, compiled)
     seconds = {
         "library build (CPU)": 120, "hand and poses": 84, "teach": 60 * t.max_minutes + 54, "teach eval, rollout": 47,
-        "S-Encoder": enc.iterations * enc.batch_size / 8625, "student": 109 * samples / (1500 * 2048), "eval": 24,
+        "S-Encoder": enc.iterations * enc.batch_size / 8625, "student": samples / student_rate, "eval": 24,
         "vision rollout": 142 * 1400 / 872, "V-Encoder": 33 * enc.iterations / 4000,
-        "vision student": samples / 18_700, "vision eval": 136 * 28 / 25}
+        "vision student": samples / student_rate, "vision eval": 136 * 28 / 25}
     assert sum(seconds.values()) / 60 < 55, seconds  # an hour, with room for what these rates leave out
 
 

@@ -224,13 +224,15 @@ if [ -f "$run/eval/eval.json" ]; then
          --device $DEVICE --objects $objs" || true
     done
   done
-  # 3d. ONLY naming long: a K = 12 trained LONG_STEPS (default 6,000, 4x demo_lease's 1,500) on the pipeline's own
-  #     store, S-Encoder and eval poses: does a student trained longer hold? (session 23 on the CPU: a small bowl
-  #     student held 1 of 32 at 600 steps and 18 of 32 at 3,000; docs/results/logs/dart_hold_probe_cpu.log.)
-  #     About 400 s for the student at demo_lease size (session 23: 1,500 steps in 100 s) and 40 s for its eval.
+  # 3d. ONLY naming long: a K = 12 trained LONG_EPOCHS passes over the pipeline's own store (default 100, the
+  #     paper's, twice demo_lease's 50), or LONG_STEPS steps where that is set, with the same S-Encoder and eval
+  #     poses: does a student trained longer hold? (Session 28: 44% of its teachers' hold at 49 passes, 12% at
+  #     16.) About 280 s for 100 passes over session 28's store (135 s for its 4,500 steps) and 45 s for the eval.
+  long_set="student.epochs=${LONG_EPOCHS:-100}"
+  [ -n "${LONG_STEPS:-}" ] && long_set="student.epochs=null student.steps=$LONG_STEPS"
   if [[ " ${ONLY:-} " == *" long "* ]] && \
-     $PY "$src/tools/preset_set.py" "$preset" student.steps="${LONG_STEPS:-6000}" --out "$W/preset_long.yaml" > /dev/null; then
-    ONLY="$ONLY long_distill" step long_distill 300 "ugt distill --store $run/trajectories --library $run/library \
+     $PY "$src/tools/preset_set.py" "$preset" $long_set --out "$W/preset_long.yaml" > /dev/null; then
+    ONLY="$ONLY long_distill" step long_distill 330 "ugt distill --store $run/trajectories --library $run/library \
        --s-encoder $run/encoder_s --out $run/student_long --preset $W/preset_long.yaml --no-progress \
        \$( [ -f $run/student_long/checkpoint.pt ] && echo --resume ) --device $DEVICE" || true
     [ -f "$W/done/long_distill" ] && ONLY="$ONLY long_eval" step long_eval 60 "ugt eval --library $run/library --teachers $run/teachers \

@@ -344,7 +344,7 @@ def eval_demo(run: Path, card: str, date: str) -> dict | None:
             ("noise_vs_none", "K=12 noise", ("none", "noise"),
              "K = 12 on the preset's rollout (K=12) against one with rollout.action_noise (K=12 noise)" + same),
             ("long_vs_default", "K=12 long", ("default", "long"),
-             "K = 12 trained the preset's student.steps (K=12) against one trained longer on the same store (K=12 long)"
+             "K = 12 trained the preset's length (student.steps or student.epochs; K=12) against one trained longer on the same store (K=12 long)"
              + same),
             ("dagger_vs_k12", "DAgger", ("k12", "dagger"),
              "K = 12 distilled offline from the store (K=12) against the paper's DAgger baseline, an MLP distilled "

@@ -1,18 +1,21 @@
 # demo: one GPU, under an hour. The demo_lease settings (configs/demo_lease.yaml: every stage of them measured on
-# H100s, sessions 16-24, docs/gpu.md) with 30 minutes of teaching instead of 9 and 10,000 encoder iterations
-# instead of 4,000. Session 24 showed where an hour is best spent: a student trained 3x longer did no better,
-# and the students' hold is bounded by their teachers' (docs/gpu.md, `against_teachers`), so the teachers get
-# the time. The old demo (25 minutes of teaching, students of 20,000 steps at batch 8,192 in both settings)
-# would have spent on its vision student alone about 2.4 hours at the measured vision-distill rate (18.7K
-# samples/s with compilation, session 16), and over an hour even at twice that rate.
+# H100s and H200s, sessions 16-28, docs/gpu.md) with 30 minutes of teaching instead of 9 and 10,000 encoder
+# iterations instead of 4,000. The teachers get most of the hour: the students' hold is bounded by their
+# teachers' (docs/gpu.md, `against_teachers`), and session 25's 20-minute teachers held in 48.9% where session
+# 28's 15-minute ones held in 25%. The students train 50 passes over the store (session 28: 44% of their
+# teachers' hold at 49 passes, 12% at 16). The old demo (students of 20,000 steps at batch 8,192 in both
+# settings) would have spent about 2.4 hours on its vision student at session 16's streamed rate.
 #
-# Estimated H100 time from the stages' measured seconds (not run end to end: a lease is 30 minutes):
+# Estimated time from the stages' measured seconds (not run end to end: a lease is 30 minutes):
 #   library build ~2 min (CPU; 201 s on 2 cores, bench_assets.json) + hand and poses 1.4 (81 s, session 24)
 #   + teach 30.9 (30 + 54 s setup and saves, session 24) + teach eval, rollout 0.8 (10 + 37 s, session 24)
-#   + S-Encoder 1.9 (10,000 x 100 at 8,625 samples/s, session 24's slowest) + student 1.8 (109 s, session 24)
-#   + eval 0.4 (24 s) + vision rollout ~3.8 (142 s for 872 trajectories, session 16; ~1,400 here)
-#   + V-Encoder 1.4 (33 s for 4,000, session 16) + vision student 2.7 (164 s) + vision eval ~2.8 (136 s for
-#   25 objects) = about 50 minutes.
+#   + S-Encoder 1.9 (10,000 x 100 at 8,625 samples/s, session 24's slowest)
+#   + student 4.3 (50 passes over ~280,000 stored steps, 16 x 100 trajectories of session 25's mean 175 steps,
+#     at 54,476 samples/s, session 28's slower H200 student) + eval 0.4 (24 s)
+#   + vision rollout ~3.8 (142 s for 872 trajectories, session 16; ~1,400 here) + V-Encoder 1.4 (33 s for 4,000,
+#     session 16) + vision student 4.3 (at the state one's rate: session 16's 18.7K samples/s streamed and ran the
+#     V-Encoder on every batch, resident distillation runs it once per stored step; not yet measured on a GPU)
+#   + vision eval ~2.5 (136 s for 25 objects) = about 54 minutes.
 #   ugt pipeline --preset demo --out runs/demo
 poses:
   train: 512
@@ -42,9 +45,9 @@ rollout:  # M = 100 from up to 500 poses: a teacher needs 20% success to fill it
   trajectories_per_object: 100
   worlds: 500
   trim_after_success: 200  # the whole episode, not the paper's first success + 60: see configs/demo_lease.yaml
-student:  # the authors' architecture; 1,500 steps as demo_lease (session 24: 4,500 did no better)
+student:  # the authors' architecture; 50 passes over the store as demo_lease (why: its comment)
   batch_size: 2048
-  steps: 1500
+  epochs: 50
   checkpoint_every: 500
   log_every: 50
   compile: true
