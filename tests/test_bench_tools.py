@@ -678,3 +678,24 @@ def test_bench_distill_times_both_data_paths_on_one_store(tmp_path):
     for c in (res, st):
         assert c["windows"] == 3 and c["samples_per_s_median"] > 0 and 0 <= c["data_wait_share_median"] <= 1
     assert r["resident_over_streamed"] == round(res["samples_per_s_median"] / st["samples_per_s_median"], 3)
+
+
+def test_bench_student_times_each_batch_and_compile_mode_and_refuses_bad_ones(tmp_path, capsys):
+    """bench_student at tiny widths on the CPU, eager: one row per (batch, case), each naming its batch; a bad
+    --batch or --compile-modes is argparse's one-line error before anything runs."""
+    import json
+
+    bench_student = tool("bench_student")
+    out = tmp_path / "b.json"
+    assert bench_student.main(["--device", "cpu", "--batch", "8,16", "--cases", "ours-broadcast,ours-k0", "--iters", "1",
+                               "--blocks", "1", "--d-model", "16", "--heads", "2", "--ffn", "32", "--out", str(out)]) == 0
+    rows = json.loads(out.read_text())["results"]
+    assert [(r["batch"], r["case"], r["compiled"], r["compile_mode"]) for r in rows] == [
+        (8, "ours-broadcast", False, None), (8, "ours-k0", False, None),
+        (16, "ours-broadcast", False, None), (16, "ours-k0", False, None)]
+    assert all(r["samples_per_s"] > 0 for r in rows)
+    for bad, says in ((["--batch", "8,x"], "give sizes as integers"), (["--batch", "0"], "of 1 or more"),
+                      (["--compile", "--compile-modes", "fast"], "unknown compile mode 'fast'")):
+        with pytest.raises(SystemExit):
+            bench_student.main(["--device", "cpu", *bad])
+        assert says in capsys.readouterr().err

@@ -209,3 +209,12 @@ def test_a_damaged_checkpoint_names_the_file_and_the_out_flag(tmp_path):
         train_student(build_model(cfg), synthetic_batches(cfg.groups, cfg.batch_size), cfg, tmp_path, progress=False)
     with pytest.raises(UgtError, match=rf"{tmp_path / 'none.pt'}: missing student checkpoint"):
         load_checkpoint(tmp_path / "none.pt")
+
+
+def test_compile_mode_is_checked_and_resumable():
+    from ugt.student.train import RESUMABLE_CHANGES
+
+    assert StudentConfig(**SMALL, compile=True, compile_mode="reduce-overhead").compile_mode == "reduce-overhead"
+    with pytest.raises(ValueError, match="compile_mode"):
+        StudentConfig(**SMALL, compile_mode="fast")
+    assert "compile_mode" in RESUMABLE_CHANGES  # a run resumed with CUDA graphs trains the same model

@@ -6,9 +6,12 @@ Cases (all bf16 autocast on CUDA, fp32 weights, fused AdamW, dropout on, data al
   ours-k0         the MLP-only baseline (K=0)
   torch           the same model with a stock nn.TransformerEncoder (the authors' construction)
   ours-math|flash|efficient|cudnn   (only when named in --cases) "ours" with that SDPA backend forced
-each also compiled (torch.compile) with --compile.
+each also compiled (torch.compile) with --compile, in each of --compile-modes (e.g. default,reduce-overhead: the
+latter adds CUDA graphs, for small batches whose steps wait on kernel launches), at each of --batch's sizes.
 
     python tools/bench_student.py --out bench.json [--compile] [--batch 32768] [--iters 20]
+    python tools/bench_student.py --batch 2048,8192 --cases ours-broadcast --compile --only-compiled \
+        --compile-modes default,reduce-overhead --iters 50 --out bench.json    # the demo presets' batch
     python tools/bench_student.py --device cpu --batch 64 --iters 2      # smoke check, seconds
 """
 
@@ -18,6 +21,7 @@ import argparse
 import contextlib
 import datetime
 import gc
+import itertools
 import json
 import sys
 import time
@@ -30,6 +34,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a check
 from ugt.student.model import STATE_GROUPS, TorchEncoderStudent, UniGraspTransformer  # noqa: E402
 
 CASES = ("ours", "ours-broadcast", "ours-k0", "torch")
+COMPILE_MODES = ("default", "reduce-overhead", "max-autotune", "max-autotune-no-cudagraphs")  # torch.compile's
 # Diagnostics: "ours" with one SDPA backend forced (PyTorch otherwise picks flash/cuDNN/efficient itself).
 BACKENDS = {"ours-math": "MATH", "ours-flash": "FLASH_ATTENTION", "ours-efficient": "EFFICIENT_ATTENTION",
             "ours-cudnn": "CUDNN_ATTENTION"}
@@ -54,14 +59,15 @@ def flops_per_sample(blocks: int, a) -> float:
     return 3 * 2 * fwd
 
 
-def run_case(case: str, compiled: bool, a, device: torch.device) -> dict:
+def run_case(case: str, compiled: bool, a, device: torch.device, batch: int, mode: str = "default") -> dict:
     torch.manual_seed(0)
     model = build(case, a).to(device).train()
     params = sum(p.numel() for p in model.parameters())
-    net = torch.compile(model) if compiled else model
+    net = torch.compile(model, mode=mode) if compiled else model
+    graphed = compiled and mode in ("reduce-overhead", "max-autotune") and device.type == "cuda"
     opt = torch.optim.AdamW(model.parameters(), lr=1e-4, fused=device.type == "cuda")
-    obs = {k: torch.randn(a.batch, d, device=device) for k, d in STATE_GROUPS.items()}
-    target = torch.randn(a.batch, 24, device=device)
+    obs = {k: torch.randn(batch, d, device=device) for k, d in STATE_GROUPS.items()}
+    target = torch.randn(batch, 24, device=device)
     autocast = torch.autocast(device.type, dtype=torch.bfloat16, enabled=device.type == "cuda")
 
     backend = contextlib.nullcontext
@@ -71,6 +77,8 @@ def run_case(case: str, compiled: bool, a, device: torch.device) -> dict:
         backend = lambda: sdpa_kernel(getattr(SDPBackend, BACKENDS[case]))  # noqa: E731 (one use each)
 
     def step():
+        if graphed:  # as ugt.student.train does: a step's CUDA-graph outputs are read within that step only
+            torch.compiler.cudagraph_mark_step_begin()
         with autocast, backend():
             pred = net(obs)
         loss = F.mse_loss(pred.float(), target)
@@ -93,9 +101,10 @@ def run_case(case: str, compiled: bool, a, device: torch.device) -> dict:
     sync()
     dt = (time.perf_counter() - t) / a.iters
     blocks = 0 if case == "ours-k0" else a.blocks
-    out = {"case": case, "compiled": compiled, "blocks": blocks, "parameters": params,
-           "samples_per_s": round(a.batch / dt, 1), "ms_per_step": round(dt * 1e3, 3),
-           "warmup_s": round(warm_s, 2), "tflops": round(flops_per_sample(blocks, a) * a.batch / dt / 1e12, 1)}
+    out = {"case": case, "compiled": compiled, "compile_mode": mode if compiled else None, "batch": batch,
+           "blocks": blocks, "parameters": params,
+           "samples_per_s": round(batch / dt, 1), "ms_per_step": round(dt * 1e3, 3),
+           "warmup_s": round(warm_s, 2), "tflops": round(flops_per_sample(blocks, a) * batch / dt / 1e12, 1)}
     if device.type == "cuda":
         out["peak_memory_gib"] = round(torch.cuda.max_memory_allocated(device) / 2**30, 2)
     return out
@@ -104,7 +113,7 @@ def run_case(case: str, compiled: bool, a, device: torch.device) -> dict:
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
-    p.add_argument("--batch", type=int, default=32768)
+    p.add_argument("--batch", default="32768", help="batch size, or a comma-separated list of them")
     p.add_argument("--iters", type=int, default=20)
     p.add_argument("--warmup", type=int, default=None, help="untimed steps first (default 3 on CUDA, 1 on the CPU)")
     p.add_argument("--blocks", type=int, default=12)
@@ -116,6 +125,9 @@ def main(argv=None) -> int:
     p.add_argument("--cases", default=",".join(CASES), help=f"comma-separated subset of {','.join(CASES)}")
     p.add_argument("--compile", action="store_true", help="also time each case under torch.compile")
     p.add_argument("--only-compiled", action="store_true", help="with --compile, skip the eager runs")
+    p.add_argument("--compile-modes", default="default",
+                   help="with --compile, comma-separated torch.compile modes (default, reduce-overhead, max-autotune, "
+                        "max-autotune-no-cudagraphs)")
     p.add_argument("--out", type=Path, default=None, help="write the results as JSON here")
     a = p.parse_args(argv)
     device = torch.device(a.device)
@@ -127,21 +139,32 @@ def main(argv=None) -> int:
     bad = [c for c in cases if c not in CASES + tuple(BACKENDS)]
     if bad:
         p.error(f"unknown case {bad[0]!r}; choose from {', '.join(CASES + tuple(BACKENDS))}")
-    modes = ([] if a.compile and a.only_compiled else [False]) + ([True] if a.compile else [])
+    try:
+        batches = [int(b) for b in str(a.batch).split(",") if b]
+    except ValueError:
+        p.error(f"--batch {a.batch!r}: give sizes as integers, e.g. 2048,8192")
+    if not batches or min(batches) < 1:
+        p.error(f"--batch {a.batch!r}: give at least one size of 1 or more")
+    compile_modes = [m for m in a.compile_modes.split(",") if m]
+    bad = [m for m in compile_modes if m not in COMPILE_MODES]
+    if bad or not compile_modes:
+        p.error(f"unknown compile mode {(bad or [a.compile_modes])[0]!r}; choose from {', '.join(COMPILE_MODES)}")
+    runs = ([] if a.compile and a.only_compiled else [(False, "default")]) + \
+        ([(True, m) for m in compile_modes] if a.compile else [])
     results = []
-    for compiled in modes:
-        for case in cases:
-            try:
-                r = run_case(case, compiled, a, device)
-            except Exception as exc:  # one failing case (OOM, compiler) must not lose the others
-                r = {"case": case, "compiled": compiled, "error": f"{exc.__class__.__name__}: {str(exc)[:300]}"}
-            results.append(r)
-            print(json.dumps(r), flush=True)
-            gc.collect()
-            if device.type == "cuda":
-                torch.cuda.empty_cache()
-            if compiled:
-                torch._dynamo.reset()
+    for (compiled, mode), batch, case in itertools.product(runs, batches, cases):
+        try:
+            r = run_case(case, compiled, a, device, batch, mode)
+        except Exception as exc:  # one failing case (OOM, compiler) must not lose the others
+            r = {"case": case, "compiled": compiled, "compile_mode": mode if compiled else None, "batch": batch,
+                 "error": f"{exc.__class__.__name__}: {str(exc)[:300]}"}
+        results.append(r)
+        print(json.dumps(r), flush=True)
+        gc.collect()
+        if device.type == "cuda":
+            torch.cuda.empty_cache()
+        if compiled:
+            torch._dynamo.reset()
     report = {
         "card": torch.cuda.get_device_name(device) if device.type == "cuda" else "cpu",
         "gpus": torch.cuda.device_count() if device.type == "cuda" else 0,
@@ -150,12 +173,13 @@ def main(argv=None) -> int:
         "config": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(a).items()},
         "results": results,
     }
-    print(f"\n{'case':16} {'compiled':8} {'samples/s':>12} {'ms/step':>9} {'TFLOP/s':>8} {'peak GiB':>9}")
+    print(f"\n{'case':16} {'compiled':16} {'batch':>7} {'samples/s':>12} {'ms/step':>9} {'TFLOP/s':>8} {'peak GiB':>9}")
     for r in results:
+        how = r["compile_mode"] if r["compiled"] else "eager"
         if "error" in r:
-            print(f"{r['case']:16} {str(r['compiled']):8} {r['error']}")
+            print(f"{r['case']:16} {how:16} {r['batch']:>7} {r['error']}")
         else:
-            print(f"{r['case']:16} {str(r['compiled']):8} {r['samples_per_s']:>12,.0f} {r['ms_per_step']:>9.2f} "
+            print(f"{r['case']:16} {how:16} {r['batch']:>7} {r['samples_per_s']:>12,.0f} {r['ms_per_step']:>9.2f} "
                   f"{r['tflops']:>8.1f} {r.get('peak_memory_gib', 0):>9.2f}")
     if a.out:
         a.out.parent.mkdir(parents=True, exist_ok=True)

@@ -286,6 +286,11 @@ fi
 #     compiled, 400 steps each; no teachers needed. About 120 s (an estimate: not yet run on a GPU).
 #     BENCH_DISTILL_ARGS (e.g. "--train-steps 200") shortens it for a lease's last minutes
 step bench_distill 150 "$PY $src/tools/bench_distill.py --device $DEVICE ${BENCH_DISTILL_ARGS:-} --out $W/results/bench_distill.json" || true
+# 3f. the K = 12 student's training step at the demo presets' batch (2,048) and at 8,192, compiled in torch.compile's
+#     default mode and with CUDA graphs (reduce-overhead; student.compile_mode): session 28's students took 28-38 ms
+#     a step at 2,048 on an H200, launch-bound. Four compiles, about 200 s (an estimate)
+step bench_student 240 "$PY $src/tools/bench_student.py --batch 2048,8192 --cases ours-broadcast --compile --only-compiled \
+   --compile-modes default,reduce-overhead --iters 50 --device $DEVICE --out $W/results/bench_student.json" || true
 # 4. the PPO update of 16 teachers (paper network, 1,024 worlds each): 16 rsl-rl updates vs one batched update
 step bench_ppo 60 "$PY $src/tools/bench_ppo_update.py --k 16 --worlds 1024 --device $DEVICE \
    --out $W/results/bench_ppo_update.json" || true

@@ -48,7 +48,7 @@ LOG = "log.csv"
 SUMMARY = "train.json"
 # Fields that may change between a run and its resume (more steps, other cadence); any other change
 # would silently train a different model or schedule, so it is refused.
-RESUMABLE_CHANGES = {"steps", "checkpoint_every", "log_every", "compile", "device"}
+RESUMABLE_CHANGES = {"steps", "checkpoint_every", "log_every", "compile", "compile_mode", "device"}
 
 
 class StudentConfig(StrictModel):
@@ -82,6 +82,10 @@ class StudentConfig(StrictModel):
     log_every: int = Field(50, ge=1)
     bf16: bool = True  # autocast on CUDA; ignored on the CPU
     compile: bool = False
+    # torch.compile's mode. "reduce-overhead" adds CUDA graphs: at the demo's batch 2,048 a K = 12 step took 28-38 ms
+    # on an H200 (session 28) against ~6.5 ms of matmuls at bench_student's rate, so launches bound it (to measure:
+    # tools/bench_student.py --compile-modes). No effect without compile, nor on the CPU.
+    compile_mode: Literal["default", "reduce-overhead", "max-autotune", "max-autotune-no-cudagraphs"] = "default"
     seed: int = 0
     device: str = "auto"  # auto = cuda if available, else cpu
 
@@ -257,7 +261,10 @@ def train_student(
         tqdm.write(f"student: {n_params:,} parameters (K={cfg.blocks} blocks, d={cfg.d_model}, "
                    f"heads {cfg.heads}, FFN {cfg.ffn}, head {cfg.head_dims}); world {world}, device {device}")
 
-    net = torch.compile(model) if cfg.compile else model
+    net = torch.compile(model, mode=cfg.compile_mode) if cfg.compile else model
+    # CUDA graphs replay into the same output buffers: each step is marked so that its graphs' outputs are only
+    # read within it (the loss sums are copies)
+    mark_step = cfg.compile and cfg.compile_mode in ("reduce-overhead", "max-autotune") and device.type == "cuda"
     if world > 1:
         ids = [device.index] if device.type == "cuda" else None
         net = torch.nn.parallel.DistributedDataParallel(net, device_ids=ids)
@@ -301,6 +308,8 @@ def train_student(
             if missing:
                 raise UgtError(f"student batch lacks {missing}; it has {sorted(batch)} "
                                f"(the groups come from student.groups)")
+            if mark_step:
+                torch.compiler.cudagraph_mark_step_begin()
             obs = {k: batch[k].to(device, non_blocking=True) for k in names}
             target = batch["action"].to(device, non_blocking=True)
             with autocast:
