@@ -38,12 +38,10 @@ from provenance import cpu_model, git_commit  # noqa: E402
 
 def log_figures(log: Path) -> dict:
     """log.csv's speed (ugt.student.train.log_speed), its number of windows and its last loss."""
-    import csv
-
+    from ugt.io import csv_rows
     from ugt.student.train import log_speed
 
-    with open(log, newline="") as f:
-        rows = list(csv.DictReader(f))
+    rows = csv_rows(log)
     return {**log_speed(rows), "windows": len(rows), "final_loss": float(rows[-1]["loss"])}
 
 

@@ -410,10 +410,12 @@ def paired_comparison(a: dict, b: dict, names: tuple[str, str] = ("k12", "k0")) 
 def _student_train(folder: Path) -> dict:
     """The student's train.json; where a later call found the run finished and rewrote it with loss NaN and its
     own seconds (before session 16's fix in ugt.student.train), the loss and elapsed seconds of log.csv's last row."""
+    from ugt.io import csv_rows
+
     tr = dict(_load(folder / "train.json") or {})
     loss = tr.get("loss")
     if tr and (loss is None or loss != loss) and tr.get("resumed_from") == tr.get("step"):
-        rows = _log_rows(folder / "log.csv")
+        rows = csv_rows(folder / "log.csv")
         if rows:
             tr["loss"], tr["seconds"] = float(rows[-1]["loss"]), float(rows[-1]["elapsed_s"])
             tr["from_log_csv"] = True
@@ -422,9 +424,10 @@ def _student_train(folder: Path) -> dict:
 
 def _student_rate(folder: Path) -> dict:
     """The student's training speed from its log.csv (ugt.student.train.log_speed)."""
+    from ugt.io import csv_rows
     from ugt.student.train import log_speed
 
-    return log_speed(_log_rows(folder / "log.csv"))
+    return log_speed(csv_rows(folder / "log.csv"))
 
 
 def _dagger_train(folder: Path) -> dict:
@@ -437,24 +440,17 @@ def _dagger_train(folder: Path) -> dict:
             "env_steps": last.get("env_steps") if whole else None, "worlds": last.get("worlds")} if last else {}
 
 
-def _log_rows(path: Path) -> list[dict]:
-    import csv
-
-    if not path.is_file():
-        return []
-    with open(path, newline="") as f:
-        return list(csv.DictReader(f))
-
-
 def encoder_training(run: Path, card: str, date: str) -> dict | None:
     """The pipeline's S-Encoder run as the encoder's training-speed figure (its own train.json)."""
+    from ugt.io import csv_rows
+
     tr = _load(run / "encoder_s" / "train.json")
     if not tr:
         return None
     cfg = tr.get("config") or {}
     rate, source = tr.get("samples_per_s"), "train.json"
     if rate is None:  # a no-op re-run overwrote train.json (fixed since); the run's own log windows still have it
-        rows = _log_rows(run / "encoder_s" / "log.csv")
+        rows = csv_rows(run / "encoder_s" / "log.csv")
         rates = sorted(float(r["samples_per_s"]) for r in rows[1:] if r.get("samples_per_s"))  # first window: warm-up
         rate, source = (rates[len(rates) // 2], "median of log.csv windows after the first") if rates else (None, None)
     return {"card": card, "date": date, "what": "S-Encoder training inside the demo pipeline (ugt encoder train --kind s)",

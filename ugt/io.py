@@ -251,3 +251,13 @@ def load_npy(path: str | Path, what: str, fix: str, **kwargs: Any):
         return out
     except Exception as exc:  # noqa: BLE001 - a damaged header, zip member (zlib, CRC) or pickle: any type
         raise _unreadable(path, what, fix, exc) from None
+
+
+def csv_rows(path: Path) -> list[dict]:
+    """The rows of a CSV file with a header line (a training log.csv) as dicts of strings; [] where it is missing."""
+    import csv
+
+    if not Path(path).is_file():
+        return []
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))

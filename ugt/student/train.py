@@ -181,7 +181,7 @@ def load_checkpoint(path: Path, map_location="cpu", fix: str = RESUME_FIX, keys:
 
 
 def log_speed(rows: list[dict]) -> dict:
-    """Training speed from the rows of a student's log.csv (``csv.DictReader``): the median samples/s of the
+    """Training speed from the rows of a student's log.csv (``ugt.io.csv_rows``): the median samples/s of the
     windows after the first (which holds torch.compile and the first batches), the first window's end, and the
     median share of a window spent waiting for batches (``data_s``; logs since session 26). {} under two rows."""
     rows = [r for r in rows if r.get("samples_per_s")]
