@@ -96,7 +96,8 @@ pack() {
   # TEACHERS_HOME=all every finished teacher, best first, as many as this call's $OUT can still bring back
   # (8 files, 64 MiB), the rest in the next calls (`ONLY=pack` calls run no step). Session 21's four actors and
   # their configs beside the three archives made 11 files, and session.tar.gz stayed behind: hence the count.
-  if [ -f "$run/teachers/eval.json" ]; then
+  # Not with TEACHERS_FROM: those teachers came from home (session 28's dry run packed them again).
+  if [ -f "$run/teachers/eval.json" ] && [ -z "${TEACHERS_FROM:-}" ]; then
     $PY "$src/tools/pack_actors.py" --teachers "$run/teachers" --out "$OUT" --sent "$W/actors_sent.txt" \
       --which "${TEACHERS_HOME:-ends}" --scratch "$W/actors" || echo "device_session: packing the teachers failed"
   fi
