@@ -516,7 +516,7 @@ def test_trim_hold_probe_refuses_a_missing_teacher_or_library_in_one_line(tmp_pa
 
 
 def test_variant_students_are_compared_with_the_preset_student_and_held_is_kept(tmp_path):
-    # device_session's variant steps (trim60, noise, long): eval_<name>/ beside eval/, the same objects and eval poses
+    # device_session's variant steps (trim60, noise, keepheld, long): eval_<name>/ beside eval/, the same objects and eval poses
     import json
 
     session_results = tool("session_results")
@@ -554,6 +554,11 @@ def test_variant_students_are_compared_with_the_preset_student_and_held_is_kept(
     out = session_results.eval_demo(run, "card", "2026-12-22")
     assert out["long_vs_default"]["held"]["train"] == {"default": pytest.approx(0.3), "long": pytest.approx(0.7)}
     assert out["long_vs_default"]["success"]["train"]["long_better"] == 1
+    write_eval("eval_keepheld", {"a": 0.8, "b": 0.5}, [0.6, 0.4])  # the keepheld step: rollout.keep=held
+    out = session_results.eval_demo(run, "card", "2026-12-22")
+    k = out["keepheld_vs_success"]
+    assert "K=12 keep held" in out["students"] and k["success"]["train"]["success_better"] == 1
+    assert k["held"]["train"] == {"success": pytest.approx(0.3), "keep_held": pytest.approx(0.5)}
 
 
 def _teachers_folder(root: Path, success: dict, without_done=()):

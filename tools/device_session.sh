@@ -71,7 +71,8 @@ pack() {
        student*_seed*/train.json student*_seed*/distill.json student*_seed*/log.csv eval*_seed* \
        trajectories_trim60/manifest.json student_trim60/train.json student_trim60/distill.json student_trim60/log.csv \
        eval_trim60 trajectories_noise/manifest.json student_noise/train.json student_noise/distill.json \
-       student_noise/log.csv eval_noise student_long/train.json student_long/distill.json student_long/log.csv \
+       student_noise/log.csv eval_noise trajectories_keepheld/manifest.json student_keepheld/train.json \
+       student_keepheld/distill.json student_keepheld/log.csv eval_keepheld student_long/train.json student_long/distill.json student_long/log.csv \
        eval_long dagger/dagger.json eval_dagger \
        ; do [ -e "$f" ] && cp -r --parents "$f" "$W/results/run"; done)
   fi
@@ -258,7 +259,9 @@ if [ -f "$run/eval/eval.json" ]; then
   #     other rollout keys, a K = 12 student on that store and its eval, so that the setting is measured against
   #     the preset's in one run on one card. ONLY naming trim60: the paper's trim (first success + 60; session
   #     22's students, on it, held in about 1%); naming noise: rollout.action_noise=$NOISE (default 0.1; DART,
-  #     session 23's handover probe: docs/results/logs/student_handover_bowl_lease23_cpu.log).
+  #     session 23's handover probe: docs/results/logs/student_handover_bowl_lease23_cpu.log); naming keepheld:
+  #     rollout.keep=held, only episodes whose object is still at the goal at the end (session 28's teachers held
+  #     in 25%, and 95% of the bottle's kept trajectories left the goal early: does a student shown only holds hold?).
   rollout_variant() {  # rollout_variant NAME KEY=VALUE...
     local name=$1; shift
     $PY "$src/tools/preset_set.py" "$preset" "$@" --out "$W/preset_$name.yaml" > /dev/null || return 0
@@ -280,6 +283,7 @@ if [ -f "$run/eval/eval.json" ]; then
   if { [ -f "$W/done/eval_k0" ] || [[ " ${ONLY:-} " != *" eval_k0 "* ]]; } && [ -f "$run/trajectories/manifest.json" ]; then
     [[ " ${ONLY:-} " == *" trim60 "* ]] && rollout_variant trim60 rollout.trim_after_success=60
     [[ " ${ONLY:-} " == *" noise "* ]] && rollout_variant noise rollout.action_noise="${NOISE:-0.1}"
+    [[ " ${ONLY:-} " == *" keepheld "* ]] && rollout_variant keepheld rollout.keep=held
   fi
 fi
 # 3e. the student's two data paths on one synthetic store of the demo pipeline's size (tools/bench_distill.py):

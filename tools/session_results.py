@@ -9,7 +9,7 @@ Writes, from what the run itself recorded (nothing is typed in by hand):
   eval_demo.json     the student (K = 12) and the MLP-only baseline (K = 0): success (and held) per split
                      (train, test_seen_category, test_unseen_category), sizes, timings, card; where the lease ran
                      them, extra seeds and the K = 12 students of the rollout variants: the paper's trim (trim_vs_trim60),
-                     rollout.action_noise (noise_vs_none), and one trained longer on the same store (long_vs_default);
+                     rollout.action_noise (noise_vs_none), rollout.keep: held (keepheld_vs_success), one trained longer on the same store (long_vs_default);
                      the DAgger baseline (dagger_vs_k12); each student beside its teachers (against_teachers)
   demo/              the evaluation reports (Markdown + PNG) of both students
   bench_env.json     this run's cases appended to the file's list of runs (each run names its card)
@@ -312,6 +312,7 @@ def eval_demo(run: Path, card: str, date: str) -> dict | None:
                                   ("K=12 vision", "eval_vision", "student_vision"),
                                   ("K=12 trim 60", "eval_trim60", "student_trim60"),
                                   ("K=12 noise", "eval_noise", "student_noise"),
+                                  ("K=12 keep held", "eval_keepheld", "student_keepheld"),
                                   ("K=12 long", "eval_long", "student_long"), ("DAgger", "eval_dagger", "dagger"),
                                   *seeded):
         e = _load(run / folder / "eval.json")
@@ -343,6 +344,9 @@ def eval_demo(run: Path, card: str, date: str) -> dict | None:
              "K = 12 on the preset's rollout.trim_after_success (K=12) against the paper's 60 (K=12 trim 60)" + same),
             ("noise_vs_none", "K=12 noise", ("none", "noise"),
              "K = 12 on the preset's rollout (K=12) against one with rollout.action_noise (K=12 noise)" + same),
+            ("keepheld_vs_success", "K=12 keep held", ("success", "keep_held"),
+             "K = 12 on the preset's rollout, which keeps the successful episodes (K=12), against one keeping only those "
+             "still at the goal at the end (rollout.keep: held; K=12 keep held)" + same),
             ("long_vs_default", "K=12 long", ("default", "long"),
              "K = 12 trained the preset's length (student.steps or student.epochs; K=12) against one trained longer on the same store (K=12 long)"
              + same),
@@ -488,7 +492,8 @@ def main(argv=None) -> None:
         if e:
             e["pipeline_stage_seconds"] = stages
             _write(a.out / "eval_demo.json", e)
-            for folder in ("eval", "eval_k0", "eval_vision", "eval_trim60", "eval_noise", "eval_long", "eval_dagger"):
+            for folder in ("eval", "eval_k0", "eval_vision", "eval_trim60", "eval_noise", "eval_keepheld", "eval_long",
+                           "eval_dagger"):
                 src = run / folder
                 if src.is_dir():
                     dst = a.out / "demo" / folder
