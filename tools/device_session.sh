@@ -72,7 +72,8 @@ pack() {
        trajectories_trim60/manifest.json student_trim60/train.json student_trim60/distill.json student_trim60/log.csv \
        eval_trim60 trajectories_noise/manifest.json student_noise/train.json student_noise/distill.json \
        student_noise/log.csv eval_noise trajectories_keepheld/manifest.json student_keepheld/train.json \
-       student_keepheld/distill.json student_keepheld/log.csv eval_keepheld student_long/train.json student_long/distill.json student_long/log.csv \
+       student_keepheld/distill.json student_keepheld/log.csv eval_keepheld \
+       student_long/train.json student_long/distill.json student_long/log.csv \
        eval_long dagger/dagger.json eval_dagger \
        ; do [ -e "$f" ] && cp -r --parents "$f" "$W/results/run"; done)
   fi
@@ -230,6 +231,7 @@ if [ -f "$run/eval/eval.json" ]; then
   #     paper's, twice demo_lease's 50), or LONG_STEPS steps where that is set, with the same S-Encoder and eval
   #     poses: does a student trained longer hold? (Session 28: 44% of its teachers' hold at 49 passes, 12% at
   #     16.) About 280 s for 100 passes over session 28's store (135 s for its 4,500 steps) and 45 s for the eval.
+  #     A preset that sets student.steps (smoke) takes LONG_STEPS: preset_set refuses epochs beside steps.
   long_set="student.epochs=${LONG_EPOCHS:-100}"
   [ -n "${LONG_STEPS:-}" ] && long_set="student.epochs=null student.steps=$LONG_STEPS"
   if [[ " ${ONLY:-} " == *" long "* ]] && \
