@@ -218,3 +218,22 @@ def test_compile_mode_is_checked_and_resumable():
     with pytest.raises(ValueError, match="compile_mode"):
         StudentConfig(**SMALL, compile_mode="fast")
     assert "compile_mode" in RESUMABLE_CHANGES  # a run resumed with CUDA graphs trains the same model
+
+
+def test_distill_steps_and_epochs_from_the_command_line_replace_the_presets_length():
+    from pathlib import Path
+
+    from ugt.student.cli import student_config
+
+    lease_yaml = str(Path(__file__).resolve().parents[1] / "configs" / "demo_lease.yaml")
+    smoke = student_config("smoke")  # the smoke preset sets student.steps
+    assert smoke.epochs is None and student_config("smoke", epochs=3).epochs == 3
+    assert "steps" not in student_config("smoke", epochs=3).model_fields_set
+    lease = student_config(lease_yaml, blocks=0)  # demo_lease sets student.epochs
+    assert lease.epochs == 50 and lease.blocks == 0
+    by_steps = student_config(lease_yaml, steps=10, blocks=0)
+    assert (by_steps.steps, by_steps.epochs, by_steps.blocks) == (10, None, 0)
+    assert student_config(lease_yaml, epochs=100, seed=2).model_dump(exclude={"epochs", "seed"}) == \
+        lease.model_copy(update={"blocks": 12}).model_dump(exclude={"epochs", "seed"})
+    with pytest.raises(UgtError, match="epochs"):
+        student_config("smoke", epochs=-1)

@@ -21,7 +21,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", type=Path, required=True, help="run folder (checkpoint.pt, log.csv, train.json, distill.json)")
     p.add_argument("--preset", default="paper", help="smoke | demo | paper | a YAML file (default paper)")
     p.add_argument("--resume", action="store_true", help="continue the checkpoint in --out")
-    p.add_argument("--steps", type=int, default=None, help="override student.steps (and student.epochs, if set)")
+    length = p.add_mutually_exclusive_group()
+    length.add_argument("--steps", type=int, default=None, help="override student.steps (and student.epochs, if set)")
+    length.add_argument("--epochs", type=float, default=None,
+                        help="override student.epochs, passes over the stored steps (and student.steps, if set)")
     p.add_argument("--blocks", type=int, default=None, help="override student.blocks (K; 0 = the MLP-only baseline)")
     p.add_argument("--seed", type=int, default=None,
                    help="override student.seed (initial weights, dropout) and distill.seed (data order): another "
@@ -32,16 +35,28 @@ def register(sub: argparse._SubParsersAction) -> None:
     __import__("ugt.student.dagger", fromlist=["register"]).register(sub)  # `ugt dagger` (baseline)
 
 
+def student_config(preset: str, steps: int | None = None, epochs: float | None = None, **over):
+    """The preset's ``student`` section with the command line's overrides (None: the preset's). ``steps`` and
+    ``epochs`` each replace the other where the preset sets it: the run's length is the command line's."""
+    from ugt.config import load_section, validate
+    from ugt.student.train import StudentConfig
+
+    over = {k: v for k, v in over.items() if v is not None}
+    if steps is not None:
+        over |= {"steps": steps, "epochs": None}
+    scfg = load_section(preset, "student", StudentConfig, over)
+    if epochs is not None:  # drop the preset's steps (the config refuses both), then validate again
+        body = {**scfg.model_dump(exclude_unset=True, exclude={"steps"}), "epochs": epochs}
+        scfg = validate(StudentConfig, body, f"{preset} [student] with the command line's epochs={epochs}")
+    return scfg
+
+
 def _distill(args) -> int:
     from ugt.config import load_section
     from ugt.student.distill import DistillConfig, distill
-    from ugt.student.train import StudentConfig
 
-    over = {k: v for k, v in (("steps", args.steps), ("blocks", args.blocks), ("device", args.device),
-                              ("seed", args.seed)) if v is not None}
-    if args.steps is not None:
-        over["epochs"] = None  # --steps wins over a preset's student.epochs
-    scfg = load_section(args.preset, "student", StudentConfig, over)
+    scfg = student_config(args.preset, steps=args.steps, epochs=args.epochs, blocks=args.blocks,
+                          device=args.device, seed=args.seed)
     dcfg = load_section(args.preset, "distill", DistillConfig, {"seed": args.seed} if args.seed is not None else None)
     s = distill(args.store, args.library, args.s_encoder, args.out, scfg, dcfg, v_encoder=args.v_encoder,
                 resume=args.resume, progress=not args.no_progress, setting=args.setting)
