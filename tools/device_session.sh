@@ -250,9 +250,13 @@ if [ -f "$run/eval/eval.json" ]; then
   #     paper, 400 objects: DAgger 88.2% against the offline transformer's 92.5%). Never run on a GPU before.
   if [[ " ${ONLY:-} " == *" dagger "* ]] && [ -f "$run/trajectories/manifest.json" ]; then
     dagger_objs=$($PY -c "import json; print(' '.join(sorted(json.load(open('$run/trajectories/manifest.json'))['objects'])))")
+    # A gradient step every DAGGER_GRADIENT_LENGTH (default 4) of an iteration's 24 collected steps: 6 Adam steps an
+    # iteration, 1,800 in 300, where one a whole iteration (DaggerConfig's default) gave 300 against the offline
+    # students' 4,585: a baseline starved of updates would say nothing about online against offline
+    printf 'gradient_length: %s\n' "${DAGGER_GRADIENT_LENGTH:-4}" > "$W/dagger_config.yaml"
     ONLY="$ONLY dagger_train" step dagger_train 240 "ugt dagger --library $run/library --teachers $run/teachers \
        --objects $dagger_objs --out $run/dagger --s-encoder $run/encoder_s --iterations ${DAGGER_ITERATIONS:-300} \
-       --worlds ${DAGGER_WORLDS:-256} --device $DEVICE" || true
+       --worlds ${DAGGER_WORLDS:-256} --config $W/dagger_config.yaml --device $DEVICE" || true
     [ -f "$W/done/dagger_train" ] && ONLY="$ONLY dagger_eval" step dagger_eval 60 "ugt eval --library $run/library \
        --teachers $run/teachers --policy dagger:$run/dagger --out $run/eval_dagger --preset $preset --no-progress \
        --device $DEVICE --objects $objs" || true
