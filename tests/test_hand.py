@@ -86,11 +86,12 @@ def test_same_joints_limits_masses_drives(loaded):
 
 
 def _couplings(b):
-    """(follower, leader, coef) by joint name, from either of Newton's two mimic tables."""
+    """(follower, leader, coef) by joint name, from either of Newton's two mimic tables (Newton 1.9 has only the
+    per-joint one: docs/results/logs/newton19_upgrade_probe_cpu.log)."""
     leaf = lambda j: b.joint_label[j].rsplit("/", 1)[-1]  # noqa: E731
     pairs = {(leaf(f), leaf(r), c[1]) for f, (r, c) in enumerate(zip(b.joint_mimic_joint, b.joint_mimic_coeffs)) if r >= 0}
-    pairs |= {(leaf(f), leaf(r), c) for f, r, c in zip(b.constraint_mimic_joint0, b.constraint_mimic_joint1,
-                                                         b.constraint_mimic_coef1)}
+    legacy = (getattr(b, f"constraint_mimic_{k}", ()) for k in ("joint0", "joint1", "coef1"))
+    pairs |= {(leaf(f), leaf(r), c) for f, r, c in zip(*legacy)}
     return pairs
 
 
