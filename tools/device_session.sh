@@ -63,18 +63,11 @@ pack() {
   if [ -d "$run" ]; then  # the small files that the result files are built from
     (cd "$run" && find teachers -maxdepth 2 \( -name "done.json" -o -name "config.json" -o -name "eval.json" -o -name "calls.jsonl" \) \
        -print0 2>/dev/null | xargs -0 -r cp --parents -t "$W/results/run")
-    (cd "$run" && for f in trajectories/manifest.json trajectories/config.json encoder_s/train.json \
-       encoder_s/eval.json encoder_s/log.csv student/train.json student/distill.json student/log.csv \
-       student_k0/train.json student_k0/distill.json student_k0/log.csv eval eval_k0 library/library.json library/poses.json \
-       trajectories_vision/manifest.json encoder_v/train.json encoder_v/eval.json encoder_v/log.csv \
-       student_vision/train.json student_vision/distill.json student_vision/log.csv eval_vision report.md \
-       student*_seed*/train.json student*_seed*/distill.json student*_seed*/log.csv eval*_seed* \
-       trajectories_trim60/manifest.json student_trim60/train.json student_trim60/distill.json student_trim60/log.csv \
-       eval_trim60 trajectories_noise/manifest.json student_noise/train.json student_noise/distill.json \
-       student_noise/log.csv eval_noise trajectories_keepheld/manifest.json student_keepheld/train.json \
-       student_keepheld/distill.json student_keepheld/log.csv eval_keepheld \
-       student_long/train.json student_long/distill.json student_long/log.csv \
-       eval_long dagger/dagger.json eval_dagger \
+    # by pattern, so that every student, eval and rollout variant (eval_<name>, student_<name>, trajectories_<name>)
+    # travels without a list to keep in step (session 28's keepheld was missing from it)
+    (cd "$run" && for f in trajectories*/manifest.json trajectories/config.json \
+       encoder_[sv]/train.json encoder_[sv]/eval.json encoder_[sv]/log.csv student*/train.json student*/distill.json \
+       student*/log.csv eval eval_* library/library.json library/poses.json report.md dagger/dagger.json \
        ; do [ -e "$f" ] && cp -r --parents "$f" "$W/results/run"; done)
   fi
   # which modules the home-built cache lacked (compiled on this machine), and those modules, for home
