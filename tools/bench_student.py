@@ -25,6 +25,7 @@ import itertools
 import json
 import sys
 import time
+import typing
 from pathlib import Path
 
 import torch
@@ -32,9 +33,10 @@ import torch.nn.functional as F
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a checkout without installing
 from ugt.student.model import STATE_GROUPS, TorchEncoderStudent, UniGraspTransformer  # noqa: E402
+from ugt.student.train import CUDA_GRAPH_MODES, CompileMode  # noqa: E402
 
 CASES = ("ours", "ours-broadcast", "ours-k0", "torch")
-COMPILE_MODES = ("default", "reduce-overhead", "max-autotune", "max-autotune-no-cudagraphs")  # torch.compile's
+COMPILE_MODES = typing.get_args(CompileMode)  # torch.compile's, as student.compile_mode takes them
 # Diagnostics: "ours" with one SDPA backend forced (PyTorch otherwise picks flash/cuDNN/efficient itself).
 BACKENDS = {"ours-math": "MATH", "ours-flash": "FLASH_ATTENTION", "ours-efficient": "EFFICIENT_ATTENTION",
             "ours-cudnn": "CUDNN_ATTENTION"}
@@ -64,7 +66,7 @@ def run_case(case: str, compiled: bool, a, device: torch.device, batch: int, mod
     model = build(case, a).to(device).train()
     params = sum(p.numel() for p in model.parameters())
     net = torch.compile(model, mode=mode) if compiled else model
-    graphed = compiled and mode in ("reduce-overhead", "max-autotune") and device.type == "cuda"
+    graphed = compiled and mode in CUDA_GRAPH_MODES and device.type == "cuda"
     opt = torch.optim.AdamW(model.parameters(), lr=1e-4, fused=device.type == "cuda")
     obs = {k: torch.randn(batch, d, device=device) for k, d in STATE_GROUPS.items()}
     target = torch.randn(batch, 24, device=device)

@@ -49,6 +49,9 @@ SUMMARY = "train.json"
 # Fields that may change between a run and its resume (more steps, other cadence); any other change
 # would silently train a different model or schedule, so it is refused.
 RESUMABLE_CHANGES = {"steps", "checkpoint_every", "log_every", "compile", "compile_mode", "device"}
+# torch.compile's modes, and those that add CUDA graphs (whose steps are then marked, see train_student)
+CompileMode = Literal["default", "reduce-overhead", "max-autotune", "max-autotune-no-cudagraphs"]
+CUDA_GRAPH_MODES = ("reduce-overhead", "max-autotune")
 
 
 class StudentConfig(StrictModel):
@@ -85,7 +88,7 @@ class StudentConfig(StrictModel):
     # torch.compile's mode. "reduce-overhead" adds CUDA graphs: at the demo's batch 2,048 a K = 12 step took 28-38 ms
     # on an H200 (session 28) against ~6.5 ms of matmuls at bench_student's rate, so launches bound it (to measure:
     # tools/bench_student.py --compile-modes). No effect without compile, nor on the CPU.
-    compile_mode: Literal["default", "reduce-overhead", "max-autotune", "max-autotune-no-cudagraphs"] = "default"
+    compile_mode: CompileMode = "default"
     seed: int = 0
     device: str = "auto"  # auto = cuda if available, else cpu
 
@@ -264,7 +267,7 @@ def train_student(
     net = torch.compile(model, mode=cfg.compile_mode) if cfg.compile else model
     # CUDA graphs replay into the same output buffers: each step is marked so that its graphs' outputs are only
     # read within it (the loss sums are copies)
-    mark_step = cfg.compile and cfg.compile_mode in ("reduce-overhead", "max-autotune") and device.type == "cuda"
+    mark_step = cfg.compile and cfg.compile_mode in CUDA_GRAPH_MODES and device.type == "cuda"
     if world > 1:
         ids = [device.index] if device.type == "cuda" else None
         net = torch.nn.parallel.DistributedDataParallel(net, device_ids=ids)
