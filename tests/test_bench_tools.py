@@ -704,3 +704,51 @@ def test_bench_student_times_each_batch_and_compile_mode_and_refuses_bad_ones(tm
         with pytest.raises(SystemExit):
             bench_student.main(["--device", "cpu", *bad])
         assert says in capsys.readouterr().err
+
+
+def test_a_lease_on_earlier_teachers_writes_their_reeval_and_keeps_teachers_json(tmp_path):
+    # TEACHERS_FROM: the lease evaluates teachers another lease trained; their training record must not be
+    # relabelled with this lease's card
+    import json
+    import tarfile
+
+    root = tmp_path / "session"
+    teachers = root / "results" / "run" / "teachers"
+    (teachers / "box_000").mkdir(parents=True)
+    (root / "logs").mkdir()
+    (root / "results" / "card.txt").write_text("NVIDIA H100 80GB HBM3\n")
+    (root / "results" / "teachers_from.txt").write_text("/tmp/teachers_in\n")
+    (teachers / "box_000" / "done.json").write_text(json.dumps({"iterations": 10, "train_seconds": 20.0}))
+    (teachers / "eval.json").write_text(json.dumps({"objects": {
+        "box_000": {"success_rate": 0.5, "held_rate": 0.1, "episodes": 100, "checkpoint": "model_9.pt"},
+        "mug_000": {"success_rate": 1.0, "held_rate": 0.4, "episodes": 100}}}))
+    tgz = tmp_path / "session.tar.gz"
+    with tarfile.open(tgz, "w:gz") as tf:
+        tf.add(root / "results", "results")
+        tf.add(root / "logs", "logs")
+    out = tmp_path / "docs"
+    out.mkdir()
+    earlier = {"card": "NVIDIA H200", "date": "2026-12-24", "mean_success_rate": 0.7,
+               "objects": [{"object": "box_000", "success_rate": 0.4, "eval_held_rate": 0.0},
+                           {"object": "mug_000", "success_rate": 1.0, "eval_held_rate": 0.5}]}
+    (out / "teachers.json").write_text(json.dumps(earlier))
+    tool("session_results").main([str(tgz), "--out", str(out)])
+    assert json.loads((out / "teachers.json").read_text()) == earlier  # untouched
+    r = json.loads((out / "teachers_reeval.json").read_text())
+    assert r["card"] == "NVIDIA H100 80GB HBM3" and r["teachers_from"] == "/tmp/teachers_in"
+    assert r["earlier"] == {"card": "NVIDIA H200", "date": "2026-12-24", "mean_success_rate": 0.7}
+    assert r["mean_success_rate"] == 0.75 and r["teachers_at_or_above_0.8"] == 1
+    box = r["objects"][0]
+    assert box["object"] == "box_000" and box["earlier_success_rate"] == 0.4 and box["earlier_held_rate"] == 0.0
+    assert r["success_diff_vs_earlier"] == {"objects": 2, "mean": 0.05, "max_abs": 0.1, "same": 1}
+
+
+def test_the_pipeline_log_tells_a_lease_that_trained_no_teacher(tmp_path):
+    session_results = tool("session_results")
+    (tmp_path / "logs").mkdir()
+    (tmp_path / "res").mkdir()
+    log = tmp_path / "logs" / "pipeline.log"
+    log.write_text("=== teach: ugt teach ...\nteach: 16 objects on this rank (16 done, 0 to train), 10 iterations\n")
+    assert session_results.teachers_trained_earlier(tmp_path / "res", tmp_path / "logs")
+    log.write_text("teach: 16 objects on this rank (3 done, 13 to train), 10 iterations\n")
+    assert session_results.teachers_trained_earlier(tmp_path / "res", tmp_path / "logs") is None

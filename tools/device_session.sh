@@ -120,6 +120,8 @@ if [ -n "${TEACHERS_FROM:-}" ] && [ ! -d "$run/teachers" ]; then
     tar -xf "$t" -C "$run/teachers.in" || { echo "device_session: $t does not unpack; re-stage the teachers"; exit 1; }
   done && mv "$run/teachers.in" "$run/teachers" && echo "TEACHERS_FROM: $(ls "$run/teachers" | wc -l) teachers from $TEACHERS_FROM"
 fi
+# the results say that this lease evaluated those teachers but did not train them (session_results: teachers_reeval.json)
+if [ -n "${TEACHERS_FROM:-}" ]; then echo "$TEACHERS_FROM" > "$W/results/teachers_from.txt"; fi
 # 1. the environment at 16,384 worlds under random actions, each case with its kernel profile: the default, then
 #    variants that each test one reason why the physics is slow: half-sized contact and row buffers (kernels that
 #    launch a thread per allocated row; below what grasps need, logs/constraint_rows_cpu.log: a cost, not a

@@ -6,6 +6,8 @@ Writes, from what the run itself recorded (nothing is typed in by hand):
   teachers.json      one record per teacher: object, category, mass and size, success_rate (ugt teach eval), training
                      env_steps_per_s, gpu_minutes, iterations, trajectories kept (M target), and the run's
                      teachers_per_gpu_hour, each call's iterations and loop split (calls.jsonl); bench_teachers' K-together vs one-by-one figures beside it
+  teachers_reeval.json   in place of teachers.json where the lease brought its teachers (TEACHERS_FROM): this
+                     card's teach eval of each, beside teachers.json's figures for the same checkpoints
   eval_demo.json     the student (K = 12) and the MLP-only baseline (K = 0): success (and held) per split
                      (train, test_seen_category, test_unseen_category), sizes, timings, card; where the lease ran
                      them, extra seeds and the K = 12 students of the rollout variants: the paper's trim (trim_vs_trim60),
@@ -28,6 +30,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 import shutil
 import tarfile
 import tempfile
@@ -463,6 +466,53 @@ def encoder_training(run: Path, card: str, date: str) -> dict | None:
             "bf16": tr.get("bf16"), "final_loss": tr.get("final_loss"), "device": tr.get("device")}
 
 
+def teachers_trained_earlier(res: Path, logs: Path) -> str | None:
+    """Where this lease's teachers came from, if it did not train them: device_session's TEACHERS_FROM record
+    (since session 29), else the pipeline's own line that every teacher was already done (session 29's tarball)."""
+    marker = res / "teachers_from.txt"
+    if marker.is_file():
+        return marker.read_text().strip() or "an earlier lease"
+    log = logs / "pipeline.log"
+    if log.is_file():
+        m = re.search(r"^teach: (\d+) objects on this rank \((\d+) done, 0 to train\)", log.read_text(), re.M)
+        if m and m.group(1) == m.group(2):
+            return "an earlier lease (the pipeline found every teacher done)"
+    return None
+
+
+def teachers_reeval(run: Path, card: str, date: str, source: str, earlier: dict | None) -> dict | None:
+    """Teach eval of teachers trained in an earlier lease: this card's success and held per teacher, beside the
+    figures that teachers.json (the lease that trained them) holds for the same checkpoints."""
+    ev = _load(run / "teachers" / "eval.json") or {}
+    objs = ev.get("objects") or {}
+    if not objs:
+        return None
+    before = {r["object"]: r for r in (earlier or {}).get("objects", []) if isinstance(r, dict) and "object" in r}
+    rows, diffs = [], []
+    for oid, e in sorted(objs.items()):
+        b = before.get(oid, {})
+        row = {"object": oid, "checkpoint": e.get("checkpoint"), "teacher_hash": e.get("teacher_hash"),
+               "success_rate": e.get("success_rate"), "held_rate": e.get("held_rate"), "episodes": e.get("episodes"),
+               "earlier_success_rate": b.get("success_rate"), "earlier_held_rate": b.get("eval_held_rate")}
+        if row["success_rate"] is not None and row["earlier_success_rate"] is not None:
+            diffs.append(row["success_rate"] - row["earlier_success_rate"])
+        rows.append(row)
+    rates = [r["success_rate"] for r in rows if r["success_rate"] is not None]
+    return {
+        "what": "ugt teach eval of teachers trained in an earlier lease, on this lease's card (not trained here: "
+                "teachers.json keeps the lease that trained them)",
+        "card": card, "date": date, "teachers_from": source,
+        "earlier": {k: (earlier or {}).get(k) for k in ("card", "date", "mean_success_rate")} if earlier else None,
+        "teachers": len(rows),
+        "mean_success_rate": round(sum(rates) / len(rates), 4) if rates else None,
+        "teachers_at_or_above_0.8": sum(1 for r in rates if r >= 0.8),
+        "success_diff_vs_earlier": {"objects": len(diffs), "mean": round(sum(diffs) / len(diffs), 4),
+                                    "max_abs": round(max(abs(d) for d in diffs), 4),
+                                    "same": sum(1 for d in diffs if abs(d) < 1e-9)} if diffs else None,
+        "objects": rows,
+    }
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("session", type=Path, help="session.tar.gz from tools/device_session.sh")
@@ -483,11 +533,17 @@ def main(argv=None) -> None:
         from ugt.teachers.config import RolloutConfig
 
         target = load_section(a.preset, "rollout", RolloutConfig).trajectories_per_object
-        t = teachers(run, card, date, bench_t, steps, stages, target)
-        if t:
-            _write(a.out / "teachers.json", t)
+        source = teachers_trained_earlier(res, logs)
+        if source:  # evaluated here, trained elsewhere: teachers.json stays the training lease's record
+            r = teachers_reeval(run, card, date, source, _load(a.out / "teachers.json"))
+            if r:
+                _write(a.out / "teachers_reeval.json", r)
         else:
-            print("teachers: not in this session")
+            t = teachers(run, card, date, bench_t, steps, stages, target)
+            if t:
+                _write(a.out / "teachers.json", t)
+            else:
+                print("teachers: not in this session")
         e = eval_demo(run, card, date)
         if e:
             e["pipeline_stage_seconds"] = stages
