@@ -678,11 +678,34 @@ def test_bench_distill_times_both_data_paths_on_one_store(tmp_path):
                                 "--out", str(out)])
     r = json.loads(out.read_text())
     assert r["config"]["store_steps"] == 320 and r["card"].startswith("CPU: ")
+    assert set(r["cases"]) == {"resident", "streamed"}  # uncompiled: the CUDA-graph case is left out
     res, st = r["cases"]["resident"], r["cases"]["streamed"]
     assert res["resident"] is True and st["resident"] is False
     for c in (res, st):
         assert c["windows"] == 3 and c["samples_per_s_median"] > 0 and 0 <= c["data_wait_share_median"] <= 1
+        assert c["steps"] == 12 and c["compile_mode"] is None
     assert r["resident_over_streamed"] == round(res["samples_per_s_median"] / st["samples_per_s_median"], 3)
+
+
+def test_bench_distill_trains_its_own_steps_where_the_preset_sets_epochs_and_names_bad_modes(tmp_path, capsys):
+    # session 29's lease: demo_lease's `epochs: 50` won over --train-steps 400, and each case ran 6,015 steps
+    import json
+
+    import yaml
+
+    preset = yaml.safe_load((ROOT / "configs/presets/smoke.yaml").read_text())
+    preset["student"] = {k: v for k, v in preset["student"].items() if k != "steps"} | {"epochs": 50}
+    (tmp_path / "p.yaml").write_text(yaml.safe_dump(preset))
+    out = tmp_path / "b.json"
+    args = ["--objects", "2", "--trajectories", "2", "--steps", "40", "--points", "64", "--preset",
+            str(tmp_path / "p.yaml"), "--batch", "32", "--train-steps", "4", "--log-every", "2", "--no-compile",
+            "--device", "cpu", "--out", str(out)]
+    tool("bench_distill").main(args + ["--modes", "resident"])
+    r = json.loads(out.read_text())
+    assert r["cases"]["resident"]["steps"] == 4 and r["config"]["student"]["epochs"] is None
+    with pytest.raises(SystemExit):
+        tool("bench_distill").main(args + ["--modes", "resident:fastest"])
+    assert "--modes: resident:fastest is not DATA[:COMPILE_MODE]" in capsys.readouterr().err
 
 
 def test_bench_student_times_each_batch_and_compile_mode_and_refuses_bad_ones(tmp_path, capsys):

@@ -345,3 +345,37 @@ def test_a_damaged_dagger_checkpoint_is_named_in_eval_and_on_resume(teachers, tm
         make_policy(f"dagger:{run}")
     with pytest.raises(UgtError, match=rf"{run / 'dagger.json'}: not a readable DAgger run record"):
         train_dagger(None, teachers, IDS, dict(DAGGER, iterations=2), run, env_objects=_objects())
+
+
+def test_a_stop_signal_checkpoints_the_dagger_iteration_and_the_rerun_resumes(teachers, tmp_path, monkeypatch):
+    # a lease call's deadline ends `ugt dagger` with a TERM: the iteration finishes and is saved, so the next call
+    # resumes there instead of at the last periodic checkpoint (session 29 lost 32 of 132 iterations that way)
+    import os
+    import signal
+
+    from ugt.sim.env import GraspEnv
+    from ugt.student.dagger import train_dagger
+    from ugt.teachers.stop import TeachingStopped
+    from ugt.teachers.train import newest_checkpoint
+
+    cfg = dict(DAGGER, iterations=4, save_interval=100)  # no periodic save before the end
+    step, calls = GraspEnv.step, []
+
+    def step_and_signal(self, actions):
+        calls.append(1)
+        if len(calls) == cfg["num_steps_per_env"] + 1:  # inside the second iteration's collection
+            os.kill(os.getpid(), signal.SIGTERM)
+        return step(self, actions)
+
+    before = signal.getsignal(signal.SIGTERM)
+    monkeypatch.setattr(GraspEnv, "step", step_and_signal)
+    run = tmp_path / "dagger"
+    with pytest.raises(TeachingStopped, match=f"dagger: stopped by SIGTERM with {run} at 2 of 4 iterations; "
+                                              "the checkpoints are saved"):
+        train_dagger(None, teachers, IDS, cfg, run, env_objects=_objects())
+    assert signal.getsignal(signal.SIGTERM) is before  # handlers restored
+    ck = newest_checkpoint(run)
+    assert ck.name == "model_1.pt" and torch.load(ck, weights_only=False)["iter"] == 1
+    monkeypatch.undo()
+    s = train_dagger(None, teachers, IDS, cfg, run, env_objects=_objects())
+    assert s["resumed_from"] == 2 and s["iterations_this_run"] == 2 and s["iterations"] == 4 and s["losses_finite"]

@@ -1,11 +1,12 @@
 """Benchmark distillation's two data paths in one run on one device: `ugt distill`'s own ``distill()`` on one
 synthetic store, resident (``distill.resident: always``: every stored step's inputs and object feature computed
 once and kept on the device, a batch is an index gather) against streamed (``never``: chunks decoded, copied to
-the device and featurised batch by batch, as before session 26).
+the device and featurised batch by batch, as before session 26); and, resident, with CUDA graphs
+(``student.compile_mode: reduce-overhead``) against the preset's compile mode.
 
     python tools/bench_distill.py --device cuda --out docs/results/bench_distill.json
-    python tools/bench_distill.py --objects 2 --trajectories 4 --train-steps 20 --no-compile --device cpu \
-        --out /tmp/bench_distill.json        # a quick look on the CPU
+    python tools/bench_distill.py --objects 2 --trajectories 4 --train-steps 20 --batch 64 --no-compile \
+        --device cpu --out /tmp/bench_distill.json        # a quick look on the CPU
 
 By default the store has the demo_lease pipeline's size (16 objects x 88 trajectories x 175 steps = 246,400
 steps; session 25's store held 246,456) and the student is demo_lease's (K = 12, batch 2,048, bf16 autocast,
@@ -25,6 +26,7 @@ import platform
 import sys
 import tempfile
 import time
+import typing
 from pathlib import Path
 
 import numpy as np
@@ -56,7 +58,9 @@ def main(argv=None) -> None:
     ap.add_argument("--log-every", type=int, default=50)
     ap.add_argument("--batch", type=int, help="student.batch_size (default: the preset's)")
     ap.add_argument("--no-compile", action="store_true", help="student.compile off")
-    ap.add_argument("--modes", default="resident,streamed")
+    ap.add_argument("--modes", default="resident,streamed,resident:reduce-overhead",
+                    help="cases DATA[:COMPILE_MODE], DATA resident or streamed, COMPILE_MODE a student.compile_mode "
+                         "(default: the preset's): resident:reduce-overhead adds CUDA graphs to the same loop")
     ap.add_argument("--device", default="cuda")
     ap.add_argument("--out", type=Path, required=True)
     a = ap.parse_args(argv)
@@ -65,15 +69,20 @@ def main(argv=None) -> None:
     from ugt.encoders.train import save_untrained
     from ugt.io import atomic_write_text
     from ugt.student.distill import DistillConfig, distill
-    from ugt.student.train import StudentConfig
+    from ugt.student.cli import student_config
+    from ugt.student.train import CompileMode
 
-    scfg = load_section(a.preset, "student", StudentConfig)
-    over = {"steps": a.train_steps, "log_every": a.log_every, "checkpoint_every": 10 ** 9, "device": a.device}
-    if a.batch:
-        over["batch_size"] = a.batch
-    if a.no_compile:
-        over["compile"] = False
-    scfg = scfg.model_copy(update=over)
+    data_modes = {"resident": "always", "streamed": "never"}
+    compile_modes = typing.get_args(CompileMode)
+    cases_asked = [c.partition(":")[::2] for c in a.modes.split(",")]
+    for data, cmode in cases_asked:
+        if data not in data_modes or (cmode and cmode not in compile_modes):
+            ap.error(f"--modes: {data}{':' + cmode if cmode else ''} is not DATA[:COMPILE_MODE] with DATA one of "
+                     f"{', '.join(data_modes)} and COMPILE_MODE one of {', '.join(compile_modes)}")
+    # the preset's student with the benchmark's length: --train-steps replaces the preset's epochs too (session
+    # 29's lease ran the preset's 50 passes, 6,015 steps a case, where 400 were meant)
+    scfg = student_config(str(a.preset), steps=a.train_steps, log_every=a.log_every, checkpoint_every=10 ** 9,
+                          device=a.device, batch_size=a.batch, compile=False if a.no_compile else None)
     dcfg = load_section(a.preset, "distill", DistillConfig)
     tmp = tempfile.TemporaryDirectory(prefix="ugt-bench-distill-")
     work = Path(tmp.name)
@@ -99,23 +108,29 @@ def main(argv=None) -> None:
                       "distill": dcfg.model_dump(mode="json")},
            "cases": cases}
     a.out.parent.mkdir(parents=True, exist_ok=True)
-    for mode in a.modes.split(","):
-        resident = {"resident": "always", "streamed": "never"}[mode]
+    if not scfg.compile and any(cmode for _, cmode in cases_asked):  # a compile mode means nothing uncompiled
+        print("bench_distill: student.compile is off: the cases that name a compile mode are left out", flush=True)
+        cases_asked = [(data, cmode) for data, cmode in cases_asked if not cmode]
+    for data, cmode in cases_asked:
+        mode = f"{data}:{cmode}" if cmode else data
+        run = work / f"student_{mode.replace(':', '_')}"
         t0 = time.perf_counter()
-        s = distill([work / "store"], clouds, enc, work / f"student_{mode}", scfg,
-                    dcfg.model_copy(update={"resident": resident}), progress=False)
+        s = distill([work / "store"], clouds, enc, run, scfg.model_copy(update={"compile_mode": cmode}) if cmode
+                    else scfg, dcfg.model_copy(update={"resident": data_modes[data]}), progress=False)
         wall = time.perf_counter() - t0
         cases[mode] = {"wall_s": round(wall, 2), "train_seconds": s.get("seconds"), "resident": s["resident"],
-                       **log_figures(work / f"student_{mode}" / "log.csv")}
+                       "steps": s.get("step"), "compile_mode": (cmode or scfg.compile_mode) if scfg.compile else None,
+                       **log_figures(run / "log.csv")}
         print(f"{mode}: {json.dumps(cases[mode])}", flush=True)
-        if "resident" in cases and "streamed" in cases and cases["streamed"].get("samples_per_s_median"):
-            res["resident_over_streamed"] = round(cases["resident"]["samples_per_s_median"]
-                                                  / cases["streamed"]["samples_per_s_median"], 3)
+        for key, num, den in (("resident_over_streamed", "resident", "streamed"),
+                              ("graphs_over_default_resident", "resident:reduce-overhead", "resident")):
+            if cases.get(num, {}).get("samples_per_s_median") and cases.get(den, {}).get("samples_per_s_median"):
+                res[key] = round(cases[num]["samples_per_s_median"] / cases[den]["samples_per_s_median"], 3)
         # after each mode: a call cut during the second keeps the first's figures
         atomic_write_text(a.out, json.dumps(res, indent=1))
-    print(f"{'mode':<10} {'samples/s':>11} {'data wait':>10} {'first window s':>15} {'wall s':>8}")
+    print(f"{'mode':<25} {'samples/s':>11} {'data wait':>10} {'first window s':>15} {'wall s':>8}")
     for m, c in cases.items():
-        print(f"{m:<10} {c.get('samples_per_s_median', 0):>11,.0f} {c.get('data_wait_share_median', 0):>10.3f} "
+        print(f"{m:<25} {c.get('samples_per_s_median', 0):>11,.0f} {c.get('data_wait_share_median', 0):>10.3f} "
               f"{c.get('first_window_s', 0):>15.1f} {c['wall_s']:>8.1f}")
     print(f"wrote {a.out}")
 

@@ -242,14 +242,17 @@ if [ -f "$run/eval/eval.json" ]; then
   #     student through rsl-rl's DistillationRunner, with the S-Encoder feature as the transformer gets it) on
   #     the objects the pipeline rolled out, DAGGER_WORLDS (default 256) worlds each for DAGGER_ITERATIONS
   #     (default 300) updates, then the same eval as the students; session_results writes dagger_vs_k12 (the
-  #     paper, 400 objects: DAgger 88.2% against the offline transformer's 92.5%). Never run on a GPU before.
+  #     paper, 400 objects: DAgger 88.2% against the offline transformer's 92.5%). Session 29 (H100): 1.37 s an
+  #     iteration at 14 objects, so 300 take about 415 s beside the env build; its call's deadline cut it at 132
+  #     and it lost the 32 since its last periodic save. Since then a TERM checkpoints the iteration in progress
+  #     (ugt.teachers.stop), so a call of 120 s or more adds its iterations and the next call resumes.
   if [[ " ${ONLY:-} " == *" dagger "* ]] && [ -f "$run/trajectories/manifest.json" ]; then
     dagger_objs=$($PY -c "import json; print(' '.join(sorted(json.load(open('$run/trajectories/manifest.json'))['objects'])))")
     # A gradient step every DAGGER_GRADIENT_LENGTH (default 4) of an iteration's 24 collected steps: 6 Adam steps an
     # iteration, 1,800 in 300, where one a whole iteration (DaggerConfig's default) gave 300 against the offline
     # students' 4,585: a baseline starved of updates would say nothing about online against offline
     printf 'gradient_length: %s\n' "${DAGGER_GRADIENT_LENGTH:-4}" > "$W/dagger_config.yaml"
-    ONLY="$ONLY dagger_train" step dagger_train 240 "ugt dagger --library $run/library --teachers $run/teachers \
+    ONLY="$ONLY dagger_train" step dagger_train 120 "ugt dagger --library $run/library --teachers $run/teachers \
        --objects $dagger_objs --out $run/dagger --s-encoder $run/encoder_s --iterations ${DAGGER_ITERATIONS:-300} \
        --worlds ${DAGGER_WORLDS:-256} --config $W/dagger_config.yaml --device $DEVICE" || true
     [ -f "$W/done/dagger_train" ] && ONLY="$ONLY dagger_eval" step dagger_eval 60 "ugt eval --library $run/library \
@@ -288,10 +291,13 @@ if [ -f "$run/eval/eval.json" ]; then
   fi
 fi
 # 3e. the student's two data paths on one synthetic store of the demo pipeline's size (tools/bench_distill.py):
-#     resident (session 26's default where a store fits) against streamed, K = 12 at demo_lease's batch,
-#     compiled, 400 steps each; no teachers needed. About 120 s (an estimate: not yet run on a GPU).
+#     resident (session 26's default where a store fits) against streamed, and resident with CUDA graphs
+#     (student.compile_mode: reduce-overhead) in the same training loop, K = 12 at demo_lease's batch, compiled,
+#     400 steps each; no teachers needed. Session 29 (H100): its resident case alone took 148 s, since the
+#     preset's 50 passes (6,015 steps) won over the 400 steps, a bug since mended; 400 steps at its 22 ms plus a
+#     compile of about 40 s make about 50 s a case, so about 180 s for the three (an estimate).
 #     BENCH_DISTILL_ARGS (e.g. "--train-steps 200") shortens it for a lease's last minutes
-step bench_distill 150 "$PY $src/tools/bench_distill.py --device $DEVICE ${BENCH_DISTILL_ARGS:-} --out $W/results/bench_distill.json" || true
+step bench_distill 180 "$PY $src/tools/bench_distill.py --device $DEVICE ${BENCH_DISTILL_ARGS:-} --out $W/results/bench_distill.json" || true
 # 3f. the K = 12 student's training step at the demo presets' batch (2,048) and at 8,192, compiled in torch.compile's
 #     default mode and with CUDA graphs (reduce-overhead; student.compile_mode): session 28's students took 28-38 ms
 #     a step at 2,048 on an H200, launch-bound. Four compiles, about 200 s (an estimate)

@@ -18,7 +18,9 @@ the S-Encoder feature of each world's posed canonical cloud, computed every step
 the student can tell objects apart only through the state (object pose, distances).
 
 Run folder ``OUT/``: model_<it>.pt (rsl-rl ``runner.save``: student/teacher/optimizer state dicts,
-``iter``), TensorBoard events, and dagger.json (config, object ids, teacher checkpoints).
+``iter``), TensorBoard events, and dagger.json (config, object ids, teacher checkpoints). A TERM or Ctrl-C
+checkpoints the iteration in progress and stops with a one-line error (``ugt.teachers.stop``); the same
+command resumes from there.
 """
 
 from __future__ import annotations
@@ -37,6 +39,7 @@ from ugt import UgtError
 from ugt.config import StrictModel
 from ugt.devices import resolve_device
 from ugt.teachers.config import Activation
+from ugt.teachers.stop import GracefulStop
 
 RUN_INFO = "dagger.json"
 TEACHER_CLASS = "ugt.student.dagger:MultiTeacher"
@@ -346,10 +349,17 @@ def train_dagger(library: Path | None, teachers_dir: Path, object_ids: Sequence[
     runner, world_objects = build_runner(library, teachers_dir, object_ids, cfg, out, env_objects=env_objects)
     losses: list[dict] = []
     update = runner.alg.update
+    stop = GracefulStop()  # a TERM (a lease call's deadline, a scheduler) or Ctrl-C: checkpoint this iteration
+    next_it = [0]  # the index of the iteration whose update runs next (set after the resume below)
 
     def _update():  # keep every iteration's losses for the summary (rsl-rl only logs them)
         d = update()
         losses.append(d)
+        it, next_it[0] = next_it[0], next_it[0] + 1
+        if stop.requested:  # learn() would set this after the update; save() records it as the checkpoint's iter
+            runner.current_learning_iteration = it
+            runner.save(str(out / f"model_{it}.pt"))
+            raise stop.stopped(f"{out} at {it + 1} of {cfg.iterations} iterations", "dagger")
         return d
 
     runner.alg.update = _update
@@ -361,6 +371,7 @@ def train_dagger(library: Path | None, teachers_dir: Path, object_ids: Sequence[
             runner.current_learning_iteration = int(saved["iter"])
         completed = runner.current_learning_iteration + 1
         runner.current_learning_iteration = completed  # learn() starts at this index
+    next_it[0] = completed
     todo = max(0, cfg.iterations - completed)
     if stop_after is not None:
         todo = min(todo, max(0, int(stop_after)))
@@ -372,9 +383,12 @@ def train_dagger(library: Path | None, teachers_dir: Path, object_ids: Sequence[
     atomic_write_json(out / RUN_INFO, info, sort_keys=True)
     t0 = time.perf_counter()
     if todo:
-        runner.learn(todo, init_at_random_ep_len=cfg.random_episode_start and completed == 0)
-        if runner.logger.writer is not None:
-            runner.logger.writer.close()  # flush TensorBoard's events
+        with stop:
+            try:
+                runner.learn(todo, init_at_random_ep_len=cfg.random_episode_start and completed == 0)
+            finally:
+                if runner.logger.writer is not None:
+                    runner.logger.writer.close()  # flush TensorBoard's events
     seconds = time.perf_counter() - t0
     completed += todo
     last = newest_checkpoint(out)

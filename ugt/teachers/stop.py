@@ -1,4 +1,4 @@
-"""A clean stop for the teachers' training loops on SIGTERM or SIGINT.
+"""A clean stop for the teachers' (and DAgger's) training loops on SIGTERM or SIGINT.
 
 Batch schedulers, torchrun and ``timeout`` end a job with SIGTERM, and a user with Ctrl-C. Without a handler the
 process dies where it is, and a teacher loses every iteration since its last periodic checkpoint (500 at the
@@ -53,7 +53,7 @@ class GracefulStop:
     def name(self) -> str:
         return signal.Signals(self.signum).name if self.signum is not None else ""
 
-    def stopped(self, where: str) -> TeachingStopped:
-        """The error to raise after checkpointing: ``where`` names the teachers and their iterations."""
-        return TeachingStopped(f"teach: stopped by {self.name} with {where}; the checkpoints are saved: "
+    def stopped(self, where: str, command: str = "teach") -> TeachingStopped:
+        """The error to raise after checkpointing: ``where`` names the runs and their iterations."""
+        return TeachingStopped(f"{command}: stopped by {self.name} with {where}; the checkpoints are saved: "
                                "re-run the same command to resume")
