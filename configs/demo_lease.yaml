@@ -59,6 +59,11 @@ student:
   checkpoint_every: 500
   log_every: 50
   compile: true
+  # CUDA graphs: at batch 2,048 a K = 12 step is launch-bound; bench_student on an H100 (session 29,
+  # docs/results/bench_student.json) trained 227,066 samples/s with them against 91,847 without (2.47x; 1.02x at
+  # 8,192). In the whole training loop not yet measured on a GPU (bench_distill's resident:reduce-overhead);
+  # a lease can fall back with PRESET_SET="student.compile_mode=default".
+  compile_mode: reduce-overhead
 distill:
   # No loader workers: see the same setting's comment in configs/presets/demo.yaml.
   num_workers: 0

@@ -49,7 +49,9 @@ def test_demo_fits_an_hour_at_the_measured_stage_rates():
     m = load_section(demo, "rollout", RolloutConfig).trajectories_per_object
     stored = load_section(demo, "pipeline", PipelineConfig).train_objects * m * 175  # session 25's mean length
     samples = st.epochs * stored if st.epochs is not None else st.steps * st.batch_size
-    student_rate = 54_476  # samples/s, session 28's slower H200 student (resident, batch 2,048, compiled)
+    # samples/s, session 28's slower H200 student (resident, batch 2,048, compiled without CUDA graphs): the preset's
+    # reduce-overhead is faster in bench_student (2.47x) but unmeasured in the whole loop, so the estimate keeps this
+    student_rate = 54_476
     seconds = {
         "library build (CPU)": 120, "hand and poses": 84, "teach": 60 * t.max_minutes + 54, "teach eval, rollout": 47,
         "S-Encoder": enc.iterations * enc.batch_size / 8625, "student": samples / student_rate, "eval": 24,
