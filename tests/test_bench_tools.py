@@ -744,7 +744,8 @@ def test_a_lease_on_earlier_teachers_writes_their_reeval_and_keeps_teachers_json
     (teachers / "box_000" / "done.json").write_text(json.dumps({"iterations": 10, "train_seconds": 20.0}))
     (teachers / "eval.json").write_text(json.dumps({"objects": {
         "box_000": {"success_rate": 0.5, "held_rate": 0.1, "episodes": 100, "checkpoint": "model_9.pt"},
-        "mug_000": {"success_rate": 1.0, "held_rate": 0.4, "episodes": 100}}}))
+        "mug_000": {"success_rate": 1.0, "held_rate": 0.4, "episodes": 100},
+        "cup_000": {"success_rate": 1.0, "held_rate": 0.4, "episodes": 100, "iterations": 30}}}))
     tgz = tmp_path / "session.tar.gz"
     with tarfile.open(tgz, "w:gz") as tf:
         tf.add(root / "results", "results")
@@ -753,16 +754,18 @@ def test_a_lease_on_earlier_teachers_writes_their_reeval_and_keeps_teachers_json
     out.mkdir()
     earlier = {"card": "NVIDIA H200", "date": "2026-12-24", "mean_success_rate": 0.7,
                "objects": [{"object": "box_000", "success_rate": 0.4, "eval_held_rate": 0.0},
-                           {"object": "mug_000", "success_rate": 1.0, "eval_held_rate": 0.5}]}
+                           {"object": "mug_000", "success_rate": 1.0, "eval_held_rate": 0.5},
+                           {"object": "cup_000", "success_rate": 0.2, "iterations": 10}]}  # another cup teacher
     (out / "teachers.json").write_text(json.dumps(earlier))
     tool("session_results").main([str(tgz), "--out", str(out)])
     assert json.loads((out / "teachers.json").read_text()) == earlier  # untouched
     r = json.loads((out / "teachers_reeval.json").read_text())
     assert r["card"] == "NVIDIA H100 80GB HBM3" and r["teachers_from"] == "/tmp/teachers_in"
     assert r["earlier"] == {"card": "NVIDIA H200", "date": "2026-12-24", "mean_success_rate": 0.7}
-    assert r["mean_success_rate"] == 0.75 and r["teachers_at_or_above_0.8"] == 1
-    box = r["objects"][0]
+    assert r["mean_success_rate"] == round(2.5 / 3, 4) and r["teachers_at_or_above_0.8"] == 2
+    box, cup = r["objects"][0], r["objects"][1]
     assert box["object"] == "box_000" and box["earlier_success_rate"] == 0.4 and box["earlier_held_rate"] == 0.0
+    assert cup["object"] == "cup_000" and cup["earlier_success_rate"] is None  # trained for other iterations
     assert r["success_diff_vs_earlier"] == {"objects": 2, "mean": 0.05, "max_abs": 0.1, "same": 1}
 
 

@@ -491,6 +491,8 @@ def teachers_reeval(run: Path, card: str, date: str, source: str, earlier: dict 
     rows, diffs = [], []
     for oid, e in sorted(objs.items()):
         b = before.get(oid, {})
+        if b.get("iterations") is not None and e.get("iterations") is not None and b["iterations"] != e["iterations"]:
+            b = {}  # teachers.json is another lease's teachers: no comparison
         row = {"object": oid, "checkpoint": e.get("checkpoint"), "teacher_hash": e.get("teacher_hash"),
                "success_rate": e.get("success_rate"), "held_rate": e.get("held_rate"), "episodes": e.get("episodes"),
                "earlier_success_rate": b.get("success_rate"), "earlier_held_rate": b.get("eval_held_rate")}
