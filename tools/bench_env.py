@@ -388,7 +388,9 @@ def main(argv=None) -> int:
             "(a teacher's actions, replayed)" if args.policy else "(a scripted grasp's actions, replayed)"
             if args.scripted else "(random actions, wrist wrenches on)"),
         "card": card, "date": dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds"),
-        "versions": {"warp": wp.__version__, "newton": __import__("newton").__version__, "torch": torch.__version__,
+        "versions": {"warp": wp.__version__, "newton": __import__("newton").__version__,
+                     "mujoco_warp": getattr(__import__("mujoco_warp"), "__version__", None),
+                     "mujoco": __import__("mujoco").__version__, "torch": torch.__version__,
                      "python": platform.python_version()},
         "config": {"device": args.device, "steps": args.steps, "physics_steps": args.physics_steps,
                    "dt": 1 / 60, "substeps": 2, "library": str(args.library)},

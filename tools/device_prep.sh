@@ -56,6 +56,19 @@ if [ ! -f .devwhl/c0/recv.sh ]; then
 elif [ ! -f .devwhl/part_mib ] || [ "$(cat .devwhl/part_mib)" -gt "$(part_mib_allowed)" ]; then
   resplit_wheels  # staged before session 26 (50 MB parts), or the tracked tree has grown past the parts
 fi
+# Issue 3's lead: a newer Newton / MuJoCo Warp, benchmarked beside the pinned one in one call (device_session's
+# bench_env_alt; one call copies .devdata/altwhl to the machine). A failed download leaves that step without wheels,
+# not the rest of the lease.
+ALT_SPECS=${ALT_SPECS:-"newton==1.9.0 mujoco-warp==4.1.0 mujoco-core==4.1.0"}
+if [ "$(cat .devdata/altwhl/specs.txt 2>/dev/null)" != "$ALT_SPECS" ]; then
+  part "downloading the alternative Newton wheels ($ALT_SPECS) into .devdata/altwhl"
+  rm -rf .devdata/altwhl.tmp && mkdir -p .devdata/altwhl.tmp && python3 -m pip download -q --no-deps \
+    --only-binary=:all: --python-version 3.12 --implementation cp --platform manylinux_2_28_x86_64 \
+    --platform manylinux_2_27_x86_64 --platform manylinux_2_17_x86_64 --platform manylinux2014_x86_64 \
+    -d .devdata/altwhl.tmp $ALT_SPECS && echo "$ALT_SPECS" > .devdata/altwhl.tmp/specs.txt \
+    && rm -rf .devdata/altwhl && mv .devdata/altwhl.tmp .devdata/altwhl \
+    || part "the alternative wheels did not download: bench_env_alt has none this lease"
+fi
 part "archiving HEAD into .devsrc/ugt.tar"
 mkdir -p .devsrc && git archive HEAD -o .devsrc/ugt.tar.tmp && mv .devsrc/ugt.tar.tmp .devsrc/ugt.tar
 

@@ -135,6 +135,21 @@ step poses64 60 "ugt poses --library $lib64 --preset smoke --device $DEVICE --wo
 step bench_env 200 "$PY $src/tools/bench_env.py --library $lib64 --cases \
    ${BENCH_CASES:-16384x1,16384x1/jacobian=dense,16384x1/nconmax=48/njmax=240,16384x1/cone=pyramidal/njmax=720} --steps ${BENCH_STEPS:-1000} \
    --profile ${PROFILE_STEPS:-20} --device $DEVICE --out $W/results/bench_env.json" || true
+# 1'. ONLY naming bench_env_alt: bench_env's cases (BENCH_ALT_CASES, default BENCH_CASES or 16384x1) under another Newton and
+#     MuJoCo Warp (issue 3's lead: newton 1.9.0 with mujoco-warp and mujoco-core 4.1.0, which pass the suite at home,
+#     logs/newton19_upgrade_probe_cpu.log), in the same call as bench_env on the pinned ones so that the two compare
+#     on one card. The wheels come by their own call (.devdata/altwhl, tools/device_prep.sh) into ALT_WHEELS; they
+#     install into /tmp/site_alt, first on PYTHONPATH for this step alone, with a Warp cache of their own (the
+#     home cache is the pinned versions': these kernels compile here, a few minutes, outside the timed steps).
+if [[ " ${ONLY:-} " == *" bench_env_alt "* ]]; then
+  alt_cases=${BENCH_ALT_CASES:-${BENCH_CASES:-16384x1}}
+  step bench_env_alt 300 "set -e; alt=\${ALT_WHEELS:-/tmp/alt_wheels}; ls \$alt/*.whl > /dev/null; \
+     [ -f /tmp/site_alt/.installed ] || { rm -rf /tmp/site_alt && $PY -m pip install -q --no-index --no-deps \
+       --no-compile --target /tmp/site_alt \$alt/*.whl && touch /tmp/site_alt/.installed; }; \
+     PYTHONPATH=/tmp/site_alt\${PYTHONPATH:+:\$PYTHONPATH} WARP_CACHE_PATH=/tmp/warpcache_alt $PY $src/tools/bench_env.py \
+       --library $lib64 --cases $alt_cases --steps ${BENCH_STEPS:-1000} --profile ${PROFILE_STEPS:-20} --device $DEVICE \
+       --out $W/results/bench_env_alt.json" || true
+fi
 # 1a. the same physics under grasps without a trained teacher: the scripted top-down grasp (bench_env --scripted)
 #     closes on the bowl (16 convex pieces; 18 contacts a world on the CPU against the bowl teacher's 24.6 in
 #     session 17, 6 of 16 worlds at the goal), so the solver sees the contact-rich states that

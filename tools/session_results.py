@@ -16,8 +16,8 @@ Writes, from what the run itself recorded (nothing is typed in by hand):
   demo/              the evaluation reports (Markdown + PNG) of both students
   bench_env.json     this run's cases appended to the file's list of runs (each run names its card)
   bench_camera.json, bench_teachers.json, bench_ppo_update.json, bench_reader_gpuhost.json,
-  bench_env_policy.json, bench_env_scripted.json, bench_distill.json, bench_student.json   as the tools
-                     wrote them
+  bench_env_policy.json, bench_env_scripted.json, bench_distill.json, bench_student.json,
+  bench_env_alt.json (bench_env under another Newton / MuJoCo Warp, its versions inside)   as the tools wrote them
   encoders.json      its ``gpu_training`` entry: the pipeline's S-Encoder training run (samples/s, card)
   smoke_gpu.json     the smoke pipeline (vision branch included) on the GPU: stages and their seconds, and the
                      teach_resume step's done.json records (the teachers' resume path on the GPU)
@@ -565,7 +565,8 @@ def main(argv=None) -> None:
         if sm:
             _write(a.out / "smoke_gpu.json", sm)
         for name in ("bench_teachers.json", "bench_camera.json", "bench_ppo_update.json", "bench_reader_gpuhost.json",
-                     "bench_env_policy.json", "bench_env_scripted.json", "bench_distill.json", "bench_student.json"):
+                     "bench_env_policy.json", "bench_env_scripted.json", "bench_distill.json", "bench_student.json",
+                     "bench_env_alt.json"):
             if (res / name).is_file():
                 _write(a.out / name, _load(res / name))
         enc = encoder_training(run, card, date)
