@@ -447,6 +447,17 @@ def test_hand_aperture_bound_holds_for_random_joint_angles(tmp_path, monkeypatch
     assert all(f"thumb tip to {t[2:]}" in text for t in ap.TIPS)
 
 
+def test_solver_loop_is_the_most_over_worlds_per_step(bench_env):
+    # a GPU step repeats the solver's iteration until its slowest world converges: the loop count of a step is the
+    # most over worlds, beside the per-world figures
+    niters = [np.array([1, 3, 2]), np.array([2, 2, 8]), np.array([8, 1, 1])]
+    s = bench_env.solver_loop(niters, cap=8)
+    flat = np.concatenate(niters)
+    assert s["steps"] == 3 and s["cap"] == 8 and s["loop_max"] == 8
+    assert s["loop_mean"] == round((3 + 8 + 8) / 3, 2) and s["world_mean"] == round(float(flat.mean()), 2)
+    assert s["world_p99"] == round(float(np.percentile(flat, 99)), 1) and s["world_steps_at_cap"] == round(2 / 9, 5)
+
+
 def test_bench_env_scripted_case_replays_a_contact_rich_episode(bench_env):
     # --scripted: a recorded closed-loop episode of the scripted grasp, replayed through the env and the physics
     # alone; short episodes on the CPU (the grasp closes from step 50, so 60 steps reach the object)
@@ -463,6 +474,9 @@ def test_bench_env_scripted_case_replays_a_contact_rich_episode(bench_env):
     assert r["worlds"] == 2 and r["steps"] == 60 and "scripted" in r["actions"]
     assert r["env_steps_per_s"] > 0 and r["physics_only_steps_per_s"] > 0 and r["nan_worlds"] == 0
     assert r["contacts_per_world_mean"] > 2  # the box on the table and the closing fingers on the box
+    loop = r["solver_loop"]  # the solver's iterations of each recorded step: per world, and the most over worlds
+    assert loop["steps"] == 60 and loop["cap"] == 100
+    assert 1 <= loop["world_mean"] <= loop["loop_mean"] <= loop["loop_max"] <= 100
     for flags in (["--scripted"], ["--object", "bowl_000"], ["--scripted", "--policy", "t"]):
         with pytest.raises(SystemExit):  # one object only; one action source only
             bench_env.main(["--library", "x", *flags, "--cases", "16x1,16x2", "--out", "y.json"])

@@ -5,7 +5,7 @@ import pytest
 import torch
 
 from ugt.sim.env import EnvConfig, EnvObject, GraspEnv
-from ugt.sim.scene import ObjectAsset, resting_pose
+from ugt.sim.scene import SOLVER_CAP_BITS, ObjectAsset, resting_pose
 
 W = 2
 
@@ -135,6 +135,29 @@ def test_bad_actions_and_broken_worlds_are_contained(env):
     assert torch.isfinite(obs).all() and env.progress_t.tolist() == [2, 0]
     obs, r, d, ex = env.step(torch.zeros(W, 24))
     assert ex["log"]["/nan_worlds"] == 0 and torch.isfinite(obs).all()
+
+
+def test_worlds_stopped_at_the_solver_cap_are_counted_apart_from_capacity_overflow():
+    # a capped solve (scene.iterations) sets MuJoCo Warp's ITERATIONS overflow bit: counted as
+    # /solver_capped_worlds, not as the capacity overflow that /overflow_worlds reports (raise nconmax / njmax)
+    from ugt.sim.scene import SceneConfig
+
+    box = ObjectAsset.box(0.06)
+    capped = GraspEnv([EnvObject(box, _cloud(box), resting_pose(box)[None])], [0, 0],
+                      EnvConfig(episode_length=6, device="cpu", seed=0,
+                                scene=SceneConfig(iterations=1, ls_iterations=1)))
+    capped.reset()
+    g = torch.Generator().manual_seed(0)
+    seen = 0
+    for _ in range(6):  # random wrenches press the hand into the box and the table: one iteration is not enough
+        _, _, _, ex = capped.step(torch.rand(2, 24, generator=g) * 2 - 1)
+        assert ex["log"]["/overflow_worlds"] == 0
+        seen += int(ex["log"]["/solver_capped_worlds"])
+        niter = capped.scene.solver.mjw_data.solver_niter.numpy()
+        bits = capped.overflow_t.numpy()
+        assert ((bits & SOLVER_CAP_BITS) != 0).sum() == int(ex["log"]["/solver_capped_worlds"])
+        assert (niter <= 1).all()
+    assert seen > 0
 
 
 def test_guarded_episodes_keep_why_the_guard_cut_a_world(env):

@@ -224,6 +224,33 @@ def test_convex_collision_knobs_reach_mujoco_warp(scene):
         SceneConfig(ccd_iterations=0)
 
 
+def test_solver_tolerances_reach_mujoco_warp(scene):
+    # scene.tolerance / ls_tolerance (bench_env's variants for the GPU's solver loop) must reach the solver;
+    # unset, Newton's 1e-6 and 0.01 stay
+    from pydantic import ValidationError
+
+    opt = scene.solver.mjw_model.opt
+    assert abs(float(opt.tolerance.numpy()[0]) - 1e-6) < 1e-12 and abs(float(opt.ls_tolerance.numpy()[0]) - 0.01) < 1e-9
+    s = build_scene([ObjectAsset.box(0.06, id="box")], [0], SceneConfig(tolerance=1e-4, ls_tolerance=0.05),
+                    device="cpu")
+    opt = s.solver.mjw_model.opt
+    assert abs(float(opt.tolerance.numpy()[0]) - 1e-4) < 1e-10 and abs(float(opt.ls_tolerance.numpy()[0]) - 0.05) < 1e-9
+    with pytest.raises(ValidationError, match="tolerance"):
+        SceneConfig(tolerance=0)
+
+
+def test_a_capped_solve_is_counted_not_printed(scene):
+    # SOLVER_CAP_BITS are MuJoCo Warp's iteration-cap overflow bits; the scene turns their per-world printf off
+    # (the env counts those worlds) and keeps every other overflow warning
+    import mujoco_warp as mjw
+
+    from ugt.sim.scene import SOLVER_CAP_BITS
+
+    assert SOLVER_CAP_BITS == int(mjw.OverflowType.ITERATIONS | mjw.OverflowType.LS_ITERATIONS)
+    warn = int(scene.solver.mjw_model.opt.warn_overflow)
+    assert warn & SOLVER_CAP_BITS == 0 and warn & int(mjw.OverflowType.NEFC) != 0
+
+
 def test_finger_force_scale_scales_every_finger_drives_forcerange(scene):
     # scene.finger_force_scale multiplies the MJCF forcerange that each of the 18 finger drives arrives with in
     # MuJoCo Warp; the default (1) leaves the MJCF's 0.7-2.4 N m

@@ -29,6 +29,12 @@ the convex collision as session 17's grasping bowl teacher did.
 the CUDA graph under Warp's activity timer, and every kernel's time is summed by the module that defines it
 (MuJoCo Warp's collision, constraint, solver, smooth dynamics ...; Newton; our kernels). Torch ops are not
 Warp launches: they are the part of the step's wall time that no kernel accounts for.
+
+Every case records ``solver_loop``: the solver's iterations per world on 50 untimed steps (the recorded
+episode's steps with --policy / --scripted) and the most over worlds per step, which is what a GPU step pays,
+since MuJoCo Warp repeats its iteration until the slowest world has converged. Cases such as
+``16384x1/iterations=8/ls_iterations=4`` or ``16384x1/tolerance=1e-4`` time a lower cap or a looser tolerance
+(``tools/solver_iterations.py`` checks on the CPU that the scripted grasp still holds under them).
 """
 
 from __future__ import annotations
@@ -76,6 +82,22 @@ def _sync(device):
     import warp as wp
 
     wp.synchronize_device(device)
+
+
+def solver_niter(env) -> np.ndarray:
+    """Each world's solver iterations on the last substep of the step just taken (MuJoCo Warp's solver_niter)."""
+    return env.scene.solver.mjw_data.solver_niter.numpy().copy()
+
+
+def solver_loop(niters: list, cap: int) -> dict:
+    """The solver's iteration counts over recorded steps ([steps][worlds]). On the GPU MuJoCo Warp repeats its
+    iteration until the slowest world converges (capture_while), so each substep costs the most over worlds
+    (``loop``) for every world, however few iterations the typical world needs (``world``)."""
+    a = np.stack(niters)
+    loop = a.max(axis=1)
+    return {"steps": len(niters), "cap": cap, "loop_mean": round(float(loop.mean()), 2), "loop_max": int(loop.max()),
+            "world_mean": round(float(a.mean()), 2), "world_p99": round(float(np.percentile(a, 99)), 1),
+            "world_steps_at_cap": round(float((a >= cap).mean()), 5)}
 
 
 def _gpu_used_mb(device) -> float | None:
@@ -217,6 +239,10 @@ def run_case(library: Path, worlds: int, k: int, steps: int, phys_steps: int, de
     _sync(env.device)
     phys_s = time.perf_counter() - t
     mem1 = _gpu_used_mb(env.device)
+    niters = []
+    for _ in range(50):  # untimed: each read waits for the step
+        env.step(actions())
+        niters.append(solver_niter(env))
     env_rate = worlds * steps / env_s
     phys_rate = worlds * phys_steps / phys_s
     out = {
@@ -229,6 +255,7 @@ def run_case(library: Path, worlds: int, k: int, steps: int, phys_steps: int, de
         "nan_worlds": int(nan_worlds), "nan_worlds_note": "non-finite worlds over all steps; each was reset and recovered",
         "guard_speed_resets": int(speed), "guard_workspace_resets": int(workspace),
         "obs_finite_at_end": obs_finite, "bad_actions": int(bad_actions),
+        "solver_loop": solver_loop(niters, int(env.scene.cfg.iterations)),
     }
     if profile:
         out.update(_profile_or_error(env, lambda i: actions(), profile))
@@ -296,7 +323,7 @@ def _recorded_case(env, make, worlds: int, build_s: float, mem0, scene_overrides
     W, T, dev = env.num_envs, env.max_episode_length, env.torch_device
     start = np.arange(W) % len(env.objects[0].poses)
     acts = torch.empty(T, W, env.num_actions, device=dev)
-    contacts, overflow, guard, nan = [], 0, 0, 0
+    contacts, niters, overflow, guard, nan = [], [], 0, 0, 0
     env.reset_to(start)
     env.pop_episode_stats()
     act, label = make(env)
@@ -307,6 +334,7 @@ def _recorded_case(env, make, worlds: int, build_s: float, mem0, scene_overrides
             overflow += ex["log"]["/overflow_worlds"]
             guard += ex["log"]["/guard/speed"] + ex["log"]["/guard/workspace"]
             nan += ex["log"]["/nan_worlds"]
+            niters.append(solver_niter(env))
             if t % 20 == 19:
                 contacts.append(env.scene.contact_count() / W)
     ended, won = env.pop_episode_stats()  # the last step timed every episode out
@@ -344,6 +372,7 @@ def _recorded_case(env, make, worlds: int, build_s: float, mem0, scene_overrides
         "contacts_per_world_by_20_steps": [round(c, 2) for c in contacts],
         "overflow_world_steps": int(overflow), "nan_worlds": int(nan), "guard_resets_closed_loop": int(guard),
         "closed_loop_success_fraction_at_end": round(success, 4),
+        "solver_loop": solver_loop(niters, int(env.scene.cfg.iterations)),
         **prof,
     }
 

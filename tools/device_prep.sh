@@ -131,7 +131,7 @@ if [ ! -f .devdata/warpcache.tgz ]; then
   aot=$(mktemp -d)  # the two workloads' own outputs, discarded
   part "compiling the sm_90 Warp cache: the benchmark's modules"
   "$PY" tools/warp_aot.py --arch 90 --cache .devdata/warpcache --tool tools/bench_env.py -- \
-    --library .devdata/slim/lib64 --cases 4x1,4x1/nconmax=48/njmax=240,4x1/cone=pyramidal/njmax=720,4x1/jacobian=dense \
+    --library .devdata/slim/lib64 --cases 4x1,4x1/nconmax=48/njmax=240,4x1/cone=pyramidal/njmax=720,4x1/jacobian=dense,4x1/iterations=8/ls_iterations=4,4x1/iterations=6/ls_iterations=3 \
     --steps 3 --physics-steps 3 --profile 1 --device cpu --out "$aot/aot_bench.json"
   teacher=$(ls -d .devdata/policy/*/ 2>/dev/null | head -1 || true)  # none on a fresh checkout: ls fails (set -e)
   if [ -n "$teacher" ]; then  # bench_env_policy's convex-collision variants generate their own ccd kernels

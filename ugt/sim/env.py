@@ -48,7 +48,7 @@ from ugt import UgtError
 from ugt.config import StrictModel
 from ugt.kernels.rewards import RewardParams
 from ugt.sim.cameras import CameraConfig
-from ugt.sim.scene import ObjectAsset, SceneConfig, build_scene
+from ugt.sim.scene import SOLVER_CAP_BITS, ObjectAsset, SceneConfig, build_scene
 
 
 class ObsConfig(StrictModel):
@@ -400,8 +400,9 @@ class GraspEnv:
         # No host synchronisation: the counts stay on the device (0-d tensors; a logger averages them when it
         # writes) and the reset is masked on the device. The host then queues the next step while the GPU
         # runs this one: the sync that decided whether to reset left the GPU idle for the host's launches.
+        capped = self.overflow_t & SOLVER_CAP_BITS
         counts = torch.stack([((flags & 1) != 0).sum(), ((flags & 2) != 0).sum(), ((flags & 4) != 0).sum(),
-                              self.bad_actions_t.sum(), (self.overflow_t != 0).sum()])
+                              self.bad_actions_t.sum(), (self.overflow_t != capped).sum(), (capped != 0).sum()])
         extras = {
             "time_outs": dones,  # every reset is a truncation (bootstrapped); see the module docstring
             "guard_resets": broken,
@@ -413,6 +414,7 @@ class GraspEnv:
                 "/guard/workspace": counts[2],  # palm or object left the workspace (e.g. knocked off the table)
                 "/bad_actions": counts[3],
                 "/overflow_worlds": counts[4],  # solver capacity overflow (raise scene.nconmax / njmax)
+                "/solver_capped_worlds": counts[5],  # solve stopped at scene.iterations / ls_iterations
                 **dict(zip((f"/reward/{n}" for n in self.term_names), self.terms_t.mean(0))),  # one launch
             },
         }

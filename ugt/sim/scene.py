@@ -43,7 +43,8 @@ Physics choices (measured on the CPU, MuJoCo Warp, W = 2-8; tools/bench_physics.
   <= 81 constraint rows per world, docs/results/logs/scripted_grasp_rewards_cpu.log). nconmax 96 per world keeps a wide margin and njmax 480 rows covers a
   full nconmax (see ``njmax``). On an H100 (docs/results/bench_env.json) nconmax 96 / njmax 400 stepped
   4,096 worlds 15% faster than 400 / 1200 (546K vs 476K physics steps/s) with no NaN; reference.md's nconmax >= 400 came from the
-  0.1 m gap. Overflowing worlds are counted every step (``overflow``, env log ``/overflow_worlds``).
+  0.1 m gap. Overflowing worlds are counted every step (``overflow``, env log ``/overflow_worlds``), and the
+  worlds whose solve stopped at its iteration cap apart from them (``/solver_capped_worlds``).
 
 Differences from reference.md: palm damping is expressed as a MuJoCo dof damping (above); the finger
 J0-J1 coupling is a mimic equality (see ugt.assets.hand) rather than PhysX fixed tendons; contacts are
@@ -62,6 +63,10 @@ import numpy as np
 from pydantic import Field
 
 from ugt.config import StrictModel
+
+# mujoco_warp.OverflowType.ITERATIONS | LS_ITERATIONS: the per-world overflow bits of a solve stopped at its cap
+# (scene.iterations, ls_iterations), not a capacity overflow (tests/test_scene.py checks the values)
+SOLVER_CAP_BITS = 512 | 1024
 
 # --------------------------------------------------------------------------------------------- config
 
@@ -107,6 +112,11 @@ class SceneConfig(StrictModel):
     impratio: float = Field(10.0, ge=1)
     iterations: int = Field(100, ge=1)
     ls_iterations: int = Field(50, ge=1)
+    # The solver's early-termination tolerances (None: Newton's 1e-6 and 0.01). On the GPU MuJoCo Warp repeats its
+    # iteration until the slowest world has converged (capture_while), so every world pays the worst world's count:
+    # a looser tolerance or a lower cap bounds that count (bench_env records it as solver_loop).
+    tolerance: float | None = Field(None, gt=0)
+    ls_tolerance: float | None = Field(None, gt=0)
     # Per world; see the module docstring for the measurement behind these sizes.
     nconmax: int = Field(96, ge=16)
     # Rows: an elliptic contact takes condim rows (the fingertips have condim 4), plus joint limits, the mimic
@@ -402,12 +412,18 @@ class Scene:
             impratio=cfg.impratio,
             iterations=cfg.iterations,
             ls_iterations=cfg.ls_iterations,
+            tolerance=cfg.tolerance,
+            ls_tolerance=cfg.ls_tolerance,
             njmax=cfg.njmax,
             nconmax=cfg.nconmax,
             enable_multiccd=cfg.multiccd,
             ccd_iterations=cfg.ccd_iterations,
             ccd_tolerance=cfg.ccd_tolerance,
         )
+        # A solve stopped at scene.iterations / ls_iterations sets these overflow bits; MuJoCo Warp would also
+        # printf from every such world on every substep, which at a deliberate cap floods the log and slows the
+        # step. The env counts those worlds instead (/solver_capped_worlds) and keeps them out of /overflow_worlds.
+        self.solver.mjw_model.opt.warn_overflow = int(self.solver.mjw_model.opt.warn_overflow) & ~SOLVER_CAP_BITS
         need = constraint_rows_needed(self.solver.mjw_model, cfg)
         if cfg.njmax < need:  # rows dropped once contacts fill up: the physics goes wrong before any NaN shows
             import warnings
