@@ -153,7 +153,7 @@ def test_worlds_stopped_at_the_solver_cap_are_counted_apart_from_capacity_overfl
         _, _, _, ex = capped.step(torch.rand(2, 24, generator=g) * 2 - 1)
         assert ex["log"]["/overflow_worlds"] == 0
         seen += int(ex["log"]["/solver_capped_worlds"])
-        niter = capped.scene.solver.mjw_data.solver_niter.numpy()
+        niter = capped.scene.solver_iterations()
         bits = capped.overflow_t.numpy()
         assert ((bits & SOLVER_CAP_BITS) != 0).sum() == int(ex["log"]["/solver_capped_worlds"])
         assert (niter <= 1).all()

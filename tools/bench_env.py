@@ -84,11 +84,6 @@ def _sync(device):
     wp.synchronize_device(device)
 
 
-def solver_niter(env) -> np.ndarray:
-    """Each world's solver iterations on the last substep of the step just taken (MuJoCo Warp's solver_niter)."""
-    return env.scene.solver.mjw_data.solver_niter.numpy().copy()
-
-
 def solver_loop(niters: list, cap: int) -> dict:
     """The solver's iteration counts over recorded steps ([steps][worlds]). On the GPU MuJoCo Warp repeats its
     iteration until the slowest world converges (capture_while), so each substep costs the most over worlds
@@ -242,7 +237,7 @@ def run_case(library: Path, worlds: int, k: int, steps: int, phys_steps: int, de
     niters = []
     for _ in range(50):  # untimed: each read waits for the step
         env.step(actions())
-        niters.append(solver_niter(env))
+        niters.append(env.scene.solver_iterations())
     env_rate = worlds * steps / env_s
     phys_rate = worlds * phys_steps / phys_s
     out = {
@@ -334,7 +329,7 @@ def _recorded_case(env, make, worlds: int, build_s: float, mem0, scene_overrides
             overflow += ex["log"]["/overflow_worlds"]
             guard += ex["log"]["/guard/speed"] + ex["log"]["/guard/workspace"]
             nan += ex["log"]["/nan_worlds"]
-            niters.append(solver_niter(env))
+            niters.append(env.scene.solver_iterations())
             if t % 20 == 19:
                 contacts.append(env.scene.contact_count() / W)
     ended, won = env.pop_episode_stats()  # the last step timed every episode out

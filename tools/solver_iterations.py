@@ -36,14 +36,13 @@ def scripted(over: dict, goal: np.ndarray) -> str:
     from ugt.sim.scripted_grasp import ScriptedGrasp, scripted_scene, scripted_start
 
     scene = scripted_scene(SceneConfig(**over))
-    scene.solver.mjw_model.opt.warn_overflow = 0  # a capped run hits its cap on purpose
     cap = scene.cfg.iterations
     params, top = scripted_start(scene)
     grasp = ScriptedGrasp(scene, params, top)
     niter = []
     for t in range(200):
         scene.step(grasp.actions(t))
-        niter.append(scene.solver.mjw_data.solver_niter.numpy().copy())
+        niter.append(scene.solver_iterations())
     n = np.array(niter)
     dist = np.linalg.norm(scene.object_pose()[:, :3] - goal, axis=1)
     return (f"scripted [box, cylinder]: median {np.median(n, 0).tolist()} p99 {np.percentile(n, 99, 0).round(1).tolist()} "
@@ -60,13 +59,12 @@ def random_actions(over: dict, worlds: int, steps: int, seed: int) -> str:
 
     objs = [ObjectAsset.box(0.06, id="box"), ObjectAsset.cylinder(0.03, 0.08, id="cylinder")]
     scene = build_scene(objs, np.arange(worlds) % 2, SceneConfig(**over), device="cpu")
-    scene.solver.mjw_model.opt.warn_overflow = 0
     rng = np.random.default_rng(seed)
     scene.reset_worlds()
     niters = []
     for t in range(steps):
         scene.step(rng.uniform(-1.0, 1.0, (worlds, 24)).astype(np.float32))
-        niters.append(scene.solver.mjw_data.solver_niter.numpy().copy())
+        niters.append(scene.solver_iterations())
         flags = scene.flags.numpy()
         if t % 200 == 199:
             scene.reset_worlds()

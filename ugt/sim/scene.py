@@ -714,6 +714,10 @@ class Scene:
         d = self.solver.mjw_data
         return int(d.nacon.numpy()[0])
 
+    def solver_iterations(self) -> np.ndarray:
+        """[W] the solver's iterations in each world on the last substep (MuJoCo Warp's solver_niter)."""
+        return self.solver.mjw_data.solver_niter.numpy().copy()
+
 
 def _quat_to_mat(q) -> np.ndarray:
     x, y, z, w = (float(v) for v in q)
