@@ -91,6 +91,17 @@ def test_rollout_skips_teachers_that_never_succeeded(tmp_path, capsys):
         rollout_objects(ev, 0.9)
 
 
+def _stronger_teacher_fingers(cfg):
+    # teach.env alone gets a scene setting (smoke's two env sections are one YAML anchor): the students would be
+    # evaluated with the MJCF's finger force limits, their teachers trained with twice them
+    import copy
+
+    teach_env = copy.deepcopy(cfg["env"])
+    teach_env.setdefault("scene", {})["finger_force_scale"] = 2.0
+    teach_env.setdefault("reward", {})["lift_cap"] = 0.1  # reward shaping alone in teach.env is allowed: not named
+    cfg["teach"]["env"] = teach_env
+
+
 def test_bad_config_or_device_stops_the_pipeline_before_any_stage_writes(tmp_path, capsys):
     from ugt.cli import main
 
@@ -99,7 +110,9 @@ def test_bad_config_or_device_stops_the_pipeline_before_any_stage_writes(tmp_pat
     for change, flags, why in ((lambda c: c["teach"].update(wrlds=4), [], "[teach]: unknown key 'wrlds'"),
                                (lambda c: c["pipeline"].update(library="nosuchlib"), [],
                                 "unknown library preset 'nosuchlib'"),
-                               (lambda c: None, ["--device", "nonsense"], "unknown device 'nonsense'")):
+                               (lambda c: None, ["--device", "nonsense"], "unknown device 'nonsense'"),
+                               (_stronger_teacher_fingers, [],
+                                "differ: scene.finger_force_scale: 2.0 -> 1.0; give both the same settings (")):
         bad = yaml.safe_load(yaml.safe_dump(cfg))
         change(bad)
         preset = tmp_path / "bad.yaml"

@@ -54,6 +54,28 @@ def select_objects(library: Path, cfg: PipelineConfig) -> dict[str, list[str]]:
     return {split: lib.ids(split=split)[:n] if n is not None else lib.ids(split=split) for split, n in counts.items()}
 
 
+def check_one_env(preset: str) -> None:
+    """The teachers train and roll out in the preset's ``teach.env``, the students are evaluated in its ``env``:
+    a preset where the two differ (one of them given a setting the other lacks) would compare students and
+    teachers in different physics or tasks, which eval only notes afterwards. Refused before the first stage.
+    The reward's weights and shaping are left out: they shape only the teachers' training, and a variant may set
+    them in teach.env alone (tools/preset_set.py); its success threshold decides success in both."""
+    from ugt.sim.env import EnvConfig, env_differences
+    from ugt.teachers.config import TeachConfig
+
+    def met(env) -> dict:  # what a policy meets: all but the reward's weights and shaping
+        d = env.model_dump(mode="json")
+        d["reward"] = {"success_threshold": d["reward"]["success_threshold"]}
+        return d
+
+    differs = env_differences(met(load_section(preset, "teach", TeachConfig).env),
+                              met(load_section(preset, "env", EnvConfig)))
+    if differs:
+        raise UgtError(f"{preset}: the env section (the students' evaluation) and teach.env (the teachers' training "
+                       f"and rollout) differ: {'; '.join(differs)}; give both the same settings (a YAML anchor, as "
+                       f"configs/presets/smoke.yaml does)")
+
+
 def run_pipeline(preset: str, out: Path, device: str | None = None, vision: bool | None = None) -> Path:
     """Run every stage for ``preset`` into ``out``; return the path of the evaluation report (with the
     vision branch: the combined state + vision report ``out/report.md``)."""
@@ -65,6 +87,7 @@ def run_pipeline(preset: str, out: Path, device: str | None = None, vision: bool
     # Everything the stages will read is checked before the first one writes: a typo in the teach section
     # or a wrong --device must not surface after the library has been built.
     validate_config(preset)
+    check_one_env(preset)
     library_preset_path(cfg.library)
     if device:
         resolve_device(device)
