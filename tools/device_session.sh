@@ -127,8 +127,9 @@ if [ -n "${TEACHERS_FROM:-}" ]; then echo "$TEACHERS_FROM" > "$W/results/teacher
 #    launch a thread per allocated row; below what grasps need, logs/constraint_rows_cpu.log: a cost, not a
 #    setting), the dense constraint Jacobian (MuJoCo Warp's auto goes sparse above 32 dofs; the scene has 34)
 #    and a pyramidal cone (2 (condim - 1) rows a contact:
-#    njmax 720); the iteration cap was measured in session 3 (no faster). First in the lease: issue 3 has waited two sessions for it, and it compiles MuJoCo Warp's kernels
-#    that the pipeline reuses. (64 objects and multiccd off were measured in session 4.)
+#    njmax 720). Session 3's cap of 20 iterations was no faster: the loop, the slowest world's count, stays near
+#    15 a substep; caps of 8 and 6 bind (BENCH_CASES=...,16384x1/iterations=8/ls_iterations=4; solver_loop in
+#    each case). First in the lease: it compiles MuJoCo Warp's kernels that the pipeline reuses. (64 objects and multiccd off were measured in session 4.)
 lib64=$W/lib64
 [ -d "$lib64" ] || cp -r "$repo/.devdata/slim/lib64" "$lib64"
 step poses64 60 "ugt poses --library $lib64 --preset smoke --device $DEVICE --worlds 4096" || true
