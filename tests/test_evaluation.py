@@ -340,3 +340,57 @@ def test_combined_report_names_a_damaged_eval_json(tmp_path):
     with pytest.raises(UgtError, match=rf"{bad}: this eval result has no 'sizes'"):
         write_combined_report({"state": bad}, tmp_path / "out")
     assert not (tmp_path / "out").exists()
+
+
+def test_dagger_round_rolls_out_the_student_with_teacher_labels_and_trains_on_from_it(tiny_run, tmp_path, capsys):
+    # ugt rollout --policy student:RUN: the distilled student acts, the library objects' teachers label; then
+    # ugt distill --init RUN trains on both stores from the student's weights (a tiny lr: they barely move)
+    import torch
+
+    from ugt.cli import main
+    from ugt.data.store import open_store
+    from ugt.teachers.config import ModelConfig, PPOConfig, TeachConfig
+    from ugt.teachers.train import train_teacher
+
+    lib, cfg, ids, st, enc, run = (tiny_run[k] for k in ("lib", "cfg", "ids", "st", "enc", "run"))
+    teachers = tmp_path / "teachers"
+    tcfg = TeachConfig(worlds=2, iterations=1, num_steps_per_env=2, model=ModelConfig(hidden_dims=[16, 16]),
+                       ppo=PPOConfig(num_learning_epochs=1, num_mini_batches=1), device="cpu",
+                       env={"episode_length": 5})
+    for oid in ids:
+        train_teacher(lib, oid, tcfg, teachers)
+    dagger = tmp_path / "dagger"
+    capsys.readouterr()
+    assert main(["rollout", "--library", str(lib), "--teachers", str(teachers), "--store", str(dagger),
+                 "--preset", str(cfg), "--policy", f"student:{run}", "--trajectories", "1", "--worlds", "2",
+                 "--device", "cpu"]) == 0
+    printed = capsys.readouterr().out
+    assert "objects have 1 DAgger episodes" in printed and "acting_success_rate_run" in printed
+    store = open_store(dagger)
+    assert store.config["kind"] == "dagger_rollout" and store.config["acting"]["policy"] == f"student:{run}"
+    from ugt.teachers.train import file_sha256
+
+    assert store.config["acting"]["sha256"] == file_sha256(run / "checkpoint.pt")  # which student acted
+    assert sorted(store.objects) == ids and all(r.length == 5 for r in store.episodes())
+    slow = tmp_path / "slow.yaml"
+    slow.write_text(cfg.read_text().replace("  batch_size: 8\n", "  batch_size: 8\n  lr: 1.0e-12\n"))
+    again = tmp_path / "round2"
+    assert main(["distill", "--store", str(st), "--store", str(dagger), "--library", str(lib), "--s-encoder",
+                 str(enc), "--out", str(again), "--preset", str(slow), "--init", str(run), "--no-progress"]) == 0
+    rec = json.loads((again / "distill.json").read_text())
+    assert rec["init"]["checkpoint"] == str((run / "checkpoint.pt").resolve()) and len(rec["stores"]) == 2
+    w0 = torch.load(run / "checkpoint.pt", weights_only=False)["model"]
+    w1 = torch.load(again / "checkpoint.pt", weights_only=False)["model"]
+    for k in w0:
+        torch.testing.assert_close(w1[k], w0[k], atol=1e-6, rtol=0)  # started from the student's weights
+    # an --init of another architecture, or with --resume: one line, and no run folder
+    other = tmp_path / "other.yaml"
+    other.write_text(cfg.read_text().replace("  d_model: 16\n", "  d_model: 8\n"))
+    base = ["distill", "--store", str(st), "--library", str(lib), "--s-encoder", str(enc), "--no-progress"]
+    e = _one_line(main, base + ["--out", str(tmp_path / "r3"), "--preset", str(other), "--init", str(run)], capsys)
+    assert "its weights do not fit this student" in e and not (tmp_path / "r3").exists()
+    e = _one_line(main, base + ["--out", str(again), "--preset", str(slow), "--init", str(run), "--resume"], capsys)
+    assert "drop one of them" in e
+    e = _one_line(main, ["rollout", "--library", str(lib), "--teachers", str(teachers), "--store",
+                         str(tmp_path / "d2"), "--preset", str(cfg), "--s-encoder", str(enc)], capsys)
+    assert "--s-encoder goes with --policy" in e and not (tmp_path / "d2").exists()

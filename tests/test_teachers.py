@@ -429,6 +429,63 @@ def test_rollout_action_noise_applies_noise_and_stores_the_teachers_own_action(t
         _rollout_cfg(action_noise=-0.1)
 
 
+class _ConstantPolicy:
+    """A policy that always asks for one action (the evaluator's protocol): a stand-in for a student that acts
+    in a DAgger rollout, so that what was applied and what was labelled can be told apart."""
+
+    name = "constant"
+
+    def __init__(self, value: float):
+        self.value, self.bound = value, 0
+
+    def bind(self, env) -> None:
+        self.bound += 1
+
+    def act(self, env):
+        return torch.full((env.num_envs, env.num_actions), self.value, device=env.torch_device)
+
+    def describe(self) -> dict:
+        return {"kind": "constant", "value": self.value}
+
+
+def test_dagger_rollout_applies_the_acting_policy_and_stores_the_teachers_labels_whole(trained, tmp_path):
+    # ugt rollout --policy: the acting policy's action reaches the env (the next step's previous_action), the
+    # teacher's mean action is the stored label, and every episode the guard did not cut is kept whole
+    from tensordict import TensorDict
+
+    from ugt.data.store import open_store
+    from ugt.sim.env import pose_env
+    from ugt.teachers.rollout import rollout_teachers, run_batch
+    from ugt.teachers.train import load_policy
+
+    out, _ = trained
+    actor, cfg, _ = load_policy(out / "box", "cpu")
+    env = pose_env([_box()], [0, 0], cfg.env.model_copy(update={"device": "cpu"}))
+    env.reset_to([0, 1])
+    first = actor(TensorDict({"policy": env.obs_t}, batch_size=[2])).clamp(-1, 1)
+    arrays = run_batch(env, [(slice(0, 2), actor)], 3, record=True, acting=_ConstantPolicy(0.25))["arrays"]
+    torch.testing.assert_close(arrays["action"][0], first)  # the label: the teacher's own action
+    torch.testing.assert_close(arrays["previous_action"][1], torch.full((2, 24), 0.25))  # applied: the acting one
+    store = tmp_path / "dagger"
+    acting = _ConstantPolicy(0.0)
+    summary = rollout_teachers(None, out, store, _rollout_cfg(trajectories_per_object=3), env_objects={"box": _box()},
+                               progress=False, acting=(acting, {"policy": "constant:0", "sha256": "abc"}))["box"]
+    assert acting.bound == 1 and summary["trajectories"] == 3 and summary["complete"]
+    assert 0.0 <= summary["acting_success_rate_run"] <= 1.0
+    st = open_store(store)
+    assert st.config["kind"] == "dagger_rollout" and st.config["acting"] == {"policy": "constant:0", "sha256": "abc"}
+    assert "trim_after_success" not in st.config
+    assert [ref.length for ref in st.episodes("box")] == [T] * 3  # whole episodes, however they ended
+    # a teacher rollout never resumes into a DAgger store, and vision data is refused
+    with pytest.raises(UgtError, match="different config"):
+        rollout_teachers(None, out, store, _rollout_cfg(trajectories_per_object=4), env_objects={"box": _box()},
+                         progress=False)
+    with pytest.raises(UgtError, match="drop --vision"):
+        rollout_teachers(None, out, tmp_path / "v", _rollout_cfg(vision=True), env_objects={"box": _box()},
+                         progress=False, acting=(acting, {"policy": "constant:0", "sha256": "abc"}))
+    assert not (tmp_path / "v").exists()
+
+
 def test_rollout_trims_counts_and_resumes_after_a_kill_mid_chunk(trained, tmp_path):
     from ugt.data.store import open_store
     from ugt.teachers.rollout import rollout_teachers

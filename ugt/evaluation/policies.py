@@ -39,16 +39,6 @@ class Policy(Protocol):
         """JSON-able facts recorded in eval.json (checkpoint, step, setting, ...)."""
 
 
-def _student_file(path: str | Path) -> Path:
-    from ugt.student.train import CHECKPOINT
-
-    p = Path(path)
-    f = p / CHECKPOINT if p.is_dir() else p
-    if not f.is_file():
-        raise UgtError(f"no student checkpoint at {f}: pass the checkpoint.pt (or the run folder) `ugt distill` wrote")
-    return f
-
-
 class StudentPolicy:
     """The distilled UniGraspTransformer, in the setting it was distilled in (its ``distill.json``).
 
@@ -66,9 +56,9 @@ class StudentPolicy:
         from ugt.config import validate
         from ugt.encoders import load_encoder
         from ugt.student.distill import SOURCES, encoder_file, file_sha256, read_distill_record
-        from ugt.student.train import StudentConfig, build_model, load_checkpoint
+        from ugt.student.train import StudentConfig, build_model, load_checkpoint, student_file
 
-        self.file = _student_file(checkpoint)
+        self.file = student_file(checkpoint)
         fix = "pass --policy student:CKPT with the checkpoint.pt (or run folder) `ugt distill` wrote"
         saved = load_checkpoint(self.file, fix=fix)
         if "model" not in saved or not isinstance(saved.get("config"), dict):

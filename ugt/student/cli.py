@@ -21,6 +21,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", type=Path, required=True, help="run folder (checkpoint.pt, log.csv, train.json, distill.json)")
     p.add_argument("--preset", default="paper", help="smoke | demo | paper | a YAML file (default paper)")
     p.add_argument("--resume", action="store_true", help="continue the checkpoint in --out")
+    p.add_argument("--init", type=Path, default=None, metavar="CKPT",
+                   help="start from this student's weights (checkpoint.pt or run folder, same architecture) instead "
+                        "of random ones: a further round, e.g. on a DAgger store (`ugt rollout --policy`) beside the first")
     length = p.add_mutually_exclusive_group()
     length.add_argument("--steps", type=int, default=None, help="override student.steps (and student.epochs, if set)")
     length.add_argument("--epochs", type=float, default=None,
@@ -59,7 +62,7 @@ def _distill(args) -> int:
                           device=args.device, seed=args.seed)
     dcfg = load_section(args.preset, "distill", DistillConfig, {"seed": args.seed} if args.seed is not None else None)
     s = distill(args.store, args.library, args.s_encoder, args.out, scfg, dcfg, v_encoder=args.v_encoder,
-                resume=args.resume, progress=not args.no_progress, setting=args.setting)
+                resume=args.resume, progress=not args.no_progress, setting=args.setting, init=args.init)
     how = f", resumed at {s['resumed_from']}" if s["resumed_from"] else ""
     print(f"distill ({s['setting']}): {s['step']} steps{how} on {s['device']}, {s['objects']} objects, "
           f"{s['epochs']} epochs of {s['store_steps']} stored steps{' (resident)' if s.get('resident') else ''}, loss {'n/a' if s['loss'] != s['loss'] else format(s['loss'], '.4g')}; {args.out / 'checkpoint.pt'}")

@@ -173,12 +173,18 @@ def make_batches(ds, convert, workers: int, pin_memory: bool):
 
 
 def distill(stores, library, s_encoder, out, student_cfg=None, distill_cfg: DistillConfig | None = None,
-            v_encoder=None, resume: bool = False, progress: bool = True, setting: str | None = None) -> dict:
-    """Distil the student from ``stores`` into ``out``; returns train_student's summary (+ data sizes)."""
+            v_encoder=None, resume: bool = False, progress: bool = True, setting: str | None = None,
+            init=None) -> dict:
+    """Distil the student from ``stores`` into ``out``; returns train_student's summary (+ data sizes).
+
+    ``init``: a student checkpoint (file or run folder) of the same architecture whose weights the run starts
+    from instead of random ones (a new optimiser and schedule): another round on more data, e.g. a DAgger
+    rollout's store beside the first (``ugt rollout --policy``)."""
     from ugt.assets.library import load_library
     from ugt.data.reader import TrajectoryDataset
     from ugt.student.features import ObjectFeaturizer, stack_clouds
-    from ugt.student.train import CHECKPOINT, StudentConfig, _device, build_model, distributed, train_student
+    from ugt.student.train import (CHECKPOINT, StudentConfig, _device, build_model, distributed, student_file,
+                                   train_student)
 
     dcfg = distill_cfg or DistillConfig()
     if setting is not None:
@@ -190,6 +196,12 @@ def distill(stores, library, s_encoder, out, student_cfg=None, distill_cfg: Dist
         raise UgtError(f"--resume: no {CHECKPOINT} in {out}; drop --resume to start a new run there")
     if not resume and ckpt.is_file():
         raise UgtError(f"{out} already holds a student checkpoint; pass --resume to continue it or another --out")
+    init_file = None
+    if init is not None:
+        if resume:
+            raise UgtError("--init starts a new run from another student's weights; a --resume continues its own "
+                           "checkpoint: drop one of them")
+        init_file = student_file(init)
     opened = _open_stores(stores if isinstance(stores, (list, tuple)) else [stores])
     vision = dcfg.setting == "vision"
     if vision:
@@ -302,14 +314,25 @@ def distill(stores, library, s_encoder, out, student_cfg=None, distill_cfg: Dist
               "batches_per_epoch": per_epoch, "resident": resident, "student_steps": scfg.steps,
               "student_epochs": epochs_asked, "distill": dcfg.model_dump(mode="json"),
               # the env the trajectories were recorded in, so that `ugt eval` can say where its env differs
-              "store_env": _store_env(opened)}
+              "store_env": _store_env(opened),
+              "init": None if init_file is None else {"checkpoint": str(init_file.resolve()),
+                                                      "sha256": file_sha256(init_file)}}
+    # before anything is written to out, so that an --init that does not fit leaves nothing
+    torch.manual_seed(scfg.seed)  # the initial weights follow student.seed (`ugt distill --seed`), as dropout does
+    model = build_model(scfg)
+    if init_file is not None:
+        from ugt.io import saved_state_fits
+        from ugt.student.train import load_checkpoint
+
+        fix = "pass a student of this preset's student: architecture (blocks, d_model, heads, ffn, head_dims, groups)"
+        saved = load_checkpoint(init_file, fix=fix, keys=("model",))
+        with saved_state_fits(init_file, "its weights do not fit this student", fix):
+            model.load_state_dict(saved["model"])
     _check_record(out, record, resume)
     if rank == 0:
         out.mkdir(parents=True, exist_ok=True)
         atomic_write_json(out / DISTILL_JSON, record)
 
-    torch.manual_seed(scfg.seed)  # the initial weights follow student.seed (`ugt distill --seed`), as dropout does
-    model = build_model(scfg)
     summary = train_student(model, batches, scfg, out, resume=resume, progress=progress)
     summary.update({"setting": dcfg.setting, "objects": len(ds.objects), "store_steps": ds.steps,
                     "epochs": round(summary["step"] * scfg.batch_size * world / max(1, ds.steps), 4),

@@ -44,6 +44,15 @@ from ugt.config import StrictModel
 from ugt.student.model import ACTION_DIM, STATE_GROUPS, UniGraspTransformer
 
 CHECKPOINT = "checkpoint.pt"
+
+
+def student_file(path: str | Path) -> Path:
+    """The checkpoint file of a student given as its file or its run folder (``ugt distill --out``)."""
+    p = Path(path)
+    f = p / CHECKPOINT if p.is_dir() else p
+    if not f.is_file():
+        raise UgtError(f"no student checkpoint at {f}: pass the checkpoint.pt (or the run folder) `ugt distill` wrote")
+    return f
 LOG = "log.csv"
 SUMMARY = "train.json"
 # Fields that may change between a run and its resume (more steps, other cadence); any other change

@@ -63,6 +63,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     r.add_argument("--vision", action="store_true", default=None,
                    help="override rollout.vision: true (render the cameras of rollout.cameras and store the "
                         "partial clouds, for the V-Encoder and the vision student)")
+    r.add_argument("--policy", default=None, metavar="SPEC",
+                   help="DAgger data: this policy acts (student:CKPT of `ugt distill`, state setting; or dagger:DIR) "
+                        "and each world's teacher labels every state with its mean action; every episode the guard "
+                        "did not cut is kept whole, M per object (then `ugt distill --init CKPT` on both stores)")
+    r.add_argument("--s-encoder", type=Path, default=None,
+                   help="with --policy student:...: the S-Encoder it was distilled with (default: its distill.json's)")
     r.add_argument("--device", default=None, help="cpu | cuda[:N] | auto (default: the preset's)")
     r.set_defaults(func=_rollout)
 
@@ -117,8 +123,19 @@ def _rollout(args) -> int:
     cfg = load_section(args.preset, "rollout", RolloutConfig,
                        _overrides(args, {"trajectories": "trajectories_per_object", "worlds": "worlds",
                                          "vision": "vision", "device": "device"}))
-    s = rollout_teachers(args.library, args.teachers, args.store, cfg, objects=args.objects)
+    acting = None
+    if args.policy is not None:
+        from ugt.teachers.rollout import acting_policy
+        from ugt.teachers.train import teacher_device
+
+        acting = acting_policy(args.policy, args.s_encoder, teacher_device(cfg.device))
+    elif args.s_encoder is not None:
+        from ugt import UgtError
+
+        raise UgtError("--s-encoder goes with --policy student:CKPT (the student that acts); drop it")
+    s = rollout_teachers(args.library, args.teachers, args.store, cfg, objects=args.objects, acting=acting)
     full = sum(1 for v in s.values() if v["complete"])
-    print(f"rollout: {full}/{len(s)} objects have {cfg.trajectories_per_object} trajectories in {args.store}")
+    what = "DAgger episodes" if acting else "trajectories"
+    print(f"rollout: {full}/{len(s)} objects have {cfg.trajectories_per_object} {what} in {args.store}")
     print(json.dumps(s, indent=1))
     return 0 if full == len(s) else 1

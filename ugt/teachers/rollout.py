@@ -15,6 +15,14 @@ object must also still be at the goal after the last step (an object that only p
 trimmed to steps 0..min(last success step, first success step + trim_after_success), where "success
 step" t means the state after action t is within the threshold (the reference's rule).
 
+DAgger data (``acting``, ``ugt rollout --policy``): another policy acts, a distilled student say, and each
+world's teacher labels every state it visits with its mean action, which is what the store's ``action`` holds.
+The student then learns what its teacher would do in the states the student itself reaches, where a store of
+the teachers' own paths has nothing (the students reach the goal as often as their teachers but hold the object
+far less; on the CPU the online DAgger baseline held where the offline student dropped,
+docs/results/logs/dagger_hold_probe_cpu.log). Every episode the guard did not cut is kept, whole, successful
+or not: the drops are the states that need labels. ``ugt distill --init`` then trains on.
+
 Resume: the store's (object, pose) pairs are skipped and an object stops at M. Poses whose episode failed
 are listed in ``<store>/rollout_failed.json`` (written after each batch, per teacher checkpoint: a
 retrained teacher starts afresh) and are not tried again by the same teacher: GPU
@@ -65,11 +73,14 @@ def store_groups(vision: bool = False, num_points: int = 1024) -> dict:
     return g
 
 
-def run_batch(env, policies, steps: int, record: bool = False, action_noise: float = 0.0, generator=None) -> dict:
+def run_batch(env, policies, steps: int, record: bool = False, action_noise: float = 0.0, generator=None,
+              acting=None) -> dict:
     """Run one synchronous episode batch from the current reset state.
 
     ``action_noise`` > 0: the applied action is the policies' plus Gaussian noise of that std (``generator``
     draws it), clamped to [-1, 1]; the recorded ``action`` is the policies' own, clamped (``RolloutConfig``).
+    ``acting``: a policy bound to ``env`` (``ugt.evaluation.policies``) whose action is applied instead; the
+    recorded ``action`` is still the policies' (the teachers' labels, DAgger).
 
     ``policies``: [(slice of worlds, actor)] covering all worlds. Returns on the device:
     ``success`` [W] bool (sticky flag, guard-reset worlds False), ``success_before_guard`` [W] bool (also the
@@ -121,7 +132,7 @@ def run_batch(env, policies, steps: int, record: bool = False, action_noise: flo
                     for name in VISION_STORE_NAMES:
                         arrays[name][t] = env.obs_group(name)
             clean = batch.guard_flags == 0  # no guard reset yet
-            applied = actions
+            applied = actions if acting is None else acting.act(env)
             if action_noise > 0:
                 noise = torch.randn(actions.shape, generator=generator, device=dev)
                 applied = (actions + action_noise * noise).clamp_(-1.0, 1.0)
@@ -130,8 +141,9 @@ def run_batch(env, policies, steps: int, record: bool = False, action_noise: flo
             # the pose before this step: a guard reset has already moved the object back to a stored pose
             exit_pos = torch.where(first[:, None], pose[:, :3], exit_pos)
             contact += env.terms_t[:, f_c]
-            if record:  # the label: what the policies asked for (as the env sanitises it), not the noise
-                arrays["action"][t] = env.actions_t if action_noise <= 0 else actions.nan_to_num(0.0).clamp(-1.0, 1.0)
+            if record:  # the label: what the policies asked for (as the env sanitises it), not the noise or the acting
+                labelled = action_noise <= 0 and acting is None
+                arrays["action"][t] = env.actions_t if labelled else actions.nan_to_num(0.0).clamp(-1.0, 1.0)
             pose = env.object_pose_t()  # state_0 re-read: the scene may swap its state buffers while stepping
             pos = pose[:, :3]
             hit[t] = batch.at_goal_now  # the step's at-goal test, done once (GuardedEpisodes)
@@ -177,25 +189,46 @@ def read_failed_poses(path: Path) -> dict:
     return failed
 
 
-def _store_config(cfg: RolloutConfig, env_cfg) -> dict:
+def _store_config(cfg: RolloutConfig, env_cfg, acting: dict | None = None) -> dict:
     # What makes two runs' trajectories comparable; M and W may change between resumes.
     e = env_cfg.model_dump(mode="json")
     e.pop("device", None)
     e.pop("seed", None)
+    if acting is not None:  # DAgger data: whole episodes of the acting policy, labelled by the teachers
+        noise = {"action_noise": cfg.action_noise} if cfg.action_noise else {}
+        return {"kind": "dagger_rollout", "acting": acting, **noise, "env": e}
     # keep is recorded only where it is not the default, so that stores written before it resume as they were
     held = {"keep": "held"} if cfg.keep == "held" else {}
     noise = {"action_noise": cfg.action_noise} if cfg.action_noise else {}  # likewise
     return {"kind": "teacher_rollout", "trim_after_success": cfg.trim_after_success, **held, **noise, "env": e}
 
 
+def acting_policy(spec: str, s_encoder=None, device: str = "cpu"):
+    """(policy, record) for ``ugt rollout --policy SPEC`` (``student:CKPT``, ``dagger:DIR``: eval's specs):
+    the policy that acts in a DAgger rollout, and what the store records of it (spec and checkpoint hash)."""
+    from ugt.evaluation.policies import make_policy
+
+    policy = make_policy(spec, s_encoder, device)
+    if getattr(policy, "setting", "state") != "state":
+        raise UgtError(f"--policy {spec}: a vision-setting student needs the cameras in the rollout; DAgger "
+                       f"rollouts take state-setting students (distill --setting state)")
+    ck = policy.describe().get("checkpoint")
+    return policy, {"policy": spec, "sha256": file_sha256(Path(ck)) if ck else None}
+
+
 def rollout_teachers(library: Path | None, teachers_dir: Path, store: Path, cfg: RolloutConfig, *,
                      objects: Sequence[str] | None = None, env_objects: dict | None = None, progress=True,
-                     log=print) -> dict:
+                     log=print, acting=None) -> dict:
     """Fill ``store`` with up to M successful trajectories per object. Returns per-object counts.
 
     ``objects``: ids (default: every finished teacher under ``teachers_dir``). ``env_objects``:
     {id: EnvObject} whose ``poses`` are the rollout poses, instead of loading them from ``library``.
+    ``acting``: (policy, record) from ``acting_policy``: DAgger data (the module doc): M episodes per object of
+    that policy, labelled by the teachers, each kept whole unless the guard cut it.
     """
+    if acting is not None and cfg.vision:
+        raise UgtError("a DAgger rollout (--policy) stores state-setting data; drop --vision (rollout.vision)")
+    driver, driver_record = acting if acting is not None else (None, None)
     from ugt.data.store import TrajectoryWriter
     from ugt.sim.env import objects_from_library
 
@@ -230,7 +263,7 @@ def rollout_teachers(library: Path | None, teachers_dir: Path, store: Path, cfg:
             # rollout.vision decides: a state-trained teacher's env has the cameras off
             vis = {"vision": True, "cameras": cfg.cameras} if cfg.vision else {}
             env_cfg = base.model_copy(update={"device": device, "seed": cfg.seed, **vis})
-            conf = _store_config(cfg, env_cfg)
+            conf = _store_config(cfg, env_cfg, driver_record)
             if writer is None:  # opened with the first teacher's env: one store holds one env setting
                 groups = store_groups(cfg.vision, cfg.cameras.num_points)
                 writer = TrajectoryWriter(store, conf, groups, chunk_steps=cfg.chunk_steps)
@@ -246,8 +279,10 @@ def rollout_teachers(library: Path | None, teachers_dir: Path, store: Path, cfg:
             W = min(cfg.worlds, max(1, len(obj.poses)))
             env = pose_env([obj], [0] * W, env_cfg)
             teacher_hash = file_sha256(ck)
-            if failed.get(oid, {}).get("teacher") != teacher_hash:  # another checkpoint failed those poses
-                failed[oid] = {"teacher": teacher_hash, "poses": []}
+            # a DAgger rollout's lost poses are the acting policy's too: keyed by both checkpoints
+            run_key = teacher_hash if acting is None else f"{teacher_hash}+{driver_record['sha256']}"
+            if failed.get(oid, {}).get("teacher") != run_key:  # another checkpoint failed those poses
+                failed[oid] = {"teacher": run_key, "poses": []}
             lost = set(failed[oid]["poses"])
             pending = [i for i in range(len(obj.poses)) if i not in stored and i not in lost]
             new = run = 0
@@ -258,15 +293,22 @@ def rollout_teachers(library: Path | None, teachers_dir: Path, store: Path, cfg:
 
                 gen = torch.Generator(device=env.torch_device)
                 gen.manual_seed(cfg.seed)
+            if acting is not None:
+                driver.bind(env)
+            acting_won = 0
             while have < M and pending:
                 batch, pending = pending[:W], pending[W:]
                 idx = batch + [batch[-1]] * (W - len(batch))  # pad; the padding worlds are ignored
                 env.reset_to(idx)
                 r = run_batch(env, [(slice(0, W), actor)], T, record=True, action_noise=cfg.action_noise,
-                              generator=gen)
+                              generator=gen, acting=driver)
                 run += len(batch)
                 hit = r["hit"].cpu().numpy()
-                ok = kept_worlds(r, hit, cfg.keep)[:len(batch)]
+                if acting is None:
+                    ok = kept_worlds(r, hit, cfg.keep)[:len(batch)]
+                else:  # every episode the guard did not cut, whole
+                    ok = ~r["broken"].cpu().numpy()[:len(batch)]
+                    acting_won += int(r["success"].cpu().numpy()[:len(batch)].sum())
                 if progress:
                     log(f"rollout {oid}: {have + min(int(ok.sum()), M - have)}/{M} kept after {run} episodes")
                 now_lost = {int(i) for i, good in zip(batch, ok[:len(batch)]) if not good}
@@ -278,7 +320,7 @@ def rollout_teachers(library: Path | None, teachers_dir: Path, store: Path, cfg:
                     continue
                 host = {k: v.cpu().numpy() for k, v in r["arrays"].items()}
                 for w in np.flatnonzero(ok):
-                    L = trim_length(hit[:, w], cfg.trim_after_success)
+                    L = T if acting is not None else trim_length(hit[:, w], cfg.trim_after_success)
                     writer.add_episode(oid, int(idx[w]), {k: v[:L, w] for k, v in host.items()}, teacher_hash)
                     have += 1
                     new += 1
@@ -291,7 +333,13 @@ def rollout_teachers(library: Path | None, teachers_dir: Path, store: Path, cfg:
             summary[oid] = {"trajectories": have, "new": new, "episodes_run": run, "complete": complete,
                             "success_rate_run": round(new / run, 4) if run else None,
                             "failed_poses": len(lost)}
-            if not complete:
+            if acting is not None:  # new / run is the share kept; this is the acting policy's own success
+                summary[oid]["acting_success_rate_run"] = round(acting_won / run, 4) if run else None
+            if not complete and acting is not None:
+                log(f"rollout: {oid}: only {have} of {M} DAgger episodes from its {len(obj.poses)} rollout poses "
+                    f"({len(lost)} cut by the guard and not retried, see {failed_file.name}); generate more rollout "
+                    "poses (`ugt poses`) or lower trajectories_per_object")
+            elif not complete:
                 log(f"rollout: {oid}: only {have} of {M} successful trajectories from its {len(obj.poses)} rollout "
                     f"poses ({new} of {run} episodes this run succeeded; {len(lost)} poses failed "
                     f"and are not retried, see {failed_file.name}); train the teacher longer, generate more "
