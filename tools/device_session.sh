@@ -299,11 +299,32 @@ if [ -f "$run/eval/eval.json" ]; then
        --policy student:$run/student_$name --s-encoder $run/encoder_s --out $run/eval_$name \
        --preset $W/preset_$name.yaml --no-progress --device $DEVICE --objects $objs" || true
   }
+  # 3e'. ONLY naming daggerround: one DAgger round for the K = 12 student (ugt rollout --policy): it acts from the
+  #     same rollout poses while each world's teacher labels every state it visits (every episode the guard did
+  #     not cut, whole), then a K = 12 trained on from its weights (distill --init) on both stores, and its eval.
+  #     The students reach their teachers' success but hold 26-44% of their hold (sessions 28, 29): does training
+  #     on the teachers' labels of the student's own states close that?
+  dagger_round() {
+    local rolled
+    rolled=$($PY -c "import json; print(' '.join(sorted(json.load(open('$run/trajectories/manifest.json'))['objects'])))")
+    ONLY="$ONLY daggerround_rollout" step daggerround_rollout 60 "ugt rollout --library $run/library --teachers \
+       $run/teachers --store $run/trajectories_daggerround --preset $preset --objects $rolled \
+       --policy student:$run/student --device $DEVICE || [ -f $run/trajectories_daggerround/manifest.json ]" || true
+    [ -f "$W/done/daggerround_rollout" ] && ONLY="$ONLY daggerround_distill" step daggerround_distill 120 "ugt distill \
+       --store $run/trajectories --store $run/trajectories_daggerround --library $run/library --s-encoder $run/encoder_s \
+       --out $run/student_daggerround --preset $preset --no-progress --device $DEVICE \
+       \$( [ -f $run/student_daggerround/checkpoint.pt ] && echo --resume || echo --init $run/student )" || true
+    [ -f "$W/done/daggerround_distill" ] && ONLY="$ONLY daggerround_eval" step daggerround_eval 60 "ugt eval \
+       --library $run/library --teachers $run/teachers --policy student:$run/student_daggerround \
+       --s-encoder $run/encoder_s --out $run/eval_daggerround --preset $preset --no-progress --device $DEVICE \
+       --objects $objs" || true
+  }
   # after the K = 0 pair where this call runs it (ONLY naming eval_k0)
   if { [ -f "$W/done/eval_k0" ] || [[ " ${ONLY:-} " != *" eval_k0 "* ]]; } && [ -f "$run/trajectories/manifest.json" ]; then
     [[ " ${ONLY:-} " == *" trim60 "* ]] && rollout_variant trim60 rollout.trim_after_success=60
     [[ " ${ONLY:-} " == *" noise "* ]] && rollout_variant noise rollout.action_noise="${NOISE:-0.1}"
     [[ " ${ONLY:-} " == *" keepheld "* ]] && rollout_variant keepheld rollout.keep=held
+    [[ " ${ONLY:-} " == *" daggerround "* ]] && [ -f "$run/student/checkpoint.pt" ] && dagger_round
   fi
 fi
 # 3e. the student's two data paths on one synthetic store of the demo pipeline's size (tools/bench_distill.py):

@@ -11,7 +11,7 @@ Writes, from what the run itself recorded (nothing is typed in by hand):
   eval_demo.json     the student (K = 12) and the MLP-only baseline (K = 0): success (and held) per split
                      (train, test_seen_category, test_unseen_category), sizes, timings, card; where the lease ran
                      them, extra seeds and the K = 12 students of the rollout variants: the paper's trim (trim_vs_trim60),
-                     rollout.action_noise (noise_vs_none), rollout.keep: held (keepheld_vs_success), one trained longer on the same store (long_vs_default);
+                     rollout.action_noise (noise_vs_none), rollout.keep: held (keepheld_vs_success), a DAgger round (daggerround_vs_k12), one trained longer on the same store (long_vs_default);
                      the DAgger baseline (dagger_vs_k12); each student beside its teachers (against_teachers)
   demo/              the evaluation reports (Markdown + PNG) of both students
   bench_env.json     this run's cases appended to the file's list of runs (each run names its card)
@@ -316,6 +316,7 @@ def eval_demo(run: Path, card: str, date: str) -> dict | None:
                                   ("K=12 trim 60", "eval_trim60", "student_trim60"),
                                   ("K=12 noise", "eval_noise", "student_noise"),
                                   ("K=12 keep held", "eval_keepheld", "student_keepheld"),
+                                  ("K=12 DAgger round", "eval_daggerround", "student_daggerround"),
                                   ("K=12 long", "eval_long", "student_long"), ("DAgger", "eval_dagger", "dagger"),
                                   *seeded):
         e = _load(run / folder / "eval.json")
@@ -350,6 +351,10 @@ def eval_demo(run: Path, card: str, date: str) -> dict | None:
             ("keepheld_vs_success", "K=12 keep held", ("success", "keep_held"),
              "K = 12 on the preset's rollout, which keeps the successful episodes (K=12), against one keeping only those "
              "still at the goal at the end (rollout.keep: held; K=12 keep held)" + same),
+            ("daggerround_vs_k12", "K=12 DAgger round", ("k12", "dagger_round"),
+             "K = 12 distilled from the store (K=12) against the same student trained on from its weights on that store "
+             "and a DAgger round's (the student acting from the rollout poses, its teachers labelling; K=12 DAgger "
+             "round)" + same),
             ("long_vs_default", "K=12 long", ("default", "long"),
              "K = 12 trained the preset's length (student.steps or student.epochs; K=12) against one trained longer on the same store (K=12 long)"
              + same),
@@ -551,7 +556,7 @@ def main(argv=None) -> None:
             e["pipeline_stage_seconds"] = stages
             _write(a.out / "eval_demo.json", e)
             for folder in ("eval", "eval_k0", "eval_vision", "eval_trim60", "eval_noise", "eval_keepheld", "eval_long",
-                           "eval_dagger"):
+                           "eval_dagger", "eval_daggerround"):
                 src = run / folder
                 if src.is_dir():
                     dst = a.out / "demo" / folder
