@@ -471,7 +471,7 @@ def test_dagger_rollout_applies_the_acting_policy_and_stores_the_teachers_labels
     summary = rollout_teachers(None, out, store, _rollout_cfg(trajectories_per_object=3), env_objects={"box": _box()},
                                progress=False, acting=(acting, {"policy": "constant:0", "sha256": "abc"}))["box"]
     assert acting.bound == 1 and summary["trajectories"] == 3 and summary["complete"]
-    assert 0.0 <= summary["acting_success_rate_run"] <= 1.0
+    assert 0.0 <= summary["acting_success_rate_run"] <= 1.0 and "success_rate_run" not in summary
     st = open_store(store)
     assert st.config["kind"] == "dagger_rollout" and st.config["acting"] == {"policy": "constant:0", "sha256": "abc"}
     assert "trim_after_success" not in st.config

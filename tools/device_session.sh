@@ -303,7 +303,8 @@ if [ -f "$run/eval/eval.json" ]; then
   #     same rollout poses while each world's teacher labels every state it visits (every episode the guard did
   #     not cut, whole), then a K = 12 trained on from its weights (distill --init) on both stores, and its eval.
   #     The students reach their teachers' success but hold 26-44% of their hold (sessions 28, 29): does training
-  #     on the teachers' labels of the student's own states close that?
+  #     on the teachers' labels of the student's own states close that? DAGGER_ROUND_EPOCHS (default 25) passes
+  #     over the two stores, which hold about twice the first student's data: about its steps again, from its weights.
   dagger_round() {
     local rolled
     rolled=$($PY -c "import json; print(' '.join(sorted(json.load(open('$run/trajectories/manifest.json'))['objects'])))")
@@ -312,7 +313,7 @@ if [ -f "$run/eval/eval.json" ]; then
        --policy student:$run/student --device $DEVICE || [ -f $run/trajectories_daggerround/manifest.json ]" || true
     [ -f "$W/done/daggerround_rollout" ] && ONLY="$ONLY daggerround_distill" step daggerround_distill 120 "ugt distill \
        --store $run/trajectories --store $run/trajectories_daggerround --library $run/library --s-encoder $run/encoder_s \
-       --out $run/student_daggerround --preset $preset --no-progress --device $DEVICE \
+       --out $run/student_daggerround --preset $preset --no-progress --device $DEVICE --epochs ${DAGGER_ROUND_EPOCHS:-25} \
        \$( [ -f $run/student_daggerround/checkpoint.pt ] && echo --resume || echo --init $run/student )" || true
     [ -f "$W/done/daggerround_distill" ] && ONLY="$ONLY daggerround_eval" step daggerround_eval 60 "ugt eval \
        --library $run/library --teachers $run/teachers --policy student:$run/student_daggerround \

@@ -333,7 +333,8 @@ def rollout_teachers(library: Path | None, teachers_dir: Path, store: Path, cfg:
             summary[oid] = {"trajectories": have, "new": new, "episodes_run": run, "complete": complete,
                             "success_rate_run": round(new / run, 4) if run else None,
                             "failed_poses": len(lost)}
-            if acting is not None:  # new / run is the share kept; this is the acting policy's own success
+            if acting is not None:  # new / run is not a success rate here: the acting policy's own success is
+                del summary[oid]["success_rate_run"]
                 summary[oid]["acting_success_rate_run"] = round(acting_won / run, 4) if run else None
             if not complete and acting is not None:
                 log(f"rollout: {oid}: only {have} of {M} DAgger episodes from its {len(obj.poses)} rollout poses "
