@@ -466,6 +466,13 @@ def test_dagger_rollout_applies_the_acting_policy_and_stores_the_teachers_labels
     arrays = run_batch(env, [(slice(0, 2), actor)], 3, record=True, acting=_ConstantPolicy(0.25))["arrays"]
     torch.testing.assert_close(arrays["action"][0], first)  # the label: the teacher's own action
     torch.testing.assert_close(arrays["previous_action"][1], torch.full((2, 24), 0.25))  # applied: the acting one
+    env.reset_to([0, 1])  # with noise, the noise goes on the acting policy's action; the label stays the teacher's
+    first = actor(TensorDict({"policy": env.obs_t}, batch_size=[2])).clamp(-1, 1)
+    noisy = run_batch(env, [(slice(0, 2), actor)], 3, record=True, acting=_ConstantPolicy(0.25), action_noise=0.3,
+                      generator=torch.Generator().manual_seed(0))["arrays"]
+    torch.testing.assert_close(noisy["action"][0], first)
+    expected = (0.25 + 0.3 * torch.randn((2, 24), generator=torch.Generator().manual_seed(0))).clamp(-1, 1)
+    torch.testing.assert_close(noisy["previous_action"][1], expected)  # the step-0 draw, on the acting action
     store = tmp_path / "dagger"
     acting = _ConstantPolicy(0.0)
     summary = rollout_teachers(None, out, store, _rollout_cfg(trajectories_per_object=3), env_objects={"box": _box()},

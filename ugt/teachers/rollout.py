@@ -79,8 +79,8 @@ def run_batch(env, policies, steps: int, record: bool = False, action_noise: flo
 
     ``action_noise`` > 0: the applied action is the policies' plus Gaussian noise of that std (``generator``
     draws it), clamped to [-1, 1]; the recorded ``action`` is the policies' own, clamped (``RolloutConfig``).
-    ``acting``: a policy bound to ``env`` (``ugt.evaluation.policies``) whose action is applied instead; the
-    recorded ``action`` is still the policies' (the teachers' labels, DAgger).
+    ``acting``: a policy bound to ``env`` (``ugt.evaluation.policies``) whose action is applied instead (the noise,
+    if any, on top of it); the recorded ``action`` is still the policies' (the teachers' labels, DAgger).
 
     ``policies``: [(slice of worlds, actor)] covering all worlds. Returns on the device:
     ``success`` [W] bool (sticky flag, guard-reset worlds False), ``success_before_guard`` [W] bool (also the
@@ -133,9 +133,9 @@ def run_batch(env, policies, steps: int, record: bool = False, action_noise: flo
                         arrays[name][t] = env.obs_group(name)
             clean = batch.guard_flags == 0  # no guard reset yet
             applied = actions if acting is None else acting.act(env)
-            if action_noise > 0:
+            if action_noise > 0:  # on what is applied: the acting policy's action where one acts
                 noise = torch.randn(actions.shape, generator=generator, device=dev)
-                applied = (actions + action_noise * noise).clamp_(-1.0, 1.0)
+                applied = (applied + action_noise * noise).clamp_(-1.0, 1.0)
             _, _, _, ex = batch.step(applied)
             first = (ex["guard_flags"] != 0) & clean
             # the pose before this step: a guard reset has already moved the object back to a stored pose
@@ -194,12 +194,12 @@ def _store_config(cfg: RolloutConfig, env_cfg, acting: dict | None = None) -> di
     e = env_cfg.model_dump(mode="json")
     e.pop("device", None)
     e.pop("seed", None)
+    # keep and action_noise are recorded only where they are not the defaults, so that stores written before
+    # them resume as they were
+    noise = {"action_noise": cfg.action_noise} if cfg.action_noise else {}
     if acting is not None:  # DAgger data: whole episodes of the acting policy, labelled by the teachers
-        noise = {"action_noise": cfg.action_noise} if cfg.action_noise else {}
         return {"kind": "dagger_rollout", "acting": acting, **noise, "env": e}
-    # keep is recorded only where it is not the default, so that stores written before it resume as they were
     held = {"keep": "held"} if cfg.keep == "held" else {}
-    noise = {"action_noise": cfg.action_noise} if cfg.action_noise else {}  # likewise
     return {"kind": "teacher_rollout", "trim_after_success": cfg.trim_after_success, **held, **noise, "env": e}
 
 
@@ -280,7 +280,7 @@ def rollout_teachers(library: Path | None, teachers_dir: Path, store: Path, cfg:
             env = pose_env([obj], [0] * W, env_cfg)
             teacher_hash = file_sha256(ck)
             # a DAgger rollout's lost poses are the acting policy's too: keyed by both checkpoints
-            run_key = teacher_hash if acting is None else f"{teacher_hash}+{driver_record['sha256']}"
+            run_key = teacher_hash if driver is None else f"{teacher_hash}+{driver_record['sha256']}"
             if failed.get(oid, {}).get("teacher") != run_key:  # another checkpoint failed those poses
                 failed[oid] = {"teacher": run_key, "poses": []}
             lost = set(failed[oid]["poses"])
@@ -293,7 +293,7 @@ def rollout_teachers(library: Path | None, teachers_dir: Path, store: Path, cfg:
 
                 gen = torch.Generator(device=env.torch_device)
                 gen.manual_seed(cfg.seed)
-            if acting is not None:
+            if driver is not None:
                 driver.bind(env)
             acting_won = 0
             while have < M and pending:
@@ -304,7 +304,7 @@ def rollout_teachers(library: Path | None, teachers_dir: Path, store: Path, cfg:
                               generator=gen, acting=driver)
                 run += len(batch)
                 hit = r["hit"].cpu().numpy()
-                if acting is None:
+                if driver is None:
                     ok = kept_worlds(r, hit, cfg.keep)[:len(batch)]
                 else:  # every episode the guard did not cut, whole
                     ok = ~r["broken"].cpu().numpy()[:len(batch)]
@@ -320,7 +320,7 @@ def rollout_teachers(library: Path | None, teachers_dir: Path, store: Path, cfg:
                     continue
                 host = {k: v.cpu().numpy() for k, v in r["arrays"].items()}
                 for w in np.flatnonzero(ok):
-                    L = T if acting is not None else trim_length(hit[:, w], cfg.trim_after_success)
+                    L = T if driver is not None else trim_length(hit[:, w], cfg.trim_after_success)
                     writer.add_episode(oid, int(idx[w]), {k: v[:L, w] for k, v in host.items()}, teacher_hash)
                     have += 1
                     new += 1
@@ -333,10 +333,10 @@ def rollout_teachers(library: Path | None, teachers_dir: Path, store: Path, cfg:
             summary[oid] = {"trajectories": have, "new": new, "episodes_run": run, "complete": complete,
                             "success_rate_run": round(new / run, 4) if run else None,
                             "failed_poses": len(lost)}
-            if acting is not None:  # new / run is not a success rate here: the acting policy's own success is
+            if driver is not None:  # new / run is not a success rate here: the acting policy's own success is
                 del summary[oid]["success_rate_run"]
                 summary[oid]["acting_success_rate_run"] = round(acting_won / run, 4) if run else None
-            if not complete and acting is not None:
+            if not complete and driver is not None:
                 log(f"rollout: {oid}: only {have} of {M} DAgger episodes from its {len(obj.poses)} rollout poses "
                     f"({len(lost)} cut by the guard and not retried, see {failed_file.name}); generate more rollout "
                     "poses (`ugt poses`) or lower trajectories_per_object")
