@@ -62,6 +62,21 @@ def test_smoke_pipeline_runs_every_stage_and_resumes(tmp_path, capsys):
     teacher_dirs = sorted(p.name for p in (out / "teachers").iterdir() if p.is_dir())
     assert len(teacher_dirs) == 2 and all((out / "teachers" / d / "done.json").is_file() for d in teacher_dirs)
     assert all(json.loads((out / "teachers" / d / "done.json").read_text())["batched_update"] for d in teacher_dirs)
+    # pipeline.dagger_rounds: on the finished run, one DAgger round after the state student (the student acts, its
+    # teachers label; trained on from its weights over both stores; evaluated), the earlier stages resumed as done
+    cfg["pipeline"].update(dagger_rounds=1, dagger_round_epochs=2)
+    preset.write_text(yaml.safe_dump(cfg))
+    assert main(["pipeline", "--preset", str(preset), "--out", str(out), "--no-vision"]) == 0
+    printed = capsys.readouterr().out
+    assert "=== rollout dagger 1" in printed and "=== eval dagger 1" in printed
+    assert [c.read_bytes() for c in ckpts[:1]] == before[:1]  # the state student as it was
+    dagger = json.loads((out / "trajectories_dagger1" / "manifest.json").read_text())["config"]
+    assert dagger["kind"] == "dagger_rollout" and dagger["acting"]["policy"] == f"student:{out / 'student'}"
+    rec = json.loads((out / "student_dagger1" / "distill.json").read_text())
+    assert rec["init"]["checkpoint"] == str((out / "student" / "checkpoint.pt").resolve())
+    assert len(rec["stores"]) == 2 and rec["student_epochs"] == 2
+    r1 = json.loads((out / "eval_dagger1" / "eval.json").read_text())
+    assert r1["splits"]["train"]["objects"] == 2 and r1["policy"]["checkpoint"] == str(out / "student_dagger1" / "checkpoint.pt")
 
 
 def test_student_is_evaluated_on_the_train_objects_it_has_trajectories_of(tmp_path):

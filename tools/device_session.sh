@@ -299,26 +299,19 @@ if [ -f "$run/eval/eval.json" ]; then
        --policy student:$run/student_$name --s-encoder $run/encoder_s --out $run/eval_$name \
        --preset $W/preset_$name.yaml --no-progress --device $DEVICE --objects $objs" || true
   }
-  # 3e'. ONLY naming daggerround: one DAgger round for the K = 12 student (ugt rollout --policy): it acts from the
-  #     same rollout poses while each world's teacher labels every state it visits (every episode the guard did
-  #     not cut, whole), then a K = 12 trained on from its weights (distill --init) on both stores, and its eval.
-  #     The students reach their teachers' success but hold 26-44% of their hold (sessions 28, 29): does training
-  #     on the teachers' labels of the student's own states close that? DAGGER_ROUND_EPOCHS (default 25) passes
-  #     over the two stores, which hold about twice the first student's data: about its steps again, from its weights.
+  # 3e'. ONLY naming daggerround: one DAgger round for the K = 12 student, as `ugt pipeline` runs it with
+  #     pipeline.dagger_rounds: 1 on this run (its finished stages resume as done, its eval re-runs): the student
+  #     acts from the same rollout poses while each world's teacher labels every state it visits (every episode the
+  #     guard did not cut, whole; trajectories_dagger1), a K = 12 trained on from its weights over both stores
+  #     (student_dagger1, DAGGER_ROUND_EPOCHS passes, default 25: about the first student's steps again, the two
+  #     stores holding about twice its data) and its eval (eval_dagger1). The students reach their teachers' success
+  #     but hold 26-44% of their hold (sessions 28, 29): does training on the teachers' labels of the student's own
+  #     states close that?
   dagger_round() {
-    local rolled
-    rolled=$($PY -c "import json; print(' '.join(sorted(json.load(open('$run/trajectories/manifest.json'))['objects'])))")
-    ONLY="$ONLY daggerround_rollout" step daggerround_rollout 60 "ugt rollout --library $run/library --teachers \
-       $run/teachers --store $run/trajectories_daggerround --preset $preset --objects $rolled \
-       --policy student:$run/student --device $DEVICE || [ -f $run/trajectories_daggerround/manifest.json ]" || true
-    [ -f "$W/done/daggerround_rollout" ] && ONLY="$ONLY daggerround_distill" step daggerround_distill 120 "ugt distill \
-       --store $run/trajectories --store $run/trajectories_daggerround --library $run/library --s-encoder $run/encoder_s \
-       --out $run/student_daggerround --preset $preset --no-progress --device $DEVICE --epochs ${DAGGER_ROUND_EPOCHS:-25} \
-       \$( [ -f $run/student_daggerround/checkpoint.pt ] && echo --resume || echo --init $run/student )" || true
-    [ -f "$W/done/daggerround_distill" ] && ONLY="$ONLY daggerround_eval" step daggerround_eval 60 "ugt eval \
-       --library $run/library --teachers $run/teachers --policy student:$run/student_daggerround \
-       --s-encoder $run/encoder_s --out $run/eval_daggerround --preset $preset --no-progress --device $DEVICE \
-       --objects $objs" || true
+    $PY "$src/tools/preset_set.py" "$preset" pipeline.dagger_rounds=1 \
+      pipeline.dagger_round_epochs="${DAGGER_ROUND_EPOCHS:-25}" --out "$W/preset_daggerround.yaml" > /dev/null || return 0
+    ONLY="$ONLY daggerround" step daggerround 240 "ugt pipeline --preset $W/preset_daggerround.yaml --out $run \
+       --device $DEVICE --no-vision" || true
   }
   # after the K = 0 pair where this call runs it (ONLY naming eval_k0)
   if { [ -f "$W/done/eval_k0" ] || [[ " ${ONLY:-} " != *" eval_k0 "* ]]; } && [ -f "$run/trajectories/manifest.json" ]; then

@@ -316,7 +316,7 @@ def eval_demo(run: Path, card: str, date: str) -> dict | None:
                                   ("K=12 trim 60", "eval_trim60", "student_trim60"),
                                   ("K=12 noise", "eval_noise", "student_noise"),
                                   ("K=12 keep held", "eval_keepheld", "student_keepheld"),
-                                  ("K=12 DAgger round", "eval_daggerround", "student_daggerround"),
+                                  ("K=12 DAgger round", "eval_dagger1", "student_dagger1"),
                                   ("K=12 long", "eval_long", "student_long"), ("DAgger", "eval_dagger", "dagger"),
                                   *seeded):
         e = _load(run / folder / "eval.json")
@@ -556,7 +556,7 @@ def main(argv=None) -> None:
             e["pipeline_stage_seconds"] = stages
             _write(a.out / "eval_demo.json", e)
             for folder in ("eval", "eval_k0", "eval_vision", "eval_trim60", "eval_noise", "eval_keepheld", "eval_long",
-                           "eval_dagger", "eval_daggerround"):
+                           "eval_dagger", "eval_dagger1"):
                 src = run / folder
                 if src.is_dir():
                     dst = a.out / "demo" / folder

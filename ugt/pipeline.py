@@ -1,6 +1,7 @@
 """``ugt pipeline``: every stage end to end, resuming whatever is already done.
 
     hand -> library -> poses -> teachers -> teacher eval -> rollout -> S-Encoder -> student -> eval/report
+    (pipeline.dagger_rounds, ours) -> per round: the student's DAgger rollout -> student trained on -> eval
     (pipeline.vision)  -> vision rollout -> V-Encoder pairs -> V-Encoder -> vision student -> vision eval
                        -> one report with the state and vision rows side by side (out/report.md)
 
@@ -42,6 +43,11 @@ class PipelineConfig(StrictModel):
     # A teacher that succeeded on none of its evaluation poses fills no quota: in the session-4 H100 lease 11 of
     # 16 such teachers ran all 500 rollout poses for nothing.
     rollout_min_teacher_success: float | None = Field(None, ge=0.0, lt=1.0)
+    # DAgger rounds after the state student (ours, not the paper's; 0 = the paper's method): round k lets the
+    # previous student act from the rollout poses while the teachers label its states (trajectories_dagger<k>),
+    # trains on from its weights over every store so far (student_dagger<k>) and evaluates it (eval_dagger<k>).
+    dagger_rounds: int = Field(0, ge=0)
+    dagger_round_epochs: float | None = Field(None, gt=0)  # passes a round trains (None: student.epochs/steps)
 
 
 def select_objects(library: Path, cfg: PipelineConfig) -> dict[str, list[str]]:
@@ -142,11 +148,33 @@ def run_pipeline(preset: str, out: Path, device: str | None = None, vision: bool
                    "--teachers", str(teachers), "--out", str(evaluation), "--preset", preset, "--no-progress",
                    "--objects", *every] + dev)
     report = evaluation / "report.md"
+    _dagger_rounds(stage, cfg, preset, out, lib, teachers, encoder, store, every, rolled, dev)
     if cfg.vision:
         report = _vision_branch(stage, cfg, preset, out, lib, teachers, encoder, every, dev, evaluation, rolled)
     print("\nstage seconds: " + ", ".join(f"{k} {v}" for k, v in timings.items()))
     print(f"report: {report}")
     return report
+
+
+def _dagger_rounds(stage, cfg: PipelineConfig, preset: str, out: Path, lib: Path, teachers: Path, encoder: Path,
+                   store: Path, every: list[str], rolled: list[str], dev: list[str]) -> None:
+    """``pipeline.dagger_rounds`` rounds after the state student (``ugt rollout --policy``, ``ugt distill --init``)."""
+    stores, prev = [store], out / "student"
+    epochs = ["--epochs", str(cfg.dagger_round_epochs)] if cfg.dagger_round_epochs else []
+    for k in range(1, cfg.dagger_rounds + 1):
+        store_k, student_k = out / f"trajectories_dagger{k}", out / f"student_dagger{k}"
+        stage(f"rollout dagger {k}", ["rollout", "--library", str(lib), "--teachers", str(teachers), "--store",
+                                      str(store_k), "--preset", preset, "--policy", f"student:{prev}"] + rolled + dev,
+              partial_ok=True)
+        stores.append(store_k)
+        start = ["--resume"] if (student_k / "checkpoint.pt").is_file() else ["--init", str(prev)]
+        stage(f"distill dagger {k}", ["distill", *(a for s in stores for a in ("--store", str(s))), "--library",
+                                      str(lib), "--s-encoder", str(encoder), "--out", str(student_k), "--preset",
+                                      preset, "--no-progress"] + start + epochs + dev)
+        stage(f"eval dagger {k}", ["eval", "--library", str(lib), "--policy", f"student:{student_k}", "--s-encoder",
+                                   str(encoder), "--teachers", str(teachers), "--out", str(out / f"eval_dagger{k}"),
+                                   "--preset", preset, "--no-progress", "--objects", *every] + dev)
+        prev = student_k
 
 
 def rollout_objects(teach_eval: Path, min_success: float | None) -> list[str]:
