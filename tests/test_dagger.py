@@ -5,6 +5,7 @@ and that the multi-teacher answers every world with exactly its own object's tea
 """
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -83,6 +84,12 @@ def test_dagger_runs_rsl_rl_distillation(teachers, tmp_path):
     a = policy.act(env)
     assert a.shape == (2, 24) and torch.isfinite(a).all() and policy.describe()["kind"] == "dagger"
     assert torch.equal(a, policy.act(env))  # deterministic
+    # it can act in a DAgger rollout too (ugt rollout --policy dagger:DIR): the store records its checkpoint's hash
+    from ugt.teachers.rollout import acting_policy
+    from ugt.teachers.train import file_sha256
+
+    _, record = acting_policy(f"dagger:{tmp_path / 'dagger'}")
+    assert record == {"policy": f"dagger:{tmp_path / 'dagger'}", "sha256": file_sha256(Path(policy.describe()["checkpoint"]))}
     # the teachers as one policy: each world gets its own object's teacher action
     teach = make_policy(f"teachers:{teachers}")
     env_t = GraspEnv(_objects(), [0, 1], EnvConfig(episode_length=5, device="cpu"))
