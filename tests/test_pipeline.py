@@ -69,6 +69,7 @@ def test_smoke_pipeline_runs_every_stage_and_resumes(tmp_path, capsys):
     assert main(["pipeline", "--preset", str(preset), "--out", str(out), "--no-vision"]) == 0
     printed = capsys.readouterr().out
     assert "=== rollout dagger 1" in printed and "=== eval dagger 1" in printed
+    assert f"dagger round 1 report: {out / 'eval_dagger1' / 'report.md'}" in printed
     assert [c.read_bytes() for c in ckpts[:1]] == before[:1]  # the state student as it was
     dagger = json.loads((out / "trajectories_dagger1" / "manifest.json").read_text())["config"]
     assert dagger["kind"] == "dagger_rollout" and dagger["acting"]["policy"] == f"student:{out / 'student'}"

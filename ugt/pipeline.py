@@ -148,18 +148,21 @@ def run_pipeline(preset: str, out: Path, device: str | None = None, vision: bool
                    "--teachers", str(teachers), "--out", str(evaluation), "--preset", preset, "--no-progress",
                    "--objects", *every] + dev)
     report = evaluation / "report.md"
-    _dagger_rounds(stage, cfg, preset, out, lib, teachers, encoder, store, every, rolled, dev)
+    rounds = _dagger_rounds(stage, cfg, preset, out, lib, teachers, encoder, store, every, rolled, dev)
     if cfg.vision:
         report = _vision_branch(stage, cfg, preset, out, lib, teachers, encoder, every, dev, evaluation, rolled)
     print("\nstage seconds: " + ", ".join(f"{k} {v}" for k, v in timings.items()))
+    for k, r in enumerate(rounds, 1):
+        print(f"dagger round {k} report: {r}")
     print(f"report: {report}")
     return report
 
 
 def _dagger_rounds(stage, cfg: PipelineConfig, preset: str, out: Path, lib: Path, teachers: Path, encoder: Path,
-                   store: Path, every: list[str], rolled: list[str], dev: list[str]) -> None:
-    """``pipeline.dagger_rounds`` rounds after the state student (``ugt rollout --policy``, ``ugt distill --init``)."""
-    stores, prev = [store], out / "student"
+                   store: Path, every: list[str], rolled: list[str], dev: list[str]) -> list[Path]:
+    """``pipeline.dagger_rounds`` rounds after the state student (``ugt rollout --policy``, ``ugt distill --init``);
+    returns each round's evaluation report."""
+    stores, prev, reports = [store], out / "student", []
     epochs = ["--epochs", str(cfg.dagger_round_epochs)] if cfg.dagger_round_epochs else []
     for k in range(1, cfg.dagger_rounds + 1):
         store_k, student_k = out / f"trajectories_dagger{k}", out / f"student_dagger{k}"
@@ -175,6 +178,8 @@ def _dagger_rounds(stage, cfg: PipelineConfig, preset: str, out: Path, lib: Path
                                    str(encoder), "--teachers", str(teachers), "--out", str(out / f"eval_dagger{k}"),
                                    "--preset", preset, "--no-progress", "--objects", *every] + dev)
         prev = student_k
+        reports.append(out / f"eval_dagger{k}" / "report.md")
+    return reports
 
 
 def rollout_objects(teach_eval: Path, min_success: float | None) -> list[str]:
