@@ -50,7 +50,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         "rollout", help="teachers' mean actions from the rollout poses -> M successful trajectories per object",
         description="Writes every observation group, the action and the object pose per step into the trajectory "
                     "store; successful episodes only (rollout.keep), trimmed to min(last success, first success + "
-                    "rollout.trim_after_success). "
+                    "rollout.trim_after_success); with --policy, every episode the guard did not cut, whole. "
                     "Resumable: stored (object, pose) pairs and the poses the same teacher failed before (STORE/rollout_failed.json)"
                     " are skipped, an object stops at M.")
     r.add_argument("--library", type=Path, required=True, help="object library with poses")
