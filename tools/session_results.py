@@ -306,19 +306,21 @@ def _against_teachers(run: Path, e: dict, student: str) -> dict | None:
             "teacher_eval": "teachers/eval.json", "computed_by": "tools/session_results.py"}
 
 
+# (name in eval_demo.json, eval folder, student folder) of every student a lease may run (extra seeds aside); their
+# eval folders' reports are copied into demo/
+STUDENT_RUNS = (("K=12", "eval", "student"), ("K=0", "eval_k0", "student_k0"),
+                ("K=12 vision", "eval_vision", "student_vision"), ("K=12 trim 60", "eval_trim60", "student_trim60"),
+                ("K=12 noise", "eval_noise", "student_noise"), ("K=12 keep held", "eval_keepheld", "student_keepheld"),
+                ("K=12 DAgger round", "eval_dagger1", "student_dagger1"), ("K=12 long", "eval_long", "student_long"),
+                ("DAgger", "eval_dagger", "dagger"))
+
+
 def eval_demo(run: Path, card: str, date: str) -> dict | None:
     out = {"card": card, "date": date, "setting": "state", "students": {}}
     seeds = _seeds(run)
     seeded = [(f"{k} seed {sd}", f"eval{sfx}_seed{sd}", f"student{sfx}_seed{sd}")
               for sd in seeds for k, sfx in (("K=12", ""), ("K=0", "_k0"))]
-    for name, folder, student in (("K=12", "eval", "student"), ("K=0", "eval_k0", "student_k0"),
-                                  ("K=12 vision", "eval_vision", "student_vision"),
-                                  ("K=12 trim 60", "eval_trim60", "student_trim60"),
-                                  ("K=12 noise", "eval_noise", "student_noise"),
-                                  ("K=12 keep held", "eval_keepheld", "student_keepheld"),
-                                  ("K=12 DAgger round", "eval_dagger1", "student_dagger1"),
-                                  ("K=12 long", "eval_long", "student_long"), ("DAgger", "eval_dagger", "dagger"),
-                                  *seeded):
+    for name, folder, student in (*STUDENT_RUNS, *seeded):
         e = _load(run / folder / "eval.json")
         if e is None:
             continue
@@ -555,8 +557,7 @@ def main(argv=None) -> None:
         if e:
             e["pipeline_stage_seconds"] = stages
             _write(a.out / "eval_demo.json", e)
-            for folder in ("eval", "eval_k0", "eval_vision", "eval_trim60", "eval_noise", "eval_keepheld", "eval_long",
-                           "eval_dagger", "eval_dagger1"):
+            for _, folder, _ in STUDENT_RUNS:
                 src = run / folder
                 if src.is_dir():
                     dst = a.out / "demo" / folder

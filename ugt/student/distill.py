@@ -37,7 +37,7 @@ from typing import Literal
 from pydantic import Field
 
 from ugt import UgtError
-from ugt.io import atomic_write_json, read_json
+from ugt.io import atomic_write_json, read_json, saved_state_fits
 from ugt.config import StrictModel
 from ugt.student.model import ACTION_DIM, STATE_GROUPS, VISION_GROUPS
 
@@ -183,8 +183,8 @@ def distill(stores, library, s_encoder, out, student_cfg=None, distill_cfg: Dist
     from ugt.assets.library import load_library
     from ugt.data.reader import TrajectoryDataset
     from ugt.student.features import ObjectFeaturizer, stack_clouds
-    from ugt.student.train import (CHECKPOINT, StudentConfig, _device, build_model, distributed, student_file,
-                                   train_student)
+    from ugt.student.train import (CHECKPOINT, StudentConfig, _device, build_model, distributed, load_checkpoint,
+                                   student_file, train_student)
 
     dcfg = distill_cfg or DistillConfig()
     if setting is not None:
@@ -321,9 +321,6 @@ def distill(stores, library, s_encoder, out, student_cfg=None, distill_cfg: Dist
     torch.manual_seed(scfg.seed)  # the initial weights follow student.seed (`ugt distill --seed`), as dropout does
     model = build_model(scfg)
     if init_file is not None:
-        from ugt.io import saved_state_fits
-        from ugt.student.train import load_checkpoint
-
         fix = "pass a student of this preset's student: architecture (blocks, d_model, heads, ffn, head_dims, groups)"
         saved = load_checkpoint(init_file, fix=fix, keys=("model",))
         with saved_state_fits(init_file, "its weights do not fit this student", fix):

@@ -44,6 +44,14 @@ from ugt.config import StrictModel
 from ugt.student.model import ACTION_DIM, STATE_GROUPS, UniGraspTransformer
 
 CHECKPOINT = "checkpoint.pt"
+LOG = "log.csv"
+SUMMARY = "train.json"
+# Fields that may change between a run and its resume (more steps, other cadence); any other change
+# would silently train a different model or schedule, so it is refused.
+RESUMABLE_CHANGES = {"steps", "checkpoint_every", "log_every", "compile", "compile_mode", "device"}
+# torch.compile's modes, and those that add CUDA graphs (whose steps are then marked, see train_student)
+CompileMode = Literal["default", "reduce-overhead", "max-autotune", "max-autotune-no-cudagraphs"]
+CUDA_GRAPH_MODES = ("reduce-overhead", "max-autotune")
 
 
 def student_file(path: str | Path) -> Path:
@@ -53,14 +61,6 @@ def student_file(path: str | Path) -> Path:
     if not f.is_file():
         raise UgtError(f"no student checkpoint at {f}: pass the checkpoint.pt (or the run folder) `ugt distill` wrote")
     return f
-LOG = "log.csv"
-SUMMARY = "train.json"
-# Fields that may change between a run and its resume (more steps, other cadence); any other change
-# would silently train a different model or schedule, so it is refused.
-RESUMABLE_CHANGES = {"steps", "checkpoint_every", "log_every", "compile", "compile_mode", "device"}
-# torch.compile's modes, and those that add CUDA graphs (whose steps are then marked, see train_student)
-CompileMode = Literal["default", "reduce-overhead", "max-autotune", "max-autotune-no-cudagraphs"]
-CUDA_GRAPH_MODES = ("reduce-overhead", "max-autotune")
 
 
 class StudentConfig(StrictModel):
