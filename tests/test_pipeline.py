@@ -78,6 +78,19 @@ def test_smoke_pipeline_runs_every_stage_and_resumes(tmp_path, capsys):
     assert len(rec["stores"]) == 2 and rec["student_epochs"] == 2
     r1 = json.loads((out / "eval_dagger1" / "eval.json").read_text())
     assert r1["splits"]["train"]["objects"] == 2 and r1["policy"]["checkpoint"] == str(out / "student_dagger1" / "checkpoint.pt")
+    # with the vision branch on, the vision student's round too: it acts rendering its stores' cameras
+    assert main(["pipeline", "--preset", str(preset), "--out", str(out), "--vision"]) == 0
+    printed = capsys.readouterr().out
+    assert "=== rollout vision dagger 1" in printed and "=== distill vision dagger 1" in printed
+    assert f"vision dagger round 1 report: {out / 'eval_vision_dagger1' / 'report.md'}" in printed
+    assert f"dagger round 1 report: {out / 'eval_dagger1' / 'report.md'}" in printed
+    vd = json.loads((out / "trajectories_vision_dagger1" / "manifest.json").read_text())["config"]
+    assert vd["kind"] == "dagger_rollout" and vd["acting"]["policy"] == f"student:{out / 'student_vision'}"
+    assert vd["env"]["vision"] and vd["env"]["cameras"]["resolution"] == 32
+    rec = json.loads((out / "student_vision_dagger1" / "distill.json").read_text())
+    assert rec["setting"] == "vision" and len(rec["stores"]) == 2
+    rv = json.loads((out / "eval_vision_dagger1" / "eval.json").read_text())
+    assert rv["policy"]["setting"] == "vision" and rv["config"]["env"]["cameras"]["resolution"] == 32
 
 
 def test_student_is_evaluated_on_the_train_objects_it_has_trajectories_of(tmp_path):

@@ -254,3 +254,63 @@ def test_combined_report_puts_state_and_vision_side_by_side(tmp_path):
     assert "| **ours** | **100.0 / 50.0 / n/a** | not evaluated |" in (tmp_path / "report.md").read_text()
     with pytest.raises(UgtError, match="evaluates a state-setting policy"):
         write_combined_report({"vision": tmp_path / "state" / "eval.json"}, tmp_path)
+
+
+def test_vision_student_dagger_rollout_renders_its_cameras_and_trains_on(tmp_path, capsys):
+    # ugt rollout --policy student:VISION_RUN: the vision student acts on the partial clouds of its stores' cameras
+    # (not rollout.cameras), the teachers label, the store holds the vision groups; ugt distill --setting vision
+    # --init trains on both stores from its weights
+    from ugt.cli import main
+    from ugt.data.store import open_store
+    from ugt.teachers.config import ModelConfig, PPOConfig, TeachConfig
+    from ugt.teachers.train import file_sha256, train_teacher
+
+    lib = _tiny_library(tmp_path, main)
+    cfg = tmp_path / "cfg.yaml"
+    cfg.write_text("poses:\n  train: 1\n  rollout: 1\n  eval: 2\n  worlds: 8\n  settle_seconds: 0.5\n  device: cpu\n"
+                   "student:\n  blocks: 1\n  d_model: 16\n  heads: 2\n  ffn: 32\n  head_dims: [32]\n"
+                   "  batch_size: 8\n  steps: 2\n  device: cpu\n"
+                   "distill:\n  buffer_chunks: 1\n"
+                   "rollout:\n  cameras:\n    resolution: 24\n")
+    ids = ["box_000", "cylinder_000"]
+    assert main(["poses", "--library", str(lib), "--preset", str(cfg), "--objects", *ids]) == 0
+    st = make_vision_store(tmp_path / "st", ids)
+    venc = make_v_encoder(tmp_path / "venc.pt")
+    run = tmp_path / "run"
+    assert main(["distill", "--store", str(st), "--library", str(lib), "--setting", "vision", "--v-encoder",
+                 str(venc), "--out", str(run), "--preset", str(cfg), "--no-progress"]) == 0
+    teachers = tmp_path / "teachers"
+    tcfg = TeachConfig(worlds=2, iterations=1, num_steps_per_env=2, model=ModelConfig(hidden_dims=[16, 16]),
+                       ppo=PPOConfig(num_learning_epochs=1, num_mini_batches=1), device="cpu",
+                       env={"episode_length": 3})
+    for oid in ids:
+        train_teacher(lib, oid, tcfg, teachers)
+    capsys.readouterr()
+    dagger = tmp_path / "dagger"
+    assert main(["rollout", "--library", str(lib), "--teachers", str(teachers), "--store", str(dagger), "--preset",
+                 str(cfg), "--policy", f"student:{run}", "--vision", "--trajectories", "1", "--worlds", "1",
+                 "--device", "cpu"]) == 0
+    printed = capsys.readouterr().out
+    assert "renders the cameras of its stores" in printed and "objects have 1 DAgger episodes" in printed
+    store = open_store(dagger)
+    assert store.config["kind"] == "dagger_rollout" and store.config["acting"]["sha256"] == file_sha256(
+        run / "checkpoint.pt")
+    cams = store.config["env"]["cameras"]
+    assert store.config["env"]["vision"] and {k: cams[k] for k in RECORDED} == RECORDED  # 32 px, 64 points
+    assert sorted(store.objects) == ids and all(r.length == 3 for r in store.episodes())
+    ep = next(iter(store.episodes()))
+    arrays = store.read_episode(ep)
+    assert arrays["partial_cloud"].shape == (3, POINTS, 3) and arrays["partial_cloud"].dtype == np.float16
+    assert (arrays["partial_count"] > 0).all() and arrays["vision_distance"].shape == (3, 36)
+    again = tmp_path / "round2"
+    assert main(["distill", "--store", str(st), "--store", str(dagger), "--library", str(lib), "--setting", "vision",
+                 "--v-encoder", str(venc), "--out", str(again), "--preset", str(cfg), "--init", str(run),
+                 "--no-progress"]) == 0
+    rec = json.loads((again / "distill.json").read_text())
+    assert rec["setting"] == "vision" and rec["cameras"] == RECORDED and len(rec["stores"]) == 2
+    assert rec["init"]["checkpoint"] == str((run / "checkpoint.pt").resolve())
+    # --v-encoder without --policy: one line, and no store
+    assert main(["rollout", "--library", str(lib), "--teachers", str(teachers), "--store", str(tmp_path / "d2"),
+                 "--preset", str(cfg), "--v-encoder", str(venc)]) == 2
+    e = capsys.readouterr().err.strip()
+    assert "--v-encoder goes with --policy" in e and e.count("\n") == 0 and not (tmp_path / "d2").exists()

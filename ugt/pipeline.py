@@ -3,6 +3,7 @@
     hand -> library -> poses -> teachers -> teacher eval -> rollout -> S-Encoder -> student -> eval/report
     (pipeline.dagger_rounds, ours) -> per round: the student's DAgger rollout -> student trained on -> eval
     (pipeline.vision)  -> vision rollout -> V-Encoder pairs -> V-Encoder -> vision student -> vision eval
+                       -> (pipeline.dagger_rounds) the same rounds for the vision student, its cameras on
                        -> one report with the state and vision rows side by side (out/report.md)
 
 Each stage is the same sub-command a user runs by hand (called in-process), so the pipeline behaves exactly
@@ -43,9 +44,10 @@ class PipelineConfig(StrictModel):
     # A teacher that succeeded on none of its evaluation poses fills no quota: in the session-4 H100 lease 11 of
     # 16 such teachers ran all 500 rollout poses for nothing.
     rollout_min_teacher_success: float | None = Field(None, ge=0.0, lt=1.0)
-    # DAgger rounds after the state student (ours, not the paper's; 0 = the paper's method): round k lets the
+    # DAgger rounds after each student (ours, not the paper's; 0 = the paper's method): round k lets the
     # previous student act from the rollout poses while the teachers label its states (trajectories_dagger<k>),
-    # trains on from its weights over every store so far (student_dagger<k>) and evaluates it (eval_dagger<k>).
+    # trains on from its weights over every store so far (student_dagger<k>) and evaluates it (eval_dagger<k>);
+    # with the vision branch on, the same for the vision student (*_vision_dagger<k>, rendering its cameras).
     dagger_rounds: int = Field(0, ge=0)
     dagger_round_epochs: float | None = Field(None, gt=0)  # passes a round trains (None: student.epochs/steps)
 
@@ -148,37 +150,46 @@ def run_pipeline(preset: str, out: Path, device: str | None = None, vision: bool
                    "--teachers", str(teachers), "--out", str(evaluation), "--preset", preset, "--no-progress",
                    "--objects", *every] + dev)
     report = evaluation / "report.md"
-    rounds = _dagger_rounds(stage, cfg, preset, out, lib, teachers, encoder, store, every, rolled, dev)
+    rounds = {"dagger": _dagger_rounds(stage, cfg, preset, out, lib, teachers, encoder, store, every, rolled, dev)}
     if cfg.vision:
         report = _vision_branch(stage, cfg, preset, out, lib, teachers, encoder, every, dev, evaluation, rolled)
+        rounds["vision dagger"] = _dagger_rounds(stage, cfg, preset, out, lib, teachers, out / "encoder_v",
+                                                 out / "trajectories_vision", every, rolled, dev, setting="vision")
     print("\nstage seconds: " + ", ".join(f"{k} {v}" for k, v in timings.items()))
-    for k, r in enumerate(rounds, 1):
-        print(f"dagger round {k} report: {r}")
+    for name, reports in rounds.items():
+        for k, r in enumerate(reports, 1):
+            print(f"{name} round {k} report: {r}")
     print(f"report: {report}")
     return report
 
 
 def _dagger_rounds(stage, cfg: PipelineConfig, preset: str, out: Path, lib: Path, teachers: Path, encoder: Path,
-                   store: Path, every: list[str], rolled: list[str], dev: list[str]) -> list[Path]:
-    """``pipeline.dagger_rounds`` rounds after the state student (``ugt rollout --policy``, ``ugt distill --init``);
-    returns each round's evaluation report."""
-    stores, prev, reports = [store], out / "student", []
+                   store: Path, every: list[str], rolled: list[str], dev: list[str], setting: str = "state") -> list[Path]:
+    """``pipeline.dagger_rounds`` rounds after the student of ``setting`` (``ugt rollout --policy``, ``ugt distill
+    --init``): state from ``student``, vision from ``student_vision`` (whose rollouts render its cameras; folders
+    ``*_vision_dagger<k>``); returns each round's evaluation report."""
+    vision = setting == "vision"
+    tag, enc = ("vision_", ["--v-encoder", str(encoder)]) if vision else ("", ["--s-encoder", str(encoder)])
+    roll = ["--vision"] + (["--trajectories", str(cfg.vision_trajectories)] if cfg.vision_trajectories else []) \
+        if vision else []
+    stores, prev, reports = [store], out / ("student_vision" if vision else "student"), []
     epochs = ["--epochs", str(cfg.dagger_round_epochs)] if cfg.dagger_round_epochs else []
     for k in range(1, cfg.dagger_rounds + 1):
-        store_k, student_k = out / f"trajectories_dagger{k}", out / f"student_dagger{k}"
-        stage(f"rollout dagger {k}", ["rollout", "--library", str(lib), "--teachers", str(teachers), "--store",
-                                      str(store_k), "--preset", preset, "--policy", f"student:{prev}"] + rolled + dev,
+        name = f"{'vision ' if vision else ''}dagger {k}"
+        store_k, student_k, eval_k = (out / f"{what}_{tag}dagger{k}" for what in ("trajectories", "student", "eval"))
+        stage(f"rollout {name}", ["rollout", "--library", str(lib), "--teachers", str(teachers), "--store",
+                                  str(store_k), "--preset", preset, "--policy", f"student:{prev}"] + roll + rolled + dev,
               partial_ok=True)
         stores.append(store_k)
         start = ["--resume"] if (student_k / "checkpoint.pt").is_file() else ["--init", str(prev)]
-        stage(f"distill dagger {k}", ["distill", *(a for s in stores for a in ("--store", str(s))), "--library",
-                                      str(lib), "--s-encoder", str(encoder), "--out", str(student_k), "--preset",
-                                      preset, "--no-progress"] + start + epochs + dev)
-        stage(f"eval dagger {k}", ["eval", "--library", str(lib), "--policy", f"student:{student_k}", "--s-encoder",
-                                   str(encoder), "--teachers", str(teachers), "--out", str(out / f"eval_dagger{k}"),
-                                   "--preset", preset, "--no-progress", "--objects", *every] + dev)
+        stage(f"distill {name}", ["distill", *(a for s in stores for a in ("--store", str(s))), "--library",
+                                  str(lib), *(["--setting", "vision"] if vision else []), *enc, "--out",
+                                  str(student_k), "--preset", preset, "--no-progress"] + start + epochs + dev)
+        stage(f"eval {name}", ["eval", "--library", str(lib), "--policy", f"student:{student_k}", *enc, "--teachers",
+                               str(teachers), "--out", str(eval_k), "--preset", preset, "--no-progress",
+                               "--objects", *every] + dev)
         prev = student_k
-        reports.append(out / f"eval_dagger{k}" / "report.md")
+        reports.append(eval_k / "report.md")
     return reports
 
 

@@ -64,11 +64,14 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="override rollout.vision: true (render the cameras of rollout.cameras and store the "
                         "partial clouds, for the V-Encoder and the vision student)")
     r.add_argument("--policy", default=None, metavar="SPEC",
-                   help="DAgger data: this policy acts (student:CKPT of `ugt distill`, state setting; or dagger:DIR) "
+                   help="DAgger data: this policy acts (student:CKPT of `ugt distill`, either setting: a vision "
+                        "student renders the cameras of its stores; or dagger:DIR) "
                         "and each world's teacher labels every state with its mean action; every episode the guard "
                         "did not cut is kept whole, M per object (then `ugt distill --init CKPT` on both stores)")
     r.add_argument("--s-encoder", type=Path, default=None,
                    help="with --policy student:...: the S-Encoder it was distilled with (default: its distill.json's)")
+    r.add_argument("--v-encoder", type=Path, default=None,
+                   help="with --policy student:... of the vision setting: its V-Encoder (default: its distill.json's)")
     r.add_argument("--device", default=None, help="cpu | cuda[:N] | auto (default: the preset's)")
     r.set_defaults(func=_rollout)
 
@@ -128,11 +131,12 @@ def _rollout(args) -> int:
         from ugt.teachers.rollout import acting_policy
         from ugt.teachers.train import teacher_device
 
-        acting = acting_policy(args.policy, args.s_encoder, teacher_device(cfg.device))
-    elif args.s_encoder is not None:
+        acting = acting_policy(args.policy, args.s_encoder, teacher_device(cfg.device), args.v_encoder)
+    elif args.s_encoder is not None or args.v_encoder is not None:
         from ugt import UgtError
 
-        raise UgtError("--s-encoder goes with --policy student:CKPT (the student that acts); drop it")
+        flag = "--s-encoder" if args.s_encoder is not None else "--v-encoder"
+        raise UgtError(f"{flag} goes with --policy student:CKPT (the student that acts); drop it")
     s = rollout_teachers(args.library, args.teachers, args.store, cfg, objects=args.objects, acting=acting)
     full = sum(1 for v in s.values() if v["complete"])
     what = "DAgger episodes" if acting else "trajectories"

@@ -203,17 +203,30 @@ def _store_config(cfg: RolloutConfig, env_cfg, acting: dict | None = None) -> di
     return {"kind": "teacher_rollout", "trim_after_success": cfg.trim_after_success, **held, **noise, "env": e}
 
 
-def acting_policy(spec: str, s_encoder=None, device: str = "cpu"):
+def acting_policy(spec: str, s_encoder=None, device: str = "cpu", v_encoder=None):
     """(policy, record) for ``ugt rollout --policy SPEC`` (``student:CKPT``, ``dagger:DIR``: eval's specs):
-    the policy that acts in a DAgger rollout, and what the store records of it (spec and checkpoint hash)."""
+    the policy that acts in a DAgger rollout, and what the store records of it (spec and checkpoint hash).
+    A vision-setting student acts on the partial clouds of its own cameras (``acting_cameras``)."""
     from ugt.evaluation.policies import make_policy
 
-    policy = make_policy(spec, s_encoder, device)
-    if getattr(policy, "setting", "state") != "state":
-        raise UgtError(f"--policy {spec}: a vision-setting student needs the cameras in the rollout; DAgger "
-                       f"rollouts take state-setting students (distill --setting state)")
+    policy = make_policy(spec, s_encoder, device, v_encoder)
     ck = policy.describe().get("checkpoint")
     return policy, {"policy": spec, "sha256": file_sha256(Path(ck)) if ck else None}
+
+
+def acting_cameras(cfg: RolloutConfig, student, log=print) -> RolloutConfig:
+    """The rollout config for a vision-setting acting student: the cameras on, as the student's stores were
+    rendered (its distill.json's ``cameras``; rollout.cameras where it records none), so that it sees the clouds
+    it was trained on and the DAgger store holds the vision groups its next round trains on beside them."""
+    from ugt.sim.cameras import CameraConfig
+
+    cams = cfg.cameras
+    if student.cameras is not None:  # max_worlds_per_render is a memory bound, not recorded: the rollout's own
+        cams = CameraConfig(**{**student.cameras, "max_worlds_per_render": cfg.cameras.max_worlds_per_render})
+    if cfg.vision and cams != cfg.cameras:
+        log(f"rollout: the vision student renders the cameras of its stores ({student.file.parent / 'distill.json'}), "
+            "not rollout.cameras")
+    return cfg.model_copy(update={"vision": True, "cameras": cams})
 
 
 def rollout_teachers(library: Path | None, teachers_dir: Path, store: Path, cfg: RolloutConfig, *,
@@ -224,11 +237,12 @@ def rollout_teachers(library: Path | None, teachers_dir: Path, store: Path, cfg:
     ``objects``: ids (default: every finished teacher under ``teachers_dir``). ``env_objects``:
     {id: EnvObject} whose ``poses`` are the rollout poses, instead of loading them from ``library``.
     ``acting``: (policy, record) from ``acting_policy``: DAgger data (the module doc): M episodes per object of
-    that policy, labelled by the teachers, each kept whole unless the guard cut it.
+    that policy, labelled by the teachers, each kept whole unless the guard cut it (a vision student's rollout
+    renders its cameras and stores the vision groups too).
     """
-    if acting is not None and cfg.vision:
-        raise UgtError("a DAgger rollout (--policy) stores state-setting data; drop --vision (rollout.vision)")
     driver, driver_record = acting if acting is not None else (None, None)
+    if getattr(driver, "setting", "state") == "vision":
+        cfg = acting_cameras(cfg, driver, log)
     from ugt.data.store import TrajectoryWriter
     from ugt.sim.env import objects_from_library
 
