@@ -483,14 +483,10 @@ def test_dagger_rollout_applies_the_acting_policy_and_stores_the_teachers_labels
     assert st.config["kind"] == "dagger_rollout" and st.config["acting"] == {"policy": "constant:0", "sha256": "abc"}
     assert "trim_after_success" not in st.config
     assert [ref.length for ref in st.episodes("box")] == [T] * 3  # whole episodes, however they ended
-    # a teacher rollout never resumes into a DAgger store, and vision data is refused
+    # a teacher rollout never resumes into a DAgger store (a vision student's DAgger rollout: tests/test_vision_eval.py)
     with pytest.raises(UgtError, match="different config"):
         rollout_teachers(None, out, store, _rollout_cfg(trajectories_per_object=4), env_objects={"box": _box()},
                          progress=False)
-    with pytest.raises(UgtError, match="drop --vision"):
-        rollout_teachers(None, out, tmp_path / "v", _rollout_cfg(vision=True), env_objects={"box": _box()},
-                         progress=False, acting=(acting, {"policy": "constant:0", "sha256": "abc"}))
-    assert not (tmp_path / "v").exists()
 
 
 def test_rollout_trims_counts_and_resumes_after_a_kill_mid_chunk(trained, tmp_path):
