@@ -342,6 +342,19 @@ def test_combined_report_names_a_damaged_eval_json(tmp_path):
     assert not (tmp_path / "out").exists()
 
 
+def tiny_teachers(lib, ids, out, episode_length: int):
+    """One PPO iteration of a 16-16 teacher per object of ``lib`` (what a DAgger rollout needs to label), in ``out``."""
+    from ugt.teachers.config import ModelConfig, PPOConfig, TeachConfig
+    from ugt.teachers.train import train_teacher
+
+    tcfg = TeachConfig(worlds=2, iterations=1, num_steps_per_env=2, model=ModelConfig(hidden_dims=[16, 16]),
+                       ppo=PPOConfig(num_learning_epochs=1, num_mini_batches=1), device="cpu",
+                       env={"episode_length": episode_length})
+    for oid in ids:
+        train_teacher(lib, oid, tcfg, out)
+    return out
+
+
 def test_dagger_round_rolls_out_the_student_with_teacher_labels_and_trains_on_from_it(tiny_run, tmp_path, capsys):
     # ugt rollout --policy student:RUN: the distilled student acts, the library objects' teachers label; then
     # ugt distill --init RUN trains on both stores from the student's weights (a tiny lr: they barely move)
@@ -349,16 +362,9 @@ def test_dagger_round_rolls_out_the_student_with_teacher_labels_and_trains_on_fr
 
     from ugt.cli import main
     from ugt.data.store import open_store
-    from ugt.teachers.config import ModelConfig, PPOConfig, TeachConfig
-    from ugt.teachers.train import train_teacher
 
     lib, cfg, ids, st, enc, run = (tiny_run[k] for k in ("lib", "cfg", "ids", "st", "enc", "run"))
-    teachers = tmp_path / "teachers"
-    tcfg = TeachConfig(worlds=2, iterations=1, num_steps_per_env=2, model=ModelConfig(hidden_dims=[16, 16]),
-                       ppo=PPOConfig(num_learning_epochs=1, num_mini_batches=1), device="cpu",
-                       env={"episode_length": 5})
-    for oid in ids:
-        train_teacher(lib, oid, tcfg, teachers)
+    teachers = tiny_teachers(lib, ids, tmp_path / "teachers", episode_length=5)
     dagger = tmp_path / "dagger"
     capsys.readouterr()
     assert main(["rollout", "--library", str(lib), "--teachers", str(teachers), "--store", str(dagger),

@@ -162,24 +162,35 @@ def _tiny_library(tmp_path, main):
     return lib
 
 
-def test_eval_cli_vision_student_per_split_and_errors(tmp_path, capsys):
-    from ugt.cli import main
+_CLI_PRESET = ("poses:\n  train: 1\n  rollout: 1\n  eval: 2\n  worlds: 8\n  settle_seconds: 0.5\n  device: cpu\n"
+               "student:\n  blocks: 1\n  d_model: 16\n  heads: 2\n  ffn: 32\n  head_dims: [32]\n"
+               "  batch_size: 8\n  steps: 2\n  device: cpu\n"
+               "distill:\n  buffer_chunks: 1\n")
 
+
+def _vision_run(tmp_path, main, sections: str, ids: list[str]):
+    """(library, preset, store, V-Encoder, run): the tiny library with poses for ``ids``, a preset of
+    _CLI_PRESET + ``sections``, a random vision store of box_000 and cylinder_000, an untrained V-Encoder and the
+    vision student `ugt distill` trains from them."""
     lib = _tiny_library(tmp_path, main)
     cfg = tmp_path / "cfg.yaml"
-    cfg.write_text("poses:\n  train: 1\n  rollout: 1\n  eval: 2\n  worlds: 8\n  settle_seconds: 0.5\n  device: cpu\n"
-                   "student:\n  blocks: 1\n  d_model: 16\n  heads: 2\n  ffn: 32\n  head_dims: [32]\n"
-                   "  batch_size: 8\n  steps: 2\n  device: cpu\n"
-                   "distill:\n  buffer_chunks: 1\n"
-                   "env:\n  goal: [0.0, 0.0, 0.65]\n  reward:\n    success_threshold: 0.1\n"
-                   "eval:\n  episodes_per_object: 2\n  worlds: 8\n  episode_length: 4\n  device: cpu\n")
-    ids = ["box_000", "box_001", "cylinder_000", "sphere_000"]
+    cfg.write_text(_CLI_PRESET + sections)
     assert main(["poses", "--library", str(lib), "--preset", str(cfg), "--objects", *ids]) == 0
     st = make_vision_store(tmp_path / "st", ["box_000", "cylinder_000"])
     venc = make_v_encoder(tmp_path / "venc.pt")
     run = tmp_path / "run"
     assert main(["distill", "--store", str(st), "--library", str(lib), "--setting", "vision", "--v-encoder",
                  str(venc), "--out", str(run), "--preset", str(cfg), "--no-progress"]) == 0
+    return lib, cfg, st, venc, run
+
+
+def test_eval_cli_vision_student_per_split_and_errors(tmp_path, capsys):
+    from ugt.cli import main
+
+    lib, cfg, st, venc, run = _vision_run(
+        tmp_path, main, "env:\n  goal: [0.0, 0.0, 0.65]\n  reward:\n    success_threshold: 0.1\n"
+                        "eval:\n  episodes_per_object: 2\n  worlds: 8\n  episode_length: 4\n  device: cpu\n",
+        ["box_000", "box_001", "cylinder_000", "sphere_000"])
     capsys.readouterr()
     out = tmp_path / "eval"
     assert main(["eval", "--library", str(lib), "--policy", f"student:{run}", "--out", str(out), "--preset", str(cfg),
@@ -260,31 +271,14 @@ def test_vision_student_dagger_rollout_renders_its_cameras_and_trains_on(tmp_pat
     # ugt rollout --policy student:VISION_RUN: the vision student acts on the partial clouds of its stores' cameras
     # (not rollout.cameras), the teachers label, the store holds the vision groups; ugt distill --setting vision
     # --init trains on both stores from its weights
+    from test_evaluation import tiny_teachers
     from ugt.cli import main
     from ugt.data.store import open_store
-    from ugt.teachers.config import ModelConfig, PPOConfig, TeachConfig
-    from ugt.teachers.train import file_sha256, train_teacher
+    from ugt.teachers.train import file_sha256
 
-    lib = _tiny_library(tmp_path, main)
-    cfg = tmp_path / "cfg.yaml"
-    cfg.write_text("poses:\n  train: 1\n  rollout: 1\n  eval: 2\n  worlds: 8\n  settle_seconds: 0.5\n  device: cpu\n"
-                   "student:\n  blocks: 1\n  d_model: 16\n  heads: 2\n  ffn: 32\n  head_dims: [32]\n"
-                   "  batch_size: 8\n  steps: 2\n  device: cpu\n"
-                   "distill:\n  buffer_chunks: 1\n"
-                   "rollout:\n  cameras:\n    resolution: 24\n")
     ids = ["box_000", "cylinder_000"]
-    assert main(["poses", "--library", str(lib), "--preset", str(cfg), "--objects", *ids]) == 0
-    st = make_vision_store(tmp_path / "st", ids)
-    venc = make_v_encoder(tmp_path / "venc.pt")
-    run = tmp_path / "run"
-    assert main(["distill", "--store", str(st), "--library", str(lib), "--setting", "vision", "--v-encoder",
-                 str(venc), "--out", str(run), "--preset", str(cfg), "--no-progress"]) == 0
-    teachers = tmp_path / "teachers"
-    tcfg = TeachConfig(worlds=2, iterations=1, num_steps_per_env=2, model=ModelConfig(hidden_dims=[16, 16]),
-                       ppo=PPOConfig(num_learning_epochs=1, num_mini_batches=1), device="cpu",
-                       env={"episode_length": 3})
-    for oid in ids:
-        train_teacher(lib, oid, tcfg, teachers)
+    lib, cfg, st, venc, run = _vision_run(tmp_path, main, "rollout:\n  cameras:\n    resolution: 24\n", ids)
+    teachers = tiny_teachers(lib, ids, tmp_path / "teachers", episode_length=3)
     capsys.readouterr()
     dagger = tmp_path / "dagger"
     assert main(["rollout", "--library", str(lib), "--teachers", str(teachers), "--store", str(dagger), "--preset",
