@@ -70,6 +70,12 @@ def test_smoke_pipeline_runs_every_stage_and_resumes(tmp_path, capsys):
     printed = capsys.readouterr().out
     assert "=== rollout dagger 1" in printed and "=== eval dagger 1" in printed
     assert f"dagger round 1 report: {out / 'eval_dagger1' / 'report.md'}" in printed
+    # beside it, what the round changed per split (the smoke run: its rates, whatever they are)
+    from ugt.pipeline import round_change
+
+    change = round_change(out / "eval", out / "eval_dagger1")
+    assert f"dagger round 1 against the student before it: {change}" in printed
+    assert change.startswith("success/held train ") and change.count("->") == 3
     assert [c.read_bytes() for c in ckpts[:1]] == before[:1]  # the state student as it was
     dagger = json.loads((out / "trajectories_dagger1" / "manifest.json").read_text())["config"]
     assert dagger["kind"] == "dagger_rollout" and dagger["acting"]["policy"] == f"student:{out / 'student'}"

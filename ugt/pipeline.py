@@ -157,8 +157,11 @@ def run_pipeline(preset: str, out: Path, device: str | None = None, vision: bool
                                                  out / "trajectories_vision", every, rolled, dev, setting="vision")
     print("\nstage seconds: " + ", ".join(f"{k} {v}" for k, v in timings.items()))
     for name, reports in rounds.items():
+        before = (out / "eval_vision" if name.startswith("vision") else evaluation) / "report.md"
         for k, r in enumerate(reports, 1):
             print(f"{name} round {k} report: {r}")
+            print(f"{name} round {k} against the student before it: {round_change(before.parent, r.parent)}")
+            before = r
     print(f"report: {report}")
     return report
 
@@ -191,6 +194,17 @@ def _dagger_rounds(stage, cfg: PipelineConfig, preset: str, out: Path, lib: Path
         prev = student_k
         reports.append(eval_k / "report.md")
     return reports
+
+
+def round_change(before: Path, after: Path) -> str:
+    """Per split of two ``ugt eval`` folders, success and held before -> after (what a DAgger round changed)."""
+    import json
+
+    def pct(sp: dict) -> str:
+        return f"{100 * sp['success']:.1f}/{100 * sp.get('held', float('nan')):.1f}%"
+
+    a, b = (json.loads((d / "eval.json").read_text())["splits"] for d in (before, after))
+    return "success/held " + ", ".join(f"{name} {pct(a[name])} -> {pct(b[name])}" for name in b if name in a)
 
 
 def rollout_objects(teach_eval: Path, min_success: float | None) -> list[str]:
