@@ -473,6 +473,16 @@ def test_dagger_rollout_applies_the_acting_policy_and_stores_the_teachers_labels
     torch.testing.assert_close(noisy["action"][0], first)
     expected = (0.25 + 0.3 * torch.randn((2, 24), generator=torch.Generator().manual_seed(0))).clamp(-1, 1)
     torch.testing.assert_close(noisy["previous_action"][1], expected)  # the step-0 draw, on the acting action
+    # teacher_mix (DAgger's beta): per world and step the teacher's action is applied with that probability
+    for mix in (1.0, 0.5):
+        env.reset_to([0, 1])
+        first = actor(TensorDict({"policy": env.obs_t}, batch_size=[2])).clamp(-1, 1)
+        mixed = run_batch(env, [(slice(0, 2), actor)], 3, record=True, acting=_ConstantPolicy(0.25), teacher_mix=mix,
+                          generator=torch.Generator().manual_seed(0))["arrays"]
+        teacher = torch.rand((2, 1), generator=torch.Generator().manual_seed(0)) < mix  # the step-0 draw
+        torch.testing.assert_close(mixed["previous_action"][1], torch.where(teacher, first, torch.full_like(first, 0.25)))
+        torch.testing.assert_close(mixed["action"][0], first)  # the label: the teacher's, mixed or not
+    assert teacher.any() and not teacher.all()  # seed 0 at 0.5: one world each way
     store = tmp_path / "dagger"
     acting = _ConstantPolicy(0.0)
     summary = rollout_teachers(None, out, store, _rollout_cfg(trajectories_per_object=3), env_objects={"box": _box()},
@@ -483,6 +493,14 @@ def test_dagger_rollout_applies_the_acting_policy_and_stores_the_teachers_labels
     assert st.config["kind"] == "dagger_rollout" and st.config["acting"] == {"policy": "constant:0", "sha256": "abc"}
     assert "trim_after_success" not in st.config
     assert [ref.length for ref in st.episodes("box")] == [T] * 3  # whole episodes, however they ended
+    mixed = rollout_teachers(None, out, tmp_path / "mixed", _rollout_cfg(trajectories_per_object=2, teacher_mix=0.5),
+                             env_objects={"box": _box()}, progress=False,
+                             acting=(acting, {"policy": "constant:0", "sha256": "abc"}))["box"]
+    assert mixed["trajectories"] == 2 and open_store(tmp_path / "mixed").config["teacher_mix"] == 0.5
+    with pytest.raises(UgtError, match="teacher_mix=0.5 mixes the teachers' actions into an acting policy's"):
+        rollout_teachers(None, out, tmp_path / "t", _rollout_cfg(teacher_mix=0.5), env_objects={"box": _box()},
+                         progress=False)
+    assert not (tmp_path / "t").exists()
     # a teacher rollout never resumes into a DAgger store (a vision student's DAgger rollout: tests/test_vision_eval.py)
     with pytest.raises(UgtError, match="different config"):
         rollout_teachers(None, out, store, _rollout_cfg(trajectories_per_object=4), env_objects={"box": _box()},

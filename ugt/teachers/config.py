@@ -91,6 +91,10 @@ class RolloutConfig(StrictModel):
     # never sees how to come back from a small error of its own: session 23's students kept a hold the teacher
     # handed them for ~100 steps and lost it (tools/student_handover.py). 0, the paper's: no noise.
     action_noise: float = Field(0.0, ge=0.0, le=1.0)
+    # DAgger's beta (Ross et al. 2011) for a DAgger rollout (ugt rollout --policy): each world and step, with this
+    # probability the teacher's action is applied instead of the acting policy's (drawn from rollout.seed); the
+    # label stays the teacher's. 0: the acting policy alone (beta = 0, what a round after the first uses there).
+    teacher_mix: float = Field(0.0, ge=0.0, le=1.0)
     chunk_steps: int = Field(8192, ge=1)  # store chunk size in steps (a chunk holds whole episodes)
     device: str = "auto"
     seed: int = 0

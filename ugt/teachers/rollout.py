@@ -74,13 +74,15 @@ def store_groups(vision: bool = False, num_points: int = 1024) -> dict:
 
 
 def run_batch(env, policies, steps: int, record: bool = False, action_noise: float = 0.0, generator=None,
-              acting=None) -> dict:
+              acting=None, teacher_mix: float = 0.0) -> dict:
     """Run one synchronous episode batch from the current reset state.
 
     ``action_noise`` > 0: the applied action is the policies' plus Gaussian noise of that std (``generator``
     draws it), clamped to [-1, 1]; the recorded ``action`` is the policies' own, clamped (``RolloutConfig``).
     ``acting``: a policy bound to ``env`` (``ugt.evaluation.policies``) whose action is applied instead (the noise,
     if any, on top of it); the recorded ``action`` is still the policies' (the teachers' labels, DAgger).
+    ``teacher_mix`` (with ``acting``): per world and step, with this probability the policies' action is applied
+    instead of the acting one's (DAgger's beta; ``generator`` draws it, before the noise).
 
     ``policies``: [(slice of worlds, actor)] covering all worlds. Returns on the device:
     ``success`` [W] bool (sticky flag, guard-reset worlds False), ``success_before_guard`` [W] bool (also the
@@ -133,6 +135,9 @@ def run_batch(env, policies, steps: int, record: bool = False, action_noise: flo
                         arrays[name][t] = env.obs_group(name)
             clean = batch.guard_flags == 0  # no guard reset yet
             applied = actions if acting is None else acting.act(env)
+            if acting is not None and teacher_mix > 0:
+                teacher = torch.rand((W, 1), generator=generator, device=dev) < teacher_mix
+                applied = torch.where(teacher, actions, applied)
             if action_noise > 0:  # on what is applied: the acting policy's action where one acts
                 noise = torch.randn(actions.shape, generator=generator, device=dev)
                 applied = (applied + action_noise * noise).clamp_(-1.0, 1.0)
@@ -198,7 +203,8 @@ def _store_config(cfg: RolloutConfig, env_cfg, acting: dict | None = None) -> di
     # them resume as they were
     noise = {"action_noise": cfg.action_noise} if cfg.action_noise else {}
     if acting is not None:  # DAgger data: whole episodes of the acting policy, labelled by the teachers
-        return {"kind": "dagger_rollout", "acting": acting, **noise, "env": e}
+        mix = {"teacher_mix": cfg.teacher_mix} if cfg.teacher_mix else {}
+        return {"kind": "dagger_rollout", "acting": acting, **mix, **noise, "env": e}
     held = {"keep": "held"} if cfg.keep == "held" else {}
     return {"kind": "teacher_rollout", "trim_after_success": cfg.trim_after_success, **held, **noise, "env": e}
 
@@ -241,6 +247,9 @@ def rollout_teachers(library: Path | None, teachers_dir: Path, store: Path, cfg:
     renders its cameras and stores the vision groups too).
     """
     driver, driver_record = acting if acting is not None else (None, None)
+    if cfg.teacher_mix and driver is None:
+        raise UgtError(f"rollout.teacher_mix={cfg.teacher_mix} mixes the teachers' actions into an acting policy's; "
+                       "pass --policy (a DAgger rollout) or set it to 0")
     if getattr(driver, "setting", "state") == "vision":
         cfg = acting_cameras(cfg, driver, log)
     from ugt.data.store import TrajectoryWriter
@@ -302,7 +311,7 @@ def rollout_teachers(library: Path | None, teachers_dir: Path, store: Path, cfg:
             new = run = 0
             T = env_cfg.episode_length
             gen = None
-            if cfg.action_noise > 0:  # one stream per object, seeded by rollout.seed
+            if cfg.action_noise > 0 or (cfg.teacher_mix > 0 and driver is not None):  # one stream per object, seeded by rollout.seed
                 import torch
 
                 gen = torch.Generator(device=env.torch_device)
@@ -315,7 +324,7 @@ def rollout_teachers(library: Path | None, teachers_dir: Path, store: Path, cfg:
                 idx = batch + [batch[-1]] * (W - len(batch))  # pad; the padding worlds are ignored
                 env.reset_to(idx)
                 r = run_batch(env, [(slice(0, W), actor)], T, record=True, action_noise=cfg.action_noise,
-                              generator=gen, acting=driver)
+                              generator=gen, acting=driver, teacher_mix=cfg.teacher_mix)
                 run += len(batch)
                 hit = r["hit"].cpu().numpy()
                 if driver is None:
