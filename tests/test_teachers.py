@@ -497,10 +497,11 @@ def test_dagger_rollout_applies_the_acting_policy_and_stores_the_teachers_labels
                              env_objects={"box": _box()}, progress=False,
                              acting=(acting, {"policy": "constant:0", "sha256": "abc"}))["box"]
     assert mixed["trajectories"] == 2 and open_store(tmp_path / "mixed").config["teacher_mix"] == 0.5
-    with pytest.raises(UgtError, match="teacher_mix=0.5 mixes the teachers' actions into an acting policy's"):
-        rollout_teachers(None, out, tmp_path / "t", _rollout_cfg(teacher_mix=0.5), env_objects={"box": _box()},
-                         progress=False)
-    assert not (tmp_path / "t").exists()
+    # a teacher rollout under the same preset: the teachers act anyway, and the store does not name the mix
+    rollout_teachers(None, out, tmp_path / "t", _rollout_cfg(trajectories_per_object=1, teacher_mix=0.5),
+                     env_objects={"box": _box()}, progress=False)
+    assert open_store(tmp_path / "t").config["kind"] == "teacher_rollout"
+    assert "teacher_mix" not in open_store(tmp_path / "t").config
     # a teacher rollout never resumes into a DAgger store (a vision student's DAgger rollout: tests/test_vision_eval.py)
     with pytest.raises(UgtError, match="different config"):
         rollout_teachers(None, out, store, _rollout_cfg(trajectories_per_object=4), env_objects={"box": _box()},

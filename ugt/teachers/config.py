@@ -93,7 +93,8 @@ class RolloutConfig(StrictModel):
     action_noise: float = Field(0.0, ge=0.0, le=1.0)
     # DAgger's beta (Ross et al. 2011) for a DAgger rollout (ugt rollout --policy): each world and step, with this
     # probability the teacher's action is applied instead of the acting policy's (drawn from rollout.seed); the
-    # label stays the teacher's. 0: the acting policy alone (beta = 0, what a round after the first uses there).
+    # label stays the teacher's. 0: the acting policy alone (beta = 0). Without an acting policy the teachers act
+    # anyway: it changes nothing there (so one preset serves the pipeline's teacher rollout and its DAgger rounds).
     teacher_mix: float = Field(0.0, ge=0.0, le=1.0)
     chunk_steps: int = Field(8192, ge=1)  # store chunk size in steps (a chunk holds whole episodes)
     device: str = "auto"

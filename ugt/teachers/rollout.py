@@ -247,9 +247,6 @@ def rollout_teachers(library: Path | None, teachers_dir: Path, store: Path, cfg:
     renders its cameras and stores the vision groups too).
     """
     driver, driver_record = acting if acting is not None else (None, None)
-    if cfg.teacher_mix and driver is None:
-        raise UgtError(f"rollout.teacher_mix={cfg.teacher_mix} mixes the teachers' actions into an acting policy's; "
-                       "pass --policy (a DAgger rollout) or set it to 0")
     if getattr(driver, "setting", "state") == "vision":
         cfg = acting_cameras(cfg, driver, log)
     from ugt.data.store import TrajectoryWriter
