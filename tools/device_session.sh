@@ -306,10 +306,11 @@ if [ -f "$run/eval/eval.json" ]; then
   #     (student_dagger1, DAGGER_ROUND_EPOCHS passes, default 25: about the first student's steps again, the two
   #     stores holding about twice its data) and its eval (eval_dagger1). The students reach their teachers' success
   #     but hold 26-44% of their hold (sessions 28, 29): does training on the teachers' labels of the student's own
-  #     states close that?
+  #     states close that? DAGGER_TEACHER_MIX=B: DAgger's beta (rollout.teacher_mix; default 0, the student alone)
   dagger_round() {
     $PY "$src/tools/preset_set.py" "$preset" pipeline.dagger_rounds=1 \
-      pipeline.dagger_round_epochs="${DAGGER_ROUND_EPOCHS:-25}" --out "$W/preset_daggerround.yaml" > /dev/null || return 0
+      pipeline.dagger_round_epochs="${DAGGER_ROUND_EPOCHS:-25}" ${DAGGER_TEACHER_MIX:+rollout.teacher_mix=$DAGGER_TEACHER_MIX} \
+      --out "$W/preset_daggerround.yaml" > /dev/null || return 0
     ONLY="$ONLY daggerround" step daggerround 240 "ugt pipeline --preset $W/preset_daggerround.yaml --out $run \
        --device $DEVICE --no-vision" || true
   }
