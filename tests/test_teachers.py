@@ -480,7 +480,8 @@ def test_dagger_rollout_applies_the_acting_policy_and_stores_the_teachers_labels
         mixed = run_batch(env, [(slice(0, 2), actor)], 3, record=True, acting=_ConstantPolicy(0.25), teacher_mix=mix,
                           generator=torch.Generator().manual_seed(0))["arrays"]
         teacher = torch.rand((2, 1), generator=torch.Generator().manual_seed(0)) < mix  # the step-0 draw
-        torch.testing.assert_close(mixed["previous_action"][1], torch.where(teacher, first, torch.full_like(first, 0.25)))
+        applied = torch.where(teacher, first, torch.full_like(first, 0.25))
+        torch.testing.assert_close(mixed["previous_action"][1], applied)
         torch.testing.assert_close(mixed["action"][0], first)  # the label: the teacher's, mixed or not
     assert teacher.any() and not teacher.all()  # seed 0 at 0.5: one world each way
     store = tmp_path / "dagger"

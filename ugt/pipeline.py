@@ -167,7 +167,8 @@ def run_pipeline(preset: str, out: Path, device: str | None = None, vision: bool
 
 
 def _dagger_rounds(stage, cfg: PipelineConfig, preset: str, out: Path, lib: Path, teachers: Path, encoder: Path,
-                   store: Path, every: list[str], rolled: list[str], dev: list[str], setting: str = "state") -> list[Path]:
+                   store: Path, every: list[str], rolled: list[str], dev: list[str],
+                   setting: str = "state") -> list[Path]:
     """``pipeline.dagger_rounds`` rounds after the student of ``setting`` (``ugt rollout --policy``, ``ugt distill
     --init``): state from ``student``, vision from ``student_vision`` (whose rollouts render its cameras; folders
     ``*_vision_dagger<k>``); returns each round's evaluation report."""
@@ -181,8 +182,8 @@ def _dagger_rounds(stage, cfg: PipelineConfig, preset: str, out: Path, lib: Path
         name = f"{'vision ' if vision else ''}dagger {k}"
         store_k, student_k, eval_k = (out / f"{what}_{tag}dagger{k}" for what in ("trajectories", "student", "eval"))
         stage(f"rollout {name}", ["rollout", "--library", str(lib), "--teachers", str(teachers), "--store",
-                                  str(store_k), "--preset", preset, "--policy", f"student:{prev}"] + roll + rolled + dev,
-              partial_ok=True)
+                                  str(store_k), "--preset", preset, "--policy", f"student:{prev}", *roll, *rolled,
+                                  *dev], partial_ok=True)
         stores.append(store_k)
         start = ["--resume"] if (student_k / "checkpoint.pt").is_file() else ["--init", str(prev)]
         stage(f"distill {name}", ["distill", *(a for s in stores for a in ("--store", str(s))), "--library",

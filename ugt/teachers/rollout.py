@@ -308,7 +308,8 @@ def rollout_teachers(library: Path | None, teachers_dir: Path, store: Path, cfg:
             new = run = 0
             T = env_cfg.episode_length
             gen = None
-            if cfg.action_noise > 0 or (cfg.teacher_mix > 0 and driver is not None):  # one stream per object, seeded by rollout.seed
+            # one stream per object for the noise and the teacher mix, seeded by rollout.seed
+            if cfg.action_noise > 0 or (cfg.teacher_mix > 0 and driver is not None):
                 import torch
 
                 gen = torch.Generator(device=env.torch_device)
