@@ -573,6 +573,15 @@ def test_variant_students_are_compared_with_the_preset_student_and_held_is_kept(
     k = out["keepheld_vs_success"]
     assert "K=12 keep held" in out["students"] and k["success"]["train"]["success_better"] == 1
     assert k["held"]["train"] == {"success": pytest.approx(0.3), "keep_held": pytest.approx(0.5)}
+    # the daggerround step: its student beside K = 12, and its DAgger store in brief (who acted, beta)
+    write_eval("eval_dagger1", {"a": 0.9, "b": 0.7}, [0.8, 0.6])
+    (run / "trajectories_dagger1").mkdir()
+    (run / "trajectories_dagger1" / "manifest.json").write_text(json.dumps({"trajectories": 20, "steps": 4000, "config": {
+        "kind": "dagger_rollout", "acting": {"policy": "student:/w/run/student", "sha256": "ab"}, "teacher_mix": 0.3}}))
+    out = session_results.eval_demo(run, "card", "2026-12-22")
+    assert out["daggerround_vs_k12"]["held"]["train"] == {"k12": pytest.approx(0.3), "dagger_round": pytest.approx(0.7)}
+    assert out["students"]["K=12 DAgger round"]["dagger_store"] == {
+        "trajectories": 20, "steps": 4000, "acting": "student:/w/run/student", "teacher_mix": 0.3, "action_noise": 0.0}
 
 
 def _teachers_folder(root: Path, success: dict, without_done=()):

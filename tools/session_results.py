@@ -11,7 +11,7 @@ Writes, from what the run itself recorded (nothing is typed in by hand):
   eval_demo.json     the student (K = 12) and the MLP-only baseline (K = 0): success (and held) per split
                      (train, test_seen_category, test_unseen_category), sizes, timings, card; where the lease ran
                      them, extra seeds and the K = 12 students of the rollout variants: the paper's trim (trim_vs_trim60),
-                     rollout.action_noise (noise_vs_none), rollout.keep: held (keepheld_vs_success), a DAgger round (daggerround_vs_k12), one trained longer on the same store (long_vs_default);
+                     rollout.action_noise (noise_vs_none), rollout.keep: held (keepheld_vs_success), a DAgger round (daggerround_vs_k12; its store in brief, dagger_store: who acted, rollout.teacher_mix), one trained longer on the same store (long_vs_default);
                      the DAgger baseline (dagger_vs_k12); each student beside its teachers (against_teachers)
   demo/              the evaluation reports (Markdown + PNG) of both students
   bench_env.json     this run's cases appended to the file's list of runs (each run names its card)
@@ -315,6 +315,18 @@ STUDENT_RUNS = (("K=12", "eval", "student"), ("K=0", "eval_k0", "student_k0"),
                 ("DAgger", "eval_dagger", "dagger"))
 
 
+def _dagger_store(store: Path) -> dict | None:
+    """A DAgger round's store (``ugt rollout --policy``) in brief: its size, who acted, DAgger's beta
+    (rollout.teacher_mix, 0 where the config names none) and the action noise; None where it was not packed."""
+    m = _load(store / "manifest.json")
+    if not m or not isinstance(m.get("config"), dict):
+        return None
+    c = m["config"]
+    return {"trajectories": m.get("trajectories"), "steps": m.get("steps"),
+            "acting": (c.get("acting") or {}).get("policy"), "teacher_mix": c.get("teacher_mix", 0.0),
+            "action_noise": c.get("action_noise", 0.0)}
+
+
 def eval_demo(run: Path, card: str, date: str) -> dict | None:
     out = {"card": card, "date": date, "setting": "state", "students": {}}
     seeds = _seeds(run)
@@ -337,6 +349,8 @@ def eval_demo(run: Path, card: str, date: str) -> dict | None:
                         for k, v in e["objects"].items()},
             "against_teachers": e.get("against_teachers") or _against_teachers(run, e, student),
         }
+        if folder == "eval_dagger1":  # what the round trained on beside the first store: its DAgger rollout
+            out["students"][name]["dagger_store"] = _dagger_store(run / "trajectories_dagger1")
     if "K=12 vision" in out["students"]:
         out["setting"] = "state and vision"
     if "K=12" in out["students"] and "K=0" in out["students"]:
