@@ -308,3 +308,11 @@ def test_vision_student_dagger_rollout_renders_its_cameras_and_trains_on(tmp_pat
                  "--preset", str(cfg), "--v-encoder", str(venc)]) == 2
     e = capsys.readouterr().err.strip()
     assert "--v-encoder goes with --policy" in e and e.count("\n") == 0 and not (tmp_path / "d2").exists()
+    # a damaged cameras record in the student's distill.json: one line naming it, and no store
+    rec = json.loads((run / "distill.json").read_text())
+    (run / "distill.json").write_text(json.dumps({**rec, "cameras": {**rec["cameras"], "resolution": -1}}))
+    assert main(["rollout", "--library", str(lib), "--teachers", str(teachers), "--store", str(tmp_path / "d3"),
+                 "--preset", str(cfg), "--policy", f"student:{run}", "--device", "cpu"]) == 2
+    e = capsys.readouterr().err.strip()
+    assert f"{run / 'distill.json'} [cameras]" in e and "resolution" in e and e.count("\n") == 0, e
+    assert not (tmp_path / "d3").exists()

@@ -224,14 +224,15 @@ def acting_cameras(cfg: RolloutConfig, student, log=print) -> RolloutConfig:
     """The rollout config for a vision-setting acting student: the cameras on, as the student's stores were
     rendered (its distill.json's ``cameras``; rollout.cameras where it records none), so that it sees the clouds
     it was trained on and the DAgger store holds the vision groups its next round trains on beside them."""
+    from ugt.config import validate
     from ugt.sim.cameras import CameraConfig
 
-    cams = cfg.cameras
+    cams, record = cfg.cameras, student.file.parent / "distill.json"
     if student.cameras is not None:  # max_worlds_per_render is a memory bound, not recorded: the rollout's own
-        cams = CameraConfig(**{**student.cameras, "max_worlds_per_render": cfg.cameras.max_worlds_per_render})
+        cams = validate(CameraConfig, {**student.cameras, "max_worlds_per_render": cfg.cameras.max_worlds_per_render},
+                        f"{record} [cameras]", "re-run `ugt distill` to rewrite it")
     if cfg.vision and cams != cfg.cameras:
-        log(f"rollout: the vision student renders the cameras of its stores ({student.file.parent / 'distill.json'}), "
-            "not rollout.cameras")
+        log(f"rollout: the vision student renders the cameras of its stores ({record}), not rollout.cameras")
     return cfg.model_copy(update={"vision": True, "cameras": cams})
 
 
