@@ -801,3 +801,17 @@ def test_the_pipeline_log_tells_a_lease_that_trained_no_teacher(tmp_path):
     assert session_results.teachers_trained_earlier(tmp_path / "res", tmp_path / "logs")
     log.write_text("teach: 16 objects on this rank (3 done, 13 to train), 10 iterations\n")
     assert session_results.teachers_trained_earlier(tmp_path / "res", tmp_path / "logs") is None
+
+
+def test_expected_most_over_worlds_matches_sampling_worlds_from_the_pooled_counts():
+    # tools/solver_iterations.py --extrapolate: E[max of W draws] from the empirical CDF, against drawing W counts
+    # with replacement many times
+    expected_max = tool("solver_iterations").expected_max
+    rng = np.random.default_rng(0)
+    counts = np.minimum(rng.geometric(0.45, size=(200, 64)), 15)  # [steps, worlds], a long-tailed count
+    for w in (1, 8, 64, 1000):
+        draws = rng.choice(counts.ravel(), size=(20000, w)).max(axis=1)
+        assert expected_max(counts, w) == pytest.approx(draws.mean(), abs=0.06), w  # about 5 standard errors
+    assert expected_max(counts, 1) == pytest.approx(counts.mean())  # one world: the mean
+    assert expected_max(counts, 10**9) == pytest.approx(counts.max())  # never beyond the largest count seen
+    assert expected_max(np.full((3, 4), 2), 100) == 2.0

@@ -50,7 +50,16 @@ def scripted(over: dict, goal: np.ndarray) -> str:
             f"final distance {dist.round(3).tolist()}")
 
 
-def random_actions(over: dict, worlds: int, steps: int, seed: int) -> str:
+def expected_max(counts: np.ndarray, worlds: int) -> float:
+    """E[the most over ``worlds`` worlds] were each world's count an independent draw from ``counts`` (every
+    world-step pooled): the sum over n >= 1 of P(max >= n) = 1 - F(n - 1) ** worlds, F the empirical CDF. It cannot
+    exceed the largest count seen, so at world counts far beyond the sample it is a lower bound."""
+    c = np.asarray(counts).ravel()
+    cdf = np.array([(c <= n).mean() for n in range(int(c.max()) + 1)])  # cdf[n] = P(count <= n)
+    return float(sum(1.0 - cdf[n - 1] ** worlds for n in range(1, len(cdf))))
+
+
+def random_actions(over: dict, worlds: int, steps: int, seed: int, extrapolate=()) -> str:
     """Iterations under uniform random actions in [-1, 1] on ``worlds`` worlds (box and cylinder alternating);
     guard-flagged worlds reset after each step and all worlds every 200 (the env's episode)."""
     from bench_env import solver_loop
@@ -71,8 +80,12 @@ def random_actions(over: dict, worlds: int, steps: int, seed: int) -> str:
         elif flags.any():
             scene.reset_worlds(flags)
     s = solver_loop(niters, scene.cfg.iterations)
-    return (f"random, {worlds} worlds x {steps} steps: most over worlds mean {s['loop_mean']} max {s['loop_max']}; "
+    line = (f"random, {worlds} worlds x {steps} steps: most over worlds mean {s['loop_mean']} max {s['loop_max']}; "
             f"per world mean {s['world_mean']} p99 {s['world_p99']}; world-steps at the cap {s['world_steps_at_cap']}")
+    if extrapolate:  # what a GPU step at other world counts would pay, from this run's per-world counts
+        pred = ", ".join(f"{w}: {expected_max(np.stack(niters), w):.2f}" for w in extrapolate)
+        line += f"; expected most over W independent worlds {pred}"
+    return line
 
 
 def main() -> None:
@@ -82,9 +95,16 @@ def main() -> None:
     ap.add_argument("--random-worlds", type=int, default=64, help="worlds of the random-action run (0: skip it)")
     ap.add_argument("--random-steps", type=int, default=200)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--extrapolate", default="", metavar="W,W,...",
+                    help="also print the expected most over W worlds from the random run's pooled per-world counts "
+                         "(independent worlds; e.g. 64,512,16384)")
     ap.add_argument("--out", type=Path, required=True, help="the text log to write")
     a = ap.parse_args()
     settings = [(s, parse_setting(s)) for s in a.settings.split(",")]
+    try:
+        extrapolate = [int(w) for w in a.extrapolate.split(",") if w]
+    except ValueError:
+        raise SystemExit(f"--extrapolate: '{a.extrapolate}' is not a comma-separated list of world counts")
     import warp as wp
 
     from cpu_log import CpuLog
@@ -93,13 +113,14 @@ def main() -> None:
     goal = np.asarray(EnvConfig().goal)
     wp.config.quiet = True
     log = CpuLog(f"python tools/solver_iterations.py --settings {a.settings} --random-worlds {a.random_worlds} "
-                 f"--random-steps {a.random_steps} --seed {a.seed}; solver iterations on the last substep of each "
+                 f"--random-steps {a.random_steps} --seed {a.seed}"
+                 + (f" --extrapolate {a.extrapolate}" if extrapolate else "") + "; solver iterations on the last substep of each "
                  "control step; scripted: per world [box, cylinder] over 200 steps and the final distance to the goal "
                  "(success < 0.05 m); random: the most over worlds per step (a GPU step's loop count) and per world")
     for name, over in settings:
         log.add(f"{name}: {scripted(over, goal)}")
         if a.random_worlds:
-            log.add(f"{name}: {random_actions(over, a.random_worlds, a.random_steps, a.seed)}")
+            log.add(f"{name}: {random_actions(over, a.random_worlds, a.random_steps, a.seed, extrapolate)}")
     log.write(a.out)
 
 
