@@ -130,7 +130,8 @@ def test_many_teachers_at_once_keep_their_own_worlds(tmp_path):
         assert set(split) == {"env_step", "collect_other", "update", "log", "checkpoint"}
         assert split["checkpoint"] > 0  # iteration 0 is saved
         assert all(v >= 0 for v in split.values()) and split["env_step"] > 0 and split["update"] > 0
-        assert sum(split.values()) <= res[oid]["seconds"] + 1e-3
+        # each of the five parts and the total are rounded to 1 ms: their sum may pass the total by 3 ms
+        assert sum(split.values()) <= res[oid]["seconds"] + 3e-3 + 1e-9
         # and what the call spent before its loop, which a lease pays on every call
         setup = res[oid]["setup_s"]
         assert set(setup) == {"objects_and_checkpoints", "env_build", "teachers_build_and_load"}
