@@ -83,7 +83,8 @@ def random_actions(over: dict, worlds: int, steps: int, seed: int, extrapolate=(
     line = (f"random, {worlds} worlds x {steps} steps: most over worlds mean {s['loop_mean']} max {s['loop_max']}; "
             f"per world mean {s['world_mean']} p99 {s['world_p99']}; world-steps at the cap {s['world_steps_at_cap']}")
     if extrapolate:  # what a GPU step at other world counts would pay, from this run's per-world counts
-        pred = ", ".join(f"{w}: {expected_max(np.stack(niters), w):.2f}" for w in extrapolate)
+        counts = np.stack(niters)
+        pred = ", ".join(f"{w}: {expected_max(counts, w):.2f}" for w in extrapolate)
         line += f"; expected most over W independent worlds {pred}"
     return line
 

@@ -157,11 +157,11 @@ def run_pipeline(preset: str, out: Path, device: str | None = None, vision: bool
                                                  out / "trajectories_vision", every, rolled, dev, setting="vision")
     print("\nstage seconds: " + ", ".join(f"{k} {v}" for k, v in timings.items()))
     for name, reports in rounds.items():
-        before = (out / "eval_vision" if name.startswith("vision") else evaluation) / "report.md"
+        before = out / "eval_vision" if name.startswith("vision") else evaluation  # the eval folder before round 1
         for k, r in enumerate(reports, 1):
             print(f"{name} round {k} report: {r}")
-            print(f"{name} round {k} against the student before it: {round_change(before.parent, r.parent)}")
-            before = r
+            print(f"{name} round {k} against the student before it: {round_change(before, r.parent)}")
+            before = r.parent
     print(f"report: {report}")
     return report
 
@@ -174,8 +174,7 @@ def _dagger_rounds(stage, cfg: PipelineConfig, preset: str, out: Path, lib: Path
     ``*_vision_dagger<k>``); returns each round's evaluation report."""
     vision = setting == "vision"
     tag, enc = ("vision_", ["--v-encoder", str(encoder)]) if vision else ("", ["--s-encoder", str(encoder)])
-    roll = ["--vision"] + (["--trajectories", str(cfg.vision_trajectories)] if cfg.vision_trajectories else []) \
-        if vision else []
+    roll = vision_rollout_args(cfg) if vision else []
     stores, prev, reports = [store], out / ("student_vision" if vision else "student"), []
     epochs = ["--epochs", str(cfg.dagger_round_epochs)] if cfg.dagger_round_epochs else []
     for k in range(1, cfg.dagger_rounds + 1):
@@ -195,6 +194,11 @@ def _dagger_rounds(stage, cfg: PipelineConfig, preset: str, out: Path, lib: Path
         prev = student_k
         reports.append(eval_k / "report.md")
     return reports
+
+
+def vision_rollout_args(cfg: PipelineConfig) -> list[str]:
+    """``ugt rollout``'s arguments for a vision rollout of the run: the cameras on, M from vision_trajectories."""
+    return ["--vision", *(["--trajectories", str(cfg.vision_trajectories)] if cfg.vision_trajectories else [])]
 
 
 def round_change(before: Path, after: Path) -> str:
@@ -244,9 +248,8 @@ def _vision_branch(stage, cfg: PipelineConfig, preset: str, out: Path, lib: Path
 
     store, pairs = out / "trajectories_vision", out / "pairs_vision.npz"
     encoder, student, evaluation = out / "encoder_v", out / "student_vision", out / "eval_vision"
-    m = ["--trajectories", str(cfg.vision_trajectories)] if cfg.vision_trajectories else []
     stage("rollout vision", ["rollout", "--library", str(lib), "--teachers", str(teachers), "--store", str(store),
-                             "--preset", preset, "--vision"] + m + rolled + dev, partial_ok=True)
+                             "--preset", preset, *vision_rollout_args(cfg)] + rolled + dev, partial_ok=True)
     if not pairs.is_file():  # written atomically once the store is complete (rollout fails the pipeline before)
         stage("encoder pairs", ["encoder", "pairs", "--store", str(store), "--library", str(lib), "--out", str(pairs)])
     stage("encoder v", ["encoder", "train", "--kind", "v", "--pairs", str(pairs), "--s-checkpoint", str(encoder_s),
