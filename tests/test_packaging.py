@@ -22,3 +22,51 @@ def test_cli_stages_are_packaged():
     listed = set(tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"])
     for mod in re.findall(r'"(ugt\.[a-z_.]+)\.cli"', cli):
         assert mod in listed, f"CLI stage {mod} is not in [tool.setuptools] packages"
+
+
+def test_the_wheel_runs_outside_the_checkout(tmp_path):
+    """A user's `pip install ugt-*.whl`: the built wheel alone (not this checkout, not the editable install)
+    validates every preset, loads every library preset, and converts the hand from its packaged resource."""
+    import os
+    import shutil
+    import subprocess
+    import sys
+
+    src = tmp_path / "src"  # a copy, so that the build's build/ and egg-info stay out of the checkout
+    for name in ("ugt", "kernels", "assets", "configs"):
+        shutil.copytree(ROOT / name, src / name, ignore=shutil.ignore_patterns("__pycache__"))
+    for name in ("pyproject.toml", "README.md"):
+        shutil.copy(ROOT / name, src / name)
+    pip = [sys.executable, "-m", "pip", "--disable-pip-version-check", "-q"]
+    subprocess.run(pip + ["wheel", "--no-deps", "--no-build-isolation", "-w", str(tmp_path / "dist"), str(src)],
+                   check=True, capture_output=True)
+    (wheel,) = (tmp_path / "dist").glob("ugt-*.whl")
+    site = tmp_path / "site"
+    subprocess.run(pip + ["install", "--no-deps", "--no-index", "--target", str(site), str(wheel)],
+                   check=True, capture_output=True)
+    shutil.rmtree(src)  # nothing may come from the copy either
+    cwd = tmp_path / "elsewhere"
+    cwd.mkdir()
+    env = {**os.environ, "PYTHONPATH": str(site)}  # ahead of the editable install's finder
+    presets = sorted(p.stem for p in (ROOT / "configs" / "presets").glob("*.yaml"))
+    libraries = sorted(p.stem for p in (ROOT / "configs" / "libraries").glob("*.yaml"))
+    probe = f"""
+import ugt, ugt.kernels.distance
+from ugt.config import validate_config
+from ugt.assets.config import load_library_config
+assert ugt.__file__.startswith({str(site)!r}) and ugt.kernels.distance.__file__.startswith({str(site)!r})
+for name in {presets!r}:
+    validate_config(name)
+    print("preset", name)
+for name in {libraries!r}:
+    print("library", name, len(load_library_config(preset=name).seen_families))
+"""
+    out = subprocess.run([sys.executable, "-c", probe], cwd=cwd, env=env, capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    lines = [line.split() for line in out.stdout.splitlines()]
+    assert [w[1] for w in lines if w[0] == "preset"] == presets
+    assert [w[1] for w in lines if w[0] == "library" and int(w[2]) > 0] == libraries
+    hand = subprocess.run([sys.executable, "-m", "ugt.cli", "assets", "hand", "--out", "hand"], cwd=cwd, env=env,
+                          capture_output=True, text=True)
+    assert hand.returncode == 0, hand.stderr
+    assert "18 actuated" in hand.stdout and (cwd / "hand" / "hand.usda").stat().st_size > 0
