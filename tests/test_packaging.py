@@ -70,3 +70,12 @@ for name in {libraries!r}:
                           capture_output=True, text=True)
     assert hand.returncode == 0, hand.stderr
     assert "18 actuated" in hand.stdout and (cwd / "hand" / "hand.usda").stat().st_size > 0
+    # An install that lost its data files says so, in one line, and how to mend it (not "unknown preset").
+    for lost in ("ugt/resources/hand.yaml", "ugt/configs/presets/smoke.yaml"):
+        (site / lost).unlink()
+    for cmd in (["assets", "hand", "--out", "hand2"], ["pipeline", "--preset", "smoke", "--out", "run"]):
+        broken = subprocess.run([sys.executable, "-m", "ugt.cli", *cmd], cwd=cwd, env=env, capture_output=True,
+                                text=True)
+        assert broken.returncode == 2 and len(broken.stderr.strip().splitlines()) == 1, broken.stderr
+        assert "missing from the installed ugt" in broken.stderr and "reinstall" in broken.stderr, broken.stderr
+    assert not (cwd / "hand2").exists() and not (cwd / "run").exists()

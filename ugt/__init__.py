@@ -8,3 +8,16 @@ __version__ = "0.1.0"
 
 class UgtError(Exception):
     """A user-facing error: one line that names the bad input and the fix. The CLI prints it without a traceback."""
+
+
+def package_file(package: str, *parts: str):
+    """The path of a data file that ugt installs inside ``package`` (its presets, library definitions, the hand's
+    settings). One missing is an install without its data files, not bad input: the error says to reinstall."""
+    from importlib import resources
+    from pathlib import Path
+
+    path = Path(str(resources.files(package).joinpath(*parts)))
+    if not path.is_file():
+        raise UgtError(f"{path}: missing from the installed ugt (package {package}); reinstall it "
+                       "(`pip install --force-reinstall --no-deps ugt-*.whl`, or `pip install -e .` in a checkout)")
+    return path

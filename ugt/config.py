@@ -7,14 +7,13 @@ A config source is either a path to a YAML file or the name of a preset in ``con
 
 from __future__ import annotations
 
-from importlib import resources
 from pathlib import Path
 from typing import Any, TypeVar
 
 import yaml
 from pydantic import BaseModel, ConfigDict, ValidationError
 
-from ugt import UgtError
+from ugt import UgtError, package_file
 
 PRESETS = ("smoke", "demo", "paper")
 M = TypeVar("M", bound=BaseModel)
@@ -30,7 +29,7 @@ def preset_path(name: str) -> Path:
     """The YAML file of a named preset."""
     if name not in PRESETS:
         raise UgtError(f"unknown preset '{name}': choose one of {', '.join(PRESETS)} or pass a YAML path")
-    return Path(str(resources.files("ugt.configs").joinpath("presets", f"{name}.yaml")))
+    return package_file("ugt.configs", "presets", f"{name}.yaml")
 
 
 def read_yaml(source: str | Path, presets: bool = True) -> tuple[Path, dict[str, Any]]:

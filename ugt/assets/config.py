@@ -43,13 +43,15 @@ def library_preset_path(name: str):
     from importlib import resources
     from pathlib import Path
 
-    from ugt import UgtError
+    from ugt import UgtError, package_file
 
     root = Path(str(resources.files("ugt.configs").joinpath("libraries")))
     path = root / f"{name}.yaml"
     if not path.is_file():
-        names = ", ".join(sorted(p.stem for p in root.glob("*.yaml")))
-        raise UgtError(f"unknown library preset '{name}': choose one of {names} or pass --config FILE.yaml")
+        names = sorted(p.stem for p in root.glob("*.yaml"))
+        if not names:  # not a wrong name: an install without its data files
+            package_file("ugt.configs", "libraries", f"{name}.yaml")
+        raise UgtError(f"unknown library preset '{name}': choose one of {', '.join(names)} or pass --config FILE.yaml")
     return path
 
 

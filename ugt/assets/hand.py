@@ -48,13 +48,12 @@ import shutil
 import tempfile
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
-from importlib import resources
 from pathlib import Path
 from typing import Literal
 
 import numpy as np
 
-from ugt import UgtError
+from ugt import UgtError, package_file
 
 _PREFIX = "robot0:"
 # Source class names -> ours (Newton's add_mjcf sorts geoms by the class names "visual"/"collision").
@@ -94,7 +93,7 @@ def hand_spec() -> HandSpec:
     """Load and check ``assets/hand.yaml`` (installed as ``ugt.resources``)."""
     import yaml
 
-    d = yaml.safe_load(resources.files("ugt.resources").joinpath("hand.yaml").read_text())
+    d = yaml.safe_load(package_file("ugt.resources", "hand.yaml").read_text())
     joints = d["joints"]
     kp = d["keypoints"]
     spec = HandSpec(
