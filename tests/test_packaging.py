@@ -26,7 +26,8 @@ def test_cli_stages_are_packaged():
 
 def test_the_wheel_runs_outside_the_checkout(tmp_path):
     """A user's `pip install ugt-*.whl`: the built wheel alone (not this checkout, not the editable install)
-    validates every preset, loads every library preset, and converts the hand from its packaged resource."""
+    validates every preset, loads every library preset, and converts the hand from its packaged resource; with
+    those data files removed, each command that needs one ends in one line saying to reinstall."""
     import os
     import shutil
     import subprocess
@@ -71,11 +72,13 @@ for name in {libraries!r}:
     assert hand.returncode == 0, hand.stderr
     assert "18 actuated" in hand.stdout and (cwd / "hand" / "hand.usda").stat().st_size > 0
     # An install that lost its data files says so, in one line, and how to mend it (not "unknown preset").
-    for lost in ("ugt/resources/hand.yaml", "ugt/configs/presets/smoke.yaml"):
-        (site / lost).unlink()
-    for cmd in (["assets", "hand", "--out", "hand2"], ["pipeline", "--preset", "smoke", "--out", "run"]):
+    for lost in [site / "ugt/resources/hand.yaml", site / "ugt/configs/presets/smoke.yaml",
+                 *(site / "ugt/configs/libraries").glob("*.yaml")]:
+        lost.unlink()
+    for cmd in (["assets", "hand", "--out", "hand2"], ["pipeline", "--preset", "smoke", "--out", "run"],
+                ["assets", "build", "--preset", "default", "--out", "lib"]):
         broken = subprocess.run([sys.executable, "-m", "ugt.cli", *cmd], cwd=cwd, env=env, capture_output=True,
                                 text=True)
         assert broken.returncode == 2 and len(broken.stderr.strip().splitlines()) == 1, broken.stderr
         assert "missing from the installed ugt" in broken.stderr and "reinstall" in broken.stderr, broken.stderr
-    assert not (cwd / "hand2").exists() and not (cwd / "run").exists()
+    assert not any((cwd / name).exists() for name in ("hand2", "run", "lib"))
