@@ -24,6 +24,23 @@ def test_cli_stages_are_packaged():
         assert mod in listed, f"CLI stage {mod} is not in [tool.setuptools] packages"
 
 
+def test_version_names_the_stack_on_one_line():
+    """`ugt --version`: ugt's version and the installed newton, mujoco-warp, ..., each as pip knows it."""
+    import os
+    import subprocess
+    import sys
+    from importlib import metadata
+
+    from ugt import __version__
+    from ugt.cli import STACK
+
+    out = subprocess.run([sys.executable, "-m", "ugt.cli", "--version"], capture_output=True, text=True,
+                         env={**os.environ, "COLUMNS": "40"})  # narrow: not wrapped
+    assert out.returncode == 0, out.stderr
+    stack = ", ".join(f"{d} {metadata.version(d)}" for d in STACK)
+    assert out.stdout == f"ugt {__version__} ({stack})\n"
+
+
 def test_the_wheel_runs_outside_the_checkout(tmp_path):
     """A user's `pip install ugt-*.whl`: the built wheel alone (not this checkout, not the editable install)
     validates every preset, loads every library preset, and converts the hand from its packaged resource; with

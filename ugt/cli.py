@@ -26,12 +26,40 @@ STAGES = [
 ]
 
 
+# What a bug report or a result needs beside ugt's own version: the stack that steps and trains.
+STACK = ["newton", "mujoco-warp", "mujoco", "warp-lang", "torch", "rsl-rl-lib"]
+
+
+def version_line() -> str:
+    """``ugt 0.1.0 (newton 1.8.0, mujoco-warp 3.17.0, ...)``, read from the installed distributions (no import)."""
+    from importlib import metadata
+
+    def version(dist: str) -> str:
+        try:
+            return metadata.version(dist)
+        except metadata.PackageNotFoundError:
+            return "not installed"
+
+    return f"ugt {__version__} ({', '.join(f'{d} {version(d)}' for d in STACK)})"
+
+
+class _PrintVersion(argparse.Action):
+    """``--version`` as one unwrapped line (argparse's own action wraps it at the terminal's width)."""
+
+    def __init__(self, option_strings, dest, **kwargs):
+        super().__init__(option_strings, dest, nargs=0, help="print ugt's version and its stack's, then exit")
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        print(version_line())
+        parser.exit()
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="ugt",
         description="UniGraspTransformer on Newton: assets -> sim -> teachers -> trajectories -> encoders -> student -> eval",
     )
-    parser.add_argument("--version", action="version", version=f"ugt {__version__}")
+    parser.add_argument("--version", action=_PrintVersion)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name in STAGES:
         importlib.import_module(name).register(sub)
