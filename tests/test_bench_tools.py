@@ -9,6 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from ugt import stack_versions
+
 pytest.importorskip("warp")
 mujoco_warp = pytest.importorskip("mujoco_warp")
 
@@ -701,6 +703,7 @@ def test_bench_distill_times_both_data_paths_on_one_store(tmp_path):
                                 "--out", str(out)])
     r = json.loads(out.read_text())
     assert r["config"]["store_steps"] == 320 and r["card"].startswith("CPU: ")
+    assert r["versions"] == stack_versions() and r["versions"]["newton"]  # what the figures ran on
     assert set(r["cases"]) == {"resident", "streamed"}  # uncompiled: the CUDA-graph case is left out
     res, st = r["cases"]["resident"], r["cases"]["streamed"]
     assert res["resident"] is True and st["resident"] is False
@@ -740,7 +743,9 @@ def test_bench_student_times_each_batch_and_compile_mode_and_refuses_bad_ones(tm
     out = tmp_path / "b.json"
     assert bench_student.main(["--device", "cpu", "--batch", "8,16", "--cases", "ours-broadcast,ours-k0", "--iters", "1",
                                "--blocks", "1", "--d-model", "16", "--heads", "2", "--ffn", "32", "--out", str(out)]) == 0
-    rows = json.loads(out.read_text())["results"]
+    result = json.loads(out.read_text())
+    assert result["versions"] == stack_versions() and result["versions"]["torch"]
+    rows = result["results"]
     assert [(r["batch"], r["case"], r["compiled"], r["compile_mode"]) for r in rows] == [
         (8, "ours-broadcast", False, None), (8, "ours-k0", False, None),
         (16, "ours-broadcast", False, None), (16, "ours-k0", False, None)]

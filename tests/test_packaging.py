@@ -27,17 +27,17 @@ def test_cli_stages_are_packaged():
 def test_version_names_the_stack_on_one_line():
     """`ugt --version`: ugt's version and the installed newton, mujoco-warp, ..., each as pip knows it."""
     import os
+    import platform
     import subprocess
     import sys
     from importlib import metadata
 
-    from ugt import __version__
-    from ugt.cli import STACK
+    from ugt import STACK, __version__
 
     out = subprocess.run([sys.executable, "-m", "ugt.cli", "--version"], capture_output=True, text=True,
                          env={**os.environ, "COLUMNS": "40"})  # narrow: not wrapped
     assert out.returncode == 0, out.stderr
-    stack = ", ".join(f"{d} {metadata.version(d)}" for d in STACK)
+    stack = ", ".join(f"{d} {metadata.version(d)}" for d in STACK) + f", python {platform.python_version()}"
     assert out.stdout == f"ugt {__version__} ({stack})\n"
 
 

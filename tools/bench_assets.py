@@ -22,6 +22,7 @@ from datetime import datetime, timezone
 from pathlib import Path
 
 from provenance import cpu_model, git_commit  # tools/provenance.py (the script's folder is on sys.path)
+from ugt import stack_versions
 
 ROOT = Path(__file__).resolve().parents[1]
 TARGET_S = 600.0
@@ -69,6 +70,7 @@ def main(argv: list[str] | None = None) -> int:
     bench = {
         "benchmark": "ugt assets build (procedural object library)",
         "date": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+        "versions": stack_versions(),
         "git_commit": git_commit(short=True),
         "machine": {"cpu_model": cpu_model(), "cores": os.cpu_count(), "python": platform.python_version(),
                     "loadavg_before": [round(x, 2) for x in load_before],

@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from provenance import cpu_model, git_commit  # tools/provenance.py (the script's folder is on sys.path)
+from ugt import stack_versions
 
 DROP_IDS = ["box_000", "cylinder_000", "sphere_000", "capsule_000", "cone_000", "ellipsoid_000", "mug_000",
             "bowl_000"]
@@ -131,6 +132,7 @@ def main() -> None:
         "benchmark": "host time to build the drop scene (ugt poses) and the grasp env",
         "card": f"cpu: {cpu_model()}, {os.cpu_count()} cores", "date": datetime.now(timezone.utc).isoformat(
             timespec="seconds"), "commit": git_commit(short=True),
+            "versions": stack_versions(),
         "drop_scene": {"objects": DROP_IDS, "worlds": len(wo), "replicate_s": round(replicate_s, 2),
                        "per_world_s": round(per_world_s, 2), "speedup": round(per_world_s / replicate_s, 2),
                        "note": "both: builder, finalize and the SolverMuJoCo set-up"},

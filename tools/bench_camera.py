@@ -18,6 +18,8 @@ import platform
 import time
 from pathlib import Path
 
+from ugt import stack_versions
+
 
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -70,6 +72,7 @@ def main(argv=None) -> dict:
             del sensor
         del scene
     out = dict(card=card, device=str(dev), date=datetime.datetime.now().isoformat(timespec="seconds"),
+               versions=stack_versions(),
                warp=wp.config.version, config=dict(iters=a.iters, cube=a.size, fov_deg=90.0,
                                                    max_worlds_per_render=a.max_worlds_per_render),
                runs=runs, clouds_per_s=runs[-1]["clouds_per_s"] if runs else None)

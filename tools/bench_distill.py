@@ -36,6 +36,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_reader import episode_pool, write_store  # noqa: E402  (tools/ is not a package)
 from provenance import cpu_model, git_commit  # noqa: E402
+from ugt import stack_versions  # noqa: E402
 
 
 def log_figures(log: Path) -> dict:
@@ -102,6 +103,7 @@ def main(argv=None) -> None:
            else f"CPU: {cpu_model()}, {os.cpu_count()} cores", "device": a.device,
            "date": dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds"), "torch": torch.__version__,
            "python": platform.python_version(), "commit": git_commit(short=True),
+           "versions": stack_versions(),
            "config": {"objects": a.objects, "trajectories": a.trajectories, "steps_per_trajectory": a.steps,
                       "store_steps": steps, "points": a.points, "preset": str(a.preset.relative_to(ROOT))
                       if a.preset.is_relative_to(ROOT) else str(a.preset), "student": scfg.model_dump(mode="json"),

@@ -25,6 +25,7 @@ from pathlib import Path
 
 import torch
 
+from ugt import stack_versions
 from ugt.encoders.chamfer import chamfer_distance
 from ugt.encoders.model import make_model
 from ugt.encoders.train import Batches, resolve_device, train_step
@@ -116,6 +117,7 @@ def main() -> None:
     record = {
         "tool": "tools/bench_encoder.py", "card": card, "device": str(device),
         "date": dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds"),
+        "versions": stack_versions(),
         "torch": torch.__version__,
         "config": {"kind": args.kind, "points": args.points, "feature_dim": 128, "iters": args.iters,
                    "warmup": args.warmup, "objects": args.objects, "bf16": bool(args.bf16 and device.type == "cuda"),

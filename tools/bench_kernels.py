@@ -29,6 +29,7 @@ import numpy as np
 import torch
 import warp as wp
 
+from ugt import stack_versions
 from ugt.kernels import distance as kd
 from ugt.kernels import keypoints as kk
 from ugt.kernels import observations as ko
@@ -251,6 +252,7 @@ def main(argv=None) -> dict:
     result = {
         "card": torch.cuda.get_device_name(tdev) if device.startswith("cuda") else "cpu",
         "date": dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds"),
+        "versions": stack_versions(),
         "config": {
             "device": device,
             "worlds": args.worlds,

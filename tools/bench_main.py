@@ -23,6 +23,7 @@ from datetime import datetime, timezone
 from pathlib import Path
 
 from provenance import ROOT, cpu_model, git_commit  # tools/provenance.py (the script's folder is on sys.path)
+from ugt import stack_versions
 
 
 def stage_seconds(output: str) -> dict[str, float]:
@@ -74,6 +75,7 @@ def main(argv=None) -> int:
                     # other jobs on the same cores slow every stage: the 1-minute load when it started and ended
                     "load_average_1min": [round(load_before, 2), round(os.getloadavg()[0], 2)]},
         "date": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+        "versions": stack_versions(),
         "commit": commit,
         "total_wall_s": round(wall, 1),
         "stage_seconds": stages,

@@ -19,6 +19,7 @@ import warnings
 from pathlib import Path
 
 import numpy as np
+from ugt import stack_versions
 
 
 def main(argv=None) -> dict:
@@ -107,6 +108,7 @@ def main(argv=None) -> dict:
         "card": card,
         "device": str(dev),
         "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+        "versions": stack_versions(),
         "config": {"worlds": W, "steps": args.steps, "substeps": cfg.substeps, "dt": cfg.dt, "objects": args.objects,
                    "nconmax": cfg.nconmax, "njmax": cfg.njmax, "cuda_graph": bool(scene._graph is not None),
                    "integrator": cfg.integrator, "cone": cfg.cone, "multiccd": cfg.multiccd},

@@ -20,6 +20,8 @@ import platform
 import time
 from pathlib import Path
 
+from ugt import stack_versions
+
 
 def build(k: int, worlds: int, steps: int, hidden: list[int], device: str):
     import torch
@@ -108,7 +110,7 @@ def main(argv=None) -> int:
     out = {
         "benchmark": "PPO update of K teachers: K rsl-rl PPO.update calls vs one BatchedPPO, same run",
         "card": card, "date": dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds"),
-        "versions": {"torch": torch.__version__, "python": platform.python_version()},
+        "versions": stack_versions(),
         "config": {"k": a.k, "worlds": a.worlds, "steps": a.steps, "hidden": a.hidden, "reps": a.reps,
                    "epochs": bat_algs[0].num_learning_epochs, "mini_batches": bat_algs[0].num_mini_batches},
         "sequential_s": round(seq, 4), "batched_s": round(bat, 4), "speedup": round(seq / bat, 2),

@@ -22,6 +22,7 @@ from provenance import cpu_model  # tools/provenance.py (the script's folder is 
 
 import numpy as np
 
+from ugt import stack_versions
 from ugt.data import TrajectoryDataset, TrajectoryWriter, make_loader, open_store, store_bytes
 
 STATE_GROUPS = {"proprioception": ((167,), "float32"), "previous_action": ((24,), "float32"),
@@ -109,6 +110,7 @@ def main() -> None:
         "machine": {"cpu": cpu_model(), "cores": os.cpu_count(), "python": platform.python_version(),
                     "note": "CPU cores shared with other jobs while measured"},
         "date": dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds"),
+        "versions": stack_versions(),
         "config": {"objects": args.objects, "trajectories": args.trajectories, "steps": args.steps,
                    "groups": {k: list(s) for k, (s, _) in STATE_GROUPS.items()}, "batch": args.batch,
                    "chunk_steps": args.chunk_steps, "buffer_chunks": args.buffer_chunks, "epochs": args.epochs,

@@ -32,6 +32,7 @@ import torch
 import torch.nn.functional as F
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a checkout without installing
+from ugt import stack_versions  # noqa: E402
 from ugt.student.model import STATE_GROUPS, TorchEncoderStudent, UniGraspTransformer  # noqa: E402
 from ugt.student.train import CUDA_GRAPH_MODES, CompileMode  # noqa: E402
 
@@ -171,6 +172,7 @@ def main(argv=None) -> int:
         "card": torch.cuda.get_device_name(device) if device.type == "cuda" else "cpu",
         "gpus": torch.cuda.device_count() if device.type == "cuda" else 0,
         "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+        "versions": stack_versions(),
         "torch": torch.__version__,
         "config": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(a).items()},
         "results": results,

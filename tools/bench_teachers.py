@@ -19,6 +19,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from ugt import stack_versions
+
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
 
@@ -72,6 +74,7 @@ def main() -> None:
         "what": f"{a.k} teachers x {a.worlds} worlds, {a.iterations} iterations x {a.steps} steps, MLP {a.hidden}",
         "batched_update": cfg.batched_update,  # the K-together half's PPO update (one-by-one: rsl-rl's own)
         "date": time.strftime("%Y-%m-%d"), "device": a.device,
+        "versions": stack_versions(),
         "card": torch.cuda.get_device_name(0) if a.device.startswith("cuda") else None,
         "singles_timed": singles, "machine": f"{platform.node()} {platform.processor() or platform.machine()}, "
                                         f"torch threads {torch.get_num_threads()}",

@@ -51,6 +51,7 @@ from pathlib import Path
 from provenance import cpu_model, git_commit  # tools/provenance.py (the script's folder is on sys.path)
 
 import numpy as np
+from ugt import stack_versions
 
 ROOT = Path(__file__).resolve().parents[1]
 SPLITS = ("train", "test_seen_category", "test_unseen_category")
@@ -346,6 +347,7 @@ def main(argv: list[str] | None = None) -> int:
                   f"iterations per encoder (the paper: 1,024 points, batch 100, 800K iterations, lr 5e-4 on an "
                   f"A100). The numbers compare the encoders, the splits and the ablation with each other only."),
         "date": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+        "versions": stack_versions(),
         "card": f"cpu: {cpu_model()}, {os.cpu_count()} cores",
         "threads": args.threads,
         "commit": git_commit(),

@@ -5,6 +5,24 @@ Data flow: assets -> sim -> teachers -> trajectories -> encoders -> student -> e
 
 __version__ = "0.1.0"
 
+# What a bug report or a benchmark result needs beside ugt's own version: the stack that steps and trains.
+STACK = ("newton", "mujoco-warp", "mujoco", "warp-lang", "torch", "rsl-rl-lib")
+
+
+def stack_versions() -> dict[str, str | None]:
+    """The installed version of each STACK distribution (None: not installed), read from the package metadata
+    without importing it, and Python's."""
+    import platform
+    from importlib import metadata
+
+    def version(dist: str) -> str | None:
+        try:
+            return metadata.version(dist)
+        except metadata.PackageNotFoundError:
+            return None
+
+    return {**{dist: version(dist) for dist in STACK}, "python": platform.python_version()}
+
 
 class UgtError(Exception):
     """A user-facing error: one line that names the bad input and the fix. The CLI prints it without a traceback."""

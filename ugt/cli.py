@@ -11,7 +11,7 @@ import argparse
 import importlib
 import sys
 
-from ugt import UgtError, __version__
+from ugt import UgtError, __version__, stack_versions
 
 # Stage modules in data-flow order; each registers its own sub-command(s).
 STAGES = [
@@ -26,21 +26,10 @@ STAGES = [
 ]
 
 
-# What a bug report or a result needs beside ugt's own version: the stack that steps and trains.
-STACK = ["newton", "mujoco-warp", "mujoco", "warp-lang", "torch", "rsl-rl-lib"]
-
-
 def version_line() -> str:
-    """``ugt 0.1.0 (newton 1.8.0, mujoco-warp 3.17.0, ...)``, read from the installed distributions (no import)."""
-    from importlib import metadata
-
-    def version(dist: str) -> str:
-        try:
-            return metadata.version(dist)
-        except metadata.PackageNotFoundError:
-            return "not installed"
-
-    return f"ugt {__version__} ({', '.join(f'{d} {version(d)}' for d in STACK)})"
+    """``ugt 0.1.0 (newton 1.8.0, mujoco-warp 3.17.0, ..., python 3.12.3)``: ugt and the stack it runs on."""
+    stack = ", ".join(f"{name} {version or 'not installed'}" for name, version in stack_versions().items())
+    return f"ugt {__version__} ({stack})"
 
 
 class _PrintVersion(argparse.Action):
