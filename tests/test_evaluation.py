@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from test_distill import TINY, make_encoder, make_store
+from ugt import stack_versions
 from ugt.student.train import StudentConfig
 
 SPLITS = ["train", "test_seen_category", "test_unseen_category"]
@@ -147,6 +148,7 @@ def test_distill_and_eval_cli_on_tiny_library(tmp_path, capsys):
     assert list(r["splits"]) == SPLITS and r["sizes"]["objects"] == 2 and r["sizes"]["episodes"] == 4
     assert r["splits"]["test_unseen_category"]["note"] == "no objects in this split"  # --limit 2: train only
     assert 0.0 <= r["splits"]["train"]["success"] <= 1.0 and r["device"]["type"] == "cpu"
+    assert r["versions"] == stack_versions()
     vs = r["against_teachers"]
     assert vs["objects"] == 2 and vs["other_checkpoint"] == [ids[1]] and vs["without_teacher_eval"] == []
     assert vs["means"]["success"]["teacher"] == 0.75 and vs["means"]["held"]["teacher"] == 0.25

@@ -6,7 +6,7 @@ import json
 import pytest
 import torch
 
-from ugt import UgtError
+from ugt import UgtError, stack_versions
 from ugt.config import validate
 from ugt.student import (
     STATE_GROUPS,
@@ -116,7 +116,8 @@ def test_training_lowers_the_loss(tmp_path, capsys):
         rows = list(csv.DictReader(f))
     losses = [float(r["loss"]) for r in rows]
     assert len(rows) == 6 and losses[-1] < 0.6 * losses[0], losses
-    assert out["step"] == 60 and json.loads((tmp_path / "train.json").read_text())["parameters"] == out["parameters"]
+    summary = json.loads((tmp_path / "train.json").read_text())
+    assert out["step"] == 60 and summary["parameters"] == out["parameters"] and summary["versions"] == stack_versions()
     ck = load_checkpoint(tmp_path / "checkpoint.pt")
     assert ck["step"] == 60 and ck["config"]["blocks"] == 2
 

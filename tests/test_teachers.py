@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 import torch
 
-from ugt import UgtError
+from ugt import UgtError, stack_versions
 from ugt.sim.env import EnvConfig, EnvObject
 from ugt.sim.scene import ObjectAsset, resting_pose
 from ugt.teachers.config import ModelConfig, PPOConfig, RolloutConfig, TeachConfig
@@ -66,7 +66,7 @@ def test_ppo_iterations_run_with_finite_losses_and_logs(trained):
     assert set(s["losses"]) >= {"value", "surrogate", "entropy"}
     folder = out / "box"
     done = json.loads((folder / "done.json").read_text())
-    assert done["iterations"] == 2
+    assert done["iterations"] == 2 and done["versions"] == stack_versions()  # what it was trained on
     assert sorted(p.name for p in folder.glob("model_*.pt")) == ["model_0.pt", "model_1.pt"]
     assert list(folder.glob("events.out.tfevents*")), "no TensorBoard log"
     assert not list(folder.glob(".*.tmp"))
@@ -121,6 +121,7 @@ def test_many_teachers_at_once_keep_their_own_worlds(tmp_path):
     for oid in ("a", "b"):
         assert res[oid]["iterations"] == 1 and res[oid]["losses_finite"] and res[oid]["batched_update"]
         assert (tmp_path / oid / "done.json").is_file() and (tmp_path / oid / "model_0.pt").is_file()
+        assert json.loads((tmp_path / oid / "done.json").read_text())["versions"] == stack_versions()
         # a checkpoint holds its own teacher only (the batched update's stacks are not saved with it)
         ck = torch.load(tmp_path / oid / "model_0.pt", weights_only=False)
         w = ck["actor_state_dict"]["mlp.0.weight"]

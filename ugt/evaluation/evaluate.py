@@ -36,7 +36,7 @@ import numpy as np
 import torch
 from pydantic import Field
 
-from ugt import UgtError
+from ugt import UgtError, stack_versions
 from ugt.io import atomic_save_npz, atomic_write_json, make_out_folder, out_folder
 from ugt.config import StrictModel
 
@@ -261,7 +261,7 @@ def evaluate(policy, objects: Sequence, splits: dict[str, list[str]], cfg: EvalC
                   "eval_poses": int(sum(p["eval_poses"] for p in per_object.values())),
                   "distinct_poses": int(sum(p["distinct_poses"] for p in per_object.values())),
                   "worlds_per_object": wpo, "worlds_max": worlds_max, "envs": totals["batches"]},
-        "device": device_info(dev),
+        "device": device_info(dev), "versions": stack_versions(),
         "timing": {"wall_s": round(wall, 3), "build_s": round(totals["build_s"], 3),
                    "rollout_s": round(totals["rollout_s"], 3), "env_steps": env_steps,
                    "env_steps_per_s": round(env_steps / totals["rollout_s"], 1) if totals["rollout_s"] else None,

@@ -38,7 +38,7 @@ import torch.nn.functional as F
 from pydantic import Field, model_validator
 from tqdm import tqdm
 
-from ugt import UgtError
+from ugt import UgtError, stack_versions
 from ugt.io import atomic_torch_save, atomic_write_json, load_torch, named_os_error, saved_state_fits
 from ugt.config import StrictModel
 from ugt.student.model import ACTION_DIM, STATE_GROUPS, UniGraspTransformer
@@ -377,7 +377,7 @@ def train_student(
 
     this_call = round(time.perf_counter() - t0, 3)
     summary = {"step": step, "steps": cfg.steps, "resumed_from": start_step, "loss": last_loss,
-               "parameters": n_params, "world_size": world, "device": str(device),
+               "parameters": n_params, "world_size": world, "device": str(device), "versions": stack_versions(),
                "seconds": this_call, "seconds_this_call": this_call}
     if main:
         # A resumed run reports the whole run: its training seconds summed over the calls, and the last logged

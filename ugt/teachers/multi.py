@@ -22,7 +22,7 @@ from typing import Sequence
 
 import numpy as np
 
-from ugt import UgtError
+from ugt import UgtError, stack_versions
 from ugt.gpu_timer import StepTimer
 from ugt.teachers.batched import compact_state
 from ugt.teachers.config import TeachConfig
@@ -343,7 +343,7 @@ def train_teachers_together(library: Path | None, object_ids: Sequence[str], cfg
              "env_steps_per_s_all": round(steps_run / seconds, 2) if seconds > 0 else None,
              "losses": losses[k][-1] if losses[k] else {},
              "losses_finite": all(math.isfinite(v) for d in losses[k] for v in d.values()),
-             "checkpoint": ck.name if ck else None, "device": tdev, "worlds": N,
+             "checkpoint": ck.name if ck else None, "device": tdev, "worlds": N, "versions": stack_versions(),
              # The newest checkpoint's clock (this call's loop may have run on after a budget-stopped teacher).
              "train_seconds": saved_seconds[k], "max_minutes": cfg.max_minutes, "batched_update": use_batched,
              "loop_split_s": {n: round(v, 3) for n, v in split.items()}, "lockstep_iterations": lockstep,

@@ -23,7 +23,7 @@ import time
 from pathlib import Path
 from typing import Sequence
 
-from ugt import UgtError
+from ugt import UgtError, stack_versions
 from ugt.devices import matmul_precision, resolve_device
 from ugt.io import atomic_torch_save, atomic_write_json, load_torch, read_json, saved_state_fits
 from ugt.teachers.config import TeachConfig
@@ -431,7 +431,7 @@ def train_teacher(library: Path | None, object_id: str, cfg: TeachConfig, out_di
         "env_steps_per_s": round(steps / seconds, 2) if seconds > 0 else None,  # this run's
         "losses": last, "losses_finite": all(math.isfinite(v) for d in runner.losses for v in d.values()),
         "checkpoint": newest_checkpoint(folder).name if newest_checkpoint(folder) else None,
-        "device": tdev, "worlds": cfg.worlds,
+        "device": tdev, "worlds": cfg.worlds, "versions": stack_versions(),
     }
     if todo:
         append_call(folder, {**this_call(completed), "seconds": summary["seconds"]}, None)
