@@ -182,7 +182,8 @@ def test_teacher_records_carry_the_objects_eval_mass_and_size(tmp_path):
                     "held_rate": 0.25, "mean_steps_at_goal": 41.5, "left_goal": 50, "left_goal_last_step_median": 33.0,
                     "guard_object_exits": {"sideways": 3, "below": 1, "above": 0, "inside": 0}}}}))
     (run / "teachers" / "box_000" / "done.json").write_text(json.dumps(
-        {"iterations": 10, "env_steps": 1000, "train_seconds": 20.0, "together": 2, "stopped_by": "iterations"}))
+        {"iterations": 10, "env_steps": 1000, "train_seconds": 20.0, "together": 2, "stopped_by": "iterations",
+         "versions": {"newton": "1.8.0"}}))
     (run / "teachers" / "box_000" / "config.json").write_text(json.dumps({"teach": {"worlds": 4, "together": 2}}))
     from ugt.data import TrajectoryWriter
 
@@ -206,6 +207,7 @@ def test_teacher_records_carry_the_objects_eval_mass_and_size(tmp_path):
     assert box["gpu_minutes"] == round(20.0 / 60 / 2, 3) and box["env_steps_per_s"] == 50.0
     assert mug["finished"] is False and mug["mass_g"] == 160.0 and mug["max_dim_cm"] is None
     assert out["teachers"] == 2 and out["teachers_finished"] == 1 and out["config"]["worlds"] == 4
+    assert out["versions"] == {"newton": "1.8.0"}  # the finished teacher's done.json's
 
 
 def test_bench_main_reads_the_pipelines_last_stage_seconds_line():
@@ -366,12 +368,14 @@ def test_the_dagger_baseline_is_a_student_of_eval_demo_and_compared_with_k12(tmp
         objects = {o: {"split": "train", "success": r, "held": 0.0, "episodes": 10} for o, r in rates.items()}
         (run / folder / "eval.json").write_text(json.dumps({
             "splits": {"train": {"success": sum(rates.values()) / 2, "held": 0.0, "objects": 2}}, "objects": objects,
-            "sizes": {}, "timing": {}, "device": "cpu", "policy": {"kind": folder}}))
+            "sizes": {}, "timing": {}, "device": "cpu", "policy": {"kind": folder},
+            **({"versions": {"newton": "1.8.0"}} if folder == "eval" else {})}))  # an eval.json from before session 32 has none
     (run / "dagger").mkdir()
     (run / "dagger" / "dagger.json").write_text(json.dumps({"config": {}, "last_run": {
         "iterations": 300, "resumed_from": 0, "behavior": 0.02, "seconds": 150.0, "device": "cuda:0",
         "env_steps": 22118400, "worlds": 3072}}))
     out = session_results.eval_demo(run, "card", "2026-12-24")
+    assert out["students"]["K=12"]["versions"] == {"newton": "1.8.0"} and out["students"]["DAgger"]["versions"] is None
     assert out["students"]["DAgger"]["train"] == {"steps": 300, "loss": 0.02, "seconds": 150.0, "device": "cuda:0",
                                                   "world_size": 1, "env_steps": 22118400, "worlds": 3072}
     last = json.loads((run / "dagger" / "dagger.json").read_text())

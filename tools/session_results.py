@@ -206,9 +206,11 @@ def teachers(run: Path, card: str, date: str, bench: dict | None, steps: dict, s
     lengths = kept_lengths(open_store(run / "trajectories")) if man else {}
     records = []
     cfg = None
+    versions = None  # the stack the teachers trained on (done.json since session 32; one per run)
     for d in sorted(p for p in tdir.iterdir() if p.is_dir()):
         done, c = _load(d / "done.json"), _load(d / "config.json")
         cfg = cfg or c
+        versions = versions or (done or {}).get("versions")
         e = ev.get(d.name, {})
         if done is None:  # trained but not finished (no done.json): listed, with its eval if it had one
             records.append({"object": d.name, "category": cats.get(d.name), **physical(d.name), "finished": False,
@@ -247,7 +249,7 @@ def teachers(run: Path, card: str, date: str, bench: dict | None, steps: dict, s
     t = (cfg or {}).get("teach", cfg) or {}
     out = {
         "what": "dedicated PPO teachers trained together on one GPU (configs/demo_lease.yaml via tools/device_session.sh)",
-        "card": card, "date": date,
+        "card": card, "date": date, "versions": versions,
         "config": {k: t.get(k) for k in ("worlds", "together", "iterations", "max_minutes", "num_steps_per_env")}
         if isinstance(t, dict) else None,
         "teachers": len(records),
@@ -339,6 +341,7 @@ def eval_demo(run: Path, card: str, date: str) -> dict | None:
         tr = _student_train(run / student) if student != "dagger" else _dagger_train(run / student)
         out["students"][name] = {
             "splits": e["splits"], "sizes": e["sizes"], "timing": e["timing"], "device": e["device"],
+            "versions": e.get("versions"),  # eval.json since session 32
             "parameters": e["policy"].get("parameters"), "student_steps": e["policy"].get("step"),
             "train": {**{k: tr.get(k) for k in ("steps", "loss", "seconds", "device", "world_size")},
                       **{k: tr[k] for k in ("env_steps", "worlds") if k in tr},  # DAgger's online samples
