@@ -12,7 +12,7 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from ugt import UgtError
+from ugt import UgtError, stack_versions
 from ugt.sim.env import EnvConfig, EnvObject
 from ugt.sim.scene import ObjectAsset, resting_pose
 from ugt.teachers.config import ModelConfig, PPOConfig, TeachConfig
@@ -69,7 +69,7 @@ def test_dagger_runs_rsl_rl_distillation(teachers, tmp_path):
         assert torch.equal(state["teacher_state_dict"][f"actors.0.{k}"], v)
     # the run record keeps what the call trained (a lease's session_results reads it), the losses aside
     last = json.loads((tmp_path / "dagger" / "dagger.json").read_text())["last_run"]
-    assert last == {k: v for k, v in s.items() if k != "losses"}
+    assert last == {k: v for k, v in s.items() if k != "losses"} and last["versions"] == stack_versions()
     # a second call is a no-op resume at the target, and leaves the record of the call that trained
     again = train_dagger(None, teachers, IDS, DAGGER, tmp_path / "dagger", env_objects=_objects())
     assert again["iterations"] == 2 and again["iterations_this_run"] == 0

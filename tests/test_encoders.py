@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import torch
 
-from ugt import UgtError
+from ugt import UgtError, stack_versions
 from ugt.encoders import EncoderConfig, SEncoder, VEncoder, chamfer_distance, read_log, train
 from ugt.encoders.train import load_checkpoint, random_rotations
 
@@ -138,6 +138,7 @@ def test_s_training_reduces_loss(s_run):
     ck = load_checkpoint(out)
     assert ck["iteration"] == 30 and ck["kind"] == "s" and ck["config"]["points"] == 128
     assert summary["iterations"] == 30 and json.loads((out / "train.json").read_text())["final_loss"] == rows[-1]["loss"]
+    assert summary["versions"] == stack_versions()
 
 
 def test_kill_and_resume_continue_the_curve(library, tmp_path):

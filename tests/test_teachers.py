@@ -236,7 +236,7 @@ def test_eval_writes_success_rates(trained, tmp_path):
     res_path = tmp_path / "results.json"
     r = evaluate_teachers(None, out, res_path, env_objects={"box": _box()})
     saved = json.loads(res_path.read_text())
-    assert saved == r
+    assert saved == r and saved["versions"] == stack_versions()
     e = saved["objects"]["box"]
     assert 0.0 <= e["success_rate"] <= 1.0 and e["episodes"] == 3 and e["checkpoint"] == "model_1.pt"
     assert e["success_rate"] <= e["success_rate_before_guard"] <= e["success_rate"] + e["guard_resets"] / 3

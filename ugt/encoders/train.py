@@ -45,7 +45,7 @@ import numpy as np
 import torch
 from pydantic import Field, field_validator
 
-from ugt import UgtError, __version__
+from ugt import UgtError, __version__, stack_versions
 from ugt.io import atomic_save_npy, atomic_save_npz, atomic_torch_save, atomic_write, atomic_write_json, load_npy, make_out_folder, out_folder
 from ugt.config import StrictModel
 from ugt.encoders.chamfer import chamfer_distance
@@ -473,7 +473,8 @@ def train(kind: str, out: str | Path, cfg: EncoderConfig, library: str | Path | 
                if cfg.iterations > start else None,
                "source": data.source, "distill_weight": w_d if kind == "v" else None,
                "s_checkpoint": str(s_checkpoint) if s_checkpoint else None,
-               "chamfer": CD_DEFINITION, "config": cfg.model_dump(), "finished": _now(), "ugt_version": __version__}
+               "chamfer": CD_DEFINITION, "config": cfg.model_dump(), "finished": _now(), "ugt_version": __version__,
+               "versions": stack_versions()}
     atomic_write_json(out / SUMMARY, summary)
     return summary
 

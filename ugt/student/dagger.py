@@ -35,7 +35,7 @@ import torch
 from torch import nn
 from pydantic import Field
 
-from ugt import UgtError
+from ugt import UgtError, stack_versions
 from ugt.config import StrictModel
 from ugt.devices import resolve_device
 from ugt.teachers.config import Activation
@@ -398,7 +398,7 @@ def train_dagger(library: Path | None, teachers_dir: Path, object_ids: Sequence[
         "losses_finite": all(math.isfinite(v) for d in losses for v in d.values()),
         "checkpoint": str(last) if last else None, "seconds": round(seconds, 3),
         "env_steps": todo * cfg.num_steps_per_env * len(world_objects), "device": str(runner.device),
-        "objects": len(object_ids), "worlds": len(world_objects),
+        "objects": len(object_ids), "worlds": len(world_objects), "versions": stack_versions(),
     }
     if todo:  # the run record keeps what this call trained (a lease's results read it; the losses stay in TensorBoard)
         info["last_run"] = {k: v for k, v in summary.items() if k != "losses"}

@@ -17,7 +17,7 @@ from typing import Sequence
 
 import numpy as np
 
-from ugt import UgtError
+from ugt import UgtError, stack_versions
 from ugt.io import read_json
 from ugt.sim.env import pose_env
 from ugt.sim.episodes import GUARD_REASONS, add_tallies, guard_reason_counts, hold_fields, hold_summary
@@ -151,5 +151,6 @@ def evaluate_teachers(library: Path | None, teachers_dir: Path, out: Path, *, ob
                 f"({done_n}/{len(objects)})")
         rates = [v["success_rate"] for v in results["objects"].values()]
         results["mean_success_rate"] = sum(rates) / len(rates)
+        results["versions"] = stack_versions()  # of the call that evaluated last
         write_json(out, results)
     return results
