@@ -150,14 +150,16 @@ def run_pipeline(preset: str, out: Path, device: str | None = None, vision: bool
                    "--teachers", str(teachers), "--out", str(evaluation), "--preset", preset, "--no-progress",
                    "--objects", *every] + dev)
     report = evaluation / "report.md"
-    rounds = {"dagger": _dagger_rounds(stage, cfg, preset, out, lib, teachers, encoder, store, every, rolled, dev)}
+    # (name, the eval folder before round 1, each round's report)
+    rounds = [("dagger", evaluation,
+               _dagger_rounds(stage, cfg, preset, out, lib, teachers, encoder, store, every, rolled, dev))]
     if cfg.vision:
         report = _vision_branch(stage, cfg, preset, out, lib, teachers, encoder, every, dev, evaluation, rolled)
-        rounds["vision dagger"] = _dagger_rounds(stage, cfg, preset, out, lib, teachers, out / "encoder_v",
-                                                 out / "trajectories_vision", every, rolled, dev, setting="vision")
+        rounds.append(("vision dagger", out / "eval_vision",
+                       _dagger_rounds(stage, cfg, preset, out, lib, teachers, out / "encoder_v",
+                                      out / "trajectories_vision", every, rolled, dev, setting="vision")))
     print("\nstage seconds: " + ", ".join(f"{k} {v}" for k, v in timings.items()))
-    for name, reports in rounds.items():
-        before = out / "eval_vision" if name.startswith("vision") else evaluation  # the eval folder before round 1
+    for name, before, reports in rounds:
         for k, r in enumerate(reports, 1):
             print(f"{name} round {k} report: {r}")
             print(f"{name} round {k} against the student before it: {round_change(before, r.parent)}")

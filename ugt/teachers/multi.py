@@ -333,6 +333,7 @@ def train_teachers_together(library: Path | None, object_ids: Sequence[str], cfg
         if lg.writer is not None:
             lg.writer.close()
 
+    versions = stack_versions()
     for k, oid in enumerate(ids):
         ran = completed[k] - started[k]
         ck = newest_checkpoint(out / oid)
@@ -343,7 +344,7 @@ def train_teachers_together(library: Path | None, object_ids: Sequence[str], cfg
              "env_steps_per_s_all": round(steps_run / seconds, 2) if seconds > 0 else None,
              "losses": losses[k][-1] if losses[k] else {},
              "losses_finite": all(math.isfinite(v) for d in losses[k] for v in d.values()),
-             "checkpoint": ck.name if ck else None, "device": tdev, "worlds": N, "versions": stack_versions(),
+             "checkpoint": ck.name if ck else None, "device": tdev, "worlds": N, "versions": versions,
              # The newest checkpoint's clock (this call's loop may have run on after a budget-stopped teacher).
              "train_seconds": saved_seconds[k], "max_minutes": cfg.max_minutes, "batched_update": use_batched,
              "loop_split_s": {n: round(v, 3) for n, v in split.items()}, "lockstep_iterations": lockstep,
