@@ -73,8 +73,7 @@ def main(argv=None) -> dict:
         del scene
     out = dict(card=card, device=str(dev), date=datetime.datetime.now().isoformat(timespec="seconds"),
                versions=stack_versions(),
-               warp=wp.config.version, config=dict(iters=a.iters, cube=a.size, fov_deg=90.0,
-                                                   max_worlds_per_render=a.max_worlds_per_render),
+               config=dict(iters=a.iters, cube=a.size, fov_deg=90.0, max_worlds_per_render=a.max_worlds_per_render),
                runs=runs, clouds_per_s=runs[-1]["clouds_per_s"] if runs else None)
     if a.out:
         a.out.parent.mkdir(parents=True, exist_ok=True)

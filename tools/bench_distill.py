@@ -22,7 +22,6 @@ import argparse
 import datetime as dt
 import json
 import os
-import platform
 import sys
 import tempfile
 import time
@@ -101,8 +100,7 @@ def main(argv=None) -> None:
     cases = {}
     res = {"benchmark": "tools/bench_distill.py", "card": torch.cuda.get_device_name(0) if a.device.startswith("cuda")
            else f"CPU: {cpu_model()}, {os.cpu_count()} cores", "device": a.device,
-           "date": dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds"), "torch": torch.__version__,
-           "python": platform.python_version(), "commit": git_commit(short=True),
+           "date": dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds"), "commit": git_commit(short=True),
            "versions": stack_versions(),
            "config": {"objects": a.objects, "trajectories": a.trajectories, "steps_per_trajectory": a.steps,
                       "store_steps": steps, "points": a.points, "preset": str(a.preset.relative_to(ROOT))

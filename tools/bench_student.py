@@ -173,7 +173,6 @@ def main(argv=None) -> int:
         "gpus": torch.cuda.device_count() if device.type == "cuda" else 0,
         "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
         "versions": stack_versions(),
-        "torch": torch.__version__,
         "config": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(a).items()},
         "results": results,
     }
