@@ -128,11 +128,11 @@ def test_rollout_skips_teachers_that_never_succeeded(tmp_path, capsys):
 
 def _stronger_teacher_fingers(cfg):
     # teach.env alone gets a scene setting (smoke's two env sections are one YAML anchor): the students would be
-    # evaluated with the MJCF's finger force limits, their teachers trained with twice them
+    # evaluated with the default finger force limits (twice the MJCF's), their teachers trained with three times them
     import copy
 
     teach_env = copy.deepcopy(cfg["env"])
-    teach_env.setdefault("scene", {})["finger_force_scale"] = 2.0
+    teach_env.setdefault("scene", {})["finger_force_scale"] = 3.0
     teach_env.setdefault("reward", {})["lift_cap"] = 0.1  # reward shaping alone in teach.env is allowed: not named
     cfg["teach"]["env"] = teach_env
 
@@ -147,7 +147,7 @@ def test_bad_config_or_device_stops_the_pipeline_before_any_stage_writes(tmp_pat
                                 "unknown library preset 'nosuchlib'"),
                                (lambda c: None, ["--device", "nonsense"], "unknown device 'nonsense'"),
                                (_stronger_teacher_fingers, [],
-                                "differ: scene.finger_force_scale: 2.0 -> 1.0; give both the same settings (")):
+                                "differ: scene.finger_force_scale: 3.0 -> 2.0; give both the same settings (")):
         bad = yaml.safe_load(yaml.safe_dump(cfg))
         change(bad)
         preset = tmp_path / "bad.yaml"

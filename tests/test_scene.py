@@ -13,6 +13,7 @@ wp = pytest.importorskip("warp")
 pytest.importorskip("newton")
 
 from ugt.sim.env import EnvConfig  # noqa: E402
+from ugt.sim.physics import FLAG_NONFINITE, FLAG_SPEED  # noqa: E402
 from ugt.sim.scene import ObjectAsset, SceneConfig, build_scene  # noqa: E402
 from ugt.sim.scripted_grasp import (GRASPS, ScriptedGrasp, cloud_top, draw_params, narrowest_direction,  # noqa: E402
                                     rotation_error, scripted_scene, scripted_start)
@@ -253,13 +254,18 @@ def test_a_capped_solve_is_counted_not_printed(scene):
 
 def test_finger_force_scale_scales_every_finger_drives_forcerange(scene):
     # scene.finger_force_scale multiplies the MJCF forcerange that each of the 18 finger drives arrives with in
-    # MuJoCo Warp; the default (1) leaves the MJCF's 0.7-2.4 N m
+    # MuJoCo Warp; 1 leaves the MJCF's 0.7-2.4 N m, the default (2 since session 33) doubles it
     from pydantic import ValidationError
 
-    base = scene.solver.mjw_model.actuator_forcerange.numpy().reshape(-1, 18, 2)[0]
+    def forcerange(s):
+        return s.solver.mjw_model.actuator_forcerange.numpy().reshape(-1, 18, 2)[0]
+
+    box = [ObjectAsset.box(0.06, id="box")]
+    base = forcerange(build_scene(box, [0], SceneConfig(finger_force_scale=1.0), device="cpu"))
     assert np.all(base[:, 1] > 0.5) and np.all(base[:, 1] < 2.5) and np.allclose(base[:, 0], -base[:, 1])
-    s = build_scene([ObjectAsset.box(0.06, id="box")], [0], SceneConfig(finger_force_scale=2.5), device="cpu")
-    scaled = s.solver.mjw_model.actuator_forcerange.numpy().reshape(-1, 18, 2)[0]
+    assert SceneConfig().finger_force_scale == 2.0
+    np.testing.assert_allclose(forcerange(scene), 2.0 * base, rtol=1e-6)
+    scaled = forcerange(build_scene(box, [0], SceneConfig(finger_force_scale=2.5), device="cpu"))
     np.testing.assert_allclose(scaled, 2.5 * base, rtol=1e-6)
     with pytest.raises(ValidationError, match="finger_force_scale"):
         SceneConfig(finger_force_scale=0)
@@ -314,16 +320,18 @@ def test_random_actions_stay_finite_or_get_reset(scene):
     scene.reset_worlds()
     rng = np.random.default_rng(0)
     W = scene.num_worlds
-    resets = 0
+    unstable = 0
     for t in range(200):
         scene.step(rng.uniform(-1.0, 1.0, (W, 24)).astype(np.float32))
         flags = scene.flags.numpy()
         if flags.any():
-            resets += int((flags != 0).sum())
+            unstable += int(((flags & (FLAG_NONFINITE | FLAG_SPEED)) != 0).sum())
             scene.reset_worlds(flags != 0)
         assert np.isfinite(scene.body_q()).all()
-    # the settings are chosen so that this does not happen; the guard path is tested below
-    assert resets == 0
+    # the settings are chosen so that no world blows up (the guard path is tested below); a random wrench may knock
+    # the object off the table and out of the workspace (FLAG_FAR), as in bench_env: with the finger force limits
+    # doubled (session 33) world 0's box leaves at step 95 here
+    assert unstable == 0
 
 
 def test_guard_flags_and_reset_restores_only_flagged_worlds(scene):

@@ -97,8 +97,10 @@ class SceneConfig(StrictModel):
     # x the MJCF actuator forcerange (0.7-2.4 N m), the most any finger drive presses with however far it is
     # from its target. 1 is the MJCF's. It bounds the grip: tools/low_object_grasp.py --finger-force-scale
     # measures what larger limits lift: of 675 scripted grasps on the 824 g box_000, 0 / 3 / 3 hold it at the goal
-    # at 1 / 2 / 3 (docs/results/logs/finger_force_grasp_cpu.log).
-    finger_force_scale: float = Field(1.0, gt=0)
+    # at 1 / 2 / 3 (docs/results/logs/finger_force_grasp_cpu.log). 2 since session 33: 16 teachers trained with it
+    # reached >= 80% on 14 objects, against 11 and 13 at 1 (sessions 28, 25), the frustum and the convex hull among
+    # them (docs/results/logs/teacher_curves_s33_vs_s28_s25.log; one seed each).
+    finger_force_scale: float = Field(2.0, gt=0)
     finger_kd: float = Field(0.0, ge=0)  # extra actuator damping on top of the MJCF's joint damping 0.1
     gravity_compensation: bool = True  # hand bodies float (the reference disables gravity on the hand)
     force_scale: float = Field(1.0 / 60.0 * 0.5e5, ge=0)  # N per unit action (reference: dt * 0.5e5)

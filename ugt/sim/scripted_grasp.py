@@ -131,9 +131,12 @@ class ScriptedGrasp:
         return a
 
 
-# Parameters found by hand for the two objects of scripted_scene (a 6 cm box, an r 3 cm x 8 cm cylinder).
+# Parameters for the two objects of scripted_scene (a 6 cm box, an r 3 cm x 8 cm cylinder), the cylinder's found
+# by hand. The box's hand-found set (J1 1.0, THJ3 1.0, dz 0.016) dropped the box once the finger force limits
+# doubled (scene.finger_force_scale 2, session 33); this one and each of its grid neighbours hold the box at the goal
+# for the last 20 steps at both 1x and 2x (docs/results/logs/scripted_box_grasp_force_cpu.log).
 GRASPS = {
-    "box": dict(J2=1.0, J1=1.0, THJ4=1.0, THJ3=1.0, THJ1=0.3, THJ0=-0.3, dy=0.075, dz=0.016),
+    "box": dict(J2=1.0, J1=1.2, THJ4=1.0, THJ3=0.8, THJ1=0.3, THJ0=-0.3, dy=0.075, dz=0.008),
     "cylinder": dict(J2=1.0, J1=1.2, THJ4=1.0, THJ3=1.2, THJ1=0.3, THJ0=0.0, dy=0.086, dz=0.016),
 }
 
