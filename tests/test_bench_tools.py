@@ -60,6 +60,15 @@ def test_kernel_records_are_attributed_to_the_module_that_defines_them(bench_env
     assert bench_env.kernel_stage("forward kernel apply_face", owners)[1] == "apply_face"
 
 
+def test_env_kernels_share_counts_only_the_kernels_the_physics_alone_does_not_launch(bench_env):
+    # ugt.sim.physics (actions, guard) is part of Scene.step, which the physics alone runs too; ugt.kernels.* is not
+    by_module = {"mujoco_warp._src.solver": 30.0, "ugt.sim.physics": 2.0, "ugt.kernels.distance": 4.0,
+                 "ugt.kernels.rewards": 2.0, "other": 2.0}
+    assert bench_env.env_kernels_share(by_module, 2) == {"env_kernels_ms_per_step": 3.0,
+                                                         "env_kernels_over_physics": round(6 / 34, 4)}
+    assert bench_env.env_kernels_share({"ugt.kernels.distance": 1.0}, 1)["env_kernels_over_physics"] is None
+
+
 def test_gpu_memory_is_none_off_the_gpu(bench_env):
     assert bench_env._gpu_used_mb("cpu") is None
 

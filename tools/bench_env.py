@@ -143,6 +143,17 @@ def kernel_stage(name: str, owners: dict[str, str]) -> tuple[str, str]:
     return owners.get(head, owners.get(n, "other")), n
 
 
+def env_kernels_share(by_module: dict[str, float], n: int) -> dict:
+    """The GPU time of the kernels only the full env launches (ugt.kernels.*: keypoints, distances, observations,
+    rewards) per step, and over the rest of the step's GPU time: what our kernels add to the physics, read from
+    one profile, so no second run's other states enter it. Scene.step's own kernels (ugt.sim.physics: actions,
+    guard) run in the physics alone too; torch's ops are not in Warp's records."""
+    total = sum(by_module.values())
+    env_only = sum(v for m, v in by_module.items() if m.startswith("ugt.kernels."))
+    return {"env_kernels_ms_per_step": round(env_only / n, 4),
+            "env_kernels_over_physics": round(env_only / (total - env_only), 4) if total > env_only else None}
+
+
 def profile_steps(step, actions, n: int, device) -> dict:
     """GPU time per step of ``step(actions(i))`` for n eager steps (no CUDA graph), by module and by kernel."""
     import warp as wp
@@ -172,6 +183,7 @@ def profile_steps(step, actions, n: int, device) -> dict:
     top = sorted(by_kernel.items(), key=lambda kv: -kv[1][1])[:25]
     return {
         "steps": n, "gpu_ms_per_step": round(total / n, 4), "eager_wall_ms_per_step": round(1e3 * wall, 3),
+        **env_kernels_share(by_module, n),
         "by_module_ms_per_step": {m: round(v / n, 4) for m, v in sorted(by_module.items(), key=lambda kv: -kv[1])},
         "top_kernels": [{"kernel": k, "module": m, "ms_per_step": round(v / n, 4), "launches_per_step": round(c / n, 2)}
                         for k, (m, v, c) in top],
@@ -226,11 +238,13 @@ def run_case(library: Path, worlds: int, k: int, steps: int, phys_steps: int, de
     env_s = time.perf_counter() - t
     obs_finite = bool(torch.isfinite(env.obs_t).all())
 
-    # physics alone on the same model: sanitise + apply actions, substeps, guard (Scene.step)
-    a = actions()
+    # physics alone on the same model: sanitise + apply actions, substeps, guard (Scene.step), under fresh random
+    # actions as the env loop's. Until session 33 one action was repeated: a constant wrench pressing every hand one
+    # way for 500 steps, other states than the env loop's (the likely reason why run 6's physics alone came out 8%
+    # slower than the full env).
     t = time.perf_counter()
     for _ in range(phys_steps):
-        env.scene.step(a)
+        env.scene.step(actions())
     _sync(env.device)
     phys_s = time.perf_counter() - t
     mem1 = _gpu_used_mb(env.device)
