@@ -35,8 +35,8 @@ def test_demo_lease_fits_one_lease():
 
 
 def test_demo_fits_an_hour_at_the_measured_stage_rates():
-    # configs/presets/demo.yaml's estimate, from seconds measured on H100s and H200s (docs/gpu.md, sessions 16, 24
-    # and 28): the stages that scale with the preset's sizes at their measured rates, the others at their seconds
+    # configs/presets/demo.yaml's estimate, from seconds measured on H100s and H200s (docs/gpu.md, sessions 16, 24,
+    # 28 and 33): the stages that scale with the preset's sizes at their measured rates, the others at their seconds
     from ugt.encoders.train import EncoderConfig
     from ugt.pipeline import PipelineConfig
     from ugt.student.train import StudentConfig
@@ -46,17 +46,24 @@ def test_demo_fits_an_hour_at_the_measured_stage_rates():
     t = load_section(demo, "teach", TeachConfig)
     enc = load_section(demo, "encoder", EncoderConfig)
     st = load_section(demo, "student", StudentConfig)
+    pipe = load_section(demo, "pipeline", PipelineConfig)
     m = load_section(demo, "rollout", RolloutConfig).trajectories_per_object
-    stored = load_section(demo, "pipeline", PipelineConfig).train_objects * m * 175  # session 25's mean length
+    stored = pipe.train_objects * m * 175  # session 25's mean length
     samples = st.epochs * stored if st.epochs is not None else st.steps * st.batch_size
-    # samples/s, session 28's slower H200 student (resident, batch 2,048, compiled without CUDA graphs): the preset's
-    # reduce-overhead is faster in bench_student (2.47x) but unmeasured in the whole loop, so the estimate keeps this
-    student_rate = 54_476
+    # samples/s, session 33's slower H100 student in the whole loop (resident, batch 2,048, CUDA graphs: the DAgger
+    # round's 223,482 against the first student's 232,211)
+    student_rate = 223_482
+    # a DAgger round: its rollout (session 33: 64.2 s for 15 objects), passes over both stores (its episodes whole)
+    round_samples = (pipe.dagger_round_epochs or st.epochs) * (stored + pipe.train_objects * m * 200)
+    vision_rollout, vision_eval = 142 * 1400 / 872, 136 * 28 / 25
     seconds = {
         "library build (CPU)": 120, "hand and poses": 84, "teach": 60 * t.max_minutes + 54, "teach eval, rollout": 47,
         "S-Encoder": enc.iterations * enc.batch_size / 8625, "student": samples / student_rate, "eval": 24,
-        "vision rollout": 142 * 1400 / 872, "V-Encoder": 33 * enc.iterations / 4000,
-        "vision student": samples / student_rate, "vision eval": 136 * 28 / 25}
+        "vision rollout": vision_rollout, "V-Encoder": 33 * enc.iterations / 4000,
+        "vision student": samples / student_rate, "vision eval": vision_eval,
+        "DAgger rounds": pipe.dagger_rounds * (64.2 * pipe.train_objects / 15 + round_samples / student_rate + 24),
+        "vision DAgger rounds": pipe.dagger_rounds * (vision_rollout + round_samples / student_rate + vision_eval)}
+    assert pipe.dagger_rounds == 1 and pipe.vision
     assert sum(seconds.values()) / 60 < 55, seconds  # an hour, with room for what these rates leave out
 
 

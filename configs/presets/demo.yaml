@@ -1,21 +1,23 @@
 # demo: one GPU, under an hour. The demo_lease settings (configs/demo_lease.yaml: every stage of them measured on
-# H100s and H200s, sessions 16-28, docs/gpu.md) with 30 minutes of teaching instead of 9 and 10,000 encoder
-# iterations instead of 4,000. The teachers get most of the hour: the students' hold is bounded by their
-# teachers' (docs/gpu.md, `against_teachers`), and session 25's 20-minute teachers held in 48.9% where session
-# 28's 15-minute ones held in 25%. The students train 50 passes over the store (session 28: 44% of their
-# teachers' hold at 49 passes, 12% at 16). The old demo (students of 20,000 steps at batch 8,192 in both
-# settings) would have spent about 2.4 hours on its vision student at session 16's streamed rate.
+# H100s and H200s, sessions 16-33, docs/gpu.md) with 27 minutes of teaching instead of 9-15, 10,000 encoder
+# iterations instead of 4,000, and one DAgger round after each student. The teachers get most of the hour: the
+# students' hold is bounded by their teachers' (docs/gpu.md, `against_teachers`), and session 25's 20-minute
+# teachers held in 48.9% where session 28's 15-minute ones held in 25%. The students train 50 passes over the store
+# (session 28: 44% of their teachers' hold at 49 passes, 12% at 16); the DAgger round then took session 33's
+# student from 46% of its teachers' hold to 102%. Teaching was 30 minutes until the round came in.
 #
 # Estimated time from the stages' measured seconds (not run end to end: a lease is 30 minutes):
 #   library build ~2 min (CPU; 201 s on 2 cores, bench_assets.json) + hand and poses 1.4 (81 s, session 24)
-#   + teach 30.9 (30 + 54 s setup and saves, session 24) + teach eval, rollout 0.8 (10 + 37 s, session 24)
+#   + teach 27.9 (27 + 54 s setup and saves, session 24) + teach eval, rollout 0.8 (10 + 37 s, session 24)
 #   + S-Encoder 1.9 (10,000 x 100 at 8,625 samples/s, session 24's slowest)
-#   + student 4.3 (50 passes over ~280,000 stored steps, 16 x 100 trajectories of session 25's mean 175 steps,
-#     at 54,476 samples/s, session 28's slower H200 student) + eval 0.4 (24 s)
+#   + student 1.0 (50 passes over ~280,000 stored steps, 16 x 100 trajectories of session 25's mean 175 steps,
+#     at 223,482 samples/s, session 33's slower H100 student with CUDA graphs) + eval 0.4 (24 s)
+#   + DAgger round 2.7 (its rollout 68 s, session 33's 64 s for 15 objects; 25 passes over the ~600,000 steps of
+#     both stores at the same rate, 67 s; its eval 24 s)
 #   + vision rollout ~3.8 (142 s for 872 trajectories, session 16; ~1,400 here) + V-Encoder 1.4 (33 s for 4,000,
-#     session 16) + vision student 4.3 (at the state one's rate: session 16's 18.7K samples/s streamed and ran the
-#     V-Encoder on every batch, resident distillation runs it once per stored step; not yet measured on a GPU)
-#   + vision eval ~2.5 (136 s for 25 objects) = about 54 minutes.
+#     session 16) + vision student 1.0 (at the state one's rate: not yet measured on a GPU with CUDA graphs)
+#   + vision eval ~2.5 (136 s for 25 objects) + the vision DAgger round ~7.4 (a vision rollout, 25 passes, a vision
+#     eval, each at the seconds above; not yet run on a GPU) = about 54 minutes.
 #   ugt pipeline --preset demo --out runs/demo
 poses:
   train: 512
@@ -32,9 +34,9 @@ teach:  # the paper's network and PPO, far fewer iterations; all 16 teachers sha
   worlds: 1024
   together: 16
   iterations: 10000  # the paper's; the time budget ends training first
-  # 16 x 1,024 worlds ran 356 iterations in 10 minutes on an H100 (session 24) and 677 in 19 (session 22): 30
-  # minutes give about 1,060, a tenth of the paper's
-  max_minutes: 30
+  # 16 x 1,024 worlds ran 356 iterations in 10 minutes on an H100 (session 24) and 677 in 19 (session 22): 27
+  # minutes give about 960, a tenth of the paper's
+  max_minutes: 27
   checkpoint_every: 200  # the teachers also save when stopped (TERM); see configs/demo_lease.yaml
   tf32: true
   model:
@@ -73,3 +75,9 @@ pipeline:  # 16 teachers (one per family) on one GPU; evaluation on 8 + 8 unseen
   test_unseen_objects: 8
   vision: true  # then the vision branch: vision rollout (256 px cameras), V-Encoder, vision student, eval
   rollout_min_teacher_success: 0.0  # teachers that never succeeded in `teach eval` are not rolled out
+  # One DAgger round after each student (ours; the paper's method is 0). In session 33's H100 lease (demo_lease
+  # sizes, 15 train objects) it took the K = 12 student's hold on train from 17.6% to 39.1% of episodes, 102% of
+  # its teachers' (38.5%), and seen-category success from 66.9% to 72.8%, for 160 s (docs/results/eval_demo.json,
+  # daggerround_vs_k12; one seed, and the round also trains 25 more passes).
+  dagger_rounds: 1
+  dagger_round_epochs: 25
