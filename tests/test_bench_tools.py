@@ -193,7 +193,8 @@ def test_teacher_records_carry_the_objects_eval_mass_and_size(tmp_path):
     (run / "teachers" / "box_000" / "done.json").write_text(json.dumps(
         {"iterations": 10, "env_steps": 1000, "train_seconds": 20.0, "together": 2, "stopped_by": "iterations",
          "versions": {"newton": "1.8.0"}}))
-    (run / "teachers" / "box_000" / "config.json").write_text(json.dumps({"teach": {"worlds": 4, "together": 2}}))
+    (run / "teachers" / "box_000" / "config.json").write_text(json.dumps(
+        {"teach": {"worlds": 4, "together": 2, "env": {"scene": {"finger_force_scale": 2.0, "iterations": 6}}}}))
     from ugt.data import TrajectoryWriter
 
     with TrajectoryWriter(run / "trajectories", {"kind": "teacher_rollout", "trim_after_success": 60},
@@ -216,6 +217,7 @@ def test_teacher_records_carry_the_objects_eval_mass_and_size(tmp_path):
     assert box["gpu_minutes"] == round(20.0 / 60 / 2, 3) and box["env_steps_per_s"] == 50.0
     assert mug["finished"] is False and mug["mass_g"] == 160.0 and mug["max_dim_cm"] is None
     assert out["teachers"] == 2 and out["teachers_finished"] == 1 and out["config"]["worlds"] == 4
+    assert out["config"]["scene"] == {"finger_force_scale": 2.0, "iterations": 6}  # what a PRESET_SET changed shows
     assert out["versions"] == {"newton": "1.8.0"}  # the finished teacher's done.json's
 
 

@@ -250,8 +250,10 @@ def teachers(run: Path, card: str, date: str, bench: dict | None, steps: dict, s
     out = {
         "what": "dedicated PPO teachers trained together on one GPU (configs/demo_lease.yaml via tools/device_session.sh)",
         "card": card, "date": date, "versions": versions,
-        "config": {k: t.get(k) for k in ("worlds", "together", "iterations", "max_minutes", "num_steps_per_env")}
-        if isinstance(t, dict) else None,
+        # the scene the teachers trained in (teach.env.scene, every key): a PRESET_SET such as a solver cap or the finger
+        # force limits shows only there
+        "config": {**{k: t.get(k) for k in ("worlds", "together", "iterations", "max_minutes", "num_steps_per_env")},
+                   "scene": (t.get("env") or {}).get("scene")} if isinstance(t, dict) else None,
         "teachers": len(records),
         "teachers_finished": len(finished),
         "mean_success_rate": round(sum(rates) / len(rates), 4) if rates else None,
