@@ -380,13 +380,15 @@ def test_the_dagger_baseline_is_a_student_of_eval_demo_and_compared_with_k12(tmp
         (run / folder / "eval.json").write_text(json.dumps({
             "splits": {"train": {"success": sum(rates.values()) / 2, "held": 0.0, "objects": 2}}, "objects": objects,
             "sizes": {}, "timing": {}, "device": "cpu", "policy": {"kind": folder},
-            **({"versions": {"newton": "1.8.0"}} if folder == "eval" else {})}))  # an eval.json from before session 32 has none
+            **({"versions": {"newton": "1.8.0"}, "config": {"env": {"scene": {"iterations": 6}}}}
+               if folder == "eval" else {})}))  # an eval.json from before session 32 has neither
     (run / "dagger").mkdir()
     (run / "dagger" / "dagger.json").write_text(json.dumps({"config": {}, "last_run": {
         "iterations": 300, "resumed_from": 0, "behavior": 0.02, "seconds": 150.0, "device": "cuda:0",
         "env_steps": 22118400, "worlds": 3072}}))
     out = session_results.eval_demo(run, "card", "2026-12-24")
     assert out["students"]["K=12"]["versions"] == {"newton": "1.8.0"} and out["students"]["DAgger"]["versions"] is None
+    assert out["students"]["K=12"]["scene"] == {"iterations": 6} and out["students"]["DAgger"]["scene"] is None
     assert out["students"]["DAgger"]["train"] == {"steps": 300, "loss": 0.02, "seconds": 150.0, "device": "cuda:0",
                                                   "world_size": 1, "env_steps": 22118400, "worlds": 3072}
     last = json.loads((run / "dagger" / "dagger.json").read_text())

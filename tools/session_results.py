@@ -344,6 +344,8 @@ def eval_demo(run: Path, card: str, date: str) -> dict | None:
         out["students"][name] = {
             "splits": e["splits"], "sizes": e["sizes"], "timing": e["timing"], "device": e["device"],
             "versions": e.get("versions"),  # eval.json since session 32
+            # the scene it was evaluated in (env.scene, every key): a PRESET_SET such as a solver cap shows only there
+            "scene": ((e.get("config") or {}).get("env") or {}).get("scene"),
             "parameters": e["policy"].get("parameters"), "student_steps": e["policy"].get("step"),
             "train": {**{k: tr.get(k) for k in ("steps", "loss", "seconds", "device", "world_size")},
                       **{k: tr[k] for k in ("env_steps", "worlds") if k in tr},  # DAgger's online samples
