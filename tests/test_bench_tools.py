@@ -126,6 +126,7 @@ def test_a_smoke_run_on_the_gpu_becomes_smoke_gpu_json(tmp_path):
     (root / "results" / "smoke" / "eval_vision").mkdir(parents=True)
     (root / "results" / "smoke" / "eval").mkdir(parents=True)
     (root / "results" / "card.txt").write_text("NVIDIA H100 80GB HBM3, 81559 MiB, 570.00\n")
+    (root / "results" / "host.txt").write_text("AMD EPYC 9654;16 cores;cpu probe (sum of 1e7 ints) 0.150 s\n")
     (root / "logs" / "steps.txt").write_text("smoke_gpu rc=0 141 s\nteach_resume rc=0 31 s\n")
     resumed = [{"object_id": "box_000", "resumed_from": 2, "iterations": 4, "device": "cuda:0"}]
     (root / "results" / "teach_resume_gpu.json").write_text(json.dumps(resumed) + "\n")
@@ -144,6 +145,7 @@ def test_a_smoke_run_on_the_gpu_becomes_smoke_gpu_json(tmp_path):
     session_results.main([str(tgz), "--out", str(out)])
     sm = json.loads((out / "smoke_gpu.json").read_text())
     assert sm["card"].startswith("NVIDIA H100") and sm["step"] == [{"rc": 0, "seconds": 141}]
+    assert sm["host"] == "AMD EPYC 9654;16 cores;cpu probe (sum of 1e7 ints) 0.150 s"
     assert sm["stage_seconds"] == {"hand": 1.5, "library": 0.2, "eval": 3.0, "rollout vision": 5.0, "eval vision": 6.5}
     assert sm["vision_branch_ran"] and sm["evals"]["eval_vision"]["device"]["type"] == "cuda"
     assert sm["teach_resume"] == {"step": [{"rc": 0, "seconds": 31}], "done": resumed}

@@ -35,10 +35,12 @@ resplit_wheels() {
   local mib n sum i p
   mib=$(part_mib_allowed)
   read -r n sum < .devwhl/c0/manifest
-  (cd .devwhl && cat $(ls c*/part* | sort -V) > bundle.tar && echo "$sum  bundle.tar" | sha256sum -c --quiet \
+  (cd .devwhl && cat $(ls c[0-9]*/part[0-9]* | sort -V) > bundle.tar && echo "$sum  bundle.tar" | sha256sum -c --quiet \
     && rm -rf c[0-9]* && split -b "${mib}M" -d -a 1 bundle.tar part && rm bundle.tar)
-  n=$(ls .devwhl/part* | wc -l) i=0
-  for p in $(ls .devwhl/part* | sort -V); do
+  # part[0-9]*, not part*: .devwhl/part_mib is a sibling, and session 33's resplit moved it in as a seventh
+  # "part" (the bundle failed its checksum on the device in session 34)
+  n=$(ls .devwhl/part[0-9]* | wc -l) i=0
+  for p in $(ls .devwhl/part[0-9]* | sort -V); do
     mkdir -p ".devwhl/c$i" && mv "$p" ".devwhl/c$i/part$i" && cp ../shared/device/recv.sh ".devwhl/c$i/"
     printf '%s %s\n' "$n" "$sum" > ".devwhl/c$i/manifest"
     i=$((i + 1))
@@ -155,5 +157,18 @@ if [ -n "$new" ] && [ -f .devdata/warpcache.tgz ]; then
   for t in $new; do tar -xzf "$t" -C .devdata/warpcache && mv "$t" "$t.merged"; done
   pack_cache
 fi
+# The parts must be what recv.sh will check on the device: as many as each manifest says, and together the
+# manifest's sha256. A mismatch found here costs nothing; found on the device it costs a lease's calls.
+verify_wheel_parts() {
+  local n sum have
+  read -r n sum < .devwhl/c0/manifest
+  have=$(ls .devwhl/c[0-9]*/part[0-9]* | wc -l)
+  if [ "$(cat .devwhl/c[0-9]*/manifest | sort -u | wc -l)" != 1 ] || [ "$have" != "$n" ] \
+    || ! cat $(ls .devwhl/c[0-9]*/part[0-9]* | sort -V) | sha256sum | grep -q "^$sum "; then
+    echo "device_prep: .devwhl's wheel parts do not match their manifest ($have parts, manifest says $n): delete .devwhl and run bash tools/device_prep.sh again" >&2
+    exit 1
+  fi
+}
+verify_wheel_parts
 last=$(( $(ls -d .devwhl/c[0-9]* | wc -l) - 1 ))
 part "ready: wheel calls .devwhl/c0..c$last (c$last with .devdata/warpcache.tgz), then $(du -ch .devsrc .devdata/slim .devdata/libdefault.tgz | tail -1 | cut -f1) in the session's first call, beside the tracked tree"

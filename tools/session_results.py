@@ -555,6 +555,8 @@ def main(argv=None) -> None:
         root = Path(tmp)
         res, logs, run = root / "results", root / "logs", root / "results" / "run"
         card = (res / "card.txt").read_text().strip() if (res / "card.txt").is_file() else "unknown"
+        # CPU model, cores and a CPU probe (device_session since session 34): the launch-bound loops follow the host
+        host = (res / "host.txt").read_text().strip() if (res / "host.txt").is_file() else None
         date = _load(res / "bench_env.json").get("date") if (res / "bench_env.json").is_file() else None
         date = date or time.strftime("%Y-%m-%d", time.gmtime(a.session.stat().st_mtime))
         steps, stages = _steps(logs), _stage_seconds(logs)
@@ -571,12 +573,14 @@ def main(argv=None) -> None:
         else:
             t = teachers(run, card, date, bench_t, steps, stages, target)
             if t:
+                t["host"] = host
                 _write(a.out / "teachers.json", t)
             else:
                 print("teachers: not in this session")
         e = eval_demo(run, card, date)
         if e:
             e["pipeline_stage_seconds"] = stages
+            e["host"] = host
             _write(a.out / "eval_demo.json", e)
             for _, folder, _ in STUDENT_RUNS:
                 src = run / folder
@@ -590,6 +594,7 @@ def main(argv=None) -> None:
             print("eval_demo: not in this session")
         sm = smoke_gpu(res, logs, card, date, steps)
         if sm:
+            sm["host"] = host
             _write(a.out / "smoke_gpu.json", sm)
         for name in ("bench_teachers.json", "bench_camera.json", "bench_ppo_update.json", "bench_reader_gpuhost.json",
                      "bench_env_policy.json", "bench_env_scripted.json", "bench_distill.json", "bench_student.json",
