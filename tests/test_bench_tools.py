@@ -485,7 +485,7 @@ def test_bench_env_scripted_case_replays_a_contact_rich_episode(bench_env):
     import trimesh
 
     from ugt.sim.env import EnvConfig, EnvObject, GraspEnv
-    from ugt.sim.scene import ObjectAsset, resting_pose
+    from ugt.sim.scene import ObjectAsset, SceneConfig, resting_pose
 
     box = ObjectAsset.box(0.06, id="box")
     cloud = trimesh.Trimesh(*box.pieces[0]).sample(256, seed=0).astype(np.float32)
@@ -496,8 +496,9 @@ def test_bench_env_scripted_case_replays_a_contact_rich_episode(bench_env):
     assert r["env_steps_per_s"] > 0 and r["physics_only_steps_per_s"] > 0 and r["nan_worlds"] == 0
     assert r["contacts_per_world_mean"] > 2  # the box on the table and the closing fingers on the box
     loop = r["solver_loop"]  # the solver's iterations of each recorded step: per world, and the most over worlds
-    assert loop["steps"] == 60 and loop["cap"] == 100
-    assert 1 <= loop["world_mean"] <= loop["loop_mean"] <= loop["loop_max"] <= 100
+    cap = SceneConfig().iterations  # the scene's default cap (6 since session 34)
+    assert loop["steps"] == 60 and loop["cap"] == cap
+    assert 1 <= loop["world_mean"] <= loop["loop_mean"] <= loop["loop_max"] <= cap
     for flags in (["--scripted"], ["--object", "bowl_000"], ["--scripted", "--policy", "t"]):
         with pytest.raises(SystemExit):  # one object only; one action source only
             bench_env.main(["--library", "x", *flags, "--cases", "16x1,16x2", "--out", "y.json"])

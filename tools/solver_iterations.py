@@ -15,7 +15,9 @@ from pathlib import Path
 
 import numpy as np
 
-DEFAULT_SETTINGS = "default,iterations=20/ls_iterations=10,iterations=8/ls_iterations=4,iterations=4/ls_iterations=2"
+# "default" is the scene's own cap (6 / 3 since session 34); 100 / 50, MuJoCo's, is the uncapped solve before it
+DEFAULT_SETTINGS = ("iterations=100/ls_iterations=50,iterations=20/ls_iterations=10,iterations=8/ls_iterations=4,default,"
+                    "iterations=4/ls_iterations=2")
 
 
 def parse_setting(text: str) -> dict:

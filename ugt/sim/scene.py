@@ -112,8 +112,15 @@ class SceneConfig(StrictModel):
     # "dense" beside it.
     jacobian: Literal["auto", "dense", "sparse"] = "auto"
     impratio: float = Field(10.0, ge=1)
-    iterations: int = Field(100, ge=1)
-    ls_iterations: int = Field(50, ge=1)
+    # The solver's caps. On the GPU every world pays the slowest world's iteration count (below): uncapped (MuJoCo's
+    # 100 / 50) random-action steps looped 11.6-14 times where the typical world needed 1.8-2.5. 6 / 3 since session
+    # 34: 947-950K env-steps/s at 16,384 worlds against 746-749K (1.27x, bench_env runs 6 and 7), 1.4-8.1% of
+    # world-steps stopping at the cap, the scripted grasps holding the box and cylinder
+    # (logs/solver_iterations_force2_cpu.log), and 16 teachers trained under it reaching >= 80% on 14, as uncapped
+    # ones did (mean 86.4% against 90.2%: the convex hull 13% against 73%; logs/teacher_curves_s34cap_vs_s33.log;
+    # one seed each). iterations=100 ls_iterations=50 gives the uncapped solve back.
+    iterations: int = Field(6, ge=1)
+    ls_iterations: int = Field(3, ge=1)
     # The solver's early-termination tolerances (None: Newton's 1e-6 and 0.01). On the GPU MuJoCo Warp repeats its
     # iteration until the slowest world has converged (capture_while), so every world pays the worst world's count:
     # a looser tolerance or a lower cap bounds that count (bench_env records it as solver_loop).
