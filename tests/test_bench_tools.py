@@ -479,6 +479,33 @@ def test_solver_loop_is_the_most_over_worlds_per_step(bench_env):
     assert s["world_p99"] == round(float(np.percentile(flat, 99)), 1) and s["world_steps_at_cap"] == round(2 / 9, 5)
 
 
+def test_physics_alone_resets_the_worlds_the_guard_flagged_and_only_those(bench_env):
+    # bench_env's physics-alone loop must see the env's states: a flagged world goes back to its start, as the
+    # env's reset pass puts it, and the others step on
+    import torch
+    import trimesh
+
+    from ugt.sim.env import EnvConfig, EnvObject, GraspEnv
+    from ugt.sim.scene import ObjectAsset, resting_pose
+
+    box = ObjectAsset.box(0.06, id="box")
+    cloud = trimesh.Trimesh(*box.pieces[0]).sample(256, seed=0).astype(np.float32)
+    env = GraspEnv([EnvObject(box, cloud, resting_pose(box)[None])], [0, 0], EnvConfig(episode_length=60, device="cpu"))
+    env.reset()
+    start = env.scene.palm_pose().copy()
+    step, push = bench_env.physics_step(env), torch.full((2, 24), 0.5)
+    for _ in range(3):
+        step(push)
+    moved = env.scene.palm_pose()
+    assert np.all(np.linalg.norm(moved[:, :3] - start[:, :3], axis=1) > 1e-3)  # both palms pushed away
+    env.flags_t[1] = 4  # as the guard flags a world that left the workspace
+    step(push)
+    after = env.scene.palm_pose()
+    assert env.flags_t.tolist() == [0, 0]
+    np.testing.assert_allclose(after[1], start[1], atol=1e-5)  # world 1 back at its start
+    assert np.linalg.norm(after[0, :3] - start[0, :3]) > np.linalg.norm(moved[0, :3] - start[0, :3])  # world 0 on
+
+
 def test_bench_env_scripted_case_replays_a_contact_rich_episode(bench_env):
     # --scripted: a recorded closed-loop episode of the scripted grasp, replayed through the env and the physics
     # alone; short episodes on the CPU (the grasp closes from step 50, so 60 steps reach the object)

@@ -84,6 +84,25 @@ def _sync(device):
     wp.synchronize_device(device)
 
 
+PHYSICS_ALONE = ("Scene.step (sanitise + apply the actions, the substeps, the guard) and the guard's reset of the "
+                 "worlds it flagged, on the device; not the env's keypoints, distances, rewards, observations, "
+                 "episode bookkeeping or pose draws")
+
+
+def physics_step(env):
+    """step(actions) of the physics alone in the env's states: Scene.step, then the worlds the guard flagged back
+    to their start as the env resets them (the flags as a torch view: no host round trip). Until session 34 the
+    physics alone never reset, so a world whose object had been knocked off stepped on without it, and the env's
+    reset pass, Newton's solver reset and a masked forward kinematics every step, counted as env overhead."""
+    scene, flags = env.scene, env.flags_t
+
+    def step(actions):
+        scene.step(actions)
+        scene.reset_worlds(flags)
+
+    return step
+
+
 def solver_loop(niters: list, cap: int) -> dict:
     """The solver's iteration counts over recorded steps ([steps][worlds]). On the GPU MuJoCo Warp repeats its
     iteration until the slowest world converges (capture_while), so each substep costs the most over worlds
@@ -238,13 +257,14 @@ def run_case(library: Path, worlds: int, k: int, steps: int, phys_steps: int, de
     env_s = time.perf_counter() - t
     obs_finite = bool(torch.isfinite(env.obs_t).all())
 
-    # physics alone on the same model: sanitise + apply actions, substeps, guard (Scene.step), under fresh random
+    # physics alone on the same model (physics_step: Scene.step and the guard's resets), under fresh random
     # actions as the env loop's. Until session 33 one action was repeated: a constant wrench pressing every hand one
     # way for 500 steps, other states than the env loop's (the likely reason why run 6's physics alone came out 8%
     # slower than the full env).
+    step = physics_step(env)
     t = time.perf_counter()
     for _ in range(phys_steps):
-        env.scene.step(actions())
+        step(actions())
     _sync(env.device)
     phys_s = time.perf_counter() - t
     mem1 = _gpu_used_mb(env.device)
@@ -358,7 +378,7 @@ def _recorded_case(env, make, worlds: int, build_s: float, mem0, scene_overrides
         _sync(env.device)
         return time.perf_counter() - t0
 
-    env_s, phys_s = replay(env.step), replay(env.scene.step)
+    env_s, phys_s = replay(env.step), replay(physics_step(env))
     mem1 = _gpu_used_mb(env.device)
     prof = {}
     if profile:  # the middle of the recorded episode, where a grasping teacher is in contact
@@ -431,7 +451,7 @@ def main(argv=None) -> int:
                      "mujoco": __import__("mujoco").__version__, "torch": torch.__version__,
                      "python": platform.python_version()},
         "config": {"device": args.device, "steps": args.steps, "physics_steps": args.physics_steps,
-                   "dt": 1 / 60, "substeps": 2, "library": str(args.library)},
+                   "dt": 1 / 60, "substeps": 2, "library": str(args.library), "physics_alone": PHYSICS_ALONE},
         "cases": [],
     }
     args.out.parent.mkdir(parents=True, exist_ok=True)
