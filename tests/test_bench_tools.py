@@ -69,6 +69,26 @@ def test_env_kernels_share_counts_only_the_kernels_the_physics_alone_does_not_la
     assert bench_env.env_kernels_share({"ugt.kernels.distance": 1.0}, 1)["env_kernels_over_physics"] is None
 
 
+def test_cuda_kernels_are_split_into_warp_torch_and_memory_by_name(bench_env):
+    # CUPTI's names: Warp's generated kernels, torch's own, and the driver's copies and fills
+    names = {"obs_kernel_a1b2c3d4_cuda_kernel_forward": "warp", "_JTDACJ_sparse_e5f6_cuda_kernel_forward": "warp",
+             "adj_foo_cuda_kernel_backward": "warp", "Memcpy DtoD (Device -> Device)": "memory",
+             "Memset (Device)": "memory",
+             "void at::native::vectorized_elementwise_kernel<4, at::native::FillFunctor<int>>(int, ...)": "torch",
+             "void at::native::reduce_kernel<512, 1, at::native::ReduceOp<long, ...>>(...)": "torch",
+             "sm90_xmma_gemm_bf16bf16_bf16f32": "torch"}
+    for name, src in names.items():
+        assert bench_env.kernel_source(name) == src, name
+    split = bench_env.split_by_source([("k_cuda_kernel_forward", 300.0, 2), ("elementwise_kernel", 50.0, 5),
+                                       ("reduce_kernel", 25.0, 1), ("Memset (Device)", 4.0, 3)])
+    assert {k: v["launches"] for k, v in split.items()} == {"warp": 2, "torch": 6, "memory": 3}
+    assert {k: v["ms"] for k, v in split.items()} == pytest.approx({"warp": 0.3, "torch": 0.075, "memory": 0.004})
+
+
+def test_the_env_over_physics_split_is_none_off_cuda(bench_env):
+    assert bench_env.cuda_kernel_split(lambda a: None, lambda i: None, 2) is None
+
+
 def test_gpu_memory_is_none_off_the_gpu(bench_env):
     assert bench_env._gpu_used_mb("cpu") is None
 

@@ -210,6 +210,68 @@ def profile_steps(step, actions, n: int, device) -> dict:
     }
 
 
+def kernel_source(name: str) -> str:
+    """Which library a CUDA kernel (as CUPTI names it) came from: Warp's generated kernels end in
+    ``_cuda_kernel_forward`` / ``_backward``, copies and fills are "memory", the rest are torch's (its
+    elementwise, reduce, index and cuBLAS kernels)."""
+    if "_cuda_kernel_forward" in name or "_cuda_kernel_backward" in name:
+        return "warp"
+    low = name.lower()
+    if low.startswith(("memcpy", "memset")) or "[memcpy" in low or "[memset" in low:
+        return "memory"
+    return "torch"
+
+
+def split_by_source(kernels: list) -> dict:
+    """[(name, device_us, count)] per step-sum -> GPU ms and launches by source (kernel_source)."""
+    out: dict[str, dict] = {}
+    for name, us, count in kernels:
+        e = out.setdefault(kernel_source(name), {"ms": 0.0, "launches": 0})
+        e["ms"] += us / 1e3
+        e["launches"] += count
+    return out
+
+
+def cuda_kernel_split(step, actions, n: int) -> dict | None:
+    """GPU time per step of ``step(actions(i))`` over n eager steps, every CUDA kernel as CUPTI sees it (torch's
+    profiler: torch's ops and Warp's launches alike, which Warp's own timing does not give), split by source.
+    None off CUDA."""
+    import torch
+
+    if not torch.cuda.is_available():
+        return None
+    from torch.profiler import ProfilerActivity, profile
+
+    torch.cuda.synchronize()
+    with profile(activities=[ProfilerActivity.CUDA]) as prof:
+        for i in range(n):
+            step(actions(i))
+        torch.cuda.synchronize()
+    kernels = []
+    for e in prof.key_averages():
+        us = getattr(e, "self_device_time_total", None)
+        us = e.self_cuda_time_total if us is None else us
+        if us > 0:
+            kernels.append((e.key, us, e.count))
+    split = split_by_source(kernels)
+    return {src: {"ms_per_step": round(v["ms"] / n, 4), "launches_per_step": round(v["launches"] / n, 2)}
+            for src, v in sorted(split.items())}
+
+
+def env_over_physics_split(env, actions, n: int) -> dict | None:
+    """The env step's and the physics alone's GPU time by source (cuda_kernel_split), eager, and what the env adds
+    to each: where the env's extra time over the physics goes (torch's bookkeeping, our Warp kernels, copies)."""
+    with env.scene.eager():
+        e = cuda_kernel_split(env.step, actions, n)
+        p = cuda_kernel_split(physics_step(env), actions, n)
+    if e is None or p is None:
+        return None
+    extra = {src: round(e.get(src, {}).get("ms_per_step", 0.0) - p.get(src, {}).get("ms_per_step", 0.0), 4)
+             for src in sorted(set(e) | set(p))}
+    return {"steps": n, "env": e, "physics_alone": p, "env_extra_ms_per_step": extra,
+            "note": "eager (no CUDA graph), all CUDA kernels by CUPTI; torch = every kernel not Warp's nor a copy"}
+
+
 def run_case(library: Path, worlds: int, k: int, steps: int, phys_steps: int, device: str, seed: int,
              hand: str | None = None, scene_overrides: dict | None = None, policy: Path | None = None,
              profile: int = 0, scripted: bool = False, object_id: str | None = None) -> dict:
@@ -288,6 +350,10 @@ def run_case(library: Path, worlds: int, k: int, steps: int, phys_steps: int, de
     }
     if profile:
         out.update(_profile_or_error(env, lambda i: actions(), profile))
+        try:
+            out["env_over_physics_split"] = env_over_physics_split(env, lambda i: actions(), profile)
+        except Exception as exc:  # the case's rates and Warp profile stand without it
+            out["env_over_physics_split_error"] = f"{type(exc).__name__}: {str(exc)[:400]}"
     del env
     return out
 
@@ -492,6 +558,8 @@ def main(argv=None) -> int:
               f"{c['kernel_overhead']:>9.3f} {str(c['gpu_mem_mb']):>8} {c['nan_worlds']:>5} {c['scene_overrides']}")
         if "profile" in c:
             print("         GPU ms/step by module:", c["profile"]["by_module_ms_per_step"])
+        if c.get("env_over_physics_split"):
+            print("         env's extra GPU ms/step by source:", c["env_over_physics_split"]["env_extra_ms_per_step"])
     if "peer_mjx" in result:
         print("mjx peer:", result["peer_mjx"])
     return 0
