@@ -26,6 +26,12 @@ times X: is a heavy object's slip a grip-strength limit?
     python tools/low_object_grasp.py --library LIB --objects box_000 --finger-force-scale 2 3 \
         --out docs/results/logs/finger_force_grasp_cpu.log
 
+``--solver ITER/LS ...`` repeats each case under those solver caps (``scene.iterations`` / ``ls_iterations``):
+does a grasp that holds under MuJoCo's 100 / 50 still hold under the scene's 6 / 3?
+
+    python tools/low_object_grasp.py --library LIB --objects convex_hull_000 --finger-force-scale 2 --solver 100/50 6/3 \
+        --out docs/results/logs/solver_cap_hull_grasp_cpu.log
+
 ``--narrow-along x|y`` turns each library object about z first, so that its narrowest horizontal extent lies
 along that axis (the scripted grasp cannot turn the hand to the object; a teacher can), and ``--thj4`` adds
 the thumb's abduction to the grid:
@@ -76,7 +82,7 @@ def library_case(library: Path, oid: str, narrow_along: str | None = None):
 
 
 def try_grasps(obj, pose, top_above_centre: float, steps: int = 200, density: float | None = None,
-               grid: dict | None = None, finger_force_scale: float = 1.0) -> dict:
+               grid: dict | None = None, finger_force_scale: float = 1.0, solver: tuple | None = None) -> dict:
     from ugt.sim.env import EnvConfig
     from ugt.sim.scripted_grasp import FIXED, PARAM_GRID, ScriptedGrasp  # the scene test's scripted grasp
 
@@ -86,7 +92,8 @@ def try_grasps(obj, pose, top_above_centre: float, steps: int = 200, density: fl
     keys = list(grid)
     params = [{**FIXED, **dict(zip(keys, v))} for v in itertools.product(*grid.values())]  # the grid's win
     W = len(params)
-    cfg = SceneConfig(finger_force_scale=finger_force_scale, **({} if density is None else {"object_density": density}))
+    cfg = SceneConfig(finger_force_scale=finger_force_scale, **({} if density is None else {"object_density": density}),
+                      **({} if solver is None else {"iterations": solver[0], "ls_iterations": solver[1]}))
     scene = build_scene([obj], [0] * W, cfg, device="cpu")
     scene.reset_worlds(object_poses=np.repeat(np.asarray(pose, np.float32)[None], W, 0))
     z0 = scene.object_pose()[:, 2].copy()
@@ -123,7 +130,17 @@ def main() -> None:
                     help="thumb abductions THJ4 to try (default: the fixed 1.0)")
     ap.add_argument("--finger-force-scale", nargs="+", type=float, metavar="X", default=[1.0],
                     help="repeat each case with the finger drives' MJCF force limits times X (scene.finger_force_scale)")
+    ap.add_argument("--solver", nargs="+", metavar="ITER/LS", default=[None],
+                    help="repeat each case under these solver caps, e.g. 6/3 100/50 (scene.iterations / ls_iterations; "
+                         "default: the scene's)")
     a = ap.parse_args()
+    bad = f"--solver takes ITER/LS pairs of positive integers such as 6/3 or 100/50, got {' '.join(map(str, a.solver))}"
+    try:
+        a.solver = [None if v is None else tuple(int(x) for x in v.split("/")) for v in a.solver]
+    except ValueError:
+        ap.error(bad)
+    if any(v is not None and (len(v) != 2 or min(v) < 1) for v in a.solver):
+        ap.error(bad)
     if a.narrow_along and not a.objects:
         ap.error("--narrow-along turns library objects: pass it with --library and --objects")
     if bool(a.library) != bool(a.objects):
@@ -150,14 +167,16 @@ def main() -> None:
     wp.config.quiet = True
     log = CpuLog(f"python tools/low_object_grasp.py {' '.join(sys.argv[1:])}; grid {grid}; {200} steps "
                  "(lift from step 80, 0.3 m/s)")
-    for (name, case), density, force in itertools.product(cases.items(), a.densities or [None], a.finger_force_scale):
+    for (name, case), density, force, solver in itertools.product(cases.items(), a.densities or [None],
+                                                                  a.finger_force_scale, a.solver):
         if a.objects:
             obj, pose, top = library_case(a.library, case, a.narrow_along)
         else:
             kind, args, pose, height = case
             obj, top = primitive(kind, args), height / 2
-        r = try_grasps(obj, pose, top, density=density, grid=grid, finger_force_scale=force)
-        at = ("" if density is None else f" at {density:g} kg/m^3") + ("" if force == 1 else f" with finger force x{force:g}")
+        r = try_grasps(obj, pose, top, density=density, grid=grid, finger_force_scale=force, solver=solver)
+        at = ("" if density is None else f" at {density:g} kg/m^3") + ("" if force == 1 else f" with finger force x{force:g}") \
+            + ("" if solver is None else f" under solver {solver[0]}/{solver[1]}")
         log.add(f"{name}{at}: {r['mass_g']} g, {r['worlds']} grasps, {r['lifted_5cm']} lift it 5 cm, "
                 f"{r['at_goal_at_the_end']} hold it at the goal at the end; highest lift {r['best_lift_m']} m with "
                 f"{r['best']}; guard-flagged {r['flagged']}; at the goal with e.g. {r['at_goal'][:3]}")
