@@ -452,7 +452,9 @@ def test_constraint_rows_counts_each_worlds_contacts_and_rows():
 def test_low_object_grasp_refuses_unknown_cases_and_bad_densities(monkeypatch, capsys, tmp_path):
     low = tool("low_object_grasp")
     for argv, words in ((["--cases", "teapot"], "names none of"), (["--densities", "0"], "must be positive"),
-                        (["--finger-force-scale", "-1"], "must be positive")):
+                        (["--finger-force-scale", "-1"], "must be positive"),
+                        (["--solver", "6"], "ITER/LS pairs"), (["--solver", "6/x"], "ITER/LS pairs"),
+                        (["--solver", "0/3"], "ITER/LS pairs")):
         monkeypatch.setattr(sys, "argv", ["low_object_grasp.py", "--out", str(tmp_path / "x.log"), *argv])
         with pytest.raises(SystemExit):
             low.main()
