@@ -85,6 +85,16 @@ def test_cuda_kernels_are_split_into_warp_torch_and_memory_by_name(bench_env):
     assert {k: v["ms"] for k, v in split.items()} == pytest.approx({"warp": 0.3, "torch": 0.075, "memory": 0.004})
 
 
+def test_a_failed_optional_measurement_is_named_and_keeps_the_case(bench_env):
+    assert bench_env._measured_or_error("profile", lambda n: {"steps": n}, 3) == {"profile": {"steps": 3}}
+
+    def broken(n):
+        raise RuntimeError("CUPTI unavailable")
+
+    assert bench_env._measured_or_error("env_over_physics_split", broken, 3) == {
+        "env_over_physics_split_error": "RuntimeError: CUPTI unavailable"}
+
+
 def test_the_env_over_physics_split_is_none_off_cuda(bench_env):
     assert bench_env.cuda_kernel_split(lambda a: None, lambda i: None, 2) is None
 

@@ -350,23 +350,25 @@ def run_case(library: Path, worlds: int, k: int, steps: int, phys_steps: int, de
     }
     if profile:
         out.update(_profile_or_error(env, lambda i: actions(), profile))
-        try:
-            out["env_over_physics_split"] = env_over_physics_split(env, lambda i: actions(), profile)
-        except Exception as exc:  # the case's rates and Warp profile stand without it
-            out["env_over_physics_split_error"] = f"{type(exc).__name__}: {str(exc)[:400]}"
+        out.update(_measured_or_error("env_over_physics_split", env_over_physics_split, env, lambda i: actions(), profile))
     del env
     return out
 
 
-def _profile_or_error(env, actions, n: int) -> dict:
-    """{"profile": ...}, or {"profile_error": ...}: a failed profile keeps the case's measured rates."""
+def _measured_or_error(key: str, fn, *args) -> dict:
+    """{key: fn(*args)}, or {key_error: ...}: a failed optional measurement keeps the case's measured rates."""
     try:
-        return {"profile": _eager(env, profile_steps, env.step, actions, n, env.device)}
+        return {key: fn(*args)}
     except Exception as exc:
         import traceback
 
         traceback.print_exc()
-        return {"profile_error": f"{type(exc).__name__}: {str(exc)[:400]}"}
+        return {f"{key}_error": f"{type(exc).__name__}: {str(exc)[:400]}"}
+
+
+def _profile_or_error(env, actions, n: int) -> dict:
+    """{"profile": ...}, or {"profile_error": ...} (the Warp-timed profile of n eager env steps)."""
+    return _measured_or_error("profile", _eager, env, profile_steps, env.step, actions, n, env.device)
 
 
 def _eager(env, fn, *args):

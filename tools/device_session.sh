@@ -41,7 +41,7 @@ fi
 { nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader 2>/dev/null || echo "$DEVICE"; } \
   | tee "$W/results/card.txt"
 # The host beside the card: in session 34 the same code on an H100 of another host ran its launch-bound loops
-# (student, S-Encoder, PPO logging) 1.5-2x slower while bench_env's graphed steps agreed within 0.3%.
+# (student, S-Encoder, PPO logging and update) 1.2-2x slower while bench_env's graphed steps agreed within 0.4%.
 { lscpu 2>/dev/null | sed -n 's/^Model name: *//p' | head -1; echo "$(nproc) cores"
   python3 -c 'import time; t = time.perf_counter(); sum(range(10**7)); print("cpu probe (sum of 1e7 ints) %.3f s" % (time.perf_counter() - t))'
 } | paste -sd ';' - > "$W/results/host.txt" || true
