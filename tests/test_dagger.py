@@ -62,11 +62,14 @@ def test_dagger_runs_rsl_rl_distillation(teachers, tmp_path):
     assert s["iterations"] == 2 and len(s["losses"]) == 2 and s["losses_finite"]
     assert np.isfinite(s["behavior"]) and s["behavior"] > 0
     state = torch.load(s["checkpoint"], weights_only=False)
-    assert state["iter"] == 1 and {"student_state_dict", "teacher_state_dict", "optimizer_state_dict"} <= set(state)
-    # the saved teacher is the two loaded actors, unchanged by training
-    t0 = torch.load(next((teachers / "box").glob("model_*.pt")), weights_only=False)["actor_state_dict"]
-    for k, v in t0.items():
-        assert torch.equal(state["teacher_state_dict"][f"actors.0.{k}"], v)
+    assert state["iter"] == 1 and {"student_state_dict", "optimizer_state_dict"} <= set(state)
+    # the teachers stay in their folders, named with their sha256 in the run record, not in every checkpoint
+    from ugt.teachers.train import file_sha256
+
+    assert "teacher_state_dict" not in state
+    rec = json.loads((tmp_path / "dagger" / "dagger.json").read_text())
+    assert rec["teacher_sha256"] == [file_sha256(Path(p)) for p in rec["teacher_checkpoints"]]
+    assert [Path(p).parent.name for p in rec["teacher_checkpoints"]] == list(IDS)
     # the run record keeps what the call trained (a lease's session_results reads it), the losses aside
     last = json.loads((tmp_path / "dagger" / "dagger.json").read_text())["last_run"]
     assert last == {k: v for k, v in s.items() if k != "losses"} and last["versions"] == stack_versions()
@@ -86,7 +89,6 @@ def test_dagger_runs_rsl_rl_distillation(teachers, tmp_path):
     assert torch.equal(a, policy.act(env))  # deterministic
     # it can act in a DAgger rollout too (ugt rollout --policy dagger:DIR): the store records its checkpoint's hash
     from ugt.teachers.rollout import acting_policy
-    from ugt.teachers.train import file_sha256
 
     _, record = acting_policy(f"dagger:{tmp_path / 'dagger'}")
     assert record == {"policy": f"dagger:{tmp_path / 'dagger'}", "sha256": file_sha256(Path(policy.describe()["checkpoint"]))}

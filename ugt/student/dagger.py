@@ -17,8 +17,9 @@ the S-Encoder feature of each world's posed canonical cloud, computed every step
 (``GraspVecEnv(object_feature=...)``), so the MLP baseline sees what the transformer sees. Without it
 the student can tell objects apart only through the state (object pose, distances).
 
-Run folder ``OUT/``: model_<it>.pt (rsl-rl ``runner.save``: student/teacher/optimizer state dicts,
-``iter``), TensorBoard events, and dagger.json (config, object ids, teacher checkpoints). A TERM or Ctrl-C
+Run folder ``OUT/``: model_<it>.pt (rsl-rl ``runner.save``: student and optimizer state dicts, ``iter``;
+not the teachers, which stay in their own folders), TensorBoard events, and dagger.json (config, object ids,
+teacher checkpoints and their sha256). A TERM or Ctrl-C
 checkpoints the iteration in progress and stops with a one-line error (``ugt.teachers.stop``); the same
 command resumes from there.
 """
@@ -313,6 +314,17 @@ def build_runner(library: Path | None, teachers_dir: Path, object_ids: Sequence[
     # rsl-rl's own teacher-loading path: sets teacher_loaded, which DistillationRunner.learn checks.
     load_teachers(lambda: runner.alg.load({"teacher_state_dict": sd}, {"teacher": True}, strict=True), paths)
     runner.teacher_checkpoints = paths
+    alg_save = runner.alg.save
+
+    def save_student_only() -> dict:
+        # rsl-rl saves the teacher beside the student; ours are K frozen actors already on disk (dagger.json
+        # names them and their sha256) and a resume reloads them from there. Session 35's 15 teachers made
+        # each checkpoint 155 MB, too large to bring home from a lease, around a 20 MB student.
+        d = alg_save()
+        d.pop("teacher_state_dict", None)
+        return d
+
+    runner.alg.save = save_student_only
     return runner, world_objects
 
 
@@ -324,7 +336,7 @@ def train_dagger(library: Path | None, teachers_dir: Path, object_ids: Sequence[
     """
     from ugt.config import validate
     from ugt.io import load_torch, make_out_folder, out_folder, read_json, saved_state_fits
-    from ugt.teachers.train import newest_checkpoint
+    from ugt.teachers.train import file_sha256, newest_checkpoint
 
     cfg = cfg if isinstance(cfg, DaggerConfig) else validate(DaggerConfig, dict(cfg or {}), "dagger config")
     out = out_folder(out_dir)
@@ -376,6 +388,7 @@ def train_dagger(library: Path | None, teachers_dir: Path, object_ids: Sequence[
     if stop_after is not None:
         todo = min(todo, max(0, int(stop_after)))
     info["teacher_checkpoints"] = runner.teacher_checkpoints
+    info["teacher_sha256"] = [file_sha256(Path(p)) for p in runner.teacher_checkpoints]
     info["worlds_per_object"] = cfg.worlds
     from ugt.io import atomic_write_json
 
