@@ -899,3 +899,39 @@ def test_expected_most_over_worlds_matches_sampling_worlds_from_the_pooled_count
     assert expected_max(counts, 1) == pytest.approx(counts.mean())  # one world: the mean
     assert expected_max(counts, 10**9) == pytest.approx(counts.max())  # never beyond the largest count seen
     assert expected_max(np.full((3, 4), 2), 100) == 2.0
+
+
+def test_env_loop_split_times_the_physics_and_the_rest_of_the_env_step_apart(bench_env):
+    # the env's own loop split at Scene.step: delays put into the physics and into the env's post-physics pass
+    # (it runs twice a step: after the physics and after the reset) must come out in their own parts
+    import time
+
+    import torch
+    import trimesh
+
+    from ugt.sim.env import EnvConfig, EnvObject, GraspEnv
+    from ugt.sim.scene import ObjectAsset, resting_pose
+
+    box = ObjectAsset.box(0.06, id="box")
+    cloud = trimesh.Trimesh(*box.pieces[0]).sample(256, seed=0).astype(np.float32)
+    env = GraspEnv([EnvObject(box, cloud, resting_pose(box)[None])], [0, 0], EnvConfig(episode_length=60, device="cpu"))
+    env.reset()
+    scene_step, post = env.scene.step, env._post_physics
+
+    def slow_physics(a=None):
+        time.sleep(0.03)
+        scene_step(a)
+
+    def slow_post(mask=None):
+        time.sleep(0.01)
+        post(mask)
+
+    env.scene.step, env._post_physics = slow_physics, slow_post
+    split = bench_env.env_loop_split(env, lambda i: torch.zeros(2, 24), 4)
+    assert split["steps"] == 4 and split["device_timing"] == "host clock"
+    assert split["physics_ms_per_step"] >= 30 and split["env_ms_per_step"] >= 20
+    assert split["env_ms_per_step"] < split["physics_ms_per_step"]  # the physics' 30 ms sleep is not in env's part
+    assert 0 <= split["between_ms_per_step"] < 10
+    assert split["env_over_physics"] == round(split["env_ms_per_step"] / split["physics_ms_per_step"], 4)
+    assert "step" not in vars(env.scene) and env.scene.step == env.scene.step  # the timing wrapper is removed
+    assert int(env.progress_t[0]) == 4  # the four steps were real env steps

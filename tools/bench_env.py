@@ -35,6 +35,10 @@ episode's steps with --policy / --scripted) and the most over worlds per step, w
 since MuJoCo Warp repeats its iteration until the slowest world has converged. Cases such as
 ``16384x1/iterations=8/ls_iterations=4`` or ``16384x1/tolerance=1e-4`` time a lower cap or a looser tolerance
 (``tools/solver_iterations.py`` checks on the CPU that the scripted grasp still holds under them).
+
+Random-action cases also record ``env_loop_split``: 200 more steps of the env's own graphed loop, timed in parts
+(Scene.step, the rest of env.step, the caller's time between steps) by CUDA events. The physics-alone loop runs
+other states (no episode time-outs), so its rate is not the env's physics; this split is, in the same steps.
 """
 
 from __future__ import annotations
@@ -272,6 +276,48 @@ def env_over_physics_split(env, actions, n: int) -> dict | None:
             "note": "eager (no CUDA graph), all CUDA kernels by CUPTI; torch = every kernel not Warp's nor a copy"}
 
 
+def env_loop_split(env, actions, n: int) -> dict:
+    """Where the env's own loop spends its time per step, split at the physics, as it runs (CUDA graph on, the
+    env's states): ``physics`` is Scene.step (the graph), ``env`` the rest of env.step (our kernels, torch's
+    bookkeeping, the reset pass), ``between`` the caller's time from one env.step's end to the next one's physics
+    (the action draw). On CUDA each part is summed from event pairs on torch's stream (StepTimer: no host wait
+    per step; an event there waits for the Warp work queued before it), so the parts cover the GPU's timeline,
+    idle gaps included; on the CPU (synchronous launches) from the host clock. Unlike the physics-alone loop, this
+    measures the physics in the env's own states (its time-out resets included): the env's overhead over its
+    physics without a second loop whose worlds drift into other states."""
+    from ugt.gpu_timer import StepTimer
+
+    dev = env.torch_device
+    parts = {name: StepTimer(dev) for name in ("physics", "env", "between")}
+    scene = env.scene
+    inner = scene.step
+    mark = {}
+
+    def timed_physics(a=None):
+        if "between" in mark:
+            parts["between"].stop(mark.pop("between"))
+        begin = parts["physics"].start()
+        inner(a)
+        parts["physics"].stop(begin)
+        mark["env"] = parts["env"].start()
+
+    scene.step = timed_physics  # an instance attribute: the class's step is back after the loop
+    try:
+        for i in range(n):
+            env.step(actions(i))
+            parts["env"].stop(mark.pop("env"))
+            if i < n - 1:
+                mark["between"] = parts["between"].start()
+    finally:
+        del scene.step
+    ms = {name: round(t.read() * 1e3 / n, 4) for name, t in parts.items()}
+    between = ms["between"] * n / max(n - 1, 1)  # n - 1 gaps between n steps
+    return {"steps": n, "physics_ms_per_step": ms["physics"], "env_ms_per_step": ms["env"],
+            "between_ms_per_step": round(between, 4),
+            "env_over_physics": round(ms["env"] / ms["physics"], 4) if ms["physics"] > 0 else None,
+            "device_timing": "cuda events" if parts["physics"].cuda else "host clock"}
+
+
 def run_case(library: Path, worlds: int, k: int, steps: int, phys_steps: int, device: str, seed: int,
              hand: str | None = None, scene_overrides: dict | None = None, policy: Path | None = None,
              profile: int = 0, scripted: bool = False, object_id: str | None = None) -> dict:
@@ -330,6 +376,7 @@ def run_case(library: Path, worlds: int, k: int, steps: int, phys_steps: int, de
     _sync(env.device)
     phys_s = time.perf_counter() - t
     mem1 = _gpu_used_mb(env.device)
+    loop = _measured_or_error("env_loop_split", env_loop_split, env, lambda i: actions(), 200)
     niters = []
     for _ in range(50):  # untimed: each read waits for the step
         env.step(actions())
@@ -347,6 +394,7 @@ def run_case(library: Path, worlds: int, k: int, steps: int, phys_steps: int, de
         "guard_speed_resets": int(speed), "guard_workspace_resets": int(workspace),
         "obs_finite_at_end": obs_finite, "bad_actions": int(bad_actions),
         "solver_loop": solver_loop(niters, int(env.scene.cfg.iterations)),
+        **loop,
     }
     if profile:
         out.update(_profile_or_error(env, lambda i: actions(), profile))
@@ -562,6 +610,10 @@ def main(argv=None) -> int:
             print("         GPU ms/step by module:", c["profile"]["by_module_ms_per_step"])
         if c.get("env_over_physics_split"):
             print("         env's extra GPU ms/step by source:", c["env_over_physics_split"]["env_extra_ms_per_step"])
+        if c.get("env_loop_split"):
+            s = c["env_loop_split"]
+            print(f"         the env's own loop, ms/step: physics {s['physics_ms_per_step']}, env {s['env_ms_per_step']} "
+                  f"({s['env_over_physics']:+.1%} of its physics), between steps {s['between_ms_per_step']}")
     if "peer_mjx" in result:
         print("mjx peer:", result["peer_mjx"])
     return 0
