@@ -48,10 +48,17 @@ keeps its lift gate, which is part of its definition.
 ``RewardParams``: dataclass of weights and thresholds (paper defaults); ``RewardParams(**section)`` from a
 config mapping.
 
-``object_lift_kernel(world_mask, clouds, world_object, body_q, object_body, table_top, lift)``, ``dim=W``:
-    lift[w] = min over the object's cloud points of their world z, minus ``table_top`` [m] (about -0.002 for
-    an object at rest: MuJoCo's soft contact lets it sink that far). Inputs as in kernels/distance.py.
-``object_lift(clouds, world_object, body_q, object_body, table_top, lift=None, world_mask=None) -> lift``.
+``object_low_kernel(world_mask, clouds, world_object, body_q, object_body, low)``, ``dim=(W, LIFT_SPLIT)``:
+    low[w, s] = min of the world z of the object's cloud points s, s + LIFT_SPLIT, ... Inputs as in
+    kernels/distance.py. A world's 1,024 points are split over LIFT_SPLIT threads: one thread a world left
+    16,384 threads on 132 SMs waiting on loads (run 8's profile: 0.17 ms a step, half the distances' time).
+    z is the translation's z plus the rotation's third row dotted with the point: 3 FMAs a point, not a full
+    rotation.
+``object_lift_kernel(world_mask, low, table_top, lift)``, ``dim=W``:
+    lift[w] = min over s of low[w, s], minus ``table_top`` [m] (about -0.002 for an object at rest: MuJoCo's
+    soft contact lets it sink that far).
+``object_lift(clouds, world_object, body_q, object_body, table_top, lift=None, world_mask=None, low=None)
+-> lift``; ``low`` (float32 [W, LIFT_SPLIT]) is scratch a caller may keep between calls.
 
 ``reward_kernel(...)``, ``dim=W``; inputs:
     world_mask      wp.array(int32)          [W] or [0] worlds to write (0 = skip); [0] = every world
@@ -136,25 +143,46 @@ class RewardParams:
         return math.inf if self.lift_cap is None else float(self.lift_cap)
 
 
+LIFT_SPLIT = 8
+"""Threads per world in ``object_low_kernel``."""
+
+
 @wp.kernel
-def object_lift_kernel(
+def object_low_kernel(
     world_mask: wp.array(dtype=wp.int32),
     clouds: wp.array2d(dtype=wp.vec3),
     world_object: wp.array(dtype=wp.int32),
     body_q: wp.array(dtype=wp.transform),
     object_body: wp.array(dtype=wp.int32),
+    low: wp.array2d(dtype=wp.float32),
+):
+    w, s = wp.tid()
+    if world_skipped(world_mask, w):
+        return
+    x = body_q[object_body[w]]
+    rz = wp.quat_to_matrix(wp.transform_get_rotation(x))[2]  # the rotation's third row: world z = rz . p
+    z0 = wp.transform_get_translation(x)[2]
+    row = world_object[w]
+    best = float(3.4e38)
+    for i in range(s, clouds.shape[1], low.shape[1]):
+        best = wp.min(best, wp.dot(rz, clouds[row, i]))
+    low[w, s] = z0 + best
+
+
+@wp.kernel
+def object_lift_kernel(
+    world_mask: wp.array(dtype=wp.int32),
+    low: wp.array2d(dtype=wp.float32),
     table_top: float,
     lift: wp.array(dtype=wp.float32),
 ):
     w = wp.tid()
     if world_skipped(world_mask, w):
         return
-    x = body_q[object_body[w]]
-    row = world_object[w]
-    low = float(3.4e38)
-    for i in range(clouds.shape[1]):
-        low = wp.min(low, wp.transform_point(x, clouds[row, i])[2])
-    lift[w] = low - table_top
+    best = float(3.4e38)
+    for s in range(low.shape[1]):
+        best = wp.min(best, low[w, s])
+    lift[w] = best - table_top
 
 
 @wp.kernel
@@ -279,18 +307,18 @@ def object_lift(
     table_top: float,
     lift: wp.array | None = None,
     world_mask: wp.array | None = None,
+    low: wp.array | None = None,
 ):
     """Height [W] of each world's lowest object-cloud point above ``table_top`` (with ``world_mask``, int32 [W],
-    only the worlds whose entry is non-zero are written)."""
+    only the worlds whose entry is non-zero are written). ``low``: float32 [W, LIFT_SPLIT] scratch."""
     n_worlds = world_object.shape[0]
     dev = world_object.device
     if lift is None:
         lift = wp.empty(n_worlds, dtype=wp.float32, device=dev)
-    wp.launch(
-        object_lift_kernel,
-        dim=n_worlds,
-        inputs=[world_mask_or_all(world_mask, n_worlds, dev), clouds, world_object, body_q, object_body, float(table_top)],
-        outputs=[lift],
-        device=dev,
-    )
+    if low is None:
+        low = wp.empty((n_worlds, LIFT_SPLIT), dtype=wp.float32, device=dev)
+    mask = world_mask_or_all(world_mask, n_worlds, dev)
+    wp.launch(object_low_kernel, dim=low.shape, inputs=[mask, clouds, world_object, body_q, object_body],
+              outputs=[low], device=dev)
+    wp.launch(object_lift_kernel, dim=n_worlds, inputs=[mask, low, float(table_top)], outputs=[lift], device=dev)
     return lift

@@ -277,9 +277,10 @@ def test_lift_reward_is_constant_from_the_cap():
             kr.RewardParams(lift_cap=bad)
 
 
-def test_object_lift_matches_numpy():
+@pytest.mark.parametrize("n_p", [300, 5])  # not a multiple of LIFT_SPLIT; fewer points than its threads
+def test_object_lift_matches_numpy(n_p):
     rng = np.random.default_rng(8)
-    n_w, n_obj, n_p = 5, 2, 300
+    n_w, n_obj = 5, 2
     clouds = rng.uniform(-0.06, 0.06, size=(n_obj, n_p, 3)).astype(np.float32)
     world_object = np.array([0, 1, 1, 0, 1], np.int32)
     body_q = random_poses(rng, n_w * N_BODY)

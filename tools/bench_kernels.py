@@ -154,6 +154,7 @@ def other_kernels(n_worlds: int, device: str, warmup: int, runs: int) -> dict:
     cloud = arr(rng.uniform(-0.05, 0.05, size=(1, 1024, 3)).astype(np.float32), wp.vec3)
     world_object = i32(np.zeros(n_worlds))
     lift = kr.object_lift(cloud, world_object, body_q, object_body, 0.6)
+    low = wp.empty((n_worlds, kr.LIFT_SPLIT), dtype=wp.float32, device=device)  # the env keeps its scratch too
     fns = {
         "keypoints": lambda: kk.compute_keypoints(body_q, kp_body, kp_off, hand_start, out=kp),
         "teacher_obs": lambda: ko.assemble_teacher_obs(
@@ -163,7 +164,7 @@ def other_kernels(n_worlds: int, device: str, warmup: int, runs: int) -> dict:
             object_body=object_body, goal=goal, dist=dist, progress=progress, joint_force=joint_f,
             body_wrench=wrench,
         ),
-        "object_lift": lambda: kr.object_lift(cloud, world_object, body_q, object_body, 0.6, lift=lift),
+        "object_lift": lambda: kr.object_lift(cloud, world_object, body_q, object_body, 0.6, lift=lift, low=low),
         "rewards": lambda: kr.compute_rewards(
             params, mean, joint_q, q_start, offs, q_open, actions, body_q, object_body, goal, success, lift,
             reward=reward, terms=terms,

@@ -46,7 +46,7 @@ from pydantic import Field
 
 from ugt import UgtError
 from ugt.config import StrictModel
-from ugt.kernels.rewards import RewardParams
+from ugt.kernels.rewards import LIFT_SPLIT, RewardParams
 from ugt.sim.cameras import CameraConfig
 from ugt.sim.scene import SOLVER_CAP_BITS, ObjectAsset, SceneConfig, build_scene
 
@@ -208,6 +208,7 @@ class GraspEnv:
         self.mean_dist = wp.zeros(W, dtype=wp.float32, device=self.device)
         self.reward = wp.zeros(W, dtype=wp.float32, device=self.device)
         self.lift = wp.zeros(W, dtype=wp.float32, device=self.device)  # lowest cloud point above the table [m]
+        self.lift_low = wp.zeros((W, LIFT_SPLIT), dtype=wp.float32, device=self.device)  # object_lift's scratch
         self.terms = wp.zeros((W, len(TERM_NAMES)), dtype=wp.float32, device=self.device)
         self.success = wp.zeros(W, dtype=wp.int32, device=self.device)
         self.progress = wp.zeros(W, dtype=wp.int32, device=self.device)
@@ -348,7 +349,7 @@ class GraspEnv:
         object_distance(self.keypoints, self.clouds, self.world_object, st.body_q, sc.obj_body,
                         dist=self.dist, mean=self.mean_dist, world_mask=m)
         object_lift(self.clouds, self.world_object, st.body_q, sc.obj_body, c.scene.table_top, lift=self.lift,
-                    world_mask=m)
+                    world_mask=m, low=self.lift_low)
         compute_rewards(c.reward, self.mean_dist, st.joint_q, self.finger_q_start,
                         self.finger_q_offset, self.q_open, sc.actions, st.body_q, sc.obj_body, self.goal,
                         self.success, self.lift, reward=self.reward, terms=self.terms, world_mask=m)
