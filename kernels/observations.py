@@ -41,7 +41,10 @@ Public API
   (start, size) table above (absolute columns); ``TIME_DIM = 29``.
 ``ObsScales``: dataclass of joint_vel_scale, joint_force_scale, wrench_scale, obj_angvel_scale,
   time_scale, clip.
-``obs_kernel(...)``, ``dim=W``; inputs:
+``obs_kernel(...)``, ``dim=(W, OBS_PARTS)``: thread (w, part) writes one part of row w (palm and joints;
+fingertips 0-2; fingertips 3-4 and the previous action; object and time; distances): one thread a row
+left a 16,384-world launch with 16,384 threads, each writing 272 values one after another (run 8's
+profile: 0.16 ms a step). Inputs:
     world_mask      wp.array(int32)   [W] or [0]  worlds to write (0 = skip); [0] = every world
     body_q          wp.array(wp.transform)       [n_bodies]  Newton's state.body_q
     body_qd         wp.array(wp.spatial_vector)  [n_bodies]  Newton's state.body_qd
@@ -181,6 +184,10 @@ def time_embedding_kernel(
     put_time(out, w, 0, progress[w], time_scale, clip)
 
 
+OBS_PARTS = 5
+"""Threads per world in ``obs_kernel`` (the parts above)."""
+
+
 @wp.kernel
 def obs_kernel(
     world_mask: wp.array(dtype=wp.int32),
@@ -219,13 +226,15 @@ def obs_kernel(
     col_time: int,
     obs: wp.array2d(dtype=wp.float32),
 ):
-    w = wp.tid()
+    w, part = wp.tid()
     if world_skipped(world_mask, w):
         return
     hb = hand_body_start[w]
+    c = col_prop
+    n_tips = fingertip_body.shape[0]
+    tip_split = (n_tips + 1) // 2
 
-    if col_prop >= 0:
-        c = col_prop
+    if part == 0 and col_prop >= 0:
         palm = body_q[hb + palm_body]
         put3(obs, w, c, wp.transform_get_translation(palm), clip)
         put3(obs, w, c + 3, quat_to_euler_xyz(wp.transform_get_rotation(palm)), clip)
@@ -247,7 +256,13 @@ def obs_kernel(
                 f = joint_force[di] * joint_force_scale
             put(obs, w, c + _P_JF + j, f, clip)
 
-        for i in range(fingertip_body.shape[0]):
+    if (part == 1 or part == 2) and col_prop >= 0:
+        tip_lo = 0
+        tip_hi = tip_split
+        if part == 2:
+            tip_lo = tip_split
+            tip_hi = n_tips
+        for i in range(tip_lo, tip_hi):
             b = hb + fingertip_body[i]
             x = body_q[b]
             v = body_qd[b]
@@ -263,11 +278,11 @@ def obs_kernel(
             put3(obs, w, c + _P_FF + 3 * i, wp.spatial_top(fw), clip)
             put3(obs, w, c + _P_FT + 3 * i, wp.spatial_bottom(fw), clip)
 
-    if col_act >= 0:
+    if part == 2 and col_act >= 0:
         for j in range(actions.shape[1]):
             put(obs, w, col_act + j, actions[w, j], clip)
 
-    if col_obj >= 0:
+    if part == 3 and col_obj >= 0:
         ob = object_body[w]
         xo = body_q[ob]
         vo = body_qd[ob]
@@ -280,11 +295,11 @@ def obs_kernel(
         put3(obs, w, col_obj + 10, wp.spatial_bottom(vo) * obj_angvel_scale, clip)
         put3(obs, w, col_obj + 13, goal[w] - po, clip)
 
-    if col_dist >= 0:
+    if part == 4 and col_dist >= 0:
         for k in range(dist.shape[1]):
             put(obs, w, col_dist + k, dist[w, k], clip)
 
-    if col_time >= 0:
+    if part == 3 and col_time >= 0:
         put_time(obs, w, col_time, progress[w], time_scale, clip)
 
 
@@ -351,7 +366,7 @@ def assemble_teacher_obs(
     s = scales
     wp.launch(
         obs_kernel,
-        dim=n_worlds,
+        dim=(n_worlds, OBS_PARTS),
         inputs=[
             world_mask_or_all(world_mask, n_worlds, dev), body_q, body_qd, hand_body_start, int(palm_body), fingertip_body,
             joint_q, joint_qd, dummy_f, int(joint_force is not None),
