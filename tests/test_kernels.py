@@ -532,3 +532,50 @@ def test_world_masks_write_only_the_masked_worlds():
 
     with pytest.raises(ValueError, match="world_mask must be int32"):
         kk.compute_keypoints(*args, world_mask=wa(np.ones(n_w - 1, np.int32), wp.int32))
+
+
+def test_episode_step_matches_the_torch_bookkeeping_it_replaced():
+    # GraspEnv.step's episode bookkeeping, as the torch ops it was until session 35 computed it, on random worlds:
+    # guard flags of every bit combination, the sticky success flag, overflow bits inside and outside the solver
+    # cap's, bad action counts, and episodes before, at and past their length
+    import torch
+
+    from ugt.kernels import episodes as ke
+    from ugt.sim.scene import SOLVER_CAP_BITS
+
+    rng = np.random.default_rng(11)
+    W, T = 257, 50
+    progress = rng.integers(1, T + 3, W).astype(np.int32)
+    flags = (rng.integers(0, 8, W) * (rng.random(W) < 0.4)).astype(np.int32)
+    success = (rng.random(W) < 0.5).astype(np.int32)
+    overflow = rng.choice([0, 1, 4, 512, 1024, 512 | 1024, 2 | 512], W).astype(np.int32)
+    bad = (rng.integers(0, 5, W) * (rng.random(W) < 0.2)).astype(np.int32)
+    ended0, won0 = rng.integers(0, 9, W).astype(np.int32), rng.integers(0, 3, W).astype(np.int32)
+
+    t = {k: torch.as_tensor(v) for k, v in dict(progress=progress, flags=flags, success=success,
+                                                overflow=overflow, bad=bad).items()}
+    time_out = t["progress"] >= T
+    broken = t["flags"] != 0
+    dones = time_out | broken
+    won = t["success"].bool() & ~broken
+    capped = t["overflow"] & SOLVER_CAP_BITS
+    ref_counts = [int(((t["flags"] & 1) != 0).sum()), int(((t["flags"] & 2) != 0).sum()),
+                  int(((t["flags"] & 4) != 0).sum()), int(t["bad"].sum()), int((t["overflow"] != capped).sum()),
+                  int((capped != 0).sum())]
+
+    masks = wp.full((3, W), 7, dtype=wp.uint8, device=DEV)
+    ended, won_count = wa(ended0, wp.int32), wa(won0, wp.int32)
+    counts = wa(np.full(6, 99, np.int32), wp.int32)  # stale: episode_step zeroes it first
+    ke.episode_step(wa(progress, wp.int32), T, wa(flags, wp.int32), wa(success, wp.int32), wa(overflow, wp.int32),
+                    wa(bad, wp.int32), SOLVER_CAP_BITS, masks, ended, won_count, counts)
+    m = masks.numpy().astype(bool)
+    np.testing.assert_array_equal(m[0], dones.numpy())
+    np.testing.assert_array_equal(m[1], broken.numpy())
+    np.testing.assert_array_equal(m[2], won.numpy())
+    np.testing.assert_array_equal(ended.numpy(), ended0 + dones.numpy())
+    np.testing.assert_array_equal(won_count.numpy(), won0 + (won & time_out).numpy())
+    assert counts.numpy().tolist() == ref_counts and all(c > 0 for c in ref_counts)  # every count exercised
+    with pytest.raises(ValueError, match="masks must be uint8"):
+        ke.episode_step(wa(progress, wp.int32), T, wa(flags, wp.int32), wa(success, wp.int32),
+                        wa(overflow, wp.int32), wa(bad, wp.int32), SOLVER_CAP_BITS,
+                        wp.zeros((2, W), dtype=wp.uint8, device=DEV), ended, won_count, counts)

@@ -46,6 +46,7 @@ from pydantic import Field
 
 from ugt import UgtError
 from ugt.config import StrictModel
+from ugt.kernels.episodes import COUNT_NAMES, episode_step
 from ugt.kernels.rewards import LIFT_SPLIT, RewardParams
 from ugt.sim.cameras import CameraConfig
 from ugt.sim.scene import SOLVER_CAP_BITS, ObjectAsset, SceneConfig, build_scene
@@ -251,8 +252,14 @@ class GraspEnv:
         self._object_pose = torch.zeros(W, 7, dtype=torch.float32, device=self.torch_device)
         # Episodes ended and succeeded (timed out with the sticky flag set, not guard-cut) per world, since
         # the last pop_episode_stats(): success rates are read once per logging window, not every step.
-        self.ended_t = torch.zeros(W, dtype=torch.int32, device=self.torch_device)
-        self.won_t = torch.zeros(W, dtype=torch.int32, device=self.torch_device)
+        self.ended = wp.zeros(W, dtype=wp.int32, device=self.device)
+        self.won_count = wp.zeros(W, dtype=wp.int32, device=self.device)
+        self.ended_t, self.won_t = wp.to_torch(self.ended), wp.to_torch(self.won_count)
+        # episode_step's outputs: rows done / broken / won, and the step's counts (kernels/episodes.py)
+        self.episode_masks = wp.zeros((3, W), dtype=wp.uint8, device=self.device)
+        self.episode_masks_t = wp.to_torch(self.episode_masks)
+        self.step_counts = wp.zeros(len(COUNT_NAMES), dtype=wp.int32, device=self.device)
+        self.step_counts_t = wp.to_torch(self.step_counts)
         self.reset()
 
     def pop_episode_stats(self):
@@ -391,19 +398,18 @@ class GraspEnv:
         self.progress_t += 1
         self._post_physics()
         reward = self.reward_t.clone()
-        time_out = self.progress_t >= self.max_episode_length
+        # Which worlds end, which won, the guard's counts: one kernel (kernels/episodes.py), where they were about
+        # 25 torch launches. No host synchronisation: the counts stay on the device (0-d tensors; a logger
+        # averages them when it writes) and the reset is masked on the device. The host then queues the next step
+        # while the GPU runs this one: the sync that decided whether to reset left the GPU idle for the host's
+        # launches. The outputs are cloned once each: a caller may keep this step's tensors past the next step.
+        episode_step(self.progress, self.max_episode_length, self.scene.flags, self.success,
+                     self.scene.observables.overflow, self.scene.bad_actions, SOLVER_CAP_BITS, self.episode_masks,
+                     self.ended, self.won_count, self.step_counts)
+        masks = self.episode_masks_t.bool()
+        dones, broken, won = masks[0], masks[1], masks[2]
+        counts = self.step_counts_t.clone()
         flags = self.flags_t
-        broken = flags != 0
-        dones = time_out | broken
-        won = self.success_t.bool() & ~broken
-        self.ended_t += dones
-        self.won_t += won & time_out
-        # No host synchronisation: the counts stay on the device (0-d tensors; a logger averages them when it
-        # writes) and the reset is masked on the device. The host then queues the next step while the GPU
-        # runs this one: the sync that decided whether to reset left the GPU idle for the host's launches.
-        capped = self.overflow_t & SOLVER_CAP_BITS
-        counts = torch.stack([((flags & 1) != 0).sum(), ((flags & 2) != 0).sum(), ((flags & 4) != 0).sum(),
-                              self.bad_actions_t.sum(), (self.overflow_t != capped).sum(), (capped != 0).sum()])
         extras = {
             "time_outs": dones,  # every reset is a truncation (bootstrapped); see the module docstring
             "guard_resets": broken,

@@ -1,0 +1,87 @@
+"""Episode bookkeeping of one env step: which worlds end, which succeeded, and the step's guard counts.
+
+``episode_step_kernel(progress, max_episode_length, flags, success, overflow, bad_actions, cap_bits, masks, ended,
+won_count, counts)``, ``dim=W``; inputs:
+    progress          wp.array(int32) [W]   steps of the episode so far (this step included)
+    max_episode_length int                  an episode times out at this many steps
+    flags             wp.array(int32) [W]   the guard's bits this step (1 non-finite, 2 too fast, 4 workspace)
+    success           wp.array(int32) [W]   the sticky success flag (rewards.py)
+    overflow          wp.array(int32) [W]   MuJoCo Warp's overflow bits; ``cap_bits`` of them mean the solve
+                                            stopped at its iteration cap, the rest a capacity overflow
+    bad_actions       wp.array(int32) [W]   action entries sanitised this step (physics.py)
+outputs:
+    masks             wp.array2d(uint8) [3, W]  rows: done (timed out or guard-cut), broken (guard-cut), won
+                                            (success flag set and not guard-cut)
+    ended, won_count  wp.array(int32) [W]   += done; += won and timed out (the episode counters a logger reads)
+    counts            wp.array(int32) [6]   += worlds flagged non-finite, too fast, out of the workspace; bad
+                                            action entries; worlds with a capacity overflow; worlds stopped at
+                                            the solver cap. The caller zeroes it first (one fill).
+``episode_step(...)`` launches it.
+
+Why a kernel: these were about 25 torch launches a step (comparisons, masks, six reductions and a stack), 0.13 ms
+of GPU time at 16,384 worlds in bench_env run 8's split plus a launch gap each. The counts are added only where
+they are non-zero (a few hundred worlds a step at most), so the atomics do not queue on six addresses.
+"""
+
+from __future__ import annotations
+
+import warp as wp
+
+COUNT_NAMES = ("nan_worlds", "guard_speed", "guard_workspace", "bad_actions", "overflow_worlds", "solver_capped_worlds")
+"""The entries of ``counts``, in order."""
+
+
+@wp.kernel
+def episode_step_kernel(
+    progress: wp.array(dtype=wp.int32),
+    max_episode_length: int,
+    flags: wp.array(dtype=wp.int32),
+    success: wp.array(dtype=wp.int32),
+    overflow: wp.array(dtype=wp.int32),
+    bad_actions: wp.array(dtype=wp.int32),
+    cap_bits: int,
+    masks: wp.array2d(dtype=wp.uint8),
+    ended: wp.array(dtype=wp.int32),
+    won_count: wp.array(dtype=wp.int32),
+    counts: wp.array(dtype=wp.int32),
+):
+    w = wp.tid()
+    f = flags[w]
+    time_out = progress[w] >= max_episode_length
+    broken = f != 0
+    done = time_out or broken
+    won = success[w] != 0 and not broken
+    masks[0, w] = wp.where(done, wp.uint8(1), wp.uint8(0))
+    masks[1, w] = wp.where(broken, wp.uint8(1), wp.uint8(0))
+    masks[2, w] = wp.where(won, wp.uint8(1), wp.uint8(0))
+    if done:
+        ended[w] = ended[w] + 1
+    if won and time_out:
+        won_count[w] = won_count[w] + 1
+    if (f & 1) != 0:
+        wp.atomic_add(counts, 0, 1)
+    if (f & 2) != 0:
+        wp.atomic_add(counts, 1, 1)
+    if (f & 4) != 0:
+        wp.atomic_add(counts, 2, 1)
+    b = bad_actions[w]
+    if b != 0:
+        wp.atomic_add(counts, 3, b)
+    o = overflow[w]
+    if (o - (o & cap_bits)) != 0:  # a bit outside the cap's
+        wp.atomic_add(counts, 4, 1)
+    if (o & cap_bits) != 0:
+        wp.atomic_add(counts, 5, 1)
+
+
+def episode_step(progress, max_episode_length: int, flags, success, overflow, bad_actions, cap_bits: int, masks,
+                 ended, won_count, counts) -> None:
+    """Zero ``counts``, then launch episode_step_kernel over the worlds (see the module docstring)."""
+    W = progress.shape[0]
+    if masks.shape != (3, W) or counts.shape != (len(COUNT_NAMES),):
+        raise ValueError(f"masks must be uint8 [3, {W}] and counts int32 [{len(COUNT_NAMES)}], "
+                         f"got {masks.shape} and {counts.shape}")
+    counts.zero_()
+    wp.launch(episode_step_kernel, dim=W,
+              inputs=[progress, int(max_episode_length), flags, success, overflow, bad_actions, int(cap_bits)],
+              outputs=[masks, ended, won_count, counts], device=progress.device)
