@@ -329,3 +329,46 @@ def test_vision_groups_from_the_cameras():
     plain = GraspEnv([EnvObject(box, _cloud(box), p[None])], [0], EnvConfig(episode_length=6, device="cpu"))
     with pytest.raises(Exception, match="vision setting"):
         plain.obs_group("vision_distance")
+
+
+def test_a_step_returns_its_own_tensors_and_resets_to_the_pose_drawn_for_it(env):
+    # the step's outputs are fresh tensors (a caller may keep them past the next step), and a world whose episode
+    # ends starts from the pose drawn for it that step (episode_reset_kernel), the other world untouched
+    env.reset()
+    _, r1, d1, ex1 = env.step(torch.full((W, 24), 0.2))
+    kept = (r1.clone(), d1.clone(), ex1["guard_flags"].clone(), ex1["time_outs"].clone(),
+            float(ex1["log"]["/reward/R_d"]))
+    q = env.scene.state_0.joint_q.numpy()
+    q[env.scene.finger_coord[1, 0]] = np.nan  # world 1 breaks: the guard cuts its episode
+    env.scene.state_0.joint_q.assign(q)
+    before = env.pose_index.clone()
+    _, r2, d2, ex2 = env.step(torch.full((W, 24), 0.2))
+    assert d2.tolist() == [0, 1] and ex2["guard_flags"].tolist() == [0, 1]
+    assert torch.equal(r1, kept[0]) and torch.equal(d1, kept[1]) and torch.equal(ex1["guard_flags"], kept[2])
+    assert torch.equal(ex1["time_outs"], kept[3]) and float(ex1["log"]["/reward/R_d"]) == kept[4]
+    assert env.pose_index[0] == before[0] and env.pose_index[1] == env._next_index[1]
+    table = env.objects[env.world_objects[1]].poses
+    np.testing.assert_allclose(env.scene.object_pose()[1, :3], table[int(env.pose_index[1]), :3], atol=1e-5)
+    assert env.progress_t.tolist() == [2, 0] and env.scene.reset_mask.numpy().tolist() == [0, 1]
+    # the reward returned for the cut world is the step's own, not the reset pass's recomputation
+    assert torch.equal(r2, env.reward_out_t) and torch.isfinite(r2).all()
+
+
+def test_capture_step_is_a_launch_choice_that_changes_nothing_on_the_cpu():
+    # capture_step replays the step as one CUDA graph on a GPU; on the CPU the same steps run eagerly, and it is
+    # a run-only key (a policy trained with it meets the same env)
+    from ugt.sim.env import RUN_ONLY_KEYS, env_differences
+
+    box = ObjectAsset.box(0.06)
+    obj = EnvObject(box, _cloud(box), resting_pose(box)[None])
+    runs = []
+    for capture in (False, True):
+        e = GraspEnv([obj], [0, 0], EnvConfig(episode_length=3, device="cpu", seed=5, capture_step=capture))
+        e.reset()
+        out = [e.step(torch.full((2, 24), 0.3))[0].clone() for _ in range(4)]
+        assert e._step_graph is None
+        runs.append(torch.stack(out))
+    assert torch.equal(runs[0], runs[1])
+    assert "capture_step" in RUN_ONLY_KEYS
+    assert env_differences(EnvConfig().model_dump(mode="json"),
+                           EnvConfig(capture_step=True).model_dump(mode="json")) == []

@@ -566,8 +566,16 @@ def test_episode_step_matches_the_torch_bookkeeping_it_replaced():
     masks = wp.full((3, W), 7, dtype=wp.uint8, device=DEV)
     ended, won_count = wa(ended0, wp.int32), wa(won0, wp.int32)
     counts = wa(np.full(6, 99, np.int32), wp.int32)  # stale: episode_step zeroes it first
+    reward0 = rng.normal(size=W).astype(np.float32)
+    reward0[(flags & 1) != 0] = np.nan  # a non-finite world's reward and terms
+    terms0 = rng.normal(size=(W, 6)).astype(np.float32)
+    terms0[(flags & 1) != 0] = np.nan
+    reward, terms = wa(reward0, wp.float32), wa(terms0, wp.float32)
     ke.episode_step(wa(progress, wp.int32), T, wa(flags, wp.int32), wa(success, wp.int32), wa(overflow, wp.int32),
-                    wa(bad, wp.int32), SOLVER_CAP_BITS, masks, ended, won_count, counts)
+                    wa(bad, wp.int32), SOLVER_CAP_BITS, reward, terms, masks, ended, won_count, counts)
+    nonfinite = (flags & 1) != 0
+    np.testing.assert_array_equal(reward.numpy(), np.where(nonfinite, 0.0, reward0))  # 0 there, kept elsewhere
+    np.testing.assert_array_equal(terms.numpy(), np.where(nonfinite[:, None], 0.0, terms0))
     m = masks.numpy().astype(bool)
     np.testing.assert_array_equal(m[0], dones.numpy())
     np.testing.assert_array_equal(m[1], broken.numpy())
@@ -577,5 +585,37 @@ def test_episode_step_matches_the_torch_bookkeeping_it_replaced():
     assert counts.numpy().tolist() == ref_counts and all(c > 0 for c in ref_counts)  # every count exercised
     with pytest.raises(ValueError, match="masks must be uint8"):
         ke.episode_step(wa(progress, wp.int32), T, wa(flags, wp.int32), wa(success, wp.int32),
-                        wa(overflow, wp.int32), wa(bad, wp.int32), SOLVER_CAP_BITS,
+                        wa(overflow, wp.int32), wa(bad, wp.int32), SOLVER_CAP_BITS, reward, terms,
                         wp.zeros((2, W), dtype=wp.uint8, device=DEV), ended, won_count, counts)
+
+
+def test_episode_reset_moves_only_the_ended_worlds_to_their_drawn_pose():
+    from ugt.kernels import episodes as ke
+
+    rng = np.random.default_rng(12)
+    W = 37
+    done = rng.random(W) < 0.4
+    masks = np.stack([done, rng.random(W) < 0.5, rng.random(W) < 0.5]).astype(np.uint8)
+    next_index = rng.integers(0, 100, W).astype(np.int64)
+    next_pose = rng.normal(size=(W, 7)).astype(np.float32)
+    pose_index0 = rng.integers(0, 100, W).astype(np.int64)
+    pose0, scene0 = rng.normal(size=(W, 7)).astype(np.float32), rng.normal(size=(W, 7)).astype(np.float32)
+    progress0, success0 = rng.integers(1, 50, W).astype(np.int32), rng.integers(0, 2, W).astype(np.int32)
+    actions0 = rng.normal(size=(W, 24)).astype(np.float32)
+    out = dict(pose_index=wa(pose_index0, wp.int64), object_pose=wa(pose0, wp.float32),
+               scene_pose=wa(scene0, wp.float32), progress=wa(progress0, wp.int32), success=wa(success0, wp.int32),
+               actions=wa(actions0, wp.float32), reset_mask=wa(np.full(W, 5, np.int32), wp.int32),
+               solver_mask=wa(np.ones(W + 1, bool), wp.bool))
+    ke.episode_reset(wa(masks, wp.uint8), wa(next_index, wp.int64), wa(next_pose, wp.float32), *out.values())
+    got = {k: v.numpy() for k, v in out.items()}
+    np.testing.assert_array_equal(got["pose_index"], np.where(done, next_index, pose_index0))
+    np.testing.assert_array_equal(got["object_pose"], np.where(done[:, None], next_pose, pose0))
+    np.testing.assert_array_equal(got["scene_pose"], np.where(done[:, None], next_pose, scene0))
+    np.testing.assert_array_equal(got["progress"], np.where(done, 0, progress0))
+    np.testing.assert_array_equal(got["success"], np.where(done, 0, success0))
+    np.testing.assert_array_equal(got["actions"], np.where(done[:, None], 0.0, actions0))
+    np.testing.assert_array_equal(got["reset_mask"], done.astype(np.int32))
+    np.testing.assert_array_equal(got["solver_mask"], np.concatenate([done, [True]]))  # the global entry untouched
+    progress = wa(progress0, wp.int32)
+    ke.advance_progress(progress)
+    np.testing.assert_array_equal(progress.numpy(), progress0 + 1)

@@ -288,6 +288,15 @@ def env_loop_split(env, actions, n: int) -> dict:
     from ugt.gpu_timer import StepTimer
 
     dev = env.torch_device
+    if env.cfg.capture_step and env.device.is_cuda:  # one graph holds the whole step: time it whole
+        whole = StepTimer(dev)
+        for i in range(n):
+            a = actions(i)
+            begin = whole.start()
+            env.step(a)
+            whole.stop(begin)
+        return {"steps": n, "step_ms_per_step": round(whole.read() * 1e3 / n, 4), "device_timing": "cuda events",
+                "note": "capture_step: the physics and the rest of the step are one CUDA graph, timed whole"}
     parts = {name: StepTimer(dev) for name in ("physics", "env", "between")}
     scene = env.scene
     inner = scene.step
@@ -318,6 +327,10 @@ def env_loop_split(env, actions, n: int) -> dict:
             "device_timing": "cuda events" if parts["physics"].cuda else "host clock"}
 
 
+ENV_KEYS = ("capture_step",)
+"""Case keys that set the env's config (``16384x1/capture_step=true``); every other key sets the scene's."""
+
+
 def run_case(library: Path, worlds: int, k: int, steps: int, phys_steps: int, device: str, seed: int,
              hand: str | None = None, scene_overrides: dict | None = None, policy: Path | None = None,
              profile: int = 0, scripted: bool = False, object_id: str | None = None) -> dict:
@@ -335,7 +348,10 @@ def run_case(library: Path, worlds: int, k: int, steps: int, phys_steps: int, de
     t0 = time.perf_counter()
     objects = _pick_objects(library, k, "train", Path(policy).name if policy else object_id)
     world_objects = np.repeat(np.arange(k), int(np.ceil(worlds / k)))[:worlds]
-    env = GraspEnv(objects, world_objects, EnvConfig(device=device, seed=seed, scene=SceneConfig(hand_path=hand, **(scene_overrides or {}))))
+    scene_keys = {k: v for k, v in (scene_overrides or {}).items() if k not in ENV_KEYS}
+    env_keys = {k: v for k, v in (scene_overrides or {}).items() if k in ENV_KEYS}
+    env = GraspEnv(objects, world_objects, EnvConfig(device=device, seed=seed, **env_keys,
+                                                     scene=SceneConfig(hand_path=hand, **scene_keys)))
     build_s = time.perf_counter() - t0
     dev = env.torch_device
     gen = torch.Generator(device=dev).manual_seed(seed)
@@ -573,6 +589,7 @@ def main(argv=None) -> int:
     args.out.parent.mkdir(parents=True, exist_ok=True)
     for case in args.cases.split(","):
         # WORLDSxOBJECTS[/key=value...]: scene overrides for a variant, e.g. 4096x1/nconmax=96/njmax=400
+        # (ENV_KEYS such as capture_step=true set the env's config instead)
         head, *kv = case.split("/")
         w, k = (int(x) for x in head.split("x"))
         over = {a: _value(b) for a, b in (x.split("=") for x in kv)}

@@ -46,7 +46,7 @@ from pydantic import Field
 
 from ugt import UgtError
 from ugt.config import StrictModel
-from ugt.kernels.episodes import COUNT_NAMES, episode_step
+from ugt.kernels.episodes import COUNT_NAMES, advance_progress, episode_reset, episode_step
 from ugt.kernels.rewards import LIFT_SPLIT, RewardParams
 from ugt.sim.cameras import CameraConfig
 from ugt.sim.scene import SOLVER_CAP_BITS, ObjectAsset, SceneConfig, build_scene
@@ -78,11 +78,15 @@ class EnvConfig(StrictModel):
     # [1024, 3] and partial_count. Off by default: rendering costs far more than the physics.
     vision: bool = False
     cameras: CameraConfig = Field(default_factory=CameraConfig)
+    # On CUDA, replay the whole step (physics, our kernels, the episode bookkeeping and the reset pass) as one
+    # CUDA graph instead of the physics' graph and ~30 launches after it. Off until bench_env has measured it
+    # (a case `16384x1/capture_step=true`); ignored on the CPU and with vision (its reset decides on the host).
+    capture_step: bool = False
 
 
-# Where two env configs may differ without changing what a policy meets: where it runs, the reset seed, and the
-# cameras (a vision student's are set from its stores; a state policy renders none).
-RUN_ONLY_KEYS = ("device", "seed", "vision", "cameras")
+# Where two env configs may differ without changing what a policy meets: where it runs, the reset seed, the
+# cameras (a vision student's are set from its stores; a state policy renders none) and how the step is launched.
+RUN_ONLY_KEYS = ("device", "seed", "vision", "cameras", "capture_step")
 
 
 def env_differences(recorded: dict, used: dict, prefix: str = "") -> list[str]:
@@ -250,6 +254,22 @@ class GraspEnv:
         self._gen = torch.Generator(device=self.torch_device).manual_seed(cfg.seed)
         self._pose_index = torch.zeros(W, dtype=torch.long, device=self.torch_device)
         self._object_pose = torch.zeros(W, 7, dtype=torch.float32, device=self.torch_device)
+        # Each step draws every world's next pose (the one it starts from if its episode ends this step), so the
+        # reset itself is device work (episode_reset_kernel); the draw is the one reset_idx made every step.
+        self._next_index = torch.zeros(W, dtype=torch.long, device=self.torch_device)
+        self._next_pose = torch.zeros(W, 7, dtype=torch.float32, device=self.torch_device)
+        # The step's outputs, saved before the reset pass rewrites the reset worlds' rewards, terms and flags
+        self.reward_out = wp.zeros(W, dtype=wp.float32, device=self.device)
+        self.terms_out = wp.zeros((W, len(TERM_NAMES)), dtype=wp.float32, device=self.device)
+        self.flags_out = wp.zeros(W, dtype=wp.int32, device=self.device)
+        self.reward_out_t, self.terms_out_t = wp.to_torch(self.reward_out), wp.to_torch(self.terms_out)
+        # Warp views of the pose tensors episode_reset_kernel reads and writes (updated in place, never rebound)
+        self._pose_views = tuple(wp.from_torch(t) for t in (self._next_index, self._next_pose, self._pose_index,
+                                                             self._object_pose))
+        self.flags_out_t = wp.to_torch(self.flags_out)
+        self._step_graph = None
+        self._graph_episode_length = None  # a graph holds the episode length it was captured with
+        self.steps = 0
         # Episodes ended and succeeded (timed out with the sticky flag set, not guard-cut) per world, since
         # the last pop_episode_stats(): success rates are read once per logging window, not every step.
         self.ended = wp.zeros(W, dtype=wp.int32, device=self.device)
@@ -310,9 +330,18 @@ class GraspEnv:
             idx = torch.as_tensor(pose_index, dtype=torch.long, device=self.torch_device)
             if idx.shape != (self.num_envs,) or bool(((idx < 0) | (idx >= self._world_pose_count)).any()):
                 raise UgtError(f"pose_index must be [{self.num_envs}] indices within each world's stored poses")
-        self._pose_index = torch.where(mask, idx, self._pose_index)
-        self._object_pose = torch.where(mask[:, None], self._poses[self._world_pose_offset + self._pose_index],
-                                        self._object_pose)
+        # in place: the step's kernels and its CUDA graph hold these tensors' memory
+        self._pose_index.copy_(torch.where(mask, idx, self._pose_index))
+        self._object_pose.copy_(torch.where(mask[:, None], self._poses[self._world_pose_offset + self._pose_index],
+                                            self._object_pose))
+
+    def _draw_next_poses(self) -> None:
+        """Every world's next pose, drawn uniformly from its object's table (used where its episode ends)."""
+        import torch
+
+        u = torch.rand(self.num_envs, generator=self._gen, device=self.torch_device)
+        torch.minimum((u * self._world_pose_count).long(), self._world_pose_count - 1, out=self._next_index)
+        torch.index_select(self._poses, 0, self._world_pose_offset + self._next_index, out=self._next_pose)
 
     def reset_idx(self, mask, pose_index=None) -> None:
         """Reset the masked worlds (torch bool [W]): new object pose (drawn, or ``pose_index``), hand at its
@@ -389,31 +418,83 @@ class GraspEnv:
         self.vision_obs_t[:, :12] = self.sensor.vision_state.clamp(-clip, clip)
         self.vision_obs_t[:, 12:] = self.vision_dist_t.clamp(-clip, clip)
 
+    def _advance(self, in_graph: bool = False) -> None:
+        """Physics, progress, our kernels and the episode bookkeeping: device work only (without vision)."""
+        import warp as wp
+
+        sc = self.scene
+        if in_graph:
+            sc._simulate()  # into this graph, not the scene's own
+        else:
+            sc.step()
+        advance_progress(self.progress)
+        self._post_physics()
+        wp.copy(self.reward_out, self.reward)
+        wp.copy(self.terms_out, self.terms)
+        wp.copy(self.flags_out, sc.flags)
+        episode_step(self.progress, self.max_episode_length, sc.flags, self.success, sc.observables.overflow,
+                     sc.bad_actions, SOLVER_CAP_BITS, self.reward_out, self.terms_out, self.episode_masks, self.ended,
+                     self.won_count,
+                     self.step_counts)
+
+    def _reset_ended(self) -> None:
+        """The worlds whose episode ended start their next one (this step's drawn pose), then their outputs are
+        recomputed (the masked pass): device work only."""
+
+        sc = self.scene
+        episode_reset(self.episode_masks, *self._pose_views, sc.object_pose_input,
+                      self.progress, self.success, sc.actions, sc.reset_mask, sc.solver_reset_mask)
+        sc.reset_selected_worlds()
+        self._post_physics(sc.reset_mask)
+
+    def _graph_ready(self) -> bool:
+        """Whether this step replays the whole-step graph: where ``capture_step`` is on, on CUDA (the scene's
+        graphs on: ``Scene.eager`` turns them off for a profiler) and without vision; captured on the second step
+        (the first loads the kernels) and again if the episode length it holds has changed."""
+        import warp as wp
+
+        if not (self.cfg.capture_step and self.scene.use_graph and self.sensor is None):
+            return False
+        if self._step_graph is not None and self._graph_episode_length == self.max_episode_length:
+            return True
+        if self.steps < 1:
+            return False
+        wp.synchronize_device(self.device)  # the caller's work may still be queued (no per-step host wait)
+        with wp.ScopedCapture(device=self.device) as cap:
+            self._advance(in_graph=True)
+            self._reset_ended()
+        self._step_graph, self._graph_episode_length = cap.graph, self.max_episode_length
+        return True
+
     def step(self, actions):
         """Advance one control step. Returns (obs [W,272], reward [W], dones [W], extras)."""
         import torch
+        import warp as wp
 
         sc = self.scene
-        sc.step(actions)
-        self.progress_t += 1
-        self._post_physics()
-        reward = self.reward_t.clone()
-        # Which worlds end, which won, the guard's counts: one kernel (kernels/episodes.py), where they were about
-        # 25 torch launches. No host synchronisation: the counts stay on the device (0-d tensors; a logger
-        # averages them when it writes) and the reset is masked on the device. The host then queues the next step
-        # while the GPU runs this one: the sync that decided whether to reset left the GPU idle for the host's
-        # launches. The outputs are cloned once each: a caller may keep this step's tensors past the next step.
-        episode_step(self.progress, self.max_episode_length, self.scene.flags, self.success,
-                     self.scene.observables.overflow, self.scene.bad_actions, SOLVER_CAP_BITS, self.episode_masks,
-                     self.ended, self.won_count, self.step_counts)
+        sc.set_actions(actions)
+        self._draw_next_poses()
+        if self._graph_ready():
+            wp.capture_launch(self._step_graph)
+            sc.steps += 1
+        else:
+            self._advance()
+            # The vision pass renders every world: only worth it when some world did reset (one sync, small
+            # beside the rendering). Otherwise the masked pass runs every step and skips the worlds not reset.
+            if self.sensor is None or bool(self.episode_masks_t[0].any()):
+                self._reset_ended()
+        self.steps += 1
+        # No host synchronisation: the counts stay on the device (0-d tensors; a logger averages them when it
+        # writes) and the reset was masked on the device. The host then queues the next step while the GPU runs
+        # this one: the sync that decided whether to reset left the GPU idle for the host's launches. Each
+        # output is a fresh tensor: a caller may keep this step's past the next one.
         masks = self.episode_masks_t.bool()
         dones, broken, won = masks[0], masks[1], masks[2]
         counts = self.step_counts_t.clone()
-        flags = self.flags_t
         extras = {
             "time_outs": dones,  # every reset is a truncation (bootstrapped); see the module docstring
             "guard_resets": broken,
-            "guard_flags": flags.clone(),  # per world: 1 non-finite, 2 too fast, 4 left the workspace (physics.py)
+            "guard_flags": self.flags_out_t.clone(),  # per world: 1 non-finite, 2 too fast, 4 left the workspace
             "episode_success": won,  # this step's ended episodes succeeded where dones & episode_success
             "log": {
                 "/nan_worlds": counts[0],  # non-finite state: reset and recovered
@@ -422,15 +503,10 @@ class GraspEnv:
                 "/bad_actions": counts[3],
                 "/overflow_worlds": counts[4],  # solver capacity overflow (raise scene.nconmax / njmax)
                 "/solver_capped_worlds": counts[5],  # solve stopped at scene.iterations / ls_iterations
-                **dict(zip((f"/reward/{n}" for n in self.term_names), self.terms_t.mean(0))),  # one launch
+                **dict(zip((f"/reward/{n}" for n in self.term_names), self.terms_out_t.mean(0))),  # one launch
             },
         }
-        # The vision pass renders every world: only worth it when some world did reset (one sync, small
-        # beside the rendering). Otherwise the masked pass runs every step and skips the worlds not reset.
-        if self.sensor is None or bool(dones.any()):
-            self.reset_idx(dones)
-            self._post_physics(self.scene.reset_mask)
-        return self.obs_t, reward, dones.to(torch.long), extras
+        return self.obs_t, self.reward_out_t.clone(), dones.to(torch.long), extras
 
 
 def pose_env(objects, world_objects, cfg: EnvConfig) -> GraspEnv:

@@ -656,6 +656,17 @@ class Scene:
         """Warp int32 [W]: 1 for the worlds of the last ``reset_worlds`` call."""
         return self._reset_mask
 
+    @property
+    def solver_reset_mask(self):
+        """Warp bool [W + 1]: ``reset_mask`` as Newton's solver reset takes it (the last entry, the global world,
+        stays False); whoever writes ``reset_mask`` for ``reset_selected_worlds`` writes this too."""
+        return self._solver_mask
+
+    @property
+    def object_pose_input(self):
+        """Warp float32 [W, 7]: the object pose each world's next reset puts its object at."""
+        return self._obj_pose
+
     def _set_reset_mask(self, worlds) -> None:
         """Fill the reset masks; a torch bool/int mask on the device stays there (no host round trip)."""
         import warp as wp
@@ -682,10 +693,7 @@ class Scene:
         ``object_poses``: [W,7] (pos, quat xyzw) per world (only the selected rows are read); None keeps
         the last poses given (initially the upright resting pose). Clears those worlds' guard flags.
         """
-        import newton
         import warp as wp
-
-        from ugt.sim import physics as K
 
         if object_poses is not None:
             p = self._as_warp(object_poses)
@@ -693,6 +701,17 @@ class Scene:
                 raise ValueError(f"object_poses must have shape ({self.num_worlds}, 7), got {p.shape}")
             wp.copy(self._obj_pose, p)
         self._set_reset_mask(worlds)
+        self.reset_selected_worlds()
+
+    def reset_selected_worlds(self) -> None:
+        """Reset the worlds the reset masks already select (``reset_mask`` and the solver's mask, as
+        ``reset_worlds`` or the env's episode_reset_kernel set them) to the poses in the object-pose input:
+        launches only, so a CUDA graph can hold them."""
+        import newton
+        import warp as wp
+
+        from ugt.sim import physics as K
+
         self.solver.reset(self.state_0, world_mask=self._solver_mask, flags=0)
         wp.launch(K.reset_worlds, dim=self.num_worlds,
                   inputs=[self._reset_mask, self._hand_coord, self._hand_dof, self._obj_coord, self._obj_dof,
