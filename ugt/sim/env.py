@@ -5,10 +5,12 @@ One ``step(actions)``:
   pre-physics   actions sanitised (NaN/inf -> 0, clamp to [-1, 1], counted) and applied (Scene)
   physics       ``substeps`` SolverMuJoCo steps; the guard flags non-finite or exploding worlds
   post-physics  keypoints -> distances -> rewards (+ sticky success) -> observations
-  dones         time-out at T steps, or a guard flag (an unrecoverable world is reset, not trained on)
-  reset_idx     the done worlds get a fresh hand and an object pose drawn from that object's stored
-                poses, and their observations are recomputed (masked on the device, every step: a step
-                never waits for the host; the vision setting checks on the host first, see ``step``)
+  dones         time-out at T steps, or a guard flag (an unrecoverable world is reset, not trained on);
+                one kernel (kernels/episodes.py) with the step's counts
+  reset         the done worlds get a fresh hand and the object pose drawn for them this step from that
+                object's stored poses, and their observations are recomputed (masked on the device, every
+                step: a step never waits for the host; the vision setting checks on the host first, see
+                ``step``). All of it is device work, so ``capture_step`` can replay the step as one CUDA graph
 
 Observation groups (kernels/observations.py, TEACHER_LAYOUT) live in one float32 [W, 272] Warp buffer;
 ``obs_group(name)`` hands out a torch view that shares its memory (no copies). The student's 128-d
