@@ -372,3 +372,41 @@ def test_capture_step_is_a_launch_choice_that_changes_nothing_on_the_cpu():
     assert "capture_step" in RUN_ONLY_KEYS
     assert env_differences(EnvConfig().model_dump(mode="json"),
                            EnvConfig(capture_step=True).model_dump(mode="json")) == []
+
+
+def test_the_graph_body_steps_as_the_eager_step_does(monkeypatch):
+    # what capture_step records into its CUDA graph (_advance(in_graph=True), then _reset_ended) run eagerly in
+    # place of a replay: the same observations, rewards, dones and counts as the eager step, across a time-out
+    # reset and a guard reset. Only the capture itself needs a GPU.
+    import warp as wp
+
+    box = ObjectAsset.box(0.06)
+    obj = EnvObject(box, _cloud(box), resting_pose(box)[None])
+    envs = [GraspEnv([obj], [0, 0], EnvConfig(episode_length=3, device="cpu", seed=7)) for _ in range(2)]
+    graph_env = envs[1]
+    graph_env._graph_ready = lambda: True
+    graph_env._step_graph = "graph"
+
+    def replay(graph):
+        assert graph == "graph"
+        graph_env._advance(in_graph=True)
+        graph_env._reset_ended()
+
+    monkeypatch.setattr(wp, "capture_launch", replay)
+    for e in envs:
+        e.reset()
+    seen = []
+    for t in range(5):
+        if t == 3:  # world 1 breaks in both
+            for e in envs:
+                q = e.scene.state_0.joint_q.numpy()
+                q[e.scene.finger_coord[1, 0]] = np.nan
+                e.scene.state_0.joint_q.assign(q)
+        out = [e.step(torch.full((2, 24), 0.3)) for e in envs]
+        (o0, r0, d0, x0), (o1, r1, d1, x1) = out
+        assert torch.equal(o0, o1) and torch.equal(r0, r1) and torch.equal(d0, d1), t
+        assert {k: int(v) for k, v in x0["log"].items() if "reward" not in k} == \
+            {k: int(v) for k, v in x1["log"].items() if "reward" not in k}
+        seen.append(d0.tolist())
+    assert seen == [[0, 0], [0, 0], [1, 1], [0, 1], [0, 0]]  # the time-out at 3 steps, then world 1's guard reset
+    assert envs[0].scene.steps == envs[1].scene.steps == 5
