@@ -265,10 +265,10 @@ class GraspEnv:
         self.terms_out = wp.zeros((W, len(TERM_NAMES)), dtype=wp.float32, device=self.device)
         self.flags_out = wp.zeros(W, dtype=wp.int32, device=self.device)
         self.reward_out_t, self.terms_out_t = wp.to_torch(self.reward_out), wp.to_torch(self.terms_out)
+        self.flags_out_t = wp.to_torch(self.flags_out)
         # Warp views of the pose tensors episode_reset_kernel reads and writes (updated in place, never rebound)
         self._pose_views = tuple(wp.from_torch(t) for t in (self._next_index, self._next_pose, self._pose_index,
                                                              self._object_pose))
-        self.flags_out_t = wp.to_torch(self.flags_out)
         self._step_graph = None
         self._graph_episode_length = None  # a graph holds the episode length it was captured with
         self.steps = 0
@@ -435,14 +435,12 @@ class GraspEnv:
         wp.copy(self.terms_out, self.terms)
         wp.copy(self.flags_out, sc.flags)
         episode_step(self.progress, self.max_episode_length, sc.flags, self.success, sc.observables.overflow,
-                     sc.bad_actions, SOLVER_CAP_BITS, self.reward_out, self.terms_out, self.episode_masks, self.ended,
-                     self.won_count,
-                     self.step_counts)
+                     sc.bad_actions, SOLVER_CAP_BITS, self.reward_out, self.terms_out, self.episode_masks,
+                     self.ended, self.won_count, self.step_counts)
 
     def _reset_ended(self) -> None:
         """The worlds whose episode ended start their next one (this step's drawn pose), then their outputs are
         recomputed (the masked pass): device work only."""
-
         sc = self.scene
         episode_reset(self.episode_masks, *self._pose_views, sc.object_pose_input,
                       self.progress, self.success, sc.actions, sc.reset_mask, sc.solver_reset_mask)
