@@ -935,3 +935,21 @@ def test_env_loop_split_times_the_physics_and_the_rest_of_the_env_step_apart(ben
     assert split["env_over_physics"] == round(split["env_ms_per_step"] / split["physics_ms_per_step"], 4)
     assert "step" not in vars(env.scene) and env.scene.step == env.scene.step  # the timing wrapper is removed
     assert int(env.progress_t[0]) == 4  # the four steps were real env steps
+
+
+def test_bench_env_summary_prints_both_shapes_of_the_loop_split(bench_env, tmp_path, capsys, monkeypatch):
+    # a capture_step case records the step whole (no physics part): the summary must print it, not fail on it
+    split = {"steps": 2, "physics_ms_per_step": 2.0, "env_ms_per_step": 0.5, "between_ms_per_step": 0.1,
+             "env_over_physics": 0.25, "device_timing": "host clock"}
+    whole = {"steps": 2, "step_ms_per_step": 2.4, "device_timing": "cuda events", "note": "one graph"}
+    base = {"worlds": 4, "objects": 1, "env_steps_per_s": 10, "physics_only_steps_per_s": 11, "kernel_overhead": 0.1,
+            "gpu_mem_mb": None, "nan_worlds": 0}
+    cases = iter([{**base, "scene_overrides": {}, "env_loop_split": split},
+                  {**base, "scene_overrides": {"capture_step": True}, "env_loop_split": whole}])
+    monkeypatch.setattr(bench_env, "run_case", lambda *a, **k: next(cases))
+    lib = tmp_path / "lib"
+    lib.mkdir()
+    assert bench_env.main(["--library", str(lib), "--device", "cpu", "--cases", "4x1,4x1/capture_step=true",
+                           "--out", str(tmp_path / "b.json")]) == 0
+    out = capsys.readouterr().out
+    assert "physics 2.0, env 0.5 (+25.0% of its physics)" in out and "2.4 (one graph, not split)" in out

@@ -627,10 +627,12 @@ def main(argv=None) -> int:
             print("         GPU ms/step by module:", c["profile"]["by_module_ms_per_step"])
         if c.get("env_over_physics_split"):
             print("         env's extra GPU ms/step by source:", c["env_over_physics_split"]["env_extra_ms_per_step"])
-        if c.get("env_loop_split"):
-            s = c["env_loop_split"]
+        s = c.get("env_loop_split") or {}
+        if "physics_ms_per_step" in s:
             print(f"         the env's own loop, ms/step: physics {s['physics_ms_per_step']}, env {s['env_ms_per_step']} "
                   f"({s['env_over_physics']:+.1%} of its physics), between steps {s['between_ms_per_step']}")
+        elif "step_ms_per_step" in s:
+            print(f"         the env's own loop, ms/step: {s['step_ms_per_step']} (one graph, not split)")
     if "peer_mjx" in result:
         print("mjx peer:", result["peer_mjx"])
     return 0
