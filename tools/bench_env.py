@@ -278,9 +278,9 @@ def env_over_physics_split(env, actions, n: int) -> dict | None:
 
 def env_loop_split(env, actions, n: int) -> dict:
     """Where the env's own loop spends its time per step, split at the physics, as it runs (CUDA graph on, the
-    env's states): ``physics`` is Scene.step (the graph), ``env`` the rest of env.step (our kernels, torch's
-    bookkeeping, the reset pass), ``between`` the caller's time from one env.step's end to the next one's physics
-    (the action draw). On CUDA each part is summed from event pairs on torch's stream (StepTimer: no host wait
+    env's states): ``physics`` is Scene.step (the graph), ``env`` the rest of env.step after it (our kernels, the
+    bookkeeping, the reset pass, the outputs' copies), ``between`` the time from one env.step's end to the next
+    one's physics (the caller's action draw, the env's action copy and pose draw). On CUDA each part is summed from event pairs on torch's stream (StepTimer: no host wait
     per step; an event there waits for the Warp work queued before it), so the parts cover the GPU's timeline,
     idle gaps included; on the CPU (synchronous launches) from the host clock. Unlike the physics-alone loop, this
     measures the physics in the env's own states (its time-out resets included): the env's overhead over its
