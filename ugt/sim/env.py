@@ -241,7 +241,6 @@ class GraspEnv:
         self.success_t = wp.to_torch(self.success)
         self.progress_t = wp.to_torch(self.progress)
         self.flags_t = wp.to_torch(sc.flags)
-        self.bad_actions_t = wp.to_torch(sc.bad_actions)
         self.actions_t = wp.to_torch(sc.actions)
         self.overflow_t = wp.to_torch(sc.observables.overflow)
 
@@ -326,8 +325,8 @@ class GraspEnv:
         import torch
 
         if pose_index is None:
-            u = torch.rand(self.num_envs, generator=self._gen, device=self.torch_device)
-            idx = torch.minimum((u * self._world_pose_count).long(), self._world_pose_count - 1)
+            self._draw_next_poses()  # the step's own draw; the step draws again before it reads them
+            idx = self._next_index
         else:
             idx = torch.as_tensor(pose_index, dtype=torch.long, device=self.torch_device)
             if idx.shape != (self.num_envs,) or bool(((idx < 0) | (idx >= self._world_pose_count)).any()):
