@@ -280,9 +280,10 @@ def env_loop_split(env, actions, n: int) -> dict:
     """Where the env's own loop spends its time per step, split at the physics, as it runs (CUDA graph on, the
     env's states): ``physics`` is Scene.step (the graph), ``env`` the rest of env.step after it (our kernels, the
     bookkeeping, the reset pass, the outputs' copies), ``between`` the time from one env.step's end to the next
-    one's physics (the caller's action draw, the env's action copy and pose draw). On CUDA each part is summed from event pairs on torch's stream (StepTimer: no host wait
-    per step; an event there waits for the Warp work queued before it), so the parts cover the GPU's timeline,
-    idle gaps included; on the CPU (synchronous launches) from the host clock. Unlike the physics-alone loop, this
+    one's physics (the caller's action draw, the env's action copy and pose draw). On CUDA each part is summed
+    from event pairs on torch's stream (StepTimer: no host wait per step; an event there waits for the Warp work
+    queued before it), so the parts cover the GPU's timeline, idle gaps included; on the CPU (synchronous
+    launches) from the host clock. Unlike the physics-alone loop, this
     measures the physics in the env's own states (its time-out resets included): the env's overhead over its
     physics without a second loop whose worlds drift into other states."""
     from ugt.gpu_timer import StepTimer
@@ -319,11 +320,11 @@ def env_loop_split(env, actions, n: int) -> dict:
                 mark["between"] = parts["between"].start()
     finally:
         del scene.step
-    ms = {name: round(t.read() * 1e3 / n, 4) for name, t in parts.items()}
-    between = ms["between"] * n / max(n - 1, 1)  # n - 1 gaps between n steps
-    return {"steps": n, "physics_ms_per_step": ms["physics"], "env_ms_per_step": ms["env"],
-            "between_ms_per_step": round(between, 4),
-            "env_over_physics": round(ms["env"] / ms["physics"], 4) if ms["physics"] > 0 else None,
+    total = {name: t.read() * 1e3 for name, t in parts.items()}  # ms over the loop
+    physics, rest = round(total["physics"] / n, 4), round(total["env"] / n, 4)
+    return {"steps": n, "physics_ms_per_step": physics, "env_ms_per_step": rest,
+            "between_ms_per_step": round(total["between"] / max(n - 1, 1), 4),  # n - 1 gaps between n steps
+            "env_over_physics": round(rest / physics, 4) if physics > 0 else None,
             "device_timing": "cuda events" if parts["physics"].cuda else "host clock"}
 
 
