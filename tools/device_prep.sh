@@ -31,14 +31,17 @@ part_mib_allowed() {  # 64 MiB less the tracked tree less 1 MiB
   tracked=$(git ls-files -z | xargs -0 du -cb 2>/dev/null | tail -1 | cut -f1)
   echo $(( (64 * 1048576 - tracked) / 1048576 - 1 ))
 }
+# The staged parts in order. part[0-9]*, not part*: .devwhl/part_mib is a sibling, and session 33's resplit moved it
+# in as a seventh "part" (the bundle failed its checksum on the device in session 34)
+wheel_parts() { ls .devwhl/c[0-9]*/part[0-9]* | sort -V; }
 resplit_wheels() {
   local mib n sum i p
   mib=$(part_mib_allowed)
   read -r n sum < .devwhl/c0/manifest
-  (cd .devwhl && cat $(ls c[0-9]*/part[0-9]* | sort -V) > bundle.tar && echo "$sum  bundle.tar" | sha256sum -c --quiet \
+  # shellcheck disable=SC2046  # one path per part
+  cat $(wheel_parts) > .devwhl/bundle.tar
+  (cd .devwhl && echo "$sum  bundle.tar" | sha256sum -c --quiet \
     && rm -rf c[0-9]* && split -b "${mib}M" -d -a 1 bundle.tar part && rm bundle.tar)
-  # part[0-9]*, not part*: .devwhl/part_mib is a sibling, and session 33's resplit moved it in as a seventh
-  # "part" (the bundle failed its checksum on the device in session 34)
   n=$(ls .devwhl/part[0-9]* | wc -l) i=0
   for p in $(ls .devwhl/part[0-9]* | sort -V); do
     mkdir -p ".devwhl/c$i" && mv "$p" ".devwhl/c$i/part$i" && cp ../shared/device/recv.sh ".devwhl/c$i/"
@@ -162,9 +165,10 @@ fi
 verify_wheel_parts() {
   local n sum have
   read -r n sum < .devwhl/c0/manifest
-  have=$(ls .devwhl/c[0-9]*/part[0-9]* | wc -l)
+  have=$(wheel_parts | wc -l)
+  # shellcheck disable=SC2046  # one path per part
   if [ "$(cat .devwhl/c[0-9]*/manifest | sort -u | wc -l)" != 1 ] || [ "$have" != "$n" ] \
-    || ! cat $(ls .devwhl/c[0-9]*/part[0-9]* | sort -V) | sha256sum | grep -q "^$sum "; then
+    || ! cat $(wheel_parts) | sha256sum | grep -q "^$sum "; then
     echo "device_prep: .devwhl's wheel parts do not match their manifest ($have parts, manifest says $n): delete .devwhl and run bash tools/device_prep.sh again" >&2
     exit 1
   fi
