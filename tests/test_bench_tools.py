@@ -953,3 +953,29 @@ def test_bench_env_summary_prints_both_shapes_of_the_loop_split(bench_env, tmp_p
                            "--out", str(tmp_path / "b.json")]) == 0
     out = capsys.readouterr().out
     assert "physics 2.0, env 0.5 (+25.0% of its physics)" in out and "2.4 (one graph, not split)" in out
+
+
+def test_bench_env_case_times_its_loop_both_ways_and_splits_it_before_the_physics_alone_loop(bench_env, monkeypatch):
+    # a real run_case on the CPU (2 worlds, one box): the timed loop's record by the host clock and inside env.step,
+    # and the env's own loop split measured right after the timed loop, before the physics-alone loop moves the
+    # worlds into other states (run 9's split came after it and read 1 ms a step below the timed loop)
+    import trimesh
+
+    from ugt.sim.env import EnvObject
+    from ugt.sim.scene import ObjectAsset, resting_pose
+
+    box = ObjectAsset.box(0.06, id="box")
+    cloud = trimesh.Trimesh(*box.pieces[0]).sample(256, seed=0).astype(np.float32)
+    monkeypatch.setattr(bench_env, "_pick_objects",
+                        lambda *a, **k: [EnvObject(box, cloud, resting_pose(box)[None])])
+    order = []
+    split, phys = bench_env.env_loop_split, bench_env.physics_step
+    monkeypatch.setattr(bench_env, "env_loop_split", lambda *a: order.append("split") or split(*a))
+    monkeypatch.setattr(bench_env, "physics_step", lambda env: order.append("physics_alone") or phys(env))
+    c = bench_env.run_case(Path("unused"), 2, 1, steps=3, phys_steps=2, device="cpu", seed=0)
+    assert order == ["split", "physics_alone"]
+    t = c["timed_loop_ms_per_step"]
+    assert t["in_step_timing"] == "host clock" and 0 < t["in_step"] <= t["host_clock"]
+    assert c["env_steps_per_s"] == pytest.approx(2e3 / t["host_clock"], abs=1)  # the rate is the host clock's
+    assert c["env_loop_split"]["steps"] == 200 and c["env_loop_split"]["device_timing"] == "host clock"
+    assert c["nan_worlds"] == 0 and c["obs_finite_at_end"]

@@ -36,9 +36,11 @@ since MuJoCo Warp repeats its iteration until the slowest world has converged. C
 ``16384x1/iterations=8/ls_iterations=4`` or ``16384x1/tolerance=1e-4`` time a lower cap or a looser tolerance
 (``tools/solver_iterations.py`` checks on the CPU that the scripted grasp still holds under them).
 
-Random-action cases also record ``env_loop_split``: 200 more steps of the env's own graphed loop, timed in parts
-(Scene.step, the rest of env.step, the caller's time between steps) by CUDA events. The physics-alone loop runs
-other states (no episode time-outs), so its rate is not the env's physics; this split is, in the same steps.
+Random-action cases also record ``env_loop_split``: 200 more steps of the env's own graphed loop, right after the
+timed loop, timed in parts (Scene.step, the rest of env.step, the caller's time between steps) by CUDA events. The
+physics-alone loop runs other states (no episode time-outs), so its rate is not the env's physics; this split is,
+in the env's own episodes. ``timed_loop_ms_per_step`` gives the timed loop itself by the host clock (the rate's)
+and by events around each env.step: where they agree, the GPU was never left waiting for the host.
 """
 
 from __future__ import annotations
@@ -337,6 +339,7 @@ def run_case(library: Path, worlds: int, k: int, steps: int, phys_steps: int, de
              profile: int = 0, scripted: bool = False, object_id: str | None = None) -> dict:
     import torch
 
+    from ugt.gpu_timer import StepTimer
     from ugt.sim.env import EnvConfig, GraspEnv
     from ugt.sim.scene import SceneConfig
 
@@ -371,16 +374,27 @@ def run_case(library: Path, worlds: int, k: int, steps: int, phys_steps: int, de
     _sync(env.device)
     nan_worlds = speed = workspace = 0
     bad_actions = 0
+    # The same loop by the device clock too, each env.step between two events (the action draw outside them).
+    # Run 9 (H200) timed this loop at 16.56 ms a step by the host clock and the env's own loop after it at 15.51
+    # by events: equal device times here say that the gap lies in the states the loops step, not in idle time.
+    in_step = StepTimer(dev)
     t = time.perf_counter()
     for _ in range(steps):
-        _, r, _, ex = env.step(actions())
+        a = actions()
+        begin = in_step.start()
+        _, r, _, ex = env.step(a)
+        in_step.stop(begin)
         nan_worlds += ex["log"]["/nan_worlds"]
         speed += ex["log"]["/guard/speed"]
         workspace += ex["log"]["/guard/workspace"]
         bad_actions += ex["log"]["/bad_actions"]
     _sync(env.device)
     env_s = time.perf_counter() - t
+    in_step_ms = in_step.read() * 1e3 / steps
     obs_finite = bool(torch.isfinite(env.obs_t).all())
+    # the env's own loop split, right after the timed loop: the same episodes go on (until run 9 it came after the
+    # physics-alone loop, whose 500 steps without time-outs left the worlds in other states)
+    loop = _measured_or_error("env_loop_split", env_loop_split, env, lambda i: actions(), 200)
 
     # physics alone on the same model (physics_step: Scene.step and the guard's resets), under fresh random
     # actions as the env loop's. Until session 33 one action was repeated: a constant wrench pressing every hand one
@@ -393,7 +407,6 @@ def run_case(library: Path, worlds: int, k: int, steps: int, phys_steps: int, de
     _sync(env.device)
     phys_s = time.perf_counter() - t
     mem1 = _gpu_used_mb(env.device)
-    loop = _measured_or_error("env_loop_split", env_loop_split, env, lambda i: actions(), 200)
     niters = []
     for _ in range(50):  # untimed: each read waits for the step
         env.step(actions())
@@ -404,6 +417,8 @@ def run_case(library: Path, worlds: int, k: int, steps: int, phys_steps: int, de
         "worlds": worlds, "objects": k, "object_ids": [o.asset.id for o in objects][:8] + (["..."] if k > 8 else []),
         "steps": steps, "physics_steps": phys_steps, "build_s": round(build_s, 2),
         "env_steps_per_s": round(env_rate), "physics_only_steps_per_s": round(phys_rate),
+        "timed_loop_ms_per_step": {"host_clock": round(env_s * 1e3 / steps, 4), "in_step": round(in_step_ms, 4),
+                            "in_step_timing": "cuda events" if in_step.cuda else "host clock"},
         "kernel_overhead": round(phys_rate / env_rate - 1.0, 4),  # extra time of the full env over physics
         "gpu_mem_mb": None if mem0 is None else round(mem1 - mem0, 1),
         "scene_overrides": scene_overrides or {},
@@ -527,6 +542,8 @@ def _recorded_case(env, make, worlds: int, build_s: float, mem0, scene_overrides
         "worlds": W, "objects": 1, "steps": T, "physics_steps": T, "build_s": round(build_s, 2),
         "actions": label,
         "env_steps_per_s": round(env_rate), "physics_only_steps_per_s": round(phys_rate),
+        "timed_loop_ms_per_step": {"host_clock": round(env_s * 1e3 / steps, 4), "in_step": round(in_step_ms, 4),
+                            "in_step_timing": "cuda events" if in_step.cuda else "host clock"},
         "kernel_overhead": round(phys_rate / env_rate - 1.0, 4),
         "gpu_mem_mb": None if mem0 is None else round(mem1 - mem0, 1),
         "scene_overrides": scene_overrides or {},
@@ -628,6 +645,10 @@ def main(argv=None) -> int:
             print("         GPU ms/step by module:", c["profile"]["by_module_ms_per_step"])
         if c.get("env_over_physics_split"):
             print("         env's extra GPU ms/step by source:", c["env_over_physics_split"]["env_extra_ms_per_step"])
+        t = c.get("timed_loop_ms_per_step")
+        if t:
+            print(f"         the timed loop, ms/step: {t['host_clock']} by the host clock, {t['in_step']} inside env.step "
+                  f"({t['in_step_timing']})")
         s = c.get("env_loop_split") or {}
         if "physics_ms_per_step" in s:
             print(f"         the env's own loop, ms/step: physics {s['physics_ms_per_step']}, env {s['env_ms_per_step']} "
