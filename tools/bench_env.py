@@ -418,7 +418,7 @@ def run_case(library: Path, worlds: int, k: int, steps: int, phys_steps: int, de
         "steps": steps, "physics_steps": phys_steps, "build_s": round(build_s, 2),
         "env_steps_per_s": round(env_rate), "physics_only_steps_per_s": round(phys_rate),
         "timed_loop_ms_per_step": {"host_clock": round(env_s * 1e3 / steps, 4), "in_step": round(in_step_ms, 4),
-                            "in_step_timing": "cuda events" if in_step.cuda else "host clock"},
+                                   "in_step_timing": "cuda events" if in_step.cuda else "host clock"},
         "kernel_overhead": round(phys_rate / env_rate - 1.0, 4),  # extra time of the full env over physics
         "gpu_mem_mb": None if mem0 is None else round(mem1 - mem0, 1),
         "scene_overrides": scene_overrides or {},
@@ -542,8 +542,6 @@ def _recorded_case(env, make, worlds: int, build_s: float, mem0, scene_overrides
         "worlds": W, "objects": 1, "steps": T, "physics_steps": T, "build_s": round(build_s, 2),
         "actions": label,
         "env_steps_per_s": round(env_rate), "physics_only_steps_per_s": round(phys_rate),
-        "timed_loop_ms_per_step": {"host_clock": round(env_s * 1e3 / steps, 4), "in_step": round(in_step_ms, 4),
-                            "in_step_timing": "cuda events" if in_step.cuda else "host clock"},
         "kernel_overhead": round(phys_rate / env_rate - 1.0, 4),
         "gpu_mem_mb": None if mem0 is None else round(mem1 - mem0, 1),
         "scene_overrides": scene_overrides or {},
