@@ -663,6 +663,13 @@ def test_variant_students_are_compared_with_the_preset_student_and_held_is_kept(
     assert out["daggerround_vs_k12"]["held"]["train"] == {"k12": pytest.approx(0.3), "dagger_round": pytest.approx(0.7)}
     assert out["students"]["K=12 DAgger round"]["dagger_store"] == {
         "trajectories": 20, "steps": 4000, "acting": "student:/w/run/student", "teacher_mix": 0.3, "action_noise": 0.0}
+    # the evalset step: the same checkpoint evaluated again under other keys (EVAL_SET), beside its own eval
+    write_eval("eval_set", {"a": 0.9, "b": 0.6}, [0.6, 0.2])
+    out = session_results.eval_demo(run, "card", "2026-12-22")
+    e = out["evalset_vs_k12"]
+    assert e["held"]["train"] == {"preset": pytest.approx(0.3), "eval_set": pytest.approx(0.4)}
+    assert e["success"]["train"]["eval_set_better"] == 1 and "EVAL_SET" in e["what"]
+    assert out["students"]["K=12 eval set"]["train"] == out["students"]["K=12"]["train"]  # one checkpoint
 
 
 def _teachers_folder(root: Path, success: dict, without_done=()):

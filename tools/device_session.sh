@@ -259,6 +259,16 @@ if [ -f "$run/eval/eval.json" ]; then
        --policy student:$run/student_long --s-encoder $run/encoder_s --out $run/eval_long --preset $W/preset_long.yaml \
        --no-progress --device $DEVICE --objects $objs" || true
   fi
+  # 3d''. ONLY naming evalset: the K = 12 checkpoint evaluated again on the same poses, under the preset with
+  #     EVAL_SET's keys on top (e.g. EVAL_SET=env.scene.iterations=6 beside PRESET_SET's 5 / 3): session 36's
+  #     student, on 5 / 3 teachers and evaluated under 5 / 3, held less than any before; does it hold under 6 / 3
+  #     (then the evaluation's physics is the cause) or not (then what it learnt is)? eval_set; evalset_vs_k12.
+  if [[ " ${ONLY:-} " == *" evalset "* ]] && [ -n "${EVAL_SET:-}" ] && \
+     $PY "$src/tools/preset_set.py" "$preset" $EVAL_SET --out "$W/preset_evalset.yaml" > /dev/null; then
+    ONLY="$ONLY evalset_eval" step evalset_eval 60 "ugt eval --library $run/library --teachers $run/teachers \
+       --policy student:$run/student --s-encoder $run/encoder_s --out $run/eval_set --preset $W/preset_evalset.yaml \
+       --no-progress --device $DEVICE --objects $objs" || true
+  fi
   # 3d'. ONLY naming dagger: the paper's DAgger baseline (online distillation of the same teachers into one MLP
   #     student through rsl-rl's DistillationRunner, with the S-Encoder feature as the transformer gets it) on
   #     the objects the pipeline rolled out, DAGGER_WORLDS (default 256) worlds each for DAGGER_ITERATIONS

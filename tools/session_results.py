@@ -11,7 +11,7 @@ Writes, from what the run itself recorded (nothing is typed in by hand):
   eval_demo.json     the student (K = 12) and the MLP-only baseline (K = 0): success (and held) per split
                      (train, test_seen_category, test_unseen_category), sizes, timings, card; where the lease ran
                      them, extra seeds and the K = 12 students of the rollout variants: the paper's trim (trim_vs_trim60),
-                     rollout.action_noise (noise_vs_none), rollout.keep: held (keepheld_vs_success), a DAgger round (daggerround_vs_k12; its store in brief, dagger_store: who acted, rollout.teacher_mix), one trained longer on the same store (long_vs_default);
+                     rollout.action_noise (noise_vs_none), rollout.keep: held (keepheld_vs_success), a DAgger round (daggerround_vs_k12; its store in brief, dagger_store: who acted, rollout.teacher_mix), one trained longer on the same store (long_vs_default); the same student evaluated under other keys (evalset_vs_k12);
                      the DAgger baseline (dagger_vs_k12); each student beside its teachers (against_teachers)
   demo/              the evaluation reports (Markdown + PNG) of both students
   bench_env.json     this run's cases appended to the file's list of runs (each run names its card)
@@ -316,7 +316,7 @@ STUDENT_RUNS = (("K=12", "eval", "student"), ("K=0", "eval_k0", "student_k0"),
                 ("K=12 vision", "eval_vision", "student_vision"), ("K=12 trim 60", "eval_trim60", "student_trim60"),
                 ("K=12 noise", "eval_noise", "student_noise"), ("K=12 keep held", "eval_keepheld", "student_keepheld"),
                 ("K=12 DAgger round", "eval_dagger1", "student_dagger1"), ("K=12 long", "eval_long", "student_long"),
-                ("DAgger", "eval_dagger", "dagger"))
+                ("DAgger", "eval_dagger", "dagger"), ("K=12 eval set", "eval_set", "student"))
 
 
 def _dagger_store(store: Path) -> dict | None:
@@ -381,6 +381,9 @@ def eval_demo(run: Path, card: str, date: str) -> dict | None:
             ("long_vs_default", "K=12 long", ("default", "long"),
              "K = 12 trained the preset's length (student.steps or student.epochs; K=12) against one trained longer on the same store (K=12 long)"
              + same),
+            ("evalset_vs_k12", "K=12 eval set", ("preset", "eval_set"),
+             "the same K = 12 checkpoint evaluated under the run's preset (K=12) and again under device_session's "
+             "EVAL_SET keys (K=12 eval set; each one's scene names what it ran under), same teachers and eval poses"),
             ("dagger_vs_k12", "DAgger", ("k12", "dagger"),
              "K = 12 distilled offline from the store (K=12) against the paper's DAgger baseline, an MLP distilled "
              "online from the same teachers on their train poses (DAgger), same S-Encoder and eval poses")):
