@@ -37,7 +37,15 @@ def test_version_names_the_stack_on_one_line():
     out = subprocess.run([sys.executable, "-m", "ugt.cli", "--version"], capture_output=True, text=True,
                          env={**os.environ, "COLUMNS": "40"})  # narrow: not wrapped
     assert out.returncode == 0, out.stderr
-    stack = ", ".join(f"{d} {metadata.version(d)}" for d in STACK) + f", python {platform.python_version()}"
+    def installed(d):  # MuJoCo 4's bindings are the mujoco-core distribution (newton 1.9 / mujoco-warp 4.1)
+        try:
+            return d, metadata.version(d)
+        except metadata.PackageNotFoundError:
+            if d != "mujoco":
+                raise
+            return "mujoco-core", metadata.version("mujoco-core")
+
+    stack = ", ".join("%s %s" % installed(d) for d in STACK) + f", python {platform.python_version()}"
     assert out.stdout == f"ugt {__version__} ({stack})\n"
 
 

@@ -21,7 +21,14 @@ def stack_versions() -> dict[str, str | None]:
         except metadata.PackageNotFoundError:
             return None
 
-    return {**{dist: version(dist) for dist in STACK}, "python": platform.python_version()}
+    out = {}
+    for dist in STACK:
+        # MuJoCo 4 ships its bindings as mujoco-core (the import name stays mujoco; newton 1.9's mujoco-warp 4.1
+        # needs it): name the distribution that is installed, so a record says which MuJoCo stepped it
+        if dist == "mujoco" and version(dist) is None and version("mujoco-core") is not None:
+            dist = "mujoco-core"
+        out[dist] = version(dist)
+    return {**out, "python": platform.python_version()}
 
 
 class UgtError(Exception):
