@@ -107,3 +107,30 @@ for name in {libraries!r}:
         assert broken.returncode == 2 and len(broken.stderr.strip().splitlines()) == 1, broken.stderr
         assert "missing from the installed ugt" in broken.stderr and "reinstall" in broken.stderr, broken.stderr
     assert not any((cwd / name).exists() for name in ("hand2", "run", "lib"))
+
+
+def test_stack_versions_name_the_mujoco_that_an_import_finds(tmp_path):
+    # MuJoCo 3 (the mujoco distribution) and MuJoCo 4 (mujoco-core, the same import name) can both be on the path,
+    # as in bench_env_alt's: the record must name the one whose module an import finds first
+    import json
+    import os
+    import subprocess
+    import sys
+
+    def site(name, dist, version):
+        d = tmp_path / name
+        (d / "mujoco").mkdir(parents=True)
+        (d / "mujoco" / "__init__.py").write_text("")
+        info = d / f"{dist.replace('-', '_')}-{version}.dist-info"
+        info.mkdir()
+        (info / "METADATA").write_text(f"Metadata-Version: 2.1\nName: {dist}\nVersion: {version}\n")
+        return str(d)
+
+    three, four = site("three", "mujoco", "3.99.0"), site("four", "mujoco-core", "4.99.0")
+    code = "import json, ugt; print(json.dumps(ugt.stack_versions()))"
+    for path, dist, version in ((f"{four}{os.pathsep}{three}", "mujoco-core", "4.99.0"),
+                                (f"{three}{os.pathsep}{four}", "mujoco", "3.99.0")):
+        env = {**os.environ, "PYTHONPATH": path + os.pathsep + os.environ.get("PYTHONPATH", "")}
+        out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True)
+        v = json.loads(out.stdout)
+        assert v[dist] == version and ({"mujoco", "mujoco-core"} - {dist}).isdisjoint(v), (path, v)

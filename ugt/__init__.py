@@ -23,12 +23,32 @@ def stack_versions() -> dict[str, str | None]:
 
     out = {}
     for dist in STACK:
-        # MuJoCo 4 ships its bindings as mujoco-core (the import name stays mujoco; newton 1.9's mujoco-warp 4.1
-        # needs it): name the distribution that is installed, so a record says which MuJoCo stepped it
-        if dist == "mujoco" and version(dist) is None and version("mujoco-core") is not None:
-            dist = "mujoco-core"
+        if dist == "mujoco":
+            dist = _mujoco_distribution()
         out[dist] = version(dist)
     return {**out, "python": platform.python_version()}
+
+
+def _mujoco_distribution() -> str:
+    """Which distribution's ``mujoco`` an import finds first: mujoco (MuJoCo 3) or mujoco-core (MuJoCo 4 ships its
+    bindings so, under the same import name; newton 1.9's mujoco-warp 4.1 needs it). Both can be on the path, as
+    in bench_env_alt's (the other stack's wheels first on PYTHONPATH), so the metadata alone cannot say which
+    MuJoCo stepped a run. Found without importing it."""
+    import importlib.util
+    from importlib import metadata
+    from pathlib import Path
+
+    spec = importlib.util.find_spec("mujoco")
+    if spec is None or not spec.origin:
+        return "mujoco"
+    site = Path(spec.origin).resolve().parents[1]  # .../site/mujoco/__init__.py -> .../site
+    for dist in ("mujoco", "mujoco-core"):
+        try:
+            if Path(metadata.distribution(dist).locate_file("")).resolve() == site:
+                return dist
+        except metadata.PackageNotFoundError:
+            continue
+    return "mujoco"
 
 
 class UgtError(Exception):
