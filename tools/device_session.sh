@@ -50,8 +50,8 @@ ugt() { $PY -m ugt.cli "$@"; }
 src=$W/src
 run=$W/run
 preset=${PRESET:-$src/configs/demo_lease.yaml}
-# a preset's name (PRESET=smoke, as a dry run at home passes it) is its file in configs/: TEACH_MINUTES edits a file
-[ -f "$preset" ] || [ ! -f "$src/configs/$preset.yaml" ] || preset=$src/configs/$preset.yaml
+# a preset's name (PRESET=smoke, as a dry run at home passes it) is its file in configs/presets/: TEACH_MINUTES edits a file
+[ -f "$preset" ] || [ ! -f "$src/configs/presets/$preset.yaml" ] || preset=$src/configs/presets/$preset.yaml
 if [ -n "${PRESET_SET:-}" ]; then  # one variant of the preset, e.g. PRESET_SET="teach.env.reward.lift_cap=0.1"
   # shellcheck disable=SC2086  # KEY=VALUE words
   $PY "$src/tools/preset_set.py" "$preset" $PRESET_SET --out "$W/preset_set.yaml" || exit 1
