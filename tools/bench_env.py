@@ -278,6 +278,14 @@ def env_over_physics_split(env, actions, n: int) -> dict | None:
             "note": "eager (no CUDA graph), all CUDA kernels by CUPTI; torch = every kernel not Warp's nor a copy"}
 
 
+def timed_step(env, a, timer):
+    """env.step(a) between two of ``timer``'s marks (a ugt.gpu_timer.StepTimer; the action draw stays outside)."""
+    begin = timer.start()
+    out = env.step(a)
+    timer.stop(begin)
+    return out
+
+
 def env_loop_split(env, actions, n: int) -> dict:
     """Where the env's own loop spends its time per step, split at the physics, as it runs (CUDA graph on, the
     env's states): ``physics`` is Scene.step (the graph), ``env`` the rest of env.step after it (our kernels, the
@@ -294,10 +302,7 @@ def env_loop_split(env, actions, n: int) -> dict:
     if env.cfg.capture_step and env.device.is_cuda:  # one graph holds the whole step: time it whole
         whole = StepTimer(dev)
         for i in range(n):
-            a = actions(i)
-            begin = whole.start()
-            env.step(a)
-            whole.stop(begin)
+            timed_step(env, actions(i), whole)
         return {"steps": n, "step_ms_per_step": round(whole.read() * 1e3 / n, 4), "device_timing": "cuda events",
                 "note": "capture_step: the physics and the rest of the step are one CUDA graph, timed whole"}
     parts = {name: StepTimer(dev) for name in ("physics", "env", "between")}
@@ -380,10 +385,7 @@ def run_case(library: Path, worlds: int, k: int, steps: int, phys_steps: int, de
     in_step = StepTimer(dev)
     t = time.perf_counter()
     for _ in range(steps):
-        a = actions()
-        begin = in_step.start()
-        _, r, _, ex = env.step(a)
-        in_step.stop(begin)
+        _, r, _, ex = timed_step(env, actions(), in_step)
         nan_worlds += ex["log"]["/nan_worlds"]
         speed += ex["log"]["/guard/speed"]
         workspace += ex["log"]["/guard/workspace"]
