@@ -4,6 +4,7 @@ reading, session_results' teacher and student rates."""
 from __future__ import annotations
 
 import sys
+from importlib import metadata
 from pathlib import Path
 
 import numpy as np
@@ -756,8 +757,26 @@ def test_stage_teachers_splits_finished_teachers_into_carry_parts(tmp_path):
     r = stage(size * 2 // 1024)  # room for two a part
     assert r.returncode == 0 and "3 teachers in 2 part(s)" in r.stdout
     assert sorted(len(list(c.iterdir())) for c in out.iterdir()) == [1, 2]
+    r = stage(size // 2 // 1024)  # a teacher bigger than a part: an error naming it; the staged parts stay
+    last = r.stderr.strip().splitlines()[-1]  # (the line before it: e_000 skipped, unfinished)
+    assert r.returncode == 2 and last.startswith("stage_teachers: teacher_") and "more than one call's part" in last
+    assert sorted(len(list(c.iterdir())) for c in out.iterdir()) == [1, 2]
     r = stage(10_000, tmp_path / "none")
     assert r.returncode == 2 and "is not a folder" in r.stderr
+
+
+def test_stage_teachers_part_size_is_what_a_call_leaves_beside_the_tracked_tree(tmp_path):
+    """A device call carries 64 MiB with the tracked tree: the default part is 64 MiB less the tree less 1 MiB
+    (session 37: 48.9 MiB parts were refused beside an 18.6 MiB tree)."""
+    import subprocess
+
+    repo = tmp_path / "repo"
+    repo.mkdir()
+    subprocess.run(["git", "init", "-q", str(repo)], check=True)
+    (repo / "big.bin").write_bytes(b"\0" * (10 * 2**20))
+    (repo / "untracked.bin").write_bytes(b"\0" * (5 * 2**20))  # not in git: not counted
+    subprocess.run(["git", "-C", str(repo), "add", "big.bin"], check=True)
+    assert tool("stage_teachers").part_kib_allowed(repo) == 64 * 1024 - 10 * 1024 - 1024
 
 
 def test_student_rate_reads_the_log_windows_after_the_first(tmp_path):
@@ -986,3 +1005,42 @@ def test_bench_env_case_times_its_loop_both_ways_and_splits_it_before_the_physic
     assert c["env_steps_per_s"] == pytest.approx(2e3 / t["host_clock"], abs=1)  # the rate is the host clock's
     assert c["env_loop_split"]["steps"] == 200 and c["env_loop_split"]["device_timing"] == "host clock"
     assert c["nan_worlds"] == 0 and c["obs_finite_at_end"]
+
+
+def test_device_wheels_prunes_the_wheelhouse_to_pyprojects_pins(tmp_path):
+    """tools/device_wheels.py: stage.sh's wheelhouse holds shared/device/wheels.txt's Newton 1.8 / MuJoCo 3.17 beside our
+    pins; the wheels pinned at another version go, and a missing pin or a leftover second version is an error that
+    removes nothing."""
+    dw = tool("device_wheels")
+    (tmp_path / "pyproject.toml").write_text(
+        '[project]\nname = "x"\ndependencies = ["numpy>=1.26", "newton==1.9.0", "mujoco==4.1.0", "mujoco-core==4.1.0",\n'
+        '  "Mujoco_Warp==4.1.0", "rsl-rl-lib==5.5.1"]\n')
+    pinned = dw.pins(tmp_path / "pyproject.toml")
+    assert pinned == {"newton": "1.9.0", "mujoco": "4.1.0", "mujoco-core": "4.1.0", "mujoco-warp": "4.1.0",
+                      "rsl-rl-lib": "5.5.1"}  # numpy>=1.26 is not a pin; names compare normalized
+    house = tmp_path / "wheels"
+    house.mkdir()
+    names = ["newton-1.8.0-py3-none-any.whl", "newton-1.9.0-py3-none-any.whl",
+             "mujoco-3.17.0-cp312-cp312-manylinux_2_28_x86_64.whl", "mujoco-4.1.0-py3-none-any.whl",
+             "mujoco_core-4.1.0-cp312-cp312-manylinux_2_28_x86_64.whl", "mujoco_warp-3.17.0-py3-none-any.whl",
+             "mujoco_warp-4.1.0-py3-none-any.whl", "rsl_rl_lib-5.5.1-py3-none-any.whl", "trimesh-5.2.5-py3-none-any.whl"]
+    for n in names:
+        (house / n).write_bytes(b"")
+    (house / "mujoco_warp-4.1.0-py3-none-any.whl").unlink()  # a pin without its wheel: an error, nothing removed
+    with pytest.raises(ValueError, match="mujoco-warp==4.1.0"):
+        dw.prune(house, pinned)
+    assert len(list(house.iterdir())) == len(names) - 1
+    (house / "mujoco_warp-4.1.0-py3-none-any.whl").write_bytes(b"")
+    (house / "trimesh-4.0.0-py3-none-any.whl").write_bytes(b"")  # unpinned, two versions: pip would refuse both
+    with pytest.raises(ValueError, match="two versions.*trimesh"):
+        dw.prune(house, pinned)
+    (house / "trimesh-4.0.0-py3-none-any.whl").unlink()
+    assert sorted(dw.prune(house, pinned)) == ["mujoco-3.17.0-cp312-cp312-manylinux_2_28_x86_64.whl",
+                                               "mujoco_warp-3.17.0-py3-none-any.whl", "newton-1.8.0-py3-none-any.whl"]
+    assert sorted(p.name for p in house.iterdir()) == sorted(set(names) - {
+        "newton-1.8.0-py3-none-any.whl", "mujoco-3.17.0-cp312-cp312-manylinux_2_28_x86_64.whl",
+        "mujoco_warp-3.17.0-py3-none-any.whl"})
+    assert dw.main(["--pyproject", str(tmp_path / "pyproject.toml"), str(tmp_path / "none")]) == 2
+    # the repository's own pins: the physics stack the device gets is the one CI tests
+    assert {k: v for k, v in dw.pins(ROOT / "pyproject.toml").items() if k in ("newton", "mujoco-warp")} == {
+        "newton": metadata.version("newton"), "mujoco-warp": metadata.version("mujoco-warp")}

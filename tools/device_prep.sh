@@ -31,19 +31,17 @@ part_mib_allowed() {  # 64 MiB less the tracked tree less 1 MiB
   tracked=$(git ls-files -z | xargs -0 du -cb 2>/dev/null | tail -1 | cut -f1)
   echo $(( (64 * 1048576 - tracked) / 1048576 - 1 ))
 }
-# The staged parts in order. part[0-9]*, not part*: .devwhl/part_mib is a sibling, and session 33's resplit moved it
-# in as a seventh "part" (the bundle failed its checksum on the device in session 34)
-wheel_parts() { ls .devwhl/c[0-9]*/part[0-9]* | sort -V; }
-resplit_wheels() {
+# .devwhl/wheels (stage.sh's download, pruned to our pins) -> .devwhl/c0..cN, each part with recv.sh and the
+# manifest (parts, bundle checksum) that recv.sh reads
+bundle_wheels() {
   local mib n sum i p
   mib=$(part_mib_allowed)
-  read -r n sum < .devwhl/c0/manifest
-  # shellcheck disable=SC2046  # one path per part
-  cat $(wheel_parts) > .devwhl/bundle.tar
-  (cd .devwhl && echo "$sum  bundle.tar" | sha256sum -c --quiet \
-    && rm -rf c[0-9]* && split -b "${mib}M" -d -a 1 bundle.tar part && rm bundle.tar)
+  rm -rf .devwhl/c[0-9]* .devwhl/bundle.tar .devwhl/part[0-9]*
+  tar -C .devwhl -cf .devwhl/bundle.tar wheels
+  sum=$(sha256sum .devwhl/bundle.tar | cut -d' ' -f1)
+  (cd .devwhl && split -b "${mib}M" -d -a 1 bundle.tar part && rm bundle.tar)
   n=$(ls .devwhl/part[0-9]* | wc -l) i=0
-  for p in $(ls .devwhl/part[0-9]* | sort -V); do
+  for p in $(ls .devwhl/part[0-9]* | sort -V); do  # part[0-9]*: .devwhl/part_mib is a sibling
     mkdir -p ".devwhl/c$i" && mv "$p" ".devwhl/c$i/part$i" && cp ../shared/device/recv.sh ".devwhl/c$i/"
     printf '%s %s\n' "$n" "$sum" > ".devwhl/c$i/manifest"
     i=$((i + 1))
@@ -51,21 +49,31 @@ resplit_wheels() {
   echo "$mib" > .devwhl/part_mib
   part "wheels cut into $n parts of $mib MiB (beside the tracked tree, under 64 MiB a call)"
 }
-if [ ! -f .devwhl/c0/recv.sh ]; then
-  part "staging the device wheels"
+# shared/device/wheels.txt pins Newton 1.8 / MuJoCo 3.17; pyproject has pinned Newton 1.9 / MuJoCo Warp 4.1 since
+# session 37 (bench_env_alt, lease 37: 1,250,775 env-steps/s against 993,751). stage.sh is given our exact pins as
+# well, and tools/device_wheels.py then removes each wheel pyproject pins at another version. Restaged when the
+# pins change (.devwhl/pins.txt).
+pins=$("$PY" tools/device_wheels.py --specs)
+if [ ! -f .devwhl/c0/recv.sh ] || [ ! -d .devwhl/wheels ] || [ "$(cat .devwhl/pins.txt 2>/dev/null)" != "$pins" ]; then
+  part "staging the device wheels (pyproject's pins: $pins)"
   rm -rf .devwhl  # stage.sh adds to wheels already there: two versions of one package make pip refuse all
+  # shellcheck disable=SC2086  # one spec a word
   bash ../shared/device/stage.sh pydantic==2.14.4 pydantic-core==2.50.5 annotated-types typing-inspection \
-    typing-extensions newton-usd-schemas zarr==3.1.6 numcodecs==0.16.6 donfig google-crc32c manifold3d==3.5.5 \
-    rtree coacd==1.0.14 fpsample gymnasium-robotics PyYAML packaging
-  resplit_wheels
+    typing-extensions newton-usd-schemas zarr==3.1.6 numcodecs==0.16.6 donfig google-crc32c \
+    rtree coacd==1.0.14 fpsample gymnasium-robotics PyYAML packaging $pins
+  "$PY" tools/device_wheels.py .devwhl/wheels
+  bundle_wheels
+  echo "$pins" > .devwhl/pins.txt
 elif [ ! -f .devwhl/part_mib ] || [ "$(cat .devwhl/part_mib)" -gt "$(part_mib_allowed)" ]; then
-  resplit_wheels  # staged before session 26 (50 MB parts), or the tracked tree has grown past the parts
+  bundle_wheels  # the tracked tree has grown past the parts
 fi
 # Issue 3's lead: a newer Newton / MuJoCo Warp, benchmarked beside the pinned one in one call (device_session's
 # bench_env_alt; one call copies .devdata/altwhl to the machine). A failed download leaves that step without wheels,
 # not the rest of the lease.
-ALT_SPECS=${ALT_SPECS:-"newton==1.9.0 mujoco-warp==4.1.0 mujoco-core==4.1.0"}
-if [ "$(cat .devdata/altwhl/specs.txt 2>/dev/null)" != "$ALT_SPECS" ]; then
+# Session 37 moved the pins to the stack it measured (newton 1.9.0, mujoco-warp 4.1.0, mujoco-core 4.1.0), so there
+# is no other stack by default: ALT_SPECS="..." names one.
+ALT_SPECS=${ALT_SPECS:-}
+if [ -n "$ALT_SPECS" ] && [ "$(cat .devdata/altwhl/specs.txt 2>/dev/null)" != "$ALT_SPECS" ]; then
   part "downloading the alternative Newton wheels ($ALT_SPECS) into .devdata/altwhl"
   rm -rf .devdata/altwhl.tmp && mkdir -p .devdata/altwhl.tmp && python3 -m pip download -q --no-deps \
     --only-binary=:all: --python-version 3.12 --implementation cp --platform manylinux_2_28_x86_64 \

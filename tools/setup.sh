@@ -21,7 +21,14 @@ else
   $pip install -q "torch==2.13.0" 2>&1 | grep -v '^WARNING' || true
 fi
 $pip install -q -e ".[dev]" 2>&1 | grep -v '^WARNING' || true
-"$venv/bin/python" -c "import torch, warp, newton, ugt" || { echo "[setup] install failed: see the pip output above" >&2; exit 1; }
+# A venv that had MuJoCo 3 (the mujoco distribution held the `mujoco` module) loses that module when pip upgrades
+# it to MuJoCo 4, whose mujoco is a meta-package: uninstalling 3.x removes the files mujoco-core has just written.
+if ! "$venv/bin/python" -c "import mujoco" >/dev/null 2>&1; then
+  core=$(grep -o '"mujoco-core==[0-9.]*"' pyproject.toml | tr -d '"')
+  echo "[setup] import mujoco fails after the upgrade: reinstalling $core" >&2
+  $pip install -q --no-deps --force-reinstall "$core" 2>&1 | grep -v '^WARNING' || true
+fi
+"$venv/bin/python" -c "import torch, warp, newton, mujoco, mujoco_warp, ugt" || { echo "[setup] install failed: see the pip output above" >&2; exit 1; }
 rm -f "$venv"/.ugt-setup-*
 touch "$stamp"
 echo "[setup] ready: $venv" >&2

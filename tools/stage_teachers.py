@@ -1,7 +1,8 @@
 """Teachers brought home from a lease (folders unpacked from tools/pack_actors.py's teacher_<id>.tar, or any
 `ugt teach` folders), as carry parts for the next lease: DEST/c0, c1, ... (default .devteach, git-ignored), each
 teacher one teacher_<id>.tar as pack_actors writes it (config.json, done.json, the newest checkpoint's actor),
-each part under what one device call carries beside the tracked tree (56 MiB of the 64 a call carries).
+each part under what one device call carries beside the tracked tree (64 MiB less the tracked tree less 1 MiB,
+as tools/device_prep.sh cuts the wheel parts: in session 37 two 48.9 MiB parts no longer fit beside an 18.6 MiB tree).
 
     python tools/stage_teachers.py .devdata/teachers26
 
@@ -28,11 +29,21 @@ def fail(msg: str):
     sys.exit(2)
 
 
+def part_kib_allowed(root: Path = ROOT) -> int:
+    """KiB one part may hold: a device call carries 64 MiB, the tracked tree included; 1 MiB is left spare."""
+    import subprocess
+
+    names = subprocess.run(["git", "ls-files", "-z"], cwd=root, capture_output=True, check=True).stdout.split(b"\0")
+    tracked = sum((root / n.decode()).stat().st_size for n in names if n and (root / n.decode()).is_file())
+    return (64 * 2**20 - tracked) // 1024 - 1024
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("teachers", type=Path, help="a folder of teacher folders, each with done.json and a checkpoint")
     ap.add_argument("--dest", type=Path, default=ROOT / ".devteach", help="the parts' folder (emptied first)")
-    ap.add_argument("--part-kib", type=int, default=56 * 1024, help="KiB a part holds at most")
+    ap.add_argument("--part-kib", type=int, default=None,
+                    help="KiB a part holds at most (default: 64 MiB less the tracked tree less 1 MiB)")
     a = ap.parse_args()
     if not a.teachers.is_dir():
         fail(f"{a.teachers} is not a folder; pass the folder the teacher tars were unpacked into")
@@ -51,8 +62,14 @@ def main() -> None:
             tars.append(actor_tar(a.teachers, d.name, Path(tmp) / "scratch", Path(tmp) / "tars"))
         if not tars:
             fail(f"no finished teacher in {a.teachers}")
+        part_kib = a.part_kib if a.part_kib is not None else part_kib_allowed()
+        limit = part_kib * 1024
+        big = max(tars, key=lambda t: t.stat().st_size)
+        if big.stat().st_size > limit:  # checked before the old parts go: an error leaves them as they were
+            fail(f"{big.name} is {big.stat().st_size / 2**20:.1f} MiB, more than one call's part "
+                 f"({max(limit, 0) / 2**20:.1f} MiB beside the tracked tree); shrink the tracked tree or pass --part-kib")
         shutil.rmtree(a.dest, ignore_errors=True)
-        part, used, limit = 0, 0, a.part_kib * 1024
+        part, used = 0, 0
         for t in sorted(tars, key=lambda t: -t.stat().st_size):
             size = t.stat().st_size
             if used and used + size > limit:
