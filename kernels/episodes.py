@@ -38,8 +38,19 @@ from __future__ import annotations
 
 import warp as wp
 
-COUNT_NAMES = ("nan_worlds", "guard_speed", "guard_workspace", "bad_actions", "overflow_worlds", "solver_capped_worlds")
-"""The entries of ``counts``, in order."""
+COUNTS = (  # the entries of ``counts`` in index order: (name, the key GraspEnv logs it under)
+    ("nan_worlds", "/nan_worlds"),  # non-finite state: reset and recovered
+    ("guard_speed", "/guard/speed"),  # palm or object faster than the guard's bound
+    ("guard_workspace", "/guard/workspace"),  # palm or object left the workspace (e.g. knocked off the table)
+    ("bad_actions", "/bad_actions"),  # non-finite or out-of-range action entries, sanitised
+    ("overflow_worlds", "/overflow_worlds"),  # solver capacity overflow (raise scene.nconmax / njmax)
+    ("solver_capped_worlds", "/solver_capped_worlds"),  # solve stopped at scene.iterations / ls_iterations
+)
+COUNT_NAMES = tuple(name for name, _ in COUNTS)
+# The kernel's indices into ``counts``, by name, so that it and the log cannot disagree on the order
+NAN_WORLDS, GUARD_SPEED, GUARD_WORKSPACE, BAD_ACTIONS, OVERFLOW_WORLDS, SOLVER_CAPPED_WORLDS = (
+    wp.constant(COUNT_NAMES.index(n)) for n in ("nan_worlds", "guard_speed", "guard_workspace", "bad_actions",
+                                                "overflow_worlds", "solver_capped_worlds"))
 
 
 @wp.kernel
@@ -72,23 +83,23 @@ def episode_step_kernel(
     if won and time_out:
         won_count[w] = won_count[w] + 1
     if (f & 1) != 0:
-        wp.atomic_add(counts, 0, 1)
+        wp.atomic_add(counts, NAN_WORLDS, 1)
         # a non-finite world earns nothing this step: a NaN reward would poison every return PPO computes
         reward[w] = 0.0
         for k in range(terms.shape[1]):
             terms[w, k] = 0.0
     if (f & 2) != 0:
-        wp.atomic_add(counts, 1, 1)
+        wp.atomic_add(counts, GUARD_SPEED, 1)
     if (f & 4) != 0:
-        wp.atomic_add(counts, 2, 1)
+        wp.atomic_add(counts, GUARD_WORKSPACE, 1)
     b = bad_actions[w]
     if b != 0:
-        wp.atomic_add(counts, 3, b)
+        wp.atomic_add(counts, BAD_ACTIONS, b)
     o = overflow[w]
     if (o - (o & cap_bits)) != 0:  # a bit outside the cap's
-        wp.atomic_add(counts, 4, 1)
+        wp.atomic_add(counts, OVERFLOW_WORLDS, 1)
     if (o & cap_bits) != 0:
-        wp.atomic_add(counts, 5, 1)
+        wp.atomic_add(counts, SOLVER_CAPPED_WORLDS, 1)
 
 
 def episode_step(progress, max_episode_length: int, flags, success, overflow, bad_actions, cap_bits: int, reward,

@@ -559,9 +559,9 @@ def test_episode_step_matches_the_torch_bookkeeping_it_replaced():
     dones = time_out | broken
     won = t["success"].bool() & ~broken
     capped = t["overflow"] & SOLVER_CAP_BITS
-    ref_counts = [int(((t["flags"] & 1) != 0).sum()), int(((t["flags"] & 2) != 0).sum()),
-                  int(((t["flags"] & 4) != 0).sum()), int(t["bad"].sum()), int((t["overflow"] != capped).sum()),
-                  int((capped != 0).sum())]
+    ref_counts = {"nan_worlds": int(((t["flags"] & 1) != 0).sum()), "guard_speed": int(((t["flags"] & 2) != 0).sum()),
+                  "guard_workspace": int(((t["flags"] & 4) != 0).sum()), "bad_actions": int(t["bad"].sum()),
+                  "overflow_worlds": int((t["overflow"] != capped).sum()), "solver_capped_worlds": int((capped != 0).sum())}
 
     masks = wp.full((3, W), 7, dtype=wp.uint8, device=DEV)
     ended, won_count = wa(ended0, wp.int32), wa(won0, wp.int32)
@@ -582,7 +582,9 @@ def test_episode_step_matches_the_torch_bookkeeping_it_replaced():
     np.testing.assert_array_equal(m[2], won.numpy())
     np.testing.assert_array_equal(ended.numpy(), ended0 + dones.numpy())
     np.testing.assert_array_equal(won_count.numpy(), won0 + (won & time_out).numpy())
-    assert counts.numpy().tolist() == ref_counts and all(c > 0 for c in ref_counts)  # every count exercised
+    # by name: the kernel's indices, COUNT_NAMES and the env's log keys (COUNTS) are one table
+    assert dict(zip(ke.COUNT_NAMES, counts.numpy().tolist())) == ref_counts and all(ref_counts.values())
+    assert [k for _, k in ke.COUNTS][:3] == ["/nan_worlds", "/guard/speed", "/guard/workspace"]
     with pytest.raises(ValueError, match="masks must be uint8"):
         ke.episode_step(wa(progress, wp.int32), T, wa(flags, wp.int32), wa(success, wp.int32),
                         wa(overflow, wp.int32), wa(bad, wp.int32), SOLVER_CAP_BITS, reward, terms,

@@ -48,7 +48,7 @@ from pydantic import Field
 
 from ugt import UgtError
 from ugt.config import StrictModel
-from ugt.kernels.episodes import COUNT_NAMES, advance_progress, episode_reset, episode_step
+from ugt.kernels.episodes import COUNTS, advance_progress, episode_reset, episode_step
 from ugt.kernels.rewards import LIFT_SPLIT, RewardParams
 from ugt.sim.cameras import CameraConfig
 from ugt.sim.scene import SOLVER_CAP_BITS, ObjectAsset, SceneConfig, build_scene
@@ -279,7 +279,7 @@ class GraspEnv:
         # episode_step's outputs: rows done / broken / won, and the step's counts (kernels/episodes.py)
         self.episode_masks = wp.zeros((3, W), dtype=wp.uint8, device=self.device)
         self.episode_masks_t = wp.to_torch(self.episode_masks)
-        self.step_counts = wp.zeros(len(COUNT_NAMES), dtype=wp.int32, device=self.device)
+        self.step_counts = wp.zeros(len(COUNTS), dtype=wp.int32, device=self.device)
         self.step_counts_t = wp.to_torch(self.step_counts)
         self.reset()
 
@@ -496,12 +496,7 @@ class GraspEnv:
             "guard_flags": self.flags_out_t.clone(),  # per world: 1 non-finite, 2 too fast, 4 left the workspace
             "episode_success": won,  # this step's ended episodes succeeded where dones & episode_success
             "log": {
-                "/nan_worlds": counts[0],  # non-finite state: reset and recovered
-                "/guard/speed": counts[1],  # palm or object faster than the guard's bound
-                "/guard/workspace": counts[2],  # palm or object left the workspace (e.g. knocked off the table)
-                "/bad_actions": counts[3],
-                "/overflow_worlds": counts[4],  # solver capacity overflow (raise scene.nconmax / njmax)
-                "/solver_capped_worlds": counts[5],  # solve stopped at scene.iterations / ls_iterations
+                **{key: counts[i] for i, (_, key) in enumerate(COUNTS)},  # the step's guard counts (kernels/episodes.py)
                 **dict(zip((f"/reward/{n}" for n in self.term_names), self.terms_out_t.mean(0))),  # one launch
             },
         }
