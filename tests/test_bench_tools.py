@@ -981,6 +981,39 @@ def test_bench_env_summary_prints_both_shapes_of_the_loop_split(bench_env, tmp_p
     assert "physics 2.0, env 0.5 (+25.0% of its physics)" in out and "2.4 (one graph, not split)" in out
 
 
+def test_bench_env_mjx_peer_failure_keeps_the_cases_and_a_peer_sits_beside_the_same_scene(bench_env, tmp_path,
+                                                                                          monkeypatch):
+    """--mjx: a peer that cannot run (no JAX, an mujoco-mjx that does not match) is recorded as an error after the
+    cases, which stay; one that runs is set beside our case at its world count without scene overrides."""
+    import json
+    import types
+
+    base = {"objects": 1, "env_steps_per_s": 10, "physics_only_steps_per_s": 11, "kernel_overhead": 0.1,
+            "gpu_mem_mb": None, "nan_worlds": 0}
+    rates = {(): 100, ("iterations",): 120}
+    monkeypatch.setattr(bench_env, "run_case", lambda lib, w, k, *a, **kw: {
+        **base, "worlds": w, "env_steps_per_s": rates[tuple(a[5] or {})], "scene_overrides": a[5] or {}})
+    lib = tmp_path / "lib"
+    lib.mkdir()
+    fake = types.ModuleType("peer_mjx")
+
+    def broken(*a, **k):
+        raise ModuleNotFoundError("No module named 'jax'")
+
+    fake.time_mjx = broken
+    monkeypatch.setitem(sys.modules, "peer_mjx", fake)
+    out = tmp_path / "b.json"
+    args = ["--library", str(lib), "--device", "cpu", "--cases", "4x1/iterations=5,4x1", "--mjx", "4", "--out", str(out)]
+    assert bench_env.main(args) == 0
+    r = json.loads(out.read_text())
+    assert [c["env_steps_per_s"] for c in r["cases"]] == [120, 100]
+    assert r["peer_mjx"]["error"] == "ModuleNotFoundError: No module named 'jax'" and "peer_mjx_steps_per_s" not in r
+    fake.time_mjx = lambda worlds, **k: {"worlds": worlds, "steps_per_s": 7}
+    assert bench_env.main(args) == 0
+    r = json.loads(out.read_text())
+    assert r["peer_mjx_steps_per_s"] == 7 and r["peer_mjx"]["ours_env_steps_per_s_same_worlds"] == 100  # not 120
+
+
 def test_bench_env_case_times_its_loop_both_ways_and_splits_it_before_the_physics_alone_loop(bench_env, monkeypatch):
     # a real run_case on the CPU (2 worlds, one box): the timed loop's record by the host clock and inside env.step,
     # and the env's own loop split measured right after the timed loop, before the physics-alone loop moves the

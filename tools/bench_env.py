@@ -627,12 +627,20 @@ def main(argv=None) -> int:
         sys.path.insert(0, str(Path(__file__).parent))
         from peer_mjx import time_mjx
 
-        peer = time_mjx(args.mjx, steps=200, seed=args.seed, hand=args.hand)
+        try:  # a missing or incompatible JAX / mujoco-mjx costs the peer only, not the cases measured above
+            peer = time_mjx(args.mjx, steps=200, seed=args.seed, hand=args.hand)
+        except Exception as exc:
+            import traceback
+
+            traceback.print_exc()
+            peer = {"worlds": args.mjx, "error": f"{type(exc).__name__}: {str(exc)[:400]}"}
         result["peer_mjx"] = peer
-        ours = [c for c in result["cases"] if c["worlds"] == args.mjx and c["objects"] == 1 and "error" not in c]
+        ours = [c for c in result["cases"] if c["worlds"] == args.mjx and c["objects"] == 1 and "error" not in c
+                and not c.get("scene_overrides")]  # the same scene: no variant
         if ours:
             result["peer_mjx"]["ours_env_steps_per_s_same_worlds"] = ours[0]["env_steps_per_s"]
-        result["peer_mjx_steps_per_s"] = peer["steps_per_s"]
+        if "steps_per_s" in peer:
+            result["peer_mjx_steps_per_s"] = peer["steps_per_s"]
     args.out.write_text(json.dumps(result, indent=1))
     print(f"{'worlds':>7} {'objs':>5} {'env/s':>11} {'physics/s':>11} {'overhead':>9} {'memMB':>8} {'nan':>5}")
     for c in result["cases"]:

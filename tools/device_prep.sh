@@ -53,7 +53,10 @@ bundle_wheels() {
 # session 37 (bench_env_alt, lease 37: 1,250,775 env-steps/s against 993,751). stage.sh is given our exact pins as
 # well, and tools/device_wheels.py then removes each wheel pyproject pins at another version. Restaged when the
 # pins change (.devwhl/pins.txt).
+# mujoco-mjx at the pinned MuJoCo's version for bench_env's MJX peer (BENCH_MJX; JAX is the machine's own): not a
+# dependency of ours, so pyproject does not pin it
 pins=$("$PY" tools/device_wheels.py --specs)
+pins="$pins mujoco-mjx==$(echo "$pins" | tr ' ' '\n' | sed -n 's/^mujoco-core==//p')"
 if [ ! -f .devwhl/c0/recv.sh ] || [ ! -d .devwhl/wheels ] || [ "$(cat .devwhl/pins.txt 2>/dev/null)" != "$pins" ]; then
   part "staging the device wheels (pyproject's pins: $pins)"
   rm -rf .devwhl  # stage.sh adds to wheels already there: two versions of one package make pip refuse all

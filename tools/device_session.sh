@@ -142,7 +142,9 @@ lib64=$W/lib64
 step poses64 60 "ugt poses --library $lib64 --preset smoke --device $DEVICE --worlds 4096" || true
 step bench_env 200 "$PY $src/tools/bench_env.py --library $lib64 --cases \
    ${BENCH_CASES:-16384x1,16384x1/jacobian=dense,16384x1/nconmax=48/njmax=240,16384x1/cone=pyramidal/njmax=720} --steps ${BENCH_STEPS:-1000} \
-   --profile ${PROFILE_STEPS:-20} --device $DEVICE --out $W/results/bench_env.json" || true
+   --profile ${PROFILE_STEPS:-20} ${BENCH_MJX:+--mjx $BENCH_MJX} --device $DEVICE --out $W/results/bench_env.json" || true
+# (BENCH_MJX=4096: the MJX peer, tools/peer_mjx.py on the machine's JAX with the staged mujoco-mjx, timed after the
+#  cases at that many worlds; name a WORLDSx1 case of the same count in BENCH_CASES for ours beside it)
 # 1'. ONLY naming bench_env_alt: bench_env's cases (BENCH_ALT_CASES, default BENCH_CASES or 16384x1) under another Newton and
 #     MuJoCo Warp (issue 3's lead: newton 1.9.0 with mujoco-warp and mujoco-core 4.1.0, which pass the suite at home,
 #     logs/newton19_upgrade_probe_cpu.log), in the same call as bench_env on the pinned ones so that the two compare
