@@ -31,6 +31,9 @@ part_mib_allowed() {  # 64 MiB less the tracked tree less 1 MiB
   tracked=$(git ls-files -z | xargs -0 du -cb 2>/dev/null | tail -1 | cut -f1)
   echo $(( (64 * 1048576 - tracked) / 1048576 - 1 ))
 }
+# The staged parts in order. part[0-9]*, not part*: .devwhl/part_mib is a sibling, and session 33's resplit moved it
+# in as a seventh "part" (the bundle failed its checksum on the device in session 34)
+wheel_parts() { ls .devwhl/c[0-9]*/part[0-9]* | sort -V; }
 # .devwhl/wheels (stage.sh's download, pruned to our pins) -> .devwhl/c0..cN, each part with recv.sh and the
 # manifest (parts, bundle checksum) that recv.sh reads
 bundle_wheels() {
@@ -41,7 +44,7 @@ bundle_wheels() {
   sum=$(sha256sum .devwhl/bundle.tar | cut -d' ' -f1)
   (cd .devwhl && split -b "${mib}M" -d -a 1 bundle.tar part && rm bundle.tar)
   n=$(ls .devwhl/part[0-9]* | wc -l) i=0
-  for p in $(ls .devwhl/part[0-9]* | sort -V); do  # part[0-9]*: .devwhl/part_mib is a sibling
+  for p in $(ls .devwhl/part[0-9]* | sort -V); do
     mkdir -p ".devwhl/c$i" && mv "$p" ".devwhl/c$i/part$i" && cp ../shared/device/recv.sh ".devwhl/c$i/"
     printf '%s %s\n' "$n" "$sum" > ".devwhl/c$i/manifest"
     i=$((i + 1))
