@@ -1008,6 +1008,10 @@ def test_bench_env_mjx_peer_failure_keeps_the_cases_and_a_peer_sits_beside_the_s
     r = json.loads(out.read_text())
     assert [c["env_steps_per_s"] for c in r["cases"]] == [120, 100]
     assert r["peer_mjx"]["error"] == "ModuleNotFoundError: No module named 'jax'" and "peer_mjx_steps_per_s" not in r
+    fake.time_mjx = lambda worlds, **k: {"worlds": worlds, "error": "no GPU", "steps_per_s": None}  # its own record
+    assert bench_env.main(args) == 0
+    r = json.loads(out.read_text())
+    assert r["peer_mjx"]["error"] == "no GPU" and "peer_mjx_steps_per_s" not in r
     fake.time_mjx = lambda worlds, **k: {"worlds": worlds, "steps_per_s": 7}
     assert bench_env.main(args) == 0
     r = json.loads(out.read_text())

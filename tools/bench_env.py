@@ -625,9 +625,9 @@ def main(argv=None) -> int:
         args.out.write_text(json.dumps(result, indent=1))
     if args.mjx:
         sys.path.insert(0, str(Path(__file__).parent))
-        from peer_mjx import time_mjx
+        try:  # time_mjx records a failed run itself; this also covers a peer that fails to import or to build
+            from peer_mjx import time_mjx
 
-        try:  # a missing or incompatible JAX / mujoco-mjx costs the peer only, not the cases measured above
             peer = time_mjx(args.mjx, steps=200, seed=args.seed, hand=args.hand)
         except Exception as exc:
             import traceback
@@ -639,7 +639,7 @@ def main(argv=None) -> int:
                 and not c.get("scene_overrides")]  # the same scene: no variant
         if ours:
             result["peer_mjx"]["ours_env_steps_per_s_same_worlds"] = ours[0]["env_steps_per_s"]
-        if "steps_per_s" in peer:
+        if peer.get("steps_per_s") is not None:  # none where the peer failed (peer_mjx.error says why)
             result["peer_mjx_steps_per_s"] = peer["steps_per_s"]
     args.out.write_text(json.dumps(result, indent=1))
     print(f"{'worlds':>7} {'objs':>5} {'env/s':>11} {'physics/s':>11} {'overhead':>9} {'memMB':>8} {'nan':>5}")
