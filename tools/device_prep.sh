@@ -89,7 +89,10 @@ if [ -n "$ALT_SPECS" ] && [ "$(cat .devdata/altwhl/specs.txt 2>/dev/null)" != "$
     || part "the alternative wheels did not download: bench_env_alt has none this lease"
 fi
 part "archiving HEAD into .devsrc/ugt.tar"
-mkdir -p .devsrc && git archive HEAD -o .devsrc/ugt.tar.tmp && mv .devsrc/ugt.tar.tmp .devsrc/ugt.tar
+# without docs/results (17 MiB of the tracked tree in session 37, nothing the device runs): the first call carries
+# this archive beside the tracked tree, .devdata/slim and libdefault.tgz, and had come within 2.4 MiB of 64 MiB
+mkdir -p .devsrc && git archive HEAD -o .devsrc/ugt.tar.tmp -- . ':(exclude)docs/results' \
+  && mv .devsrc/ugt.tar.tmp .devsrc/ugt.tar
 
 if [ ! -f .devdata/libdefault.tgz ]; then
   part "building the default library"
@@ -188,5 +191,13 @@ verify_wheel_parts() {
   fi
 }
 verify_wheel_parts
+# Each call carries the tracked tree beside what it names, 64 MiB in all (a call over it is refused before it runs:
+# lease 37 lost a minute re-sending two teacher parts so). The session's first call is the largest.
+first_kib=$(( ( $(git ls-files -z | xargs -0 du -cb 2>/dev/null | tail -1 | cut -f1) \
+  + $(du -cb .devsrc .devdata/slim .devdata/libdefault.tgz | tail -1 | cut -f1) ) / 1024 ))
+if [ "$first_kib" -gt $(( 64 * 1024 )) ]; then
+  echo "device_prep: the session's first call would carry $((first_kib / 1024)) MiB with the tracked tree, over 64 MiB: shrink docs/results (archive older leases' plots) and run bash tools/device_prep.sh again" >&2
+  exit 1
+fi
 last=$(( $(ls -d .devwhl/c[0-9]* | wc -l) - 1 ))
-part "ready: wheel calls .devwhl/c0..c$last (c$last with .devdata/warpcache.tgz), then $(du -ch .devsrc .devdata/slim .devdata/libdefault.tgz | tail -1 | cut -f1) in the session's first call, beside the tracked tree"
+part "ready: wheel calls .devwhl/c0..c$last (c$last with .devdata/warpcache.tgz), then the session's first call ($((first_kib / 1024)) MiB of 64 with the tracked tree)"
