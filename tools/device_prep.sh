@@ -7,7 +7,7 @@
 # Each part is skipped where its output exists (delete it to rebuild); .devsrc is always re-archived, because
 # it must be HEAD. What it makes, and what docs/gpu.md's plans carry:
 #   .devwhl/c0..cN           the wheels the device lacks, in parts that fit beside the tracked tree in one call
-#   .devsrc/ugt.tar          the project at HEAD (`git archive`, so uncommitted edits stay home)
+#   .devsrc/ugt.tar          the project at HEAD (`git archive`, so uncommitted edits stay home), less docs/results
 #   .devdata/libdefault.tgz  the default library (device_session unpacks it instead of building it there), with
 #                            the demo_lease poses of the pipeline's 32 objects settled here (stamped)
 #   .devdata/slim/lib64      the 64-object benchmark library with its smoke poses
