@@ -77,7 +77,7 @@ pipeline:  # 16 teachers (one per family) on one GPU; evaluation on 8 + 8 unseen
   rollout_min_teacher_success: 0.0  # teachers that never succeeded in `teach eval` are not rolled out
   # One DAgger round after each student (ours; the paper's method is 0). In three replicates at demo_lease sizes
   # (15 train objects; sessions 33, 35, 37) it took the K = 12 student's hold on train 2.1-2.8x higher (17.6 -> 39.1%,
-  # 13.9 -> 29.0%, 11.1 -> 31.5% of episodes; a student trained 25 more passes alone gets about two fifths of that),
+  # 13.9 -> 29.0%, 11.1 -> 31.5% of episodes; a student trained 25 more passes alone gets two fifths to half of it),
   # for about 4 minutes; held-out success moved -9.7 to +5.9 points with no reliable sign (daggerround_vs_k12 in
   # docs/results/eval_demo.json and eval_demo_h100_session3{3,5}.json). Kept for the hold; 0 is the paper's method.
   dagger_rounds: 1
