@@ -101,7 +101,9 @@ def time_mjx(worlds: int, steps: int = 200, seed: int = 0, hand: str | None = No
 
         cfg = SceneConfig()
         m, pid = build_mj_model(hand=hand)
-        mx = mjx.put_model(m)
+        # the JAX implementation by name: MJX 4 can also run MuJoCo Warp under JAX (MJX_GPU_DEFAULT_WARP=true), which
+        # would be our own physics again, not the peer
+        mx = mjx.put_model(m, impl="jax")
         lo, hi = (jnp.asarray(m.actuator_ctrlrange[:, i]) for i in (0, 1))
         fs, ts = cfg.force_scale, cfg.torque_scale
 
@@ -113,7 +115,7 @@ def time_mjx(worlds: int, steps: int = 200, seed: int = 0, hand: str | None = No
             return d
 
         step = jax.jit(jax.vmap(one))
-        d0 = mjx.make_data(mx)
+        d0 = mjx.make_data(mx, impl="jax")
         batch = jax.vmap(lambda _: d0)(jnp.arange(worlds))
         key = jax.random.PRNGKey(seed)
         t_compile = time.perf_counter()
@@ -131,7 +133,7 @@ def time_mjx(worlds: int, steps: int = 200, seed: int = 0, hand: str | None = No
         nan = int(jnp.sum(~jnp.all(jnp.isfinite(batch.qpos), axis=1)))
         return {"worlds": worlds, "steps": steps, "steps_per_s": round(worlds * steps / sec),
                 "compile_s": round(t_compile, 1), "nan_worlds_at_end": nan, "jax": jax.__version__,
-                "jax_device": str(jax.devices()[0]), "mujoco": __import__("mujoco").__version__}
+                "jax_device": str(jax.devices()[0]), "mujoco": __import__("mujoco").__version__, "impl": "jax"}
     except Exception as exc:  # the peer is reported, never allowed to sink our benchmark
         return {"worlds": worlds, "error": f"{type(exc).__name__}: {str(exc).splitlines()[0][:300]}", "steps_per_s": None}
 
