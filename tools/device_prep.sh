@@ -26,10 +26,9 @@ part() { echo "[device_prep] $* ($(date +%T))"; }
 # tracked tree at 14.4 MiB (session 26, before its archived teacher curves were gzipped) a part no longer fit, so the
 # bundle is cut again into parts of 64 MiB less the tracked tree and 1 MiB. The last, short part goes alone in
 # its own call (it installs), and the session's first call carries no wheels.
+tracked_bytes() { git ls-files -z | xargs -0 du -cb 2>/dev/null | tail -1 | cut -f1; }  # what every call carries
 part_mib_allowed() {  # 64 MiB less the tracked tree less 1 MiB
-  local tracked
-  tracked=$(git ls-files -z | xargs -0 du -cb 2>/dev/null | tail -1 | cut -f1)
-  echo $(( (64 * 1048576 - tracked) / 1048576 - 1 ))
+  echo $(( (64 * 1048576 - $(tracked_bytes)) / 1048576 - 1 ))
 }
 # The staged parts in order. part[0-9]*, not part*: .devwhl/part_mib is a sibling, and session 33's resplit moved it
 # in as a seventh "part" (the bundle failed its checksum on the device in session 34)
@@ -193,8 +192,7 @@ verify_wheel_parts() {
 verify_wheel_parts
 # Each call carries the tracked tree beside what it names, 64 MiB in all (a call over it is refused before it runs:
 # lease 37 lost a minute re-sending two teacher parts so). The session's first call is the largest.
-first_kib=$(( ( $(git ls-files -z | xargs -0 du -cb 2>/dev/null | tail -1 | cut -f1) \
-  + $(du -cb .devsrc .devdata/slim .devdata/libdefault.tgz | tail -1 | cut -f1) ) / 1024 ))
+first_kib=$(( ( $(tracked_bytes) + $(du -cb .devsrc .devdata/slim .devdata/libdefault.tgz | tail -1 | cut -f1) ) / 1024 ))
 if [ "$first_kib" -gt $(( 64 * 1024 )) ]; then
   echo "device_prep: the session's first call would carry $((first_kib / 1024)) MiB with the tracked tree, over 64 MiB: shrink docs/results (archive older leases' plots) and run bash tools/device_prep.sh again" >&2
   exit 1
