@@ -1081,3 +1081,30 @@ def test_device_wheels_prunes_the_wheelhouse_to_pyprojects_pins(tmp_path):
     # the repository's own pins: the physics stack the device gets is the one CI tests
     assert {k: v for k, v in dw.pins(ROOT / "pyproject.toml").items() if k in ("newton", "mujoco-warp")} == {
         "newton": metadata.version("newton"), "mujoco-warp": metadata.version("mujoco-warp")}
+
+
+def test_replot_draws_archived_plots_from_their_json_and_names_bad_input(tmp_path, monkeypatch):
+    """Archived leases keep JSON only: report, diversity and teacher-curve plots redraw from it (session 38)."""
+    import gzip
+    import json
+    import shutil
+
+    arch = tmp_path / "docs" / "results" / "demo_h100_session1" / "eval"
+    arch.mkdir(parents=True)
+    for name in ("report.json", "diversity.json"):
+        shutil.copy(ROOT / "docs" / "results" / "demo" / "eval" / name, arch / name)
+    run = {"card": "c", "date": "d", "teachers": {"box": {"/success": {"iteration": [0, 10], "value": [0.1, 0.5]},
+                                                          "Train/mean_reward": {"iteration": [0, 10], "value": [1, 2]}}}}
+    curves = tmp_path / "docs" / "results" / "teacher_curves_h100_session1.json.gz"
+    curves.write_bytes(gzip.compress(json.dumps(run).encode()))
+    monkeypatch.chdir(tmp_path)
+    tool("replot").main(["docs/results"])
+    for png in (arch / "report.png", arch / "diversity.png", curves.with_name("teacher_curves_h100_session1.png")):
+        assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", png
+    tool("replot").main([str(arch / "report.json"), "--out", "redrawn"])
+    assert (tmp_path / "redrawn" / "docs" / "results" / "demo_h100_session1" / "eval" / "report.png").is_file()
+    (arch / "diversity.json").write_text("{not json")
+    with pytest.raises(SystemExit, match="diversity.json is not readable JSON"):
+        tool("replot").main([str(arch / "diversity.json")])
+    with pytest.raises(SystemExit, match="does not exist"):
+        tool("replot").main(["docs/results/nowhere"])

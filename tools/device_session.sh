@@ -22,6 +22,12 @@ DEVICE=${DEVICE:-cuda:0}
 # /tmp/warpcache by the call before this one; modules it lacks compile here as usual and join it
 [ -d /tmp/warpcache ] && export WARP_CACHE_PATH=/tmp/warpcache
 export PYTHONUNBUFFERED=1 PYTHONPATH=/tmp/ugtsite:/tmp/site:${PYTHONPATH:-} PYTHONWARNINGS=ignore
+# The same environment for a command typed by hand in a lease's last minutes (`source /tmp/ugtw/env.sh && python3
+# /tmp/ugtw/src/tools/bench_env.py ...`): session 38 lost two calls finding that the project is importable only
+# from /tmp/ugtsite, where pip maps kernels/ to ugt.kernels, not from the unpacked source
+{ echo "# written by tools/device_session.sh: the environment its steps run in"
+  echo "export PYTHONUNBUFFERED=1 PYTHONWARNINGS=ignore PYTHONPATH=$PYTHONPATH"
+  [ -n "${WARP_CACHE_PATH:-}" ] && echo "export WARP_CACHE_PATH=$WARP_CACHE_PATH"; } > "$W/env.sh"
 
 # STOP_DETACHED="pipeline": stop a step still running from an earlier call (it saves, and resumes when next
 # started) before this call's work, e.g. to give a lease's last minutes to ONLY=bench_env
@@ -286,7 +292,8 @@ if [ -f "$run/eval/eval.json" ]; then
     # A gradient step every DAGGER_GRADIENT_LENGTH (default 4) of an iteration's 24 collected steps: 6 Adam steps an
     # iteration, 1,800 in 300, where one a whole iteration (DaggerConfig's default) gave 300 against the offline
     # students' 4,585: a baseline starved of updates would say nothing about online against offline
-    printf 'gradient_length: %s\n' "${DAGGER_GRADIENT_LENGTH:-4}" > "$W/dagger_config.yaml"
+    # DAGGER_SEED: another replicate (the student's initialisation and the worlds' draws; DaggerConfig.seed)
+    printf 'gradient_length: %s\nseed: %s\n' "${DAGGER_GRADIENT_LENGTH:-4}" "${DAGGER_SEED:-0}" > "$W/dagger_config.yaml"
     ONLY="$ONLY dagger_train" step dagger_train 120 "ugt dagger --library $run/library --teachers $run/teachers \
        --objects $dagger_objs --out $run/dagger --s-encoder $run/encoder_s --iterations ${DAGGER_ITERATIONS:-300} \
        --worlds ${DAGGER_WORLDS:-256} --config $W/dagger_config.yaml --device $DEVICE" || true
