@@ -1108,3 +1108,35 @@ def test_replot_draws_archived_plots_from_their_json_and_names_bad_input(tmp_pat
         tool("replot").main([str(arch / "diversity.json")])
     with pytest.raises(SystemExit, match="does not exist"):
         tool("replot").main(["docs/results/nowhere"])
+
+
+def test_a_leases_later_bench_env_cases_become_a_run_of_their_own_once(tmp_path):
+    """ONLY=bench_env_more writes bench_env_more.json beside bench_env.json; session_results appends both as runs,
+    and reading the same tarball again adds neither twice."""
+    import json
+    import tarfile
+
+    root = tmp_path / "session"
+    (root / "logs").mkdir(parents=True)
+    (root / "results").mkdir()
+    (root / "results" / "card.txt").write_text("NVIDIA H100 80GB HBM3, 81559 MiB, 580.00\n")
+    first = {"benchmark": "env", "card": "NVIDIA H100 80GB HBM3", "date": "2026-12-25T08:49:19+00:00",
+             "cases": [{"worlds": 16384, "objects": 1, "env_steps_per_s": 1211145}]}
+    later = {**first, "date": "2026-12-25T09:11:39+00:00",
+             "cases": [{"worlds": 16384, "objects": 1, "scene_overrides": {"capture_step": True}}]}
+    (root / "results" / "bench_env.json").write_text(json.dumps(first))
+    (root / "results" / "bench_env_more.json").write_text(json.dumps(later))
+    tgz = tmp_path / "session.tar.gz"
+    with tarfile.open(tgz, "w:gz") as tf:
+        tf.add(root / "results", "results")
+        tf.add(root / "logs", "logs")
+    out = tmp_path / "docs"
+    out.mkdir()
+    earlier = {**first, "date": "2026-12-24T00:00:00+00:00"}
+    (out / "bench_env.json").write_text(json.dumps({"benchmark": "env", "runs": [earlier]}))
+    session_results = tool("session_results")
+    for _ in range(2):
+        session_results.main([str(tgz), "--out", str(out)])
+    runs = json.loads((out / "bench_env.json").read_text())["runs"]
+    assert [r["date"] for r in runs] == [earlier["date"], first["date"], later["date"]]
+    assert runs[2]["cases"][0]["scene_overrides"] == {"capture_step": True}

@@ -151,6 +151,13 @@ step bench_env 200 "$PY $src/tools/bench_env.py --library $lib64 --cases \
    --profile ${PROFILE_STEPS:-20} ${BENCH_MJX:+--mjx $BENCH_MJX} --device $DEVICE --out $W/results/bench_env.json" || true
 # (BENCH_MJX=4096: the MJX peer, tools/peer_mjx.py on the machine's JAX with the staged mujoco-mjx, timed after the
 #  cases at that many worlds; name a WORLDSx1 case of the same count in BENCH_CASES for ours beside it)
+# 1''. ONLY naming bench_env_more: more cases on the same machine after bench_env has run (BENCH_MORE_CASES, e.g. a
+#      lease's last minutes: session 38 typed `capture_step` on an H100 by hand and appended it at home), written as
+#      bench_env_more.json, which session_results appends to bench_env.json as a run of its own
+if [[ " ${ONLY:-} " == *" bench_env_more "* ]]; then
+  step bench_env_more 120 "$PY $src/tools/bench_env.py --library $lib64 --cases ${BENCH_MORE_CASES:-16384x1} \
+     --steps ${BENCH_STEPS:-1000} --profile ${PROFILE_STEPS:-20} --device $DEVICE --out $W/results/bench_env_more.json" || true
+fi
 # 1'. ONLY naming bench_env_alt: bench_env's cases (BENCH_ALT_CASES, default BENCH_CASES or 16384x1) under another Newton and
 #     MuJoCo Warp (issue 3's lead: newton 1.9.0 with mujoco-warp and mujoco-core 4.1.0, which pass the suite at home,
 #     logs/newton19_upgrade_probe_cpu.log), in the same call as bench_env on the pinned ones so that the two compare

@@ -14,7 +14,8 @@ Writes, from what the run itself recorded (nothing is typed in by hand):
                      rollout.action_noise (noise_vs_none), rollout.keep: held (keepheld_vs_success), a DAgger round (daggerround_vs_k12; its store in brief, dagger_store: who acted, rollout.teacher_mix), one trained longer on the same store (long_vs_default); the same student evaluated under other keys (evalset_vs_k12);
                      the DAgger baseline (dagger_vs_k12); each student beside its teachers (against_teachers)
   demo/              the evaluation reports (Markdown + PNG) of both students
-  bench_env.json     this run's cases appended to the file's list of runs (each run names its card)
+  bench_env.json     this run's cases appended to the file's list of runs (each run names its card); a later
+                     bench_env_more.json (ONLY=bench_env_more) of the same lease as a run of its own
   bench_camera.json, bench_teachers.json, bench_ppo_update.json, bench_reader_gpuhost.json,
   bench_env_policy.json, bench_env_scripted.json, bench_distill.json, bench_student.json,
   bench_env_alt.json (bench_env under another Newton / MuJoCo Warp, its versions inside)   as the tools wrote them
@@ -143,6 +144,18 @@ def teacher_curves(teachers_dir: Path, card: str, date: str) -> dict | None:
         return None
     return {"what": "each teacher's training curves (its TensorBoard scalars, every k-th iteration)", "card": card,
             "date": date, "tags": list(CURVE_TAGS), "teachers": out}
+
+
+def append_bench_env_run(path: Path, new: dict | None) -> None:
+    """bench_env.json keeps one entry per GPU run: append new (a bench_env.py result) unless that run is in."""
+    if not new:
+        return
+    old = _load(path) or {}
+    runs = old.get("runs") or ([old] if old else [])
+    # re-running on the same tarball must not add the run twice
+    runs = [r for r in runs if (r.get("card"), r.get("date")) != (new.get("card"), new.get("date"))]
+    _write(path, {"benchmark": new.get("benchmark"), "runs": runs + [new],
+                  "note": "one entry per GPU run; compare cases only within a run"})
 
 
 def plot_teacher_curves(curves: dict, path: Path) -> None:
@@ -607,14 +620,8 @@ def main(argv=None) -> None:
         enc = encoder_training(run, card, date)
         if enc:
             _write(a.out / "encoders.json", {**(_load(a.out / "encoders.json") or {}), "gpu_training": enc})
-        new = _load(res / "bench_env.json")
-        if new:
-            old = _load(a.out / "bench_env.json") or {}
-            runs = old.get("runs") or ([old] if old else [])
-            # re-running on the same tarball must not add the run twice
-            runs = [r for r in runs if (r.get("card"), r.get("date")) != (new.get("card"), new.get("date"))]
-            _write(a.out / "bench_env.json", {"benchmark": new.get("benchmark"), "runs": runs + [new],
-                                              "note": "one entry per GPU run; compare cases only within a run"})
+        for name in ("bench_env.json", "bench_env_more.json"):  # bench_env_more: the same lease's later cases
+            append_bench_env_run(a.out / "bench_env.json", _load(res / name))
         tgz = a.session.with_name("teacher_curves.tar.gz")
         if tgz.is_file():
             with tarfile.open(tgz) as tf:
