@@ -1,6 +1,6 @@
 """Hand keypoints in the world frame.
 
-Conventions (Newton 1.8): ``state.body_q`` is a flat ``wp.array(dtype=wp.transform)`` over the bodies of all
+Conventions (Newton 1.8, unchanged in 1.9): ``state.body_q`` is a flat ``wp.array(dtype=wp.transform)`` over the bodies of all
 worlds; a transform is (p, q) with the quaternion stored x, y, z, w. Worlds built with
 ``ModelBuilder.replicate`` (default spacing 0) all sit at the origin, so world-frame positions need no
 per-world offset.

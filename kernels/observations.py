@@ -3,7 +3,7 @@
 Everything is written into one float32 [W, D] buffer at fixed column offsets, each value clamped to
 [-clip, clip] (clip = 5 by default), so the env can hand out torch views per group (``TEACHER_LAYOUT``).
 
-Newton 1.8 conventions used here (read in newton/_src/sim/state.py):
+Newton conventions used here (read in newton/_src/sim/state.py of 1.8, unchanged in 1.9):
   * ``body_q`` [n_bodies] wp.transform: body-origin position and quaternion x, y, z, w, world frame.
   * ``body_qd`` [n_bodies] wp.spatial_vector: first three = linear velocity of the body's centre of mass
     (COM, not the body origin), last three = angular velocity, both in the world frame.

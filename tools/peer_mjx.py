@@ -1,6 +1,6 @@
 """The MJX peer of tools/bench_env.py: the same hand + table + box scene stepped by MJX (mujoco-mjx on JAX).
 
-Same physics settings as ugt.sim.scene: dt 1/60 with 2 substeps, its solver cap, implicitfast (pyramidal cone: MJX 3.17 lacks
+Same physics settings as ugt.sim.scene: dt 1/60 with 2 substeps, its solver cap, implicitfast (pyramidal cone: MJX 3.17 and 4.1 lack
 elliptic for condim-1 geoms), palm 4 kg,
 palm damping as a rate of 100/s (per-dof damping 100 x hand mass / x hand inertia), finger armature 0.005,
 finger kp x4, hand gravity compensated, random actions in [-1, 1] (wrist wrench via xfrc_applied, finger
@@ -32,7 +32,8 @@ def build_mj_model(box_size: float = 0.06, hand: str | None = None):
     spec = mujoco.MjSpec.from_file(str(path))
     spec.option.timestep = cfg.dt / cfg.substeps
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
-    # MJX 3.17 has no elliptic cone for the hand's condim-1 geoms: it runs pyramidal (ours: elliptic).
+    # MJX (3.17 and 4.1: "condim=1 with ConeType.ELLIPTIC not implemented") has no elliptic cone for the hand's
+    # condim-1 geoms: it runs pyramidal (ours: elliptic).
     spec.option.cone = mujoco.mjtCone.mjCONE_PYRAMIDAL
     spec.option.impratio = cfg.impratio
     # the same solver cap as ours (6 / 3 since session 34; MuJoCo's 100 / 50 otherwise)

@@ -27,7 +27,7 @@ STAGES = [
 
 
 def version_line() -> str:
-    """``ugt 0.1.0 (newton 1.8.0, mujoco-warp 3.17.0, ..., python 3.12.3)``: ugt and the stack it runs on."""
+    """``ugt 0.1.0 (newton 1.9.0, mujoco-warp 4.1.0, ..., python 3.12.3)``: ugt and the stack it runs on."""
     stack = ", ".join(f"{name} {version or 'not installed'}" for name, version in stack_versions().items())
     return f"ugt {__version__} ({stack})"
 

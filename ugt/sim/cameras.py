@@ -17,7 +17,7 @@ Settings (reference.md "Scene"; the paper's "Camera Setup")
   at (0, 0, 0.15) relative; 90 deg field of view, square images. The four side cameras look horizontally;
   the top one looks straight down with image-up = world +y (the reference's choice there is not recorded;
   it only permutes pixels).
-* Rendering: Newton 1.8's ``newton.sensors.SensorCamera`` (``SensorTiledCamera`` is deprecated since 1.7),
+* Rendering: Newton's ``newton.sensors.SensorCamera`` (1.8 and 1.9) (``SensorTiledCamera`` is deprecated since 1.7),
   one view per (world, camera) through ``world_indices``, planar depth (``forward_depth_image``, what a
   depth camera measures) and ``shape_index_image``. It ray-traces Newton's shape BVH, on the CPU too.
   Everything visible is rendered (hand, table, object), so the hand occludes; pixels are then kept only

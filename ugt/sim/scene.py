@@ -15,7 +15,7 @@ Physics choices (measured on the CPU, MuJoCo Warp, W = 2-8; tools/bench_physics.
 * **Worlds.** One :class:`newton.ModelBuilder` world per environment. Each object gets a template builder
   (hand + table + object) and consecutive worlds with the same object are added with one
   ``replicate`` call (batched, much faster than per-world ``add_world``). Different objects in different
-  worlds are supported by SolverMuJoCo 1.8's heterogeneous-geom path (per-world mesh assets, padded
+  worlds are supported by SolverMuJoCo's heterogeneous-geom path (1.8 and 1.9) (per-world mesh assets, padded
   geoms where piece counts differ).
 * **Control step** dt = 1/60 s, 2 substeps of 1/120 s (reference). Stable with the settings below:
   random full-range actions (wrist wrench included) for 200 steps on 4 worlds: no NaN.
