@@ -34,6 +34,16 @@ def bench_env():
     return tool("bench_env")
 
 
+def session_tarball(root: Path, tgz: Path) -> Path:
+    """A lease's session.tar.gz as device_session.sh packs it: root's results/ and logs/."""
+    import tarfile
+
+    with tarfile.open(tgz, "w:gz") as tf:
+        tf.add(root / "results", "results")
+        tf.add(root / "logs", "logs")
+    return tgz
+
+
 def test_kernel_records_are_attributed_to_the_module_that_defines_them(bench_env):
     # Warp's timing names a kernel "forward kernel <qualified name>_<module hash>"; the qualified name of a
     # kernel built inside a factory function is "<factory>__locals__<kernel>", and only the factory is a
@@ -150,7 +160,6 @@ def test_teacher_curves_keep_the_later_value_of_a_resumed_iteration_and_thin_lon
 def test_a_smoke_run_on_the_gpu_becomes_smoke_gpu_json(tmp_path):
     # the files device_session.sh packs for its smoke_gpu step (a lease too short for the demo pipeline)
     import json
-    import tarfile
 
     root = tmp_path / "session"
     (root / "logs").mkdir(parents=True)
@@ -167,10 +176,7 @@ def test_a_smoke_run_on_the_gpu_becomes_smoke_gpu_json(tmp_path):
     for folder in ("eval", "eval_vision"):
         (root / "results" / "smoke" / folder / "eval.json").write_text(
             json.dumps({"device": {"type": "cuda", "name": "NVIDIA H100"}, "splits": {"train": split}}))
-    tgz = tmp_path / "session.tar.gz"
-    with tarfile.open(tgz, "w:gz") as tf:
-        tf.add(root / "results", "results")
-        tf.add(root / "logs", "logs")
+    tgz = session_tarball(root, tmp_path / "session.tar.gz")
     session_results = tool("session_results")
     out = tmp_path / "docs"
     session_results.main([str(tgz), "--out", str(out)])
@@ -866,7 +872,6 @@ def test_a_lease_on_earlier_teachers_writes_their_reeval_and_keeps_teachers_json
     # TEACHERS_FROM: the lease evaluates teachers another lease trained; their training record must not be
     # relabelled with this lease's card
     import json
-    import tarfile
 
     root = tmp_path / "session"
     teachers = root / "results" / "run" / "teachers"
@@ -879,10 +884,7 @@ def test_a_lease_on_earlier_teachers_writes_their_reeval_and_keeps_teachers_json
         "box_000": {"success_rate": 0.5, "held_rate": 0.1, "episodes": 100, "checkpoint": "model_9.pt"},
         "mug_000": {"success_rate": 1.0, "held_rate": 0.4, "episodes": 100},
         "cup_000": {"success_rate": 1.0, "held_rate": 0.4, "episodes": 100, "iterations": 30}}}))
-    tgz = tmp_path / "session.tar.gz"
-    with tarfile.open(tgz, "w:gz") as tf:
-        tf.add(root / "results", "results")
-        tf.add(root / "logs", "logs")
+    tgz = session_tarball(root, tmp_path / "session.tar.gz")
     out = tmp_path / "docs"
     out.mkdir()
     earlier = {"card": "NVIDIA H200", "date": "2026-12-24", "mean_success_rate": 0.7,
@@ -1114,7 +1116,6 @@ def test_a_leases_later_bench_env_cases_become_a_run_of_their_own_once(tmp_path)
     """ONLY=bench_env_more writes bench_env_more.json beside bench_env.json; session_results appends both as runs,
     and reading the same tarball again adds neither twice."""
     import json
-    import tarfile
 
     root = tmp_path / "session"
     (root / "logs").mkdir(parents=True)
@@ -1126,10 +1127,7 @@ def test_a_leases_later_bench_env_cases_become_a_run_of_their_own_once(tmp_path)
              "cases": [{"worlds": 16384, "objects": 1, "scene_overrides": {"capture_step": True}}]}
     (root / "results" / "bench_env.json").write_text(json.dumps(first))
     (root / "results" / "bench_env_more.json").write_text(json.dumps(later))
-    tgz = tmp_path / "session.tar.gz"
-    with tarfile.open(tgz, "w:gz") as tf:
-        tf.add(root / "results", "results")
-        tf.add(root / "logs", "logs")
+    tgz = session_tarball(root, tmp_path / "session.tar.gz")
     out = tmp_path / "docs"
     out.mkdir()
     earlier = {**first, "date": "2026-12-24T00:00:00+00:00"}
