@@ -146,17 +146,20 @@ if [ -n "${TEACHERS_FROM:-}" ]; then echo "$TEACHERS_FROM" > "$W/results/teacher
 lib64=$W/lib64
 [ -d "$lib64" ] || cp -r "$repo/.devdata/slim/lib64" "$lib64"
 step poses64 60 "ugt poses --library $lib64 --preset smoke --device $DEVICE --worlds 4096" || true
-step bench_env 200 "$PY $src/tools/bench_env.py --library $lib64 --cases \
-   ${BENCH_CASES:-16384x1,16384x1/jacobian=dense,16384x1/nconmax=48/njmax=240,16384x1/cone=pyramidal/njmax=720} --steps ${BENCH_STEPS:-1000} \
-   --profile ${PROFILE_STEPS:-20} ${BENCH_MJX:+--mjx $BENCH_MJX} --device $DEVICE --out $W/results/bench_env.json" || true
+# bench_env.py on the 64-object library: CASES into results/OUT, as bench_env, bench_env_more and bench_env_alt run it
+bench_env_cmd() {
+  echo "$PY $src/tools/bench_env.py --library $lib64 --cases $1 --steps ${BENCH_STEPS:-1000} \
+--profile ${PROFILE_STEPS:-20} --device $DEVICE --out $W/results/$2"
+}
+step bench_env 200 "$(bench_env_cmd "${BENCH_CASES:-16384x1,16384x1/jacobian=dense,16384x1/nconmax=48/njmax=240,16384x1/cone=pyramidal/njmax=720}" \
+   bench_env.json) ${BENCH_MJX:+--mjx $BENCH_MJX}" || true
 # (BENCH_MJX=4096: the MJX peer, tools/peer_mjx.py on the machine's JAX with the staged mujoco-mjx, timed after the
 #  cases at that many worlds; name a WORLDSx1 case of the same count in BENCH_CASES for ours beside it)
 # 1''. ONLY naming bench_env_more: more cases on the same machine after bench_env has run (BENCH_MORE_CASES, e.g. a
 #      lease's last minutes: session 38 typed `capture_step` on an H100 by hand and appended it at home), written as
 #      bench_env_more.json, which session_results appends to bench_env.json as a run of its own
 if [[ " ${ONLY:-} " == *" bench_env_more "* ]]; then
-  step bench_env_more 120 "$PY $src/tools/bench_env.py --library $lib64 --cases ${BENCH_MORE_CASES:-16384x1} \
-     --steps ${BENCH_STEPS:-1000} --profile ${PROFILE_STEPS:-20} --device $DEVICE --out $W/results/bench_env_more.json" || true
+  step bench_env_more 120 "$(bench_env_cmd "${BENCH_MORE_CASES:-16384x1}" bench_env_more.json)" || true
 fi
 # 1'. ONLY naming bench_env_alt: bench_env's cases (BENCH_ALT_CASES, default BENCH_CASES or 16384x1) under another Newton and
 #     MuJoCo Warp (issue 3's lead: newton 1.9.0 with mujoco-warp and mujoco-core 4.1.0, which pass the suite at home,
@@ -169,9 +172,8 @@ if [[ " ${ONLY:-} " == *" bench_env_alt "* ]]; then
   step bench_env_alt 300 "set -e; alt=\${ALT_WHEELS:-/tmp/alt_wheels}; ls \$alt/*.whl > /dev/null; \
      [ -f /tmp/site_alt/.installed ] || { rm -rf /tmp/site_alt && $PY -m pip install -q --no-index --no-deps \
        --no-compile --target /tmp/site_alt \$alt/*.whl && touch /tmp/site_alt/.installed; }; \
-     PYTHONPATH=/tmp/site_alt\${PYTHONPATH:+:\$PYTHONPATH} WARP_CACHE_PATH=/tmp/warpcache_alt $PY $src/tools/bench_env.py \
-       --library $lib64 --cases $alt_cases --steps ${BENCH_STEPS:-1000} --profile ${PROFILE_STEPS:-20} --device $DEVICE \
-       --out $W/results/bench_env_alt.json" || true
+     PYTHONPATH=/tmp/site_alt\${PYTHONPATH:+:\$PYTHONPATH} WARP_CACHE_PATH=/tmp/warpcache_alt \
+     $(bench_env_cmd "$alt_cases" bench_env_alt.json)" || true
 fi
 # 1a. the same physics under grasps without a trained teacher: the scripted top-down grasp (bench_env --scripted)
 #     closes on the bowl (16 convex pieces; 18 contacts a world on the CPU against the bowl teacher's 24.6 in
